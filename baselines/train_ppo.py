@@ -10,7 +10,7 @@ Options (see ``--help``): --timesteps N (the run's total), --out DIR, --seed S, 
 --workers W, --resume, --backend, --preset, --n-robots, --normalize, --checkpoint-every N,
 --ppo JSON (PPO keywords, e.g. '{"n_steps": 512, "batch_size": 64}'), --no-progress.
 The run folder gets model.zip, checkpoints/, learning_curve.csv, train_config.json and tb/
-(TensorBoard: ``tensorboard --logdir DIR/tb``); see `formation_mj.training.train_ppo`.
+(TensorBoard: ``tensorboard --logdir DIR/tb``); see `formation_mj.rl.training.train_ppo`.
 """
 
 import sys

@@ -8,10 +8,10 @@
     - ``near-zero``: uniform in [-0.01, 0.01]^2. The robots stand still under the box; the
       contact solver converges at once from its warm start, so this is the cheap case.
     - ``controller``: the seed 000 saturated tracking law as a policy
-      (``formation_mj.policies.make("s000_saturated_tracking", env)``, centralized, from
+      (``formation_mj.rl.policies.make("s000_saturated_tracking", env)``, centralized, from
       ``env.state()``): the formation drives along the reference carrying the box smoothly,
       the regime a policy that has learnt the task lives in. Skipped when
-      ``formation_mj.policies`` cannot be imported.
+      ``formation_mj.rl.policies`` cannot be imported.
 
     Actions are made outside the timed region; only ``env.step`` calls are timed ("step
     only"); resets happen when an episode ends, are timed separately and excluded from
@@ -83,7 +83,7 @@ CONTROLLER = "s000_saturated_tracking"
 
 def protocols() -> tuple[str, ...]:
     try:
-        import formation_mj.policies  # noqa: F401
+        import formation_mj.rl.policies  # noqa: F401
     except ImportError:
         return PROTOCOLS[:2]
     return PROTOCOLS
@@ -102,7 +102,7 @@ class Actions:
         self.rng = np.random.default_rng(seed)
         self.policy = None
         if protocol == "controller":
-            from formation_mj import policies
+            from formation_mj.rl import policies
 
             self.policy = policies.make(CONTROLLER, env)
 
@@ -389,14 +389,15 @@ def single_tracking(steps: int, rounds: int) -> float:
 
 
 class TrainingVec:
-    """The training adapter `formation_mj.training.ParallelVecEnv` (SB3's VecEnv API): 4
+    """The training adapter `formation_mj.rl.vec_env.ParallelVecEnv` (SB3's VecEnv API): 4
     transport_v0 copies split over ``n_workers`` processes, random actions. Several copies
     per worker average out the step-to-step cost variance that a lock-step vector pays."""
 
     COPIES = 4
 
     def __init__(self, n_workers: int, seed: int):
-        from formation_mj.training import make_parallel_vec_env, make_transport_env
+        from formation_mj.rl.training import make_transport_env
+        from formation_mj.rl.vec_env import make_parallel_vec_env
 
         self.env = make_parallel_vec_env(functools.partial(make_transport_env, n_robots=5),
                                          self.COPIES, n_workers=n_workers, seed=seed,

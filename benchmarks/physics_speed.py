@@ -24,13 +24,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from formation_mj.backend import PayloadSpec, RobotPlacement
-from formation_mj.conditions import Conditions
-from formation_mj.controllers.base import Observation
-from formation_mj.robots import ROBOTS
-from formation_mj.runner import build
-from formation_mj.scenario import load_scenario
-from formation_mj.sim import MujocoSimulator
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
+from formation_mj.physics.conditions import Conditions
+from formation_mj.control.controllers.base import Observation
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.pipeline.runner import build
+from formation_mj.pipeline.scenario import load_scenario
+from formation_mj.physics.mujoco_backend import MujocoSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
 TRANSPORT = ROOT / "envs" / "transport_pentagon.toml"
@@ -114,7 +114,7 @@ def transport_loop(scenario, seconds: float):
 
 
 def render_fps(scenario, frames: int = 60) -> float:
-    from formation_mj.render import FrameRenderer
+    from formation_mj.physics.render import FrameRenderer
 
     _, sim = build(scenario, "mujoco")
     renderer = FrameRenderer(sim, 640, 480)

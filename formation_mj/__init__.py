@@ -1,13 +1,23 @@
 """formation_mj — a MuJoCo testbed for formation control of differential-drive robots.
 
-TurtleBot3-class robots with DC motors, castor friction and a box payload, simulated either
-with contact physics (`formation_mj.sim`) or with the papers' ideal unicycle
-(`formation_mj.kinematic`), behind one interface (`formation_mj.backend`). Scenarios are TOML
-files (`formation_mj.scenario`), runs write trajectories, metrics, plots and video
-(`formation_mj.runner`), and the ``formation-mj`` command line drives it all
-(`formation_mj.cli`).
+TurtleBot3-class robots with DC motors, castor friction and a box payload. The package
+reads as rooms, imports pointing down this list only:
 
-Importing the package is light: MuJoCo is only imported by the modules that need it.
+- `formation_mj.cli` — the ``formation-mj`` command line;
+- `formation_mj.rl` — policies, evaluation, the SB3 VecEnv adapter, PPO training;
+- `formation_mj.envs` — Gymnasium ``formation_mj/Tracking-v0`` and PettingZoo
+  ``transport_v0``, condition presets;
+- `formation_mj.pipeline` — scenario files, the run loop, recorder, metrics, plots, outputs;
+- `formation_mj.control` — the papers' controllers, formation, references, leaders,
+  feasibility, what robots sense;
+- `formation_mj.physics` — world description, the MuJoCo and kinematic backends behind one
+  interface, scene composition, ray casting, rendering, plausibility monitor;
+- `formation_mj.maths`, `formation_mj.validation`, `formation_mj.errors`,
+  `formation_mj.resources` — pure helpers at the bottom.
+
+Importing the package registers the environment ids (``gymnasium.make(
+"formation_mj/Tracking-v0")``, ``pettingzoo.make("parallel", "formation_mj/Transport-v0")``)
+and stays light: MuJoCo is only imported by the modules that need it.
 """
 
 import os
@@ -18,5 +28,9 @@ if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
+
+from formation_mj.envs import register_envs  # noqa: E402 (after MUJOCO_GL is set)
+
+register_envs()
 
 __all__ = ["__version__"]

@@ -29,10 +29,9 @@ from pathlib import Path
 from typing import Sequence
 
 from formation_mj.errors import ConfigError
+from formation_mj.resources import shipped_scenarios
 
-REPO_DIR = Path(__file__).resolve().parent.parent
-ENVS_DIR = REPO_DIR / "envs"
-DEMO_SCENARIO = ENVS_DIR / "transport_pentagon.toml"
+DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
 
@@ -76,8 +75,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
          progress: bool) -> int:
-    from formation_mj.runner import run
-    from formation_mj.scenario import load_scenario
+    from formation_mj.pipeline.runner import run
+    from formation_mj.pipeline.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     out_dir = Path(out) if out is not None else Path("runs") / scenario.name
@@ -102,7 +101,7 @@ def _run_both(scenario, out_dir: Path, video: bool, progress: bool) -> int:
     """The scenario on the ideal unicycle and on contact physics; metrics side by side."""
     import json
 
-    from formation_mj.runner import build, run
+    from formation_mj.pipeline.runner import build, run
 
     for backend in ("kinematic", "mujoco"):  # validate both before writing anything
         build(scenario, backend)
@@ -131,7 +130,7 @@ def _run_both(scenario, out_dir: Path, video: bool, progress: bool) -> int:
 
 
 def _check(scenario_path: str) -> int:
-    from formation_mj.scenario import load_scenario
+    from formation_mj.pipeline.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     report = scenario.make_controller().feasibility()
@@ -144,7 +143,7 @@ def _check(scenario_path: str) -> int:
 
 
 def _list() -> int:
-    from formation_mj.robots import ROBOTS
+    from formation_mj.physics.robots import ROBOTS
 
     print("robots:")
     for spec in ROBOTS.values():
@@ -152,14 +151,14 @@ def _list() -> int:
               f"v_max = {spec.v_max:.3g} m/s, omega_max = {spec.omega_max:.3g} rad/s  "
               f"({spec.description})")
     try:
-        from formation_mj.controllers import CONTROLLERS
+        from formation_mj.control.controllers import CONTROLLERS
 
         print("controllers:")
         for name, cls in CONTROLLERS.items():
             print(f"  {name}  {getattr(cls, 'equations', '')}")
     except ImportError:
         pass
-    from formation_mj.presets import PRESETS
+    from formation_mj.envs.presets import PRESETS
 
     print("condition presets:")
     for name, values in PRESETS.items():
@@ -168,16 +167,16 @@ def _list() -> int:
     print("scenarios:")
     import tomllib
 
-    for path in sorted(ENVS_DIR.glob("*.toml")):
+    for path in shipped_scenarios():
         try:
             description = tomllib.loads(path.read_text()).get("description", "")
         except (OSError, tomllib.TOMLDecodeError):
             description = "(unreadable)"
-        print(f"  {str(path.relative_to(REPO_DIR)):38s} {description}")
+        print(f"  {path.stem:30s} {description}")
     return 0
 
 
-# --- train / evaluate (formation_mj.training) -----------------------------------------------
+# --- train / evaluate (formation_mj.rl.training) -----------------------------------------------
 def _add_training_parsers(sub) -> None:
     train = sub.add_parser("train", help="train PPO (stable-baselines3) on an environment")
     train.add_argument("env", choices=("transport", "tracking"),
@@ -220,7 +219,7 @@ def _env_overrides(args) -> dict:
 
 
 def _train(args) -> int:
-    from formation_mj.training import train_ppo
+    from formation_mj.rl.training import train_ppo
 
     env_kwargs = _env_overrides(args)
     if args.env == "tracking" and "n_robots" in env_kwargs:
@@ -247,7 +246,7 @@ def _train(args) -> int:
 def _evaluate(args) -> int:
     import json
 
-    from formation_mj.training import evaluate_sb3
+    from formation_mj.rl.training import evaluate_sb3
 
     if args.episodes < 1:
         raise ConfigError("--episodes", f"{args.episodes} must be >= 1")
@@ -264,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress)
         if args.command == "demo":
-            return _run(str(DEMO_SCENARIO), "mujoco", args.out, True, not args.no_progress)
+            return _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress)
         if args.command in ("train", "evaluate"):
             return _train(args) if args.command == "train" else _evaluate(args)
         if args.command == "check":

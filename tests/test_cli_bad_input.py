@@ -73,7 +73,9 @@ def test_missing_file(tmp_path):
     proc = _cli("run", str(missing), "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert lines == [f"error: {missing}: file: no such scenario file"]
+    assert len(lines) == 1
+    assert lines[0].startswith(f"error: {missing}: file: no such scenario file, and no shipped "
+                               "scenario of that name (shipped: s000_ex1_ellipse, ")
     assert not out.exists()
 
 

@@ -12,13 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.backend import Obstacle, RobotPlacement, make_simulator
-from formation_mj.conditions import Conditions
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import Obstacle, RobotPlacement
+from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
-from formation_mj.robots import ROBOTS
-from formation_mj.runner import run
-from formation_mj.scenario import scenario_from_dict
-from formation_mj.sensing import EncoderSpec, MessageChannel, Odometry
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import scenario_from_dict
+from formation_mj.control.sensing import EncoderSpec, MessageChannel, Odometry
 
 ROOT = Path(__file__).resolve().parent.parent
 BURGER = ROBOTS["burger"]

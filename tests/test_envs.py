@@ -13,7 +13,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import formation_mj.envs  # noqa: F401  (registers the ids)
 from formation_mj.envs import TRACKING_ID, TRANSPORT_ID, transport_v0
 from formation_mj.errors import ConfigError
-from formation_mj.presets import PRESETS
+from formation_mj.envs.presets import PRESETS
 
 
 def transport(**kwargs):
@@ -236,7 +236,7 @@ def test_kinematic_backend_has_no_box_but_the_same_api():
 def test_transport_takes_its_task_from_a_scenario_file():
     from pathlib import Path
 
-    from formation_mj.scenario import load_scenario
+    from formation_mj.pipeline.scenario import load_scenario
 
     path = Path(__file__).resolve().parent.parent / "envs" / "transport_pentagon.toml"
     scenario = load_scenario(path)

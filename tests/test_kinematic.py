@@ -5,10 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.backend import RobotPlacement, make_simulator
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import RobotPlacement
 from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.kinematic import KinematicSimulator, rk4_unicycle, wrap_angle
-from formation_mj.robots import ROBOTS
+from formation_mj.maths import rk4_unicycle, wrap_angle
+from formation_mj.physics.kinematic_backend import KinematicSimulator
+from formation_mj.physics.robots import ROBOTS
 
 SMALL = ROBOTS["s000_small"]
 BURGER = ROBOTS["burger"]

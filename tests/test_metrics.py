@@ -1,9 +1,9 @@
-"""Settling-time definition of formation_mj.metrics on error curves of known shape."""
+"""Settling-time definition of formation_mj.pipeline.metrics on error curves of known shape."""
 
 import numpy as np
 import pytest
 
-from formation_mj.metrics import settling_time
+from formation_mj.pipeline.metrics import settling_time
 
 T = np.linspace(0.0, 100.0, 1001)
 

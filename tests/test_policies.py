@@ -1,5 +1,5 @@
-"""Analytical controllers as policies (formation_mj.policies) and the evaluation helper
-(formation_mj.evaluation), on the real environments.
+"""Analytical controllers as policies (formation_mj.rl.policies) and the evaluation helper
+(formation_mj.rl.evaluation), on the real environments.
 
 Numbers measured with the seed 000 virtual-structure policy (Burger gains of
 envs/transport_pentagon.toml) on transport_v0's defaults (five Burgers, circle R = 2 m,
@@ -29,10 +29,10 @@ import gymnasium
 import numpy as np
 import pytest
 
-from formation_mj import policies
+from formation_mj.rl import policies
 from formation_mj.envs import transport_v0
-from formation_mj.evaluation import _episode_metrics, as_json, evaluate, make_env
-from formation_mj.robots import ROBOTS
+from formation_mj.rl.evaluation import _episode_metrics, as_json, evaluate, make_env
+from formation_mj.physics.robots import ROBOTS
 
 CTRL = "s000_saturated_tracking"
 
@@ -231,8 +231,8 @@ def test_an_episode_saves_as_mp4(tmp_path):
     import imageio.v3 as iio
 
     from formation_mj.envs import transport_v0
-    from formation_mj.evaluation import run_episode
-    from formation_mj.policies import make
+    from formation_mj.rl.evaluation import run_episode
+    from formation_mj.rl.policies import make
 
     env = transport_v0.parallel_env(max_cycles=20)
     episode = run_episode(make("s000_saturated_tracking", env), seed=0, video=tmp_path / "episode.mp4")

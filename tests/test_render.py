@@ -9,9 +9,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from formation_mj.render import FrameRenderer
-from formation_mj.runner import run
-from formation_mj.scenario import load_scenario
+from formation_mj.physics.render import FrameRenderer
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -32,7 +32,7 @@ def test_short_run_writes_a_readable_video(tmp_path):
 def test_kinematic_run_renders_in_the_same_scene():
     """The kinematic backend has no MuJoCo model of its own: its robots are posed in the
     composed scene, so the picture changes as they move."""
-    from formation_mj.backend import make_simulator
+    from formation_mj.physics import make_simulator
 
     scenario = load_scenario(ROOT / "envs" / "s000_ex1_ellipse.toml")
     sim = make_simulator("kinematic", scenario.placements, scenario.control_dt, scenario.conditions)

@@ -1,7 +1,7 @@
 """The robot models in assets/<robot>/: they compile, follow the Menagerie conventions (all
 elements named, required names present, no <option> in the robot file), agree with the numbers
 of formation_mj/robots.py, stand and drive on the floor without MuJoCo warnings, and compose
-through formation_mj.scene.build_scene.
+through formation_mj.physics.scene.build_scene.
 
 Real MuJoCo, no mocks. Tolerance for "agrees with robots.py": 1e-6 (absolute, SI units).
 """
@@ -14,10 +14,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from formation_mj.backend import RobotPlacement
-from formation_mj.conditions import Conditions
-from formation_mj.robots import ASSETS_DIR, ROBOTS, RobotSpec
-from formation_mj.scene import build_scene, robot_prefix
+from formation_mj.physics.world import RobotPlacement
+from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.robots import ASSETS_DIR, ROBOTS, RobotSpec
+from formation_mj.physics.scene import build_scene, robot_prefix
 
 TOL = 1e-6
 NON_ROBOT_FOLDERS = {"arenas", "payloads"}
@@ -97,7 +97,7 @@ def robot(request) -> RobotSpec:
 # --- the folders --------------------------------------------------------------------------
 def test_every_robot_folder_is_registered_and_complete():
     folders = {p.name for p in ASSETS_DIR.iterdir() if p.is_dir()} - NON_ROBOT_FOLDERS
-    assert folders == set(ROBOTS), "assets/ robot folders and formation_mj.robots.ROBOTS differ"
+    assert folders == set(ROBOTS), "assets/ robot folders and formation_mj.physics.robots.ROBOTS differ"
     for name in ROBOTS:
         for file in (f"{name}.xml", "scene.xml", "README.md"):
             assert (ASSETS_DIR / name / file).is_file(), f"assets/{name}/{file} is missing"
@@ -296,7 +296,7 @@ def test_scene_steps_without_warning_and_stays_upright(robot, drive):
         assert 0.8 * expected < yaw_rate < 1.001 * expected, (yaw_rate, expected)
 
 
-# --- composing with formation_mj.scene --------------------------------------------------------
+# --- composing with formation_mj.physics.scene --------------------------------------------------------
 def test_build_scene_composes_the_robot(robot):
     scene = build_scene([RobotPlacement(robot)])
     model = scene.model

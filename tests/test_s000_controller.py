@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.controllers import CONTROLLERS, Observation, SaturatedTracking, make_controller
+from formation_mj.control.controllers import CONTROLLERS, Observation, SaturatedTracking, make_controller
 from formation_mj.errors import ConfigError
-from formation_mj.feasibility import Condition, FeasibilityReport
-from formation_mj.formation import CircularFormation, make_formation
-from formation_mj.robots import ROBOTS
-from formation_mj.trajectories import Circle, Ellipse
+from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.control.formation import CircularFormation, make_formation
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.control.trajectories import Circle, Ellipse
 
 SMALL = ROBOTS["s000_small"]
 

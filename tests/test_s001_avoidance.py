@@ -1,5 +1,5 @@
 """Seed 001 §4.4 / §5.2.3: PSD collision avoidance (4.20)-(4.21) on top of l–ψ, with the
-hysteresis and the emergency stop (`formation_mj.controllers.s001_psd_avoid`).
+hysteresis and the emergency stop (`formation_mj.control.controllers.s001_psd_avoid`).
 
 The law with synthetic readings (the four situations, the returns, the bands, the stop), the
 scenarios on the kinematic backend (minimum distances measured, then asserted with a margin),
@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.controllers import CONTROLLERS, Observation, make_controller
-from formation_mj.controllers.s001_lpsi import l_psi, lpsi_law
-from formation_mj.controllers.s001_psd_avoid import PSDAvoidance, emergency_stop, switches
+from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
+from formation_mj.control.controllers.s001_lpsi import l_psi, lpsi_law
+from formation_mj.control.controllers.s001_psd_avoid import PSDAvoidance, emergency_stop, switches
 from formation_mj.errors import ConfigError
-from formation_mj.leaders import make_leader
-from formation_mj.robots import ROBOTS
-from formation_mj.runner import run
-from formation_mj.scenario import scenario_from_dict
+from formation_mj.control.leaders import make_leader
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import scenario_from_dict
 
 ENVS = Path(__file__).resolve().parent.parent / "envs"
 BURGER = ROBOTS["burger"]

@@ -13,17 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.controllers import CONTROLLERS, Observation, make_controller
-from formation_mj.controllers.s001_cascade import CascadeFormation, slow_rate, wrap
-from formation_mj.controllers.s001_ll import desired_point, ll_law, ll_law_paper
-from formation_mj.controllers.s001_lpsi import (l_psi, lpsi_law, lpsi_law_paper, offset_point,
+from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
+from formation_mj.control.controllers.s001_cascade import CascadeFormation, slow_rate
+from formation_mj.maths import wrap_angle as wrap
+from formation_mj.control.controllers.s001_ll import desired_point, ll_law, ll_law_paper
+from formation_mj.control.controllers.s001_lpsi import (l_psi, lpsi_law, lpsi_law_paper, offset_point,
                                                 theorem2)
 from formation_mj.errors import ConfigError
-from formation_mj.kinematic import rk4_unicycle
-from formation_mj.leaders import LeaderMotion, VirtualRobot, integrate_unicycle, make_leader
-from formation_mj.robots import ROBOTS
-from formation_mj.runner import run
-from formation_mj.scenario import load_scenario, scenario_from_dict
+from formation_mj.maths import rk4_unicycle
+from formation_mj.control.leaders import LeaderMotion, VirtualRobot, integrate_unicycle, make_leader
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import load_scenario, scenario_from_dict
 
 ENVS = Path(__file__).resolve().parent.parent / "envs"
 BURGER = ROBOTS["burger"]

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.runner import run
-from formation_mj.scenario import scenario_from_dict
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import scenario_from_dict
 
 ENVS = Path(__file__).resolve().parent.parent / "envs"
 C = 0.1  # the controllers' offset c [m] in both scenario files

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.backend import RobotPlacement
-from formation_mj.controllers import CONTROLLERS, Observation, make_controller
-from formation_mj.controllers.s002_consolini import (ConsoliniLeaderFollower, follower_curvature,
+from formation_mj.physics.world import RobotPlacement
+from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
+from formation_mj.control.controllers.s002_consolini import (ConsoliniLeaderFollower, follower_curvature,
                                                      k_bar, k_bar_exact)
 from formation_mj.errors import ConfigError
-from formation_mj.kinematic import KinematicSimulator
-from formation_mj.robots import ROBOTS
+from formation_mj.physics.kinematic_backend import KinematicSimulator
+from formation_mj.physics.robots import ROBOTS
 
 SMALL = ROBOTS["s000_small"]
 TAU = 0.01
@@ -275,7 +275,7 @@ def test_time_varying_leader_from_a_leader_table():
 
 
 def test_scenario_file_numbers():
-    from formation_mj.scenario import load_scenario
+    from formation_mj.pipeline.scenario import load_scenario
     s = load_scenario(ENV)
     assert s.backend == "kinematic" and s.n_robots == 2
     assert [(p.x, p.y, p.theta) for p in s.placements] == [R0, R1]

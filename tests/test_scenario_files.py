@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.controllers.base import Observation
+from formation_mj.control.controllers.base import Observation
 from formation_mj.errors import ConfigError
-from formation_mj.scenario import load_scenario, scenario_from_dict
+from formation_mj.pipeline.scenario import load_scenario, scenario_from_dict
 
 ENVS = Path(__file__).resolve().parent.parent / "envs"
 TABLE1 = {"name": "s000_saturated_tracking", "v_max": 0.52, "omega_max": 11.5, "eta_v": 10.0,

@@ -10,14 +10,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from formation_mj.backend import Obstacle, PayloadSpec, RobotPlacement, make_simulator
-from formation_mj.conditions import Conditions
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
-from formation_mj.robots import ROBOTS
-from formation_mj.runner import run
-from formation_mj.scenario import load_scenario
-from formation_mj.scene import build_scene
-from formation_mj.sim import MujocoSimulator
+from formation_mj.physics.robots import ROBOTS
+from formation_mj.pipeline.runner import run
+from formation_mj.pipeline.scenario import load_scenario
+from formation_mj.physics.scene import build_scene
+from formation_mj.physics.mujoco_backend import MujocoSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "envs").glob("*.toml"))

@@ -16,8 +16,8 @@ import pytest
 from pettingzoo import ParallelEnv
 
 from formation_mj import cli
-from formation_mj.training import (ParallelVecEnv, latest_checkpoint, load_policy,
-                                   make_parallel_vec_env, make_transport_env, train_ppo)
+from formation_mj.rl.training import latest_checkpoint, load_policy, make_transport_env, train_ppo
+from formation_mj.rl.vec_env import ParallelVecEnv, make_parallel_vec_env
 
 # The toy env below is defined in this test module; worker processes must unpickle it by value.
 cloudpickle.register_pickle_by_value(sys.modules[__name__])

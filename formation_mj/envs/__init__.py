@@ -5,7 +5,8 @@
 - `formation_mj.envs.transport_v0`: N robots carry a box (PettingZoo ``parallel_env``,
   ``env``, ``raw_env``; ``pettingzoo.make("parallel", "formation_mj/Transport-v0")``).
 
-Importing this package registers both ids; it imports no simulator until an env is made.
+Importing this package (or ``formation_mj``) registers both ids; it imports no simulator
+until an env is made.
 """
 
 from __future__ import annotations

@@ -153,7 +153,7 @@ class CommandChannel:
 
 # --- rendering -------------------------------------------------------------------------------
 class EnvRenderer:
-    """``rgb_array``: frames from `formation_mj.render.FrameRenderer`; ``human``: MuJoCo's
+    """``rgb_array``: frames from `formation_mj.physics.render.FrameRenderer`; ``human``: MuJoCo's
     passive viewer where a display exists."""
 
     def __init__(self, mode: str | None, width: int = 640, height: int = 480):
@@ -166,7 +166,7 @@ class EnvRenderer:
             return None
         if self.mode == "rgb_array":
             if self._frames is None or self._frames.sim is not sim:
-                from formation_mj.render import FrameRenderer
+                from formation_mj.physics.render import FrameRenderer
 
                 self.close()
                 self._frames = FrameRenderer(sim, self.width, self.height)
@@ -206,14 +206,3 @@ def check_render_mode(field: str, value: Any) -> Any:
         raise ConfigError(field, f"unknown render mode {value!r}; allowed: None, 'rgb_array', 'human'")
     return value
 
-
-def wrap_angle(a):
-    """Angle(s) wrapped to (-π, π]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-
-
-def to_body_frame(vectors: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """World-frame vectors [..., 2] expressed in frames rotated by ``theta`` [...]."""
-    c, s = np.cos(theta), np.sin(theta)
-    x, y = vectors[..., 0], vectors[..., 1]
-    return np.stack([c * x + s * y, -s * x + c * y], axis=-1)

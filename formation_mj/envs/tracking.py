@@ -12,23 +12,24 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from formation_mj.backend import RobotPlacement, make_simulator
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import RobotPlacement
 from formation_mj.envs.common import (RENDER_MODES, Argument, CommandChannel, EnvRenderer,
                                       ObservationField, a_table, arguments_table, check_actions,
                                       check_render_mode, clip_unit, draw_episode, layout_bounds,
-                                      layout_table, number_in, parse_arguments, table,
-                                      to_body_frame, wrap_angle)
-from formation_mj.presets import PRESETS, ConditionSampler
-from formation_mj.robots import get_robot
-from formation_mj.trajectories import make_reference
+                                      layout_table, number_in, parse_arguments, table,)
+from formation_mj.maths import to_body_frame, wrap_angle
+from formation_mj.envs.presets import PRESETS, ConditionSampler
+from formation_mj.physics.robots import get_robot
+from formation_mj.control.trajectories import make_reference
 from formation_mj.validation import check_choice, check_number
 
 NAME = "Tracking-v0"
 
 ARGUMENTS = [
-    Argument("robot", "burger", "robot type (formation_mj.robots.ROBOTS)", lambda f, v: get_robot(v, f).name),
+    Argument("robot", "burger", "robot type (formation_mj.physics.robots.ROBOTS)", lambda f, v: get_robot(v, f).name),
     Argument("reference", {"kind": "ellipse", "semi_axes": [1.0, 0.7], "period": 120.0},
-             "the reference, a formation_mj.trajectories table", a_table),
+             "the reference, a formation_mj.control.trajectories table", a_table),
     Argument("action_mode", "unicycle", "'unicycle': (v, ω) scaled to v_max, ω_max; 'wheels': "
              "(ω_l, ω_r) scaled to the wheel-speed limit",
              lambda f, v: check_choice(f, v, ("unicycle", "wheels"))),
@@ -37,7 +38,7 @@ ARGUMENTS = [
              lambda f, v: check_choice(f, v, ("mujoco", "kinematic"))),
     Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}", lambda f, v: check_choice(f, v, PRESETS)),
     Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
-    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.presets)", a_table),
+    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
     Argument("start_noise", (0.3, 0.5), "uniform start offset from the reference (position [m], heading [rad])",
              lambda f, v: tuple(check_number(f"{f}[{i}]", x, 0.0, 5.0) for i, x in enumerate(v))),
     Argument("max_distance", 2.0, "farther than this from the reference [m] terminates", number_in(0.0, 100.0, False)),
@@ -151,7 +152,7 @@ class TrackingEnv(gymnasium.Env):
 TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajectory (seed 000 Example 1 style).
 
     The reference (x_d(t), y_d(t)) is an ellipse or circle with analytic derivatives
-    (`formation_mj.trajectories`); the robot starts near the reference's start, offset at
+    (`formation_mj.control.trajectories`); the robot starts near the reference's start, offset at
     random (``start_noise``). On ``mujoco`` the robot has DC motors, a wheel-speed loop and
     contact physics; on ``kinematic`` it is the ideal unicycle, seed 000 (1).
 

@@ -20,18 +20,20 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from formation_mj.backend import PayloadSpec, RobotPlacement, make_simulator
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
 from formation_mj.envs.common import (RENDER_MODES, Argument, CommandChannel, EnvRenderer,
                                       ObservationField, a_table, arguments_table, check_actions,
                                       check_render_mode, clip_unit, draw_episode, integer_in,
                                       layout_bounds, layout_table, number_in, parse_arguments,
-                                      table, wrap_angle)
-from formation_mj.conditions import Conditions
+                                      table)
+from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
-from formation_mj.formation import CircularFormation
-from formation_mj.presets import PRESETS, ConditionSampler
-from formation_mj.robots import get_robot
-from formation_mj.trajectories import make_reference
+from formation_mj.maths import wrap_angle, yaw_from_quat
+from formation_mj.control.formation import CircularFormation
+from formation_mj.envs.presets import PRESETS, ConditionSampler
+from formation_mj.physics.robots import get_robot
+from formation_mj.control.trajectories import make_reference
 from formation_mj.validation import check_choice, check_number
 
 NAME = "transport_v0"
@@ -56,12 +58,12 @@ ARGUMENTS = [
              "(radius, angles), reference, payload size and conditions replace the defaults "
              "below; keywords given explicitly still win", _scenario_path),
     Argument("n_robots", 5, "number of robots N (agents robot_0 … robot_{N-1})", integer_in(2, 16)),
-    Argument("robot", "burger", "robot type of every robot (formation_mj.robots.ROBOTS)",
+    Argument("robot", "burger", "robot type of every robot (formation_mj.physics.robots.ROBOTS)",
              lambda f, v: get_robot(v, f).name),
     Argument("formation_radius", 0.25, "R_f [m] of the circular formation, seed 000 (14)",
              number_in(0.0, 10.0, False)),
     Argument("reference", {"kind": "circle", "radius": 2.0, "period": 200.0},
-             "the virtual leader's reference, a formation_mj.trajectories table", a_table),
+             "the virtual leader's reference, a formation_mj.control.trajectories table", a_table),
     Argument("payload_size", (0.6, 0.6, 0.1), "full size of the box [m]", _size),
     Argument("control_dt", 0.1, "seconds per env step (commands held, zero-order hold)",
              number_in(0.0, 1.0, False)),
@@ -71,7 +73,7 @@ ARGUMENTS = [
     Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}",
              lambda f, v: check_choice(f, v, PRESETS)),
     Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
-    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.presets)", a_table),
+    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
     Argument("start_lag", 0.15, "robots start this far behind their places [m] (law (7) needs D > 0)",
              number_in(0.0, 1.0)),
     Argument("start_noise", (0.02, 0.05), "uniform start perturbation (position [m], heading [rad])",
@@ -143,7 +145,7 @@ class Snapshot:
 def _task_from_scenario(path: str, explicit: Mapping[str, Any]) -> dict[str, Any]:
     """The task of a scenario file (robots, formation, reference, payload, conditions), minus
     what the caller gave explicitly as keywords."""
-    from formation_mj.scenario import load_scenario
+    from formation_mj.pipeline.scenario import load_scenario
 
     scenario = load_scenario(path)
     types = {r.name for r in scenario.robots}
@@ -301,8 +303,7 @@ class TransportEnv(ParallelEnv):
             xy = poses[:, :2].mean(axis=0)
             box = np.array([xy[0], xy[1], 0.0, leader[2], 0.0])
         else:
-            w, x, y, z = pose[3:7]
-            yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            yaw = float(yaw_from_quat(pose[3:7]))
             box = np.array([pose[0], pose[1], pose[2], yaw, self.sim.payload_tilt()])
         return Snapshot(poses=poses, velocities=self.sim.body_velocities(), leader=leader,
                         leader_velocity=self.reference.velocity(self.t),

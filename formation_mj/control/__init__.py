@@ -1,0 +1,7 @@
+"""The control side: the papers' controllers (`controllers`), the formation and its virtual
+leader (`formation`), reference trajectories (`trajectories`), leader motions of the
+leader-follower controllers (`leaders`), feasibility reports (`feasibility`) and what a
+controller can know of the robots (`sensing`: odometry, message channel, range readings).
+
+Nothing here imports a simulator backend: controllers see `controllers.base.Observation`.
+"""

@@ -1,0 +1,54 @@
+"""Formation controllers of the seeds, by registry name.
+
+`CONTROLLERS` maps each name to its class; `make_controller` builds one from a scenario's
+``[controller]`` table (``name`` plus the class's parameters, strict keys).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+from formation_mj.control.controllers.base import ControlOutput, Controller, Observation
+from formation_mj.control.controllers.s000_saturated import SaturatedTracking
+from formation_mj.control.controllers.s001_cascade import CascadeFormation
+from formation_mj.control.controllers.s001_ll import LLFormation
+from formation_mj.control.controllers.s001_lpsi import LPsiFormation
+from formation_mj.control.controllers.s001_psd_avoid import PSDAvoidance
+from formation_mj.control.controllers.s002_consolini import ConsoliniLeaderFollower
+from formation_mj.errors import ConfigError
+from formation_mj.physics.robots import RobotSpec
+
+CONTROLLERS: dict[str, type[Controller]] = {
+    SaturatedTracking.name: SaturatedTracking,
+    CascadeFormation.name: CascadeFormation,
+    LPsiFormation.name: LPsiFormation,
+    LLFormation.name: LLFormation,
+    PSDAvoidance.name: PSDAvoidance,
+    ConsoliniLeaderFollower.name: ConsoliniLeaderFollower,
+}
+
+__all__ = ["CONTROLLERS", "CascadeFormation", "ControlOutput", "Controller", "LLFormation",
+           "LPsiFormation", "Observation", "SaturatedTracking", "make_controller"]
+
+
+def make_controller(table: Mapping[str, Any], reference, formation, robots: Sequence[RobotSpec],
+                    field: str = "controller") -> Controller:
+    """The controller named by ``table["name"]`` with the table's other keys as parameters.
+
+    Raises `ConfigError` for a missing or unknown name (listing the allowed names), an
+    unknown parameter or a bad value (e.g. ``controller.eta_v``), or a formation whose
+    number of places differs from the number of robots.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(field, f"expected a table, got {table!r}")
+    allowed = ", ".join(CONTROLLERS)
+    if "name" not in table:
+        raise ConfigError(f"{field}.name", f"missing required key; allowed: {allowed}")
+    name = table["name"]
+    if not isinstance(name, str) or name not in CONTROLLERS:
+        raise ConfigError(f"{field}.name", f"unknown controller {name!r}; allowed: {allowed}")
+    robots = list(robots)
+    if formation is not None and formation.n_robots != len(robots):
+        raise ConfigError("formation.angles",
+                          f"{formation.n_robots} formation places for {len(robots)} robots")
+    return CONTROLLERS[name].from_table(table, reference, formation, robots, field=field)

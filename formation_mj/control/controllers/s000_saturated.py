@@ -1,0 +1,259 @@
+"""Saturated trajectory-tracking and virtual-structure formation controller of seed 000.
+
+Single robot, seed 000 (2)-(8). With the reference (x_d(t), y_d(t)) [m] and the robot pose
+(x, y, θ) [m, m, rad]:
+
+    e_x = x_d − x,  e_y = y_d − y  [m],   D = sqrt(e_x² + e_y²)  [m]
+    θ_d = atan2(e_y, e_x)|unwrap  [rad]                                     seed 000 (2)
+    e_θ = θ_d − θ  [rad]
+    θ̂̇_d(t) = (θ_d(t) − θ_d(t − τ)) / τ  [rad/s], τ the control step [s]     seed 000 (6)
+    v = v_max cos(e_θ) η_v D / (1 + η_v D)  [m/s]                           seed 000 (7)
+    ω = (ω_max − Ω_max) tanh(η_ω e_θ) + θ̂̇_d  [rad/s]                       seed 000 (8)
+
+v_max [m/s], ω_max [rad/s]: the robot's speed limits; η_v [1/m], η_ω [1/rad]: gains;
+Ω_max [rad/s]: the bound assumed on |θ̂̇_d|; ε_θ [rad/s]: the margin of (9)-(10). Defaults
+are seed 000 Table 1. With the gain conditions (9)-(10), |v| ≤ v_max and, as long as
+|θ̂̇_d| ≤ Ω_max, |ω| ≤ ω_max: the output is returned as computed, never clipped.
+
+N robots, seed 000 (14)-(19): robot i tracks its place B_i^des(t) of the circular virtual
+structure (15) around the virtual leader with the same law, (18)-(19) being (7)-(8) with
+e_x,i, e_y,i, D_i, e_θ,i of robot i. (19) prints θ̂̇_d without index; each robot uses the
+estimate (6) of its own θ_d,i (the only reading under which (19) is the law of (8) for
+robot i). The theorem applies the law "∀i ∈ {0, 1, …, N}": with the formation's default
+``leader = "unicycle"`` the virtual leader (i = 0) is a unicycle (1) run here by the same
+law toward the reference, integrated with RK4 over τ with its command held (see
+`formation_mj.control.formation`); with ``leader = "reference"`` it rides on the reference.
+Without a formation every robot tracks the reference itself.
+
+Choices the slides leave open (documented, tested):
+
+- Unwrapping (2): θ_d,i(t) = θ_d,i(t − τ) + wrap(atan2(e_y, e_x) − θ_d,i(t − τ)), so θ_d is
+  continuous. The measured θ (wrapped to (-π, π] by the simulators) is unwrapped the same
+  way, so e_θ = θ_d − θ does not jump by 2π. At the first step θ_d is taken on the branch
+  nearest to the robot's heading, so e_θ(0) ∈ (-π, π].
+- First step of (6): there is no θ_d(−τ); it is taken equal to θ_d(0), so θ̂̇_d(0) = 0
+  (a zero-initialised memory would instead inject θ_d(0)/τ, e.g. 10 rad/s in Example 1).
+- D = 0 (the leader starts exactly on the reference): atan2(0, 0) is undefined; θ_d keeps
+  its previous value (at the first step: the robot's heading, so e_θ = 0 and v = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.control.formation import CircularFormation, VirtualLeader
+from formation_mj.maths import wrap_angle
+from formation_mj.physics.robots import RobotSpec
+from formation_mj.validation import check_keys, check_number
+
+_D_MIN = 1e-12  # [m]; below it atan2(e_y, e_x) is treated as undefined
+
+
+class SaturatedTracking(Controller):
+    """Seed 000 (7)-(8) for one robot, (18)-(19) with (15) for a circular formation.
+
+    Args:
+        reference: the trajectory (x_d, y_d) of the robot, or of the formation centre.
+        formation: a `CircularFormation`, or None (each robot tracks the reference).
+        robots: the robots' specs (used by `feasibility` for the wheel-speed limit).
+        v_max: v_max [m/s] of (7). omega_max: ω_max [rad/s] of (8).
+        eta_v: η_v [1/m] of (7). eta_omega: η_ω [1/rad] of (8).
+        Omega_max: Ω_max [rad/s] of (8), (10). epsilon_theta: ε_θ [rad/s] of (9)-(10).
+    """
+
+    name = "s000_saturated_tracking"
+    equations = "seed 000 (2), (6)-(10), (14)-(19)"
+    PARAMS: dict[str, tuple[float, str, str]] = {
+        "v_max": (0.52, "m/s", "maximum translational speed, seed 000 (7)"),
+        "omega_max": (11.5, "rad/s", "maximum angular speed, seed 000 (8)"),
+        "eta_v": (10.0, "1/m", "distance gain, seed 000 (7)"),
+        "eta_omega": (10.0, "1/rad", "heading gain, seed 000 (8)"),
+        "Omega_max": (7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)"),
+        "epsilon_theta": (0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)"),
+    }
+
+    def __init__(self, reference, formation: CircularFormation | None = None,
+                 robots: Sequence[RobotSpec] = (), *, v_max: float = 0.52,
+                 omega_max: float = 11.5, eta_v: float = 10.0, eta_omega: float = 10.0,
+                 Omega_max: float = 7.9, epsilon_theta: float = 0.1):
+        self.reference = reference
+        self.formation = formation
+        self.robots = list(robots)
+        self.v_max = float(v_max)
+        self.omega_max = float(omega_max)
+        self.eta_v = float(eta_v)
+        self.eta_omega = float(eta_omega)
+        self.Omega_max = float(Omega_max)
+        self.epsilon_theta = float(epsilon_theta)
+        self._dt: float | None = None
+        self._n: int | None = None
+
+    # --- construction from a scenario table -----------------------------------------
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
+                   field: str = "controller") -> "SaturatedTracking":
+        table = dict(table)
+        check_keys(field, table, ("name", *cls.PARAMS))
+        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, math.inf,
+                                    low_inclusive=False)
+                  for key, (default, _, _) in cls.PARAMS.items()}
+        return cls(reference, formation, robots, **params)
+
+    def params(self) -> dict[str, float]:
+        return {key: getattr(self, key) for key in self.PARAMS}
+
+    # --- Controller interface --------------------------------------------------------
+    def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
+        """Forget θ_d memory; put the virtual leader at its initial pose."""
+        if self.formation is not None and self.formation.n_robots != n_robots:
+            raise ValueError(f"the formation has {self.formation.n_robots} places for {n_robots} robots")
+        if not dt > 0:
+            raise ValueError("dt must be positive")
+        self._n = int(n_robots)
+        self._dt = float(dt)
+        self._prev_theta_d: np.ndarray | None = None
+        self._prev_theta: np.ndarray | None = None
+        self.leader: VirtualLeader | None = None
+        self._leader_cmd = (0.0, 0.0)
+        if self.formation is not None:
+            self.leader = VirtualLeader(self.reference, self.formation.initial_leader_pose(self.reference),
+                                        self.formation.leader)
+        # Row 0 of the internal arrays is the leader when it runs the law itself.
+        self._lead = 1 if (self.leader is not None and self.leader.model == "unicycle") else 0
+
+    @property
+    def leader_pose(self) -> np.ndarray | None:
+        """(x_0, y_0, θ_0) of the virtual leader used by the last `compute` (None without
+        a formation)."""
+        return None if self.leader is None else self.leader.pose.copy()
+
+    @property
+    def leader_command(self) -> tuple[float, float]:
+        """(v_0, ω_0) the leader applies over the step after the last `compute`."""
+        return self._leader_cmd
+
+    def _bring_leader_to(self, t: float) -> None:
+        leader = self.leader
+        if leader.model == "reference":
+            leader.track(t)
+            return
+        # The leader's command is held over each step (as the robots'); catch up to t.
+        while leader.time + 0.5 * self._dt < t:
+            leader.advance(self._leader_cmd[0], self._leader_cmd[1], self._dt)
+
+    def compute(self, observation: Observation) -> ControlOutput:
+        poses = checked_poses(observation, self._n)
+        t = float(observation.t)
+        lead = self._lead
+        m = self._n + lead
+        pos = np.empty((m, 2))
+        heading = np.empty(m)
+        targets = np.empty((m, 2))
+        ref = self.reference.position(t)
+        if self.leader is not None:
+            self._bring_leader_to(t)
+            lp = self.leader.pose
+            if lead:
+                pos[0] = lp[:2]
+                heading[0] = lp[2]
+                targets[0] = ref
+            targets[lead:] = self.formation.targets(lp)  # B_i^des, seed 000 (15)
+        else:
+            targets[:] = ref
+        pos[lead:] = poses[:, :2]
+        heading[lead:] = poses[:, 2]
+
+        e = targets - pos
+        ex, ey = e[:, 0], e[:, 1]
+        dist = np.hypot(ex, ey)  # D_i
+        bearing = np.arctan2(ey, ex)
+        defined = dist > _D_MIN
+        if self._prev_theta is None:
+            theta = heading.copy()
+            theta_d = np.where(defined, theta + wrap_angle(bearing - theta), theta)
+            theta_d_dot = np.zeros(m)  # θ_d(−τ) := θ_d(0)
+        else:
+            theta = self._prev_theta + wrap_angle(heading - self._prev_theta)
+            prev = self._prev_theta_d
+            theta_d = np.where(defined, prev + wrap_angle(bearing - prev), prev)  # seed 000 (2)
+            theta_d_dot = (theta_d - prev) / self._dt  # seed 000 (6)
+        self._prev_theta, self._prev_theta_d = theta, theta_d
+
+        e_theta = theta_d - theta
+        eta_d = self.eta_v * dist
+        v = self.v_max * np.cos(e_theta) * eta_d / (1.0 + eta_d)  # seed 000 (7) / (18)
+        omega = (self.omega_max - self.Omega_max) * np.tanh(self.eta_omega * e_theta) + theta_d_dot  # (8)/(19)
+
+        if lead:
+            self._leader_cmd = (float(v[0]), float(omega[0]))
+        cmd = np.empty((self._n, 2))
+        cmd[:, 0] = v[lead:]
+        cmd[:, 1] = omega[lead:]
+        info = {
+            "D": dist[lead:],
+            "e_theta": e_theta[lead:],
+            "e_x": ex[lead:].copy(),
+            "e_y": ey[lead:].copy(),
+            "theta_d": theta_d[lead:],
+            "theta_d_dot_hat": theta_d_dot[lead:],
+        }
+        return ControlOutput(cmd=cmd, target=targets[lead:].copy(), info=info)
+
+    # --- theory ----------------------------------------------------------------------
+    def ultimate_bounds(self, zeta: float = 0.0) -> tuple[float, float]:
+        """(b_D [m], b_eθ [rad]) of the proof sketch of seed 000, for 0 ≤ ζ ≪ 1:
+
+        b_eθ = sqrt(2+ζ)/sqrt(2−ζ) (1+ζ)/(2η_ω) ln((ω_max − Ω_max + ε_θ)/(ω_max − Ω_max − ε_θ)),
+        b_D = sqrt(2+ζ)/sqrt(2−ζ) (1+ζ) |v_sup| / (η_v (v_max δ_θ² − |v_sup|)), with
+        δ_θ = cos(b_eθ) (our reading of δ_θ, which the slides do not define). Table 1 and
+        Example 1 give b_eθ = 2.78e-3 rad at ζ = 0 (the slides' 2.8e-3).
+        """
+        k = math.sqrt(2.0 + zeta) / math.sqrt(2.0 - zeta) * (1.0 + zeta)
+        gap = self.omega_max - self.Omega_max
+        b_e = k / (2.0 * self.eta_omega) * math.log((gap + self.epsilon_theta) / (gap - self.epsilon_theta))
+        v_sup = self.reference.speed_sup()
+        denom = self.eta_v * (self.v_max * math.cos(b_e) ** 2 - v_sup)
+        b_d = k * v_sup / denom if denom > 0 else math.inf
+        return b_d, b_e
+
+    def feasibility(self) -> FeasibilityReport:
+        """Seed 000 (9), (10), Assumption 3, the wheel-speed limit of each robot type and,
+        with a formation, Assumption 4 (16) and (17)."""
+        v_sup = self.reference.speed_sup()
+        conds = [
+            Condition.check(
+                "gain eta_v < 2(omega_max - 2 epsilon_theta)/(3 v_max)", "seed 000 (9)",
+                self.eta_v, "<", 2.0 * (self.omega_max - 2.0 * self.epsilon_theta) / (3.0 * self.v_max),
+                "eta_v [1/m]"),
+            Condition.check(
+                "Omega_max < omega_max - epsilon_theta", "seed 000 (10)",
+                self.Omega_max, "<", self.omega_max - self.epsilon_theta, "rad/s"),
+            Condition.check(
+                "v_max > |v_traj^sup|", "seed 000 Assumption 3",
+                self.v_max, ">", v_sup, "m/s; the robots must outrun the reference"),
+        ]
+        for spec in {s.name: s for s in self.robots}.values():
+            need = (self.v_max + self.omega_max * spec.wheel_separation / 2.0) / spec.wheel_radius
+            conds.append(Condition.check(
+                f"{spec.name}: (v_max + omega_max L/2)/R <= wheel speed limit",
+                "seed 000 (1), Table 1", need, "<=", spec.wheel_speed_limit,
+                "rad/s; wheel speed at v_max and omega_max together"))
+        if self.formation is not None:
+            r_f, r_min = self.formation.radius, self.reference.min_curvature_radius()
+            conds.append(Condition.check(
+                "R_f < R_des^min", "seed 000 (16)", r_f, "<", r_min,
+                "m; Assumption 4: the formation radius must be below the reference's minimum "
+                "radius of curvature, else the inner places reverse and turn abruptly"))
+            conds.append(Condition.check(
+                "|v_traj^sup| (1 + R_f/R_des^min) < v_max", "seed 000 (17)",
+                v_sup * (1.0 + r_f / r_min), "<", self.v_max,
+                "m/s; the outer places' speed must stay below v_max"))
+        title = (f"seed 000 saturated tracking (v_max = {self.v_max:g} m/s, omega_max = "
+                 f"{self.omega_max:g} rad/s, eta_v = {self.eta_v:g}, eta_omega = {self.eta_omega:g}, "
+                 f"Omega_max = {self.Omega_max:g} rad/s, epsilon_theta = {self.epsilon_theta:g})")
+        return FeasibilityReport(title, conds)

@@ -1,0 +1,332 @@
+"""l–ψ leader–follower controller of seed 001 §4.2 ([DOK98], input–output linearisation).
+
+A follower i keeps the distance l [m] and the bearing ψ [rad] of its point P_i = p_i +
+c (cos φ_i, sin φ_i), the point at the offset c [m] AHEAD of its wheel axle, as seen from its
+leader j (position p_j, heading φ_j, inputs v_j [m/s], ω_j [rad/s]):
+
+    l = ‖P_i − p_j‖,   ψ = angle of (P_i − p_j) in the leader's frame, CCW from its heading
+                                                                     seed 001 (4.12)-(4.13)
+    l̇ = v_i cos γ − v_j cos ψ + c ω_i sin γ
+    ψ̇ = (v_j sin ψ − v_i sin γ + c ω_i cos γ − l ω_j) / l,   γ = φ_j + ψ − φ_i    (4.8)
+
+Input–output linearisation gives the follower's law
+
+    ρ   = (α1 (l^d − l) + v_j cos ψ) / cos γ                                      (4.10)
+    ω_i = (cos γ / c) (α2 l (ψ^d − ψ) − v_j sin ψ + l ω_j + ρ sin γ)
+    v_i = ρ − c ω_i tan γ                                                         (4.9)
+
+and the closed loop l̇ = α1 (l^d − l), ψ̇ = α2 (ψ^d − ψ) (4.11), with α1, α2 > 0 [1/s]
+(seed 001 §4.2.2: 0.5, 0.5). It requires l > c (4.8) ("to avoid a collision").
+
+The leader robots (robots that are nobody's follower) are driven by a `formation_mj.control.leaders`
+reference: their command is exactly (v_r(t), ω_r(t)).
+
+Readings the extraction forces (checked by tests):
+
+- ψ in (4.12) is printed as an arccos, whose range [0, π] cannot hold the paper's
+  ψ^d = 210°. (4.8) is the kinematics of ψ = the SIGNED angle of P_i − p_j in the leader's
+  frame (derived: with P_i − p_j = l (cos(φ_j + ψ), sin(φ_j + ψ)), d/dt gives exactly (4.8)),
+  so ψ = atan2 of that vector, reported in [0, 2π): 210° is behind-right of the leader, 150°
+  behind-left, which is where (4.15) and (5.2) place those followers.
+- ψ^d − ψ is wrapped to (−π, π] (an angle error).
+- (4.9)-(4.10) divide by cos γ; multiplying out gives the same law without that singularity,
+
+      ω_i = [(a + v_j cos ψ) sin γ + (b l + l ω_j − v_j sin ψ) cos γ] / c
+      v_i = (a + v_j cos ψ) cos γ − (b l + l ω_j − v_j sin ψ) sin γ
+
+  with a = α1 (l^d − l), b = α2 (ψ^d − ψ); it is equal to (4.9)-(4.10) wherever cos γ ≠ 0
+  (tested) and is what `compute` evaluates.
+- Theorem 2's (4.14) prints β1 with (K2 l + K1 sin ψ^d); the steady state of (4.9) as printed
+  gives c K2 = (K2 l − K1 sin ψ^d) cos γ + K1 cos ψ^d sin γ, i.e. β1 =
+  sqrt((K2 l − K1 sin ψ^d)² + (K1 cos ψ^d)²)/c and β2 = atan2(K1 cos ψ^d, K2 l − K1 sin ψ^d),
+  with the follower heading φ_i → φ_j + ψ^d − β2 ± arccos(K2/β1). `feasibility` uses this
+  (consistent) reading. The (4.15) runs settle on the "+" branch (measured: −17.596° and
+  −23.456° for ψ^d = 210° and 150°, equal to the formula to 1e-8°), where the paper prints
+  "−"; the sign conventions of [DOK98] differ from the seed's (4.8)-(4.9).
+- The offset c is not given by seed 001; default 0.1 m: l^d = 0.3 m > c, and with it the
+  commands of the (4.15) transient stay near a TurtleBot3 Burger's limits (peak |ω| ≈ 2.7
+  rad/s against 2.84; c = 0.05 m asks for 5.4 rad/s). The sampling results of §4.2.2 (10 Hz
+  close to continuous, 0.5 Hz not converging) hold for c = 0.05 ... 0.2 m (measured).
+- The followers need the leader's pose and inputs (v_j, ω_j) (seed 001 §4.2.1); they get
+  them through `Observation.known(i, j)` (the last message), their own pose from
+  ``observation.poses[i]``. ``leaders_of(i)`` is (j,): with a lossy channel the runner
+  skips the follower's update when the leader's message is lost (§4.2.2). The controller
+  keeps no memory, so a skipped update changes nothing inside it. A leader robot's command
+  is (v_r, ω_r) sampled at the controller's sample times (so with a controller_rate a
+  breakpoint of the leader's motion takes effect at the next sample: the 20 Hz line-arc
+  leader ends its 180° arc 0.02 rad short).
+- ``target``: for a follower, the centre position that puts P_i on its desired place
+  P_i^d = p_j + l^d (cos(φ_j + ψ^d), sin(φ_j + ψ^d)) with its current heading, i.e.
+  P_i^d − c (cos φ_i, sin φ_i), so the run's position error |p_i − target_i| is ‖P_i − P_i^d‖;
+  for a leader robot, its nominal pose under (v_r, ω_r) from its initial pose (exact).
+- ``info``: l, psi [rad, in [0, 2π)], e_l = l^d − l, e_psi = wrap_angle(ψ^d − ψ), gamma; 0 for
+  leader robots.
+
+Table (``[controller]``)::
+
+    name = "s001_lpsi"
+    c = 0.1                       # m
+    alpha1 = 0.5                  # 1/s
+    alpha2 = 0.5                  # 1/s
+    leader = {kind = "unicycle", v = 0.1, omega = 0.1}   # or an array, one per leader robot
+    pairs = [{follower = 1, leader = 0, l_d = 0.3, psi_d_deg = 210.0},
+             {follower = 2, leader = 0, l_d = 0.3, psi_d_deg = 150.0}]
+
+Robot indices are 0-based scenario order. ψ^d is given in DEGREES (``psi_d_deg``) or in
+radians (``psi_d``), exactly one of them. A follower may itself lead another pair (chains);
+every chain must end at a leader robot.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.errors import ConfigError
+from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.maths import wrap_angle
+from formation_mj.physics.robots import RobotSpec
+from formation_mj.validation import check_keys, check_number
+
+_TWO_PI = 2.0 * math.pi
+PAIR_KEYS = ("follower", "leader", "l_d", "psi_d_deg", "psi_d")
+
+
+def robot_index(field: str, value: Any, n: int) -> int:
+    """A 0-based robot index in [0, n)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(field, f"expected a robot index (integer), got {value!r}")
+    if not 0 <= value < n:
+        raise ConfigError(field, f"robot index {value} is outside [0, {n - 1}]")
+    return value
+
+
+def leader_motions(table: Mapping[str, Any], field: str, roots: Sequence[int]) -> dict[int, LeaderMotion]:
+    """The motion of every leader robot in ``roots``: ``table["leader"]`` is one table (the
+    same inputs for all) or an array of tables, one per leader robot in index order."""
+    if "leader" not in table:
+        raise ConfigError(f"{field}.leader", "missing required key: the leader robots' motion, "
+                                             "e.g. {kind = \"unicycle\", v = 0.1, omega = 0.1}")
+    raw = table["leader"]
+    if isinstance(raw, list):
+        if len(raw) != len(roots):
+            raise ConfigError(f"{field}.leader", f"expected {len(roots)} tables (one per leader "
+                                                 f"robot {list(roots)}), got {len(raw)}")
+        return {r: make_leader(t, f"{field}.leader[{k}]").motion for k, (r, t) in
+                enumerate(zip(roots, raw))}
+    motion = make_leader(raw, f"{field}.leader").motion
+    return {r: motion for r in roots}
+
+
+def offset_point(pose: np.ndarray, c: float) -> np.ndarray:
+    """P = p + c (cos φ, sin φ) [m] for poses [..., 3]."""
+    return pose[..., :2] + c * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], axis=-1)
+
+
+def l_psi(leader_pose, follower_pose, c: float) -> tuple[float, float]:
+    """(l [m], ψ [rad] in [0, 2π)) of seed 001 (4.12)-(4.13), ψ signed (see the docstring)."""
+    r = offset_point(np.asarray(follower_pose, dtype=float), c) - np.asarray(leader_pose[:2], dtype=float)
+    ph = float(leader_pose[2])
+    local_x = math.cos(ph) * r[0] + math.sin(ph) * r[1]
+    local_y = -math.sin(ph) * r[0] + math.cos(ph) * r[1]
+    return math.hypot(r[0], r[1]), math.atan2(local_y, local_x) % _TWO_PI
+
+
+def lpsi_law(l, psi, gamma, v_j, w_j, l_d, psi_d, alpha1, alpha2, c) -> tuple[float, float]:
+    """(v_i, ω_i) of (4.9)-(4.10) in the form without the 1/cos γ (see the docstring)."""
+    a = alpha1 * (l_d - l)
+    b = alpha2 * float(wrap_angle(psi_d - psi))
+    p = a + v_j * math.cos(psi)
+    q = b * l + l * w_j - v_j * math.sin(psi)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    return p * cg - q * sg, (p * sg + q * cg) / c
+
+
+def lpsi_law_paper(l, psi, gamma, v_j, w_j, l_d, psi_d, alpha1, alpha2, c) -> tuple[float, float]:
+    """(v_i, ω_i) of (4.9)-(4.10) exactly as printed (singular at cos γ = 0; for tests)."""
+    rho = (alpha1 * (l_d - l) + v_j * math.cos(psi)) / math.cos(gamma)  # (4.10)
+    w = math.cos(gamma) / c * (alpha2 * l * float(wrap_angle(psi_d - psi)) - v_j * math.sin(psi)
+                               + l * w_j + rho * math.sin(gamma))  # (4.9)
+    return rho - c * w * math.tan(gamma), w
+
+
+def theorem2(K1: float, K2: float, l_d: float, psi_d: float, c: float) -> tuple[float, float]:
+    """(β1 [rad/s], β2 [rad]) of seed 001 (4.14) for a leader on v = K1, ω = K2, in the
+    reading consistent with (4.9) (see the docstring)."""
+    A = K2 * l_d - K1 * math.sin(psi_d)
+    B = K1 * math.cos(psi_d)
+    return math.hypot(A, B) / c, math.atan2(B, A)
+
+
+class LPsiFormation(Controller):
+    """Seed 001 (4.8)-(4.13): followers on l–ψ pairs, leader robots on (v_r(t), ω_r(t)).
+
+    Args:
+        pairs: (follower, leader, l^d [m], ψ^d [rad]) per follower.
+        motions: {leader robot index: its `LeaderMotion`}.
+        robots: the robots' specs.
+        c: offset c [m]. alpha1, alpha2: α1, α2 [1/s] of (4.10)-(4.11).
+    """
+
+    name = "s001_lpsi"
+    equations = "seed 001 (4.8)-(4.14)"
+    PARAMS: dict[str, tuple[float, str, str]] = {
+        "c": (0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), (4.12)"),
+        "alpha1": (0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2"),
+        "alpha2": (0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2"),
+    }
+
+    def __init__(self, pairs: Sequence[tuple[int, int, float, float]],
+                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (), *,
+                 c: float = 0.1, alpha1: float = 0.5, alpha2: float = 0.5):
+        self.pairs = [(int(f), int(j), float(l_d), float(p_d)) for f, j, l_d, p_d in pairs]
+        self.motions = dict(motions)
+        self.robots = list(robots)
+        self.c, self.alpha1, self.alpha2 = float(c), float(alpha1), float(alpha2)
+        self._leader = {f: j for f, j, _, _ in self.pairs}
+        self._n: int | None = None
+        self._pose0: np.ndarray | None = None
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
+                   field: str = "controller") -> "LPsiFormation":
+        table = dict(table)
+        check_keys(field, table, ("name", "leader", "pairs", *cls.PARAMS))
+        robots = list(robots)
+        n = len(robots)
+        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, 1e3,
+                                    low_inclusive=False)
+                  for key, (default, _, _) in cls.PARAMS.items()}
+        raw = table.get("pairs")
+        if not isinstance(raw, list) or not raw or not all(isinstance(p, dict) for p in raw):
+            raise ConfigError(f"{field}.pairs", "expected a non-empty array of tables {follower, "
+                                                "leader, l_d, psi_d_deg (or psi_d)}")
+        pairs, followers = [], {}
+        for k, p in enumerate(raw):
+            where = f"{field}.pairs[{k}]"
+            check_keys(where, p, PAIR_KEYS)
+            for key in ("follower", "leader", "l_d"):
+                if key not in p:
+                    raise ConfigError(f"{where}.{key}", "missing required key")
+            f = robot_index(f"{where}.follower", p["follower"], n)
+            j = robot_index(f"{where}.leader", p["leader"], n)
+            if f == j:
+                raise ConfigError(f"{where}.leader", f"robot {f} cannot follow itself")
+            if f in followers:
+                raise ConfigError(f"{where}.follower", f"robot {f} already follows robot "
+                                                       f"{followers[f]} (one leader per follower)")
+            l_d = check_number(f"{where}.l_d", p["l_d"], 0.0, 1e3, low_inclusive=False)
+            if l_d <= params["c"]:
+                raise ConfigError(f"{where}.l_d", f"{l_d:g} m must exceed the offset c = "
+                                                  f"{params['c']:g} m (seed 001 (4.8): l > c)")
+            if ("psi_d_deg" in p) == ("psi_d" in p):
+                raise ConfigError(f"{where}.psi_d_deg", "give exactly one of psi_d_deg (degrees) "
+                                                        "or psi_d (radians)")
+            if "psi_d_deg" in p:
+                psi_d = math.radians(check_number(f"{where}.psi_d_deg", p["psi_d_deg"], -720.0, 720.0))
+            else:
+                psi_d = check_number(f"{where}.psi_d", p["psi_d"], -4 * math.pi, 4 * math.pi)
+            followers[f] = j
+            pairs.append((f, j, l_d, psi_d))
+        for f in followers:  # every chain must end at a leader robot
+            seen, r = {f}, followers[f]
+            while r in followers:
+                if r in seen:
+                    raise ConfigError(f"{field}.pairs", f"the leader chain of robot {f} is a cycle")
+                seen.add(r)
+                r = followers[r]
+        roots = [i for i in range(n) if i not in followers]
+        motions = leader_motions(table, field, roots)
+        return cls(pairs, motions, robots, **params)
+
+    def params(self) -> dict[str, float]:
+        return {key: getattr(self, key) for key in self.PARAMS}
+
+    # --- Controller interface --------------------------------------------------------
+    def leaders_of(self, i: int) -> tuple[int, ...]:
+        j = self._leader.get(int(i))
+        return () if j is None else (j,)
+
+    def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
+        n = int(n_robots)
+        used = set(self._leader) | set(self._leader.values()) | set(self.motions)
+        if used and max(used) >= n:
+            raise ValueError(f"robot index {max(used)} for {n} robots")
+        missing = [i for i in range(n) if i not in self._leader and i not in self.motions]
+        if missing:
+            raise ValueError(f"robots {missing} are neither followers nor driven leaders")
+        self._n = n
+        self._pose0 = (None if observation is None
+                       else np.asarray(observation.poses, dtype=float).copy())
+
+    def compute(self, observation: Observation) -> ControlOutput:
+        poses = checked_poses(observation, self._n)
+        n, c = self._n, self.c
+        t = float(observation.t)
+        cmd = np.zeros((n, 2))
+        target = poses[:, :2].copy()
+        info = {k: np.zeros(n) for k in ("l", "psi", "e_l", "e_psi", "gamma")}
+        for r, motion in self.motions.items():  # leader robots: exactly (v_r(t), ω_r(t))
+            cmd[r] = motion.command(t)
+            if self._pose0 is not None:
+                target[r] = motion.pose(t, self._pose0[r])[:2]
+        for f, j, l_d, psi_d in self.pairs:
+            xj, yj, phj, vj, wj = (float(x) for x in observation.known(f, j))
+            own = poses[f]
+            l, psi = l_psi((xj, yj, phj), own, c)
+            gamma = phj + psi - own[2]
+            cmd[f] = lpsi_law(l, psi, gamma, vj, wj, l_d, psi_d, self.alpha1, self.alpha2, c)
+            place = np.array([xj, yj]) + l_d * np.array([math.cos(phj + psi_d), math.sin(phj + psi_d)])
+            target[f] = place - c * np.array([math.cos(own[2]), math.sin(own[2])])
+            info["l"][f], info["psi"][f] = l, psi
+            info["e_l"][f], info["e_psi"][f] = l_d - l, float(wrap_angle(psi_d - psi))
+            info["gamma"][f] = float(wrap_angle(gamma))
+        return ControlOutput(cmd=cmd, target=target, info=info)
+
+    # --- theory ----------------------------------------------------------------------
+    def steady_heading_offsets(self, K1: float, K2: float, l_d: float, psi_d: float) -> tuple[float, ...]:
+        """φ_i − φ_j [rad, wrapped] at the follower's steady states for a leader on v = K1,
+        ω = K2 ≠ 0 (Theorem 2, both branches of the arccos; () if |K2/β1| > 1: none)."""
+        b1, b2 = theorem2(K1, K2, l_d, psi_d, self.c)
+        if not abs(K2) <= b1:
+            return ()
+        a = math.acos(K2 / b1)
+        return tuple(float(wrap_angle(psi_d - b2 + s * a)) for s in (-1.0, 1.0))
+
+    def feasibility(self) -> FeasibilityReport:
+        """α1, α2 > 0, l^d > c (4.8), and for each pair led by a leader robot and each
+        constant piece (K1, K2 ≠ 0) of its motion, Theorem 2's |K2/β1| ≤ 1 (4.14) with the
+        follower's steady heading offsets in the note (a straight piece, K2 = 0, is Theorem 3:
+        no condition)."""
+        conds = [Condition.check("alpha1 > 0", "seed 001 (4.11) alpha1", self.alpha1, ">", 0.0, "1/s"),
+                 Condition.check("alpha2 > 0", "seed 001 (4.11) alpha2", self.alpha2, ">", 0.0, "1/s")]
+        for f, j, l_d, psi_d in self.pairs:
+            conds.append(Condition.check(
+                f"robot {f} (leader {j}): l_d > c", f"seed 001 (4.8) pair {f}", l_d, ">", self.c,
+                "m; the controlled point must stay off the leader"))
+            motion = self.motions.get(j)
+            if motion is None:
+                continue  # the leader is itself a follower: its steady motion is not a given
+            seen = set()
+            for start, end, K1, K2 in motion.constant_pieces():
+                if (K1, K2) in seen or (K1 == 0.0 and K2 == 0.0):
+                    continue
+                seen.add((K1, K2))
+                if K2 == 0.0:
+                    continue  # Theorem 3: φ_i → φ_j0, no condition
+                b1, b2 = theorem2(K1, K2, l_d, psi_d, self.c)
+                offs = self.steady_heading_offsets(K1, K2, l_d, psi_d)
+                note = (f"beta1 = {b1:.6g} rad/s, beta2 = {math.degrees(b2):.6g} deg; "
+                        + (f"phi_i - phi_j -> {', '.join(f'{math.degrees(o):.4g}' for o in offs)} deg "
+                           "(the two arccos branches)" if offs else "no steady heading exists"))
+                conds.append(Condition.check(
+                    f"robot {f}: circular leader K1 = {K1:g} m/s, K2 = {K2:g} rad/s from t = {start:g} s: "
+                    "|K2/beta1| <= 1", f"seed 001 (4.14) pair {f}", abs(K2) / b1 if b1 > 0 else math.inf,
+                    "<=", 1.0, note))
+        title = (f"seed 001 l-psi (c = {self.c:g} m, alpha1 = {self.alpha1:g} 1/s, alpha2 = "
+                 f"{self.alpha2:g} 1/s, {len(self.pairs)} pair(s))")
+        return FeasibilityReport(title, conds)

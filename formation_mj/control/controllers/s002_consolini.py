@@ -1,0 +1,494 @@
+"""Leader–follower (d, φ)-formation with input constraints of seed 002 (Consolini, Morbidi,
+Prattichizzo, Tosques).
+
+Robot 0 is the leader R_0, driven by (v_0(t), ω_0(t)) (constant by default, seed 002 Sect. 5);
+its command is exactly that. Robot 1 is the follower R_1. Notation of the paper:
+τ(θ) = (cos θ, sin θ), ν(θ) = (−sin θ, cos θ), a ∧ b = min, a ∨ b = max, β = θ_0 − θ_1 [rad]
+(wrapped to (−π, π]), κ = ω/v [rad/m] the curvature of a robot's path.
+
+(d, φ)-formation, seed 002 Definition 3, (2)-(3): the leader is seen from the follower at
+distance d [m] and at angle φ [rad] (|φ| < π/2, counter-clockwise from the follower's heading,
+i.e. measured in the FOLLOWER's frame {τ(θ_1), ν(θ_1)}):
+
+    P_0 = P_1 + d τ(θ_1 + φ)                                                  (2)
+    E = P_0 − (P_1 + d τ(θ_1 + φ))   [m], the error vector                     (3)
+
+Trajectory constraint (V, K⁻, K⁺) (Definition 2): 0 < v(t) ≤ V, K⁻ ≤ κ(t) ≤ K⁺. The leader
+satisfies (V_0, K_0⁻, K_0⁺) (10); every robot the physical constraint (V_p, K_p⁻, K_p⁺) (11).
+
+Theorem 1 (necessary and sufficient for keeping the formation): with α^± = arcsin(K_0^± d cos φ)
+
+    φ ≥ 0: −1/d ≤ K_0⁻ ≤ K_0⁺ ≤ 1/(d cos φ);  φ < 0: −1/(d cos φ) ≤ K_0⁻ ≤ K_0⁺ ≤ 1/d    (4)
+    K̄_0⁻ ≤ K_0⁻ ≤ K_0⁺ ≤ K̄_0⁺                                                        (5)
+    V_0 cos(0 ∨ (α⁻ − φ) ∨ (φ − α⁺)) ≤ V_p cos φ                                     (6)
+    K̄_0^± = (sign K_p^±) (((K_p^±)⁻¹ − d sin φ)² + d² cos² φ)^(−1/2)   [rad/m]       (7)
+
+and the control that keeps it (from (12)-(13)):
+
+    v_1 = v_0 cos(β − φ) / cos φ,   ω_1 = v_0 sin β / (d cos φ)                     (8)
+
+under which α⁻ ≤ β(t) ≤ α⁺ (9) and the follower's curvature κ_1 = sin β / (d cos(β − φ))
+stays in [K_p⁻, K_p⁺].
+
+Theorem 2 (asymptotic stabilisation from any initial pose), under (18) 0 < W_0 ≤ v_0(t), the
+strict versions (19)-(21) of (4)-(6) and ε > 0 small enough for (24)-(26) ((4)-(6) with K_0⁻ − ε,
+K_0⁺ + ε, strict). Γ_ε is the arc of S¹ around 0 on which β may lie (see "Choices" below):
+
+    Γ_ε = [arcsin((K_0⁻ − ε) d cos φ), arcsin((K_0⁺ + ε) d cos φ)]
+
+    phase 1, β ∉ Γ_ε:   v_1 = V_p,   ω_1 = V_p K_p⁺ if K_p⁺ ≥ 0, else V_p K_p⁻    (27), (28)
+    phase 2, β ∈ Γ_ε:   v_1 = (v_0 cos(β − φ) + η E_τ) / cos φ                        (27)
+                        ω_1 = (v_0 sin β + η E_ν) / (d cos φ)                         (28)
+
+with E_τ = ⟨E, τ(θ_1 + φ)⟩, E_ν = ⟨E, ν(θ_1)⟩ [m] (Fig. 3: E = (E_τ τ(θ_1) + E_ν ν(θ_1 + φ)) /
+cos φ, so that in phase 2 Ė = −η E) and the time-varying gain [1/s] (1/0 = ∞)
+
+    η = (v_0 − W_0/2) cos(β − φ) / |E_τ|                        (v_1 ≥ W_0 cos(β − φ)/(2 cos φ))
+      ∧ v_0 d cos φ [(K_0⁺ + ε/2 − κ_0) ∧ (κ_0 − K_0⁻ + ε/2)] / |E_ν|      (Γ_ε invariant)
+      ∧ (V_p cos φ − v_0 cos(β − φ)) / |E_τ|                                (v_1 ≤ V_p)
+      ∧ v_0 (K_p⁺ d cos(β − φ) − sin β) / |E_ν − K_p⁺ d E_τ|               (κ_1 ≤ K_p⁺)
+      ∧ v_0 (sin β − K_p⁻ d cos(β − φ)) / |E_ν − K_p⁻ d E_τ|               (κ_1 ≥ K_p⁻)
+      ∧ M                                                                    (29)
+
+M [1/s] the gain constant. Phase 1 turns the follower at its extreme curvature at full speed
+(β̇ ≤ −ε W_0) until β enters Γ_ε; then ‖E‖ decreases as d‖E‖/dt = −η‖E‖, exponentially at
+rate M once the other terms exceed M (33), while 0 < v_1 ≤ V_p and K_p⁻ ≤ κ_1 ≤ K_p⁺.
+
+Reconstruction (the seed's text extraction lost every "−", "+", "2", "²", fraction bar and
+most superscripts; each item below is rebuilt from the paper's own derivations and checked
+here by re-deriving it):
+
+- Sign convention of (2): P_0 = P_1 + d τ(θ_1 + φ). The proof of (4) for φ > 0 obtains
+  lim v_1 = V_0(√(1 − (K_0⁻ d cos φ)²) + K_0⁻ d sin φ) < 0 "since K_0⁻ < 0 and 1 < (K_0⁻ d)²";
+  that sign needs v_1 = v_0 cos(β − φ)/cos φ, i.e. "+φ" in (2). The proof of (17) (β − φ ≥
+  arcsin(−cos φ) − φ = −π/2 from K_0⁻ d ≥ −1) confirms it, and fixes (4): the lower bound is
+  −1/d and the upper 1/(d cos φ) for φ ≥ 0 (the proof's property a) of (15), used for the upper
+  one, needs κ_0 d cos φ > 1), mirrored for φ < 0.
+- (7) with the exponent −1/2 and the squares: it is the inverse of the follower's limit
+  curvature {sign(K) √(K⁻² − d² cos² φ) + d sin φ}⁻¹ printed in the proof of (5). It solves the
+  squared equation, and the proof of (5) tacitly needs (K_p^±)⁻¹ − d sin φ to have the sign of
+  K_p^±; where it has not, (7) is the spurious root and (5) is evaluated with the bound it
+  really imposes, sign(K_p^±)·∞ (`k_bar_exact`; the report prints both). Sect. 5 is such a case
+  on the lower side: (7) gives K̄_0⁻ = −1.61 rad/m, but no leader curvature allowed by (4) makes
+  the follower's curvature go below −1/(d |sin φ|) = −1.15 > K_p⁻ = −2 rad/m.
+- (27)-(28): the /cos φ and /(d cos φ) come from (8) and from Ė = −ηE (the decomposition of
+  Fig. 3 has the denominators cos φ). (28) phase 1: "V_p K_p⁺ if K_p⁺ ≥ 0, V_p K_p⁻ if K_p⁺ < 0"
+  (the proof: "suppose K_p⁺ ≥ 0, then β̇ = κ_0 v_0 − K_p⁺ V_p ≤ … ≤ −ε W_0").
+- (29): each term is the largest η for which one constraint of the proof holds; two printed
+  terms are dimensionally incomplete and are completed by that derivation: the Γ_ε term needs
+  the factor v_0 cos φ (the proof's claim β̇ ≤ −ε v_0/2 on the boundary of Γ_ε needs η|E_ν| ≤
+  v_0 d cos φ (K_0⁺ + ε/2 − κ_0)), and the curvature terms need K_p^± d E_τ (not K_p^± E_τ) in the
+  denominators (κ_1 ≤ K_p⁺ ⟺ η(E_ν − K_p⁺ d E_τ) ≤ v_0(K_p⁺ d cos(β − φ) − sin β)). With d = 1 m
+  (Sect. 5) the second completion changes no number.
+- Sect. 5 numbers: the lost glyph is the digit 2 ("Das et al., 00" is 2002) and the minus sign.
+  W_0 = 1 m/s, V_0 = 2 m/s, K_0⁻ = −1 rad/m, K_0⁺ = 0.5 rad/m, V_p = 4 m/s, K_p⁻ = −2 rad/m,
+  K_p⁺ = 3 rad/m, ε = 0.05 rad/m, M = 1 (printed "rad/m"; η is in 1/s, so M is too),
+  R_0 = (5, 2, π/2) (printed "(5, , π/)"), R_1 = (3, 1.5, π/8). A number printed empty is made
+  of lost glyphs only ("." survives, as in "0.5"): V_0 ∈ {2, 22, …}, and 22 breaks (6), so
+  V_0 = 2. K_0⁻ (printed "1") must be ≤ K_0⁺ = 0.5 and ≥ −2 by (4): −1. K_p⁻ (printed empty)
+  is negative (+2 would forbid the follower's steady 0.35 rad/m); −2 rather than −22 (a 4.5 cm
+  turning radius on a metre-scale set-up; both pass). M (printed "1") ∈ {1, 12, 21, …}: M = 1
+  reproduces "in formation approximately at t = 6 s" (‖E‖ < 0.01 m at 6.1 s; M = 2 gives
+  4.6 s, M = 12 3.7 s). R_0 = (5, 2, π/2) with ω_0 > 0 puts the leader's circle (centre
+  (1.25, 2), radius 3.75 m) in x ∈ [−2.5, 5], y ∈ [−1.75, 5.75]: Fig. 4's ticks "0 4" (x) and
+  "6 4 … 0" (y) are −2, 0, 2, 4 and 6, 4, 2, 0, −2 with the 2s lost.
+- φ = −π/3 (printed "π/3"): with K_0⁻ = −1 = −1/d, φ = +π/3 breaks the paper's claim that its
+  numbers satisfy (24)-(26): (24) needs −1/d < K_0⁻ − ε, and (5) fails (K̄_0⁻ = −0.69 > K_0⁻; a
+  leader turning right at 1 m radius leaves a follower 1 m to its right-behind at v_1 → 0 and
+  κ_1 → −∞). With φ = −π/3 (the leader 60° to the RIGHT of the follower's heading, the follower
+  on the leader's left) every condition holds with margin. The minus is lost like that of
+  K_0⁻ and K_p⁻. The run agrees: with −π/3 the error components start at (1.21, 1.11) m and
+  stay inside Fig. 5's 0…1 m axis after the first turn, ‖E‖ = 0.011 m at 6 s; with +π/3 E_x
+  grows to 2.5 m and ‖E‖ = 0.16 m at 6 s. Set ``phi = 1.0471975511965976`` to see the failing
+  report.
+
+Choices the paper leaves open (documented, tested):
+
+- Γ_ε: the paper writes {x ∈ S¹ | (K_0⁻ − ε) d cos φ ≤ sin x ≤ (K_0⁺ + ε) d cos φ}, which on S¹ has
+  a second arc around π where cos(β − φ) can be ≤ 0 (v_1 of (27) ≤ 0). The proof uses only the
+  arc around 0 ((23), (32)), which is the one taken here; on the other arc phase 1 runs on.
+- The leader's (v_0, ω_0) come from what the follower knows of it (``observation.known(1, 0)``).
+  A reading outside the hypotheses (10), (18) — e.g. the zero velocity simulators report before
+  their first step, or a stale message — is projected onto them for the law: v̂_0 = clip(v_0,
+  W_0, V_0), κ̂_0 = clip(ω_0/v̂_0, K_0⁻, K_0⁺). Inside the hypotheses (every step of Sect. 5 but
+  the first) this is the identity. η is floored at 0 (the correction is switched off, never
+  reversed, if a hypothesis fails).
+- The phase is decided afresh at every step from β (memoryless, as (27)-(28)).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.errors import ConfigError
+from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.maths import wrap_angle
+from formation_mj.physics.robots import RobotSpec
+from formation_mj.validation import check_keys, check_number
+
+_HALF_PI = 0.5 * math.pi
+_BIG = 1.0e6  # |value| accepted for bounds and speeds in tables (typo guard)
+
+
+def _sign(x: float) -> float:
+    """sign of the paper's notation: 1, 0 or −1."""
+    return (x > 0) - (x < 0)
+
+
+def _ratio(num: float, den: float) -> float:
+    """num / |den| with the paper's convention 1/0 = ∞."""
+    den = abs(den)
+    return math.inf if den == 0.0 else num / den
+
+
+def _asin(x: float) -> float:
+    """arcsin, NaN outside [−1, 1] (the condition using it then fails)."""
+    return math.asin(x) if -1.0 <= x <= 1.0 else math.nan
+
+
+def k_bar(kp: float, d: float, phi: float) -> float:
+    """K̄_0^± of seed 002 (7)/(22) [rad/m] for the follower's curvature bound ``kp`` = K_p^±.
+
+    (sign K_p) (((K_p)⁻¹ − d sin φ)² + d² cos² φ)^(−1/2); 0 for K_p = 0 (sign 0 = 0).
+    """
+    if kp == 0.0:
+        return 0.0
+    return _sign(kp) * ((1.0 / kp - d * math.sin(phi)) ** 2 + (d * math.cos(phi)) ** 2) ** -0.5
+
+
+def k_bar_exact(kp: float, d: float, phi: float) -> float:
+    """The bound (5) really imposes [rad/m]: `k_bar` where (7) is the root of the follower's
+    steady curvature κ_1(K) = {sign(K) √(K⁻² − d² cos² φ) + d sin φ}⁻¹ = K_p, else sign(K_p)·∞.
+
+    (7) solves the squared equation; the proof of (5) ((16) ⇒ K_p⁺ < {…}⁻¹) needs
+    (K_p)⁻¹ − d sin φ to have the sign of K_p. Otherwise K_p lies outside the range of κ_1 over
+    the leader curvatures allowed by (4) (κ_1 is increasing in K, with range (−∞, 1/(d sin φ)]
+    for φ > 0 and [1/(d sin φ), ∞) for φ < 0), so (5) is void on that side (K_p⁺ > 0 above the
+    range, K_p⁻ < 0 below it: ±∞, only (4) binds) or unsatisfiable (the other two cases, which
+    the same sign·∞ also encodes: no K_0⁻ ≥ +∞, no K_0⁺ ≤ −∞).
+    """
+    if kp == 0.0:
+        return 0.0
+    if _sign(1.0 / kp - d * math.sin(phi)) != _sign(kp):
+        return math.copysign(math.inf, kp)
+    return k_bar(kp, d, phi)
+
+
+def follower_curvature(k0: float, d: float, phi: float) -> float:
+    """The follower's curvature [rad/m] in (d, φ)-formation behind a leader on a circle of
+    curvature ``k0``, at the stable β = arcsin(k0 d cos φ) of (15): κ_1 = sin β/(d cos(β − φ))
+    (proof of Theorem 1). NaN if |k0 d cos φ| > 1 (no steady formation); ±∞ where v_1 = 0."""
+    s = k0 * d * math.cos(phi)
+    if not -1.0 <= s <= 1.0:
+        return math.nan
+    beta = math.asin(s)
+    den = d * math.cos(beta - phi)
+    if den == 0.0:
+        return math.copysign(math.inf, s) if s != 0 else 0.0
+    return s / den
+
+
+class ConsoliniLeaderFollower(Controller):
+    """Seed 002: leader R_0 on (v_0, ω_0), follower R_1 with (8) / the stabilizer (27)-(29).
+
+    Args:
+        robots: the two robots' specs (robot 0 leader, robot 1 follower).
+        v0, omega0: the leader's command v_0 [m/s], ω_0 [rad/s] (Sect. 5: 1.5, 0.4).
+        leader: optional `formation_mj.control.leaders.LeaderMotion` giving (v_0(t), ω_0(t)) instead.
+        d: distance d [m]. phi: angle φ [rad], |φ| < π/2, in the follower's frame.
+        W0, V0: leader speed bounds W_0 ≤ v_0 ≤ V_0 [m/s] (18), (10).
+        K0_minus, K0_plus: leader curvature bounds K_0⁻ ≤ κ_0 ≤ K_0⁺ [rad/m] (10).
+        V_p, Kp_minus, Kp_plus: physical constraint 0 < v ≤ V_p, K_p⁻ ≤ κ ≤ K_p⁺ (11).
+        epsilon: ε [rad/m] of Γ_ε and (24)-(26). M: gain constant M [1/s] of (29).
+        stabilize: True (default): Theorem 2 (27)-(29); False: Theorem 1's (8) only.
+    """
+
+    name = "s002_consolini"
+    equations = "seed 002 (2)-(8), (18)-(29)"
+    PARAMS: dict[str, tuple[float, str, str]] = {
+        "v0": (1.5, "m/s", "leader speed v_0, Sect. 5"),
+        "omega0": (0.4, "rad/s", "leader yaw rate omega_0, Sect. 5"),
+        "d": (1.0, "m", "formation distance d, Definition 3"),
+        "phi": (-math.pi / 3.0, "rad", "formation angle phi in the follower frame, |phi| < pi/2 "
+                                       "(Sect. 5 prints pi/3; the minus is reconstructed)"),
+        "W0": (1.0, "m/s", "lower bound W_0 on v_0, (18)"),
+        "V0": (2.0, "m/s", "upper bound V_0 on v_0, (10)"),
+        "K0_minus": (-1.0, "rad/m", "lower bound K_0^- on the leader's curvature, (10)"),
+        "K0_plus": (0.5, "rad/m", "upper bound K_0^+ on the leader's curvature, (10)"),
+        "V_p": (4.0, "m/s", "physical speed bound V_p, (11)"),
+        "Kp_minus": (-2.0, "rad/m", "physical curvature bound K_p^-, (11)"),
+        "Kp_plus": (3.0, "rad/m", "physical curvature bound K_p^+, (11)"),
+        "epsilon": (0.05, "rad/m", "epsilon of Gamma_eps and (24)-(26)"),
+        "M": (1.0, "1/s", "gain constant M of (29)"),
+    }
+    OPTIONS = ("stabilize", "leader")
+
+    def __init__(self, robots: Sequence[RobotSpec] = (), *, v0: float = 1.5, omega0: float = 0.4,
+                 leader=None, d: float = 1.0, phi: float = -math.pi / 3.0, W0: float = 1.0,
+                 V0: float = 2.0, K0_minus: float = -1.0, K0_plus: float = 0.5, V_p: float = 4.0,
+                 Kp_minus: float = -2.0, Kp_plus: float = 3.0, epsilon: float = 0.05,
+                 M: float = 1.0, stabilize: bool = True):
+        self.robots = list(robots)
+        self.v0, self.omega0 = float(v0), float(omega0)
+        self.leader = leader
+        self.d, self.phi = float(d), float(phi)
+        self.W0, self.V0 = float(W0), float(V0)
+        self.K0_minus, self.K0_plus = float(K0_minus), float(K0_plus)
+        self.V_p, self.Kp_minus, self.Kp_plus = float(V_p), float(Kp_minus), float(Kp_plus)
+        self.epsilon, self.M = float(epsilon), float(M)
+        self.stabilize = bool(stabilize)
+        if not self.d > 0:
+            raise ValueError("d must be positive")
+        if not abs(self.phi) < _HALF_PI:
+            raise ValueError("|phi| must be below pi/2")
+        if not (self.W0 > 0 and self.V0 >= self.W0 and self.V_p > 0 and self.epsilon > 0
+                and self.M > 0):
+            raise ValueError("need W0 > 0, V0 >= W0, V_p > 0, epsilon > 0, M > 0")
+        if self.K0_minus > self.K0_plus or self.Kp_minus > self.Kp_plus:
+            raise ValueError("need K0_minus <= K0_plus and Kp_minus <= Kp_plus")
+        cphi = self.d * math.cos(self.phi)
+        # Γ_ε as an interval of β (NaN ends if (24) fails: then the arc is clipped to ±π/2).
+        lo = (self.K0_minus - self.epsilon) * cphi
+        hi = (self.K0_plus + self.epsilon) * cphi
+        self.gamma = (math.asin(max(-1.0, min(1.0, lo))), math.asin(max(-1.0, min(1.0, hi))))
+        self._dt: float | None = None
+
+    # --- construction from a scenario table -----------------------------------------
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
+                   field: str = "controller") -> "ConsoliniLeaderFollower":
+        """Strict keys: ``name``, the `PARAMS`, ``stabilize`` (bool) and ``leader`` (a
+        `formation_mj.control.leaders.make_leader` table, instead of ``v0``/``omega0``). The
+        reference trajectory is not used; a formation table is refused (d, φ are here)."""
+        table = dict(table)
+        check_keys(field, table, ("name", *cls.PARAMS, *cls.OPTIONS))
+        robots = list(robots)
+        if len(robots) != 2:
+            raise ConfigError("robots", f"{cls.name} needs exactly 2 robots (0: leader, 1: "
+                                        f"follower), got {len(robots)}")
+        if formation is not None:
+            raise ConfigError("formation", f"{cls.name} takes no [formation] table: the (d, phi)-"
+                                           "formation is set by controller.d, controller.phi")
+        p = {}
+        for key, (default, _, _) in cls.PARAMS.items():
+            p[key] = check_number(f"{field}.{key}", table.get(key, default), -_BIG, _BIG)
+        positive = ("v0", "d", "W0", "V0", "V_p", "epsilon", "M")
+        for key in positive:
+            check_number(f"{field}.{key}", p[key], 0.0, _BIG, low_inclusive=False)
+        check_number(f"{field}.phi", p["phi"], -_HALF_PI, _HALF_PI, low_inclusive=False,
+                     high_inclusive=False)
+        if p["V0"] < p["W0"]:
+            raise ConfigError(f"{field}.V0",
+                              f"{p['V0']:g} is below W0 = {p['W0']:g} (W0 <= v0 <= V0)")
+        if p["K0_minus"] > p["K0_plus"]:
+            raise ConfigError(f"{field}.K0_minus",
+                              f"{p['K0_minus']:g} is above K0_plus = {p['K0_plus']:g}")
+        if p["Kp_minus"] > p["Kp_plus"]:
+            raise ConfigError(f"{field}.Kp_minus",
+                              f"{p['Kp_minus']:g} is above Kp_plus = {p['Kp_plus']:g}")
+        stabilize = table.get("stabilize", True)
+        if not isinstance(stabilize, bool):
+            raise ConfigError(f"{field}.stabilize", f"expected true or false, got {stabilize!r}")
+        leader = None
+        if "leader" in table:
+            if "v0" in table or "omega0" in table:
+                raise ConfigError(f"{field}.leader", "give either leader or v0/omega0, not both")
+            from formation_mj.control.leaders import make_leader
+            leader = make_leader(table["leader"], field=f"{field}.leader", pose="forbidden").motion
+        return cls(robots, leader=leader, stabilize=stabilize, **p)
+
+    def params(self) -> dict[str, float]:
+        return {key: getattr(self, key) for key in self.PARAMS}
+
+    # --- Controller interface --------------------------------------------------------
+    def leaders_of(self, i: int) -> tuple[int, ...]:
+        """The follower (robot 1) needs the leader's (robot 0) messages."""
+        return (0,) if i == 1 else ()
+
+    def leader_command(self, t: float) -> tuple[float, float]:
+        """(v_0(t) [m/s], ω_0(t) [rad/s]), the leader's command."""
+        if self.leader is not None:
+            v, w = self.leader.command(t)
+            return float(v), float(w)
+        return self.v0, self.omega0
+
+    def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
+        if n_robots != 2:
+            raise ValueError(f"{self.name} needs exactly 2 robots, got {n_robots}")
+        if not dt > 0:
+            raise ValueError("dt must be positive")
+        self._dt = float(dt)
+
+    @staticmethod
+    def _known(observation: Observation, i: int, j: int) -> np.ndarray:
+        known = getattr(observation, "known", None)
+        if known is not None:
+            return np.asarray(known(i, j), dtype=float)
+        return np.concatenate([np.asarray(observation.poses[j], dtype=float),
+                               np.asarray(observation.velocities[j], dtype=float)])
+
+    def in_gamma(self, beta: float) -> bool:
+        """β ∈ Γ_ε (the arc around 0, see the module docstring)."""
+        return self.gamma[0] <= beta <= self.gamma[1]
+
+    def follower_law(self, leader_state, follower_pose) -> dict[str, float]:
+        """(27)-(29) (or (8) with ``stabilize=False``) for the leader's (x, y, θ, v, ω) as the
+        follower knows it and the follower's own (x, y, θ). Returns v1, omega1, E (vector
+        components and norm), beta, eta, phase (1 or 2), v0_hat, kappa0_hat."""
+        x0, y0, th0, v0_m, w0_m = (float(a) for a in leader_state[:5])
+        x1, y1, th1 = (float(a) for a in follower_pose[:3])
+        d, phi = self.d, self.phi
+        cos_phi = math.cos(phi)
+        # E = P_0 − (P_1 + d τ(θ_1 + φ))  (3)
+        ex = x0 - (x1 + d * math.cos(th1 + phi))
+        ey = y0 - (y1 + d * math.sin(th1 + phi))
+        beta = float(wrap_angle(th0 - th1))
+        v0 = min(max(v0_m, self.W0), self.V0)  # v̂_0 (projection onto (10), (18))
+        kappa0 = min(max(w0_m / v0, self.K0_minus), self.K0_plus)  # κ̂_0
+        e_tau = ex * math.cos(th1 + phi) + ey * math.sin(th1 + phi)  # ⟨E, τ(θ_1 + φ)⟩
+        e_nu = -ex * math.sin(th1) + ey * math.cos(th1)  # ⟨E, ν(θ_1)⟩
+        c = math.cos(beta - phi)
+        s = math.sin(beta)
+        out = {"E_x": ex, "E_y": ey, "E": math.hypot(ex, ey), "beta": beta, "v0_hat": v0,
+               "kappa0_hat": kappa0, "E_tau": e_tau, "E_nu": e_nu}
+        if not self.stabilize:  # Theorem 1 (8)
+            out.update(v1=v0 * c / cos_phi, omega1=v0 * s / (d * cos_phi), eta=0.0, phase=2.0)
+            return out
+        if not self.in_gamma(beta):  # phase 1, (27)-(28)
+            k = self.Kp_plus if self.Kp_plus >= 0 else self.Kp_minus
+            out.update(v1=self.V_p, omega1=self.V_p * k, eta=0.0, phase=1.0)
+            return out
+        eps = self.epsilon
+        kp, km = self.Kp_plus, self.Kp_minus
+        eta = min(
+            _ratio((v0 - 0.5 * self.W0) * c, e_tau),
+            _ratio(v0 * d * cos_phi * min(self.K0_plus + 0.5 * eps - kappa0,
+                                          kappa0 - self.K0_minus + 0.5 * eps), e_nu),
+            _ratio(self.V_p * cos_phi - v0 * c, e_tau),
+            _ratio(v0 * (kp * d * c - s), e_nu - kp * d * e_tau),
+            _ratio(v0 * (s - km * d * c), e_nu - km * d * e_tau),
+            self.M,
+        )  # (29)
+        eta = max(eta, 0.0)
+        out.update(v1=(v0 * c + eta * e_tau) / cos_phi,
+                   omega1=(v0 * s + eta * e_nu) / (d * cos_phi), eta=eta, phase=2.0)
+        return out
+
+    def compute(self, observation: Observation) -> ControlOutput:
+        poses = checked_poses(observation, 2 if self._dt is not None else None)
+        v0_cmd, w0_cmd = self.leader_command(float(observation.t))
+        leader = self._known(observation, 1, 0)
+        law = self.follower_law(leader, poses[1])
+        v1, w1 = law["v1"], law["omega1"]
+        cmd = np.array([[v0_cmd, w0_cmd], [v1, w1]])
+        th1 = poses[1, 2]
+        # targets: the leader where it is; the follower where E = 0 for its heading, (2)
+        target = np.array([poses[0, :2],
+                           [leader[0] - self.d * math.cos(th1 + self.phi),
+                            leader[1] - self.d * math.sin(th1 + self.phi)]])
+        kappa1 = w1 / v1 if v1 != 0 else math.copysign(math.inf, w1) if w1 else 0.0
+        info = {
+            "E": np.array([0.0, law["E"]]),  # ‖E‖ [m] (follower quantity; 0 for the leader)
+            "E_x": np.array([0.0, law["E_x"]]),
+            "E_y": np.array([0.0, law["E_y"]]),
+            "v1": np.array([0.0, v1]),  # follower speed [m/s]
+            "curvature": np.array([0.0, kappa1]),  # ω_1/v_1 [rad/m]
+            "beta": np.array([0.0, law["beta"]]),  # θ_0 − θ_1 [rad]
+            "eta": np.array([0.0, law["eta"]]),  # η of (29) [1/s]
+            "phase": np.array([0.0, law["phase"]]),  # 1 or 2 of (27)-(28)
+        }
+        return ControlOutput(cmd=cmd, target=target, info=info)
+
+    # --- theory ----------------------------------------------------------------------
+    def _leader_pieces(self) -> list[tuple[float, float]]:
+        """(v_0, ω_0) of every constant piece of the leader's command."""
+        if self.leader is None:
+            return [(self.v0, self.omega0)]
+        return [(v, w) for _, _, v, w in self.leader.constant_pieces()]
+
+    @staticmethod
+    def _kbar_note(literal: float, exact: float, kappa1: float, kp: float, side: str) -> str:
+        text = f"rad/m; K0bar^{side} by (7) = {literal:.6g}"
+        if math.isinf(exact):
+            void = (exact > 0) == (side == "+")
+            text += (f", the other root of its squared equation: (Kp^{side})^-1 - d sin phi has "
+                     f"not the sign of Kp^{side}, so (5) is {'void' if void else 'unsatisfiable'} "
+                     f"on this side")
+        return text + (f"; the follower's steady curvature (8) at this leader curvature is "
+                       f"{kappa1:.4g} rad/m vs Kp^{side} = {kp:g}")
+
+    def _theorem_conditions(self, eps: float, strict: bool, label) -> list[Condition]:
+        """(4)-(6) with K_0⁻ − eps, K_0⁺ + eps (eps = 0: Theorem 1; > 0: (24)-(26))."""
+        d, phi = self.d, self.phi
+        cos_phi = math.cos(phi)
+        km, kp = self.K0_minus - eps, self.K0_plus + eps
+        le = "<" if strict else "<="
+        ge = ">" if strict else ">="
+        if phi >= 0:
+            low, high = -1.0 / d, 1.0 / (d * cos_phi)
+            low_txt, high_txt = "-1/d", "1/(d cos phi)"
+        else:
+            low, high = -1.0 / (d * cos_phi), 1.0 / d
+            low_txt, high_txt = "-1/(d cos phi)", "1/d"
+        kb_m, kb_p = k_bar_exact(self.Kp_minus, d, phi), k_bar_exact(self.Kp_plus, d, phi)
+        lit_m, lit_p = k_bar(self.Kp_minus, d, phi), k_bar(self.Kp_plus, d, phi)
+        am, ap = _asin(km * d * cos_phi), _asin(kp * d * cos_phi)
+        gap = max(0.0, am - phi, phi - ap) if am == am and ap == ap else math.nan  # NaN: (4) fails
+        sfx = " - epsilon" if eps else ""
+        sfx_p = " + epsilon" if eps else ""
+        f_m, f_p = follower_curvature(km, d, phi), follower_curvature(kp, d, phi)
+        return [
+            Condition.check(f"K0^-{sfx} {ge} {low_txt}", label(4, "lower"), km, ge, low,
+                            "rad/m; else the follower's speed (8) reaches 0 (or beta diverges) "
+                            f"behind a leader on a circle of curvature K0^-{sfx}"),
+            Condition.check(f"K0^+{sfx_p} {le} {high_txt}", label(4, "upper"), kp, le, high,
+                            "rad/m; else |K d cos phi| > 1 and beta diverges, (15) a)"),
+            Condition.check(f"K0^-{sfx} {ge} K0bar^- (Kp^- = {self.Kp_minus:g})", label(5, "lower"),
+                            km, ge, kb_m, self._kbar_note(lit_m, kb_m, f_m, self.Kp_minus, "-")),
+            Condition.check(f"K0^+{sfx_p} {le} K0bar^+ (Kp^+ = {self.Kp_plus:g})",
+                            label(5, "upper"), kp, le, kb_p,
+                            self._kbar_note(lit_p, kb_p, f_p, self.Kp_plus, "+")),
+            Condition.check(f"V0 cos(0 v (alpha^- - phi) v (phi - alpha^+)) {le} V_p cos phi",
+                            label(6, ""), self.V0 * math.cos(gap), le, self.V_p * cos_phi,
+                            f"m/s; alpha^-+ = arcsin((K0^-+{'-+eps' if eps else ''}) d cos phi) = "
+                            f"({am:.4g}, {ap:.4g}) rad; the follower's top speed (8) "
+                            f"V0 cos(...)/cos phi = {self.V0 * math.cos(gap) / cos_phi:.4g} m/s "
+                            f"must not exceed V_p"),
+        ]
+
+    def feasibility(self) -> FeasibilityReport:
+        """Theorem 1 (4)-(7) for the bounds, Theorem 2 (18), (24)-(26) for ε, and the
+        leader's command inside its trajectory constraint (10), (18)."""
+        conds = self._theorem_conditions(
+            0.0, False, lambda n, side: f"seed 002 ({n})" + (f" {side}" if side else ""))
+        conds += self._theorem_conditions(
+            self.epsilon, True,
+            lambda n, side: f"seed 002 ({n + 20})" + (f" {side}" if side else ""))
+        pieces = self._leader_pieces()
+        v_min = min(v for v, _ in pieces)
+        v_max = max(v for v, _ in pieces)
+        kappas = [w / v for v, w in pieces if v > 0]  # a stop (v = 0) fails (18) instead
+        conds += [
+            Condition.check("W0 <= v0(t)", "seed 002 (18)", v_min, ">=", self.W0,
+                            "m/s; the leader's slowest commanded speed"),
+            Condition.check("v0(t) <= V0", "seed 002 (10) speed", v_max, "<=", self.V0,
+                            "m/s; the leader's fastest commanded speed"),
+            Condition.check("kappa0(t) >= K0^-", "seed 002 (10) curvature lower",
+                            min(kappas, default=math.nan), ">=",
+                            self.K0_minus, "rad/m; omega0/v0 of the leader's command"),
+            Condition.check("kappa0(t) <= K0^+", "seed 002 (10) curvature upper",
+                            max(kappas, default=math.nan), "<=",
+                            self.K0_plus, "rad/m; omega0/v0 of the leader's command"),
+        ]
+        lead = (f"leader v0 = {self.v0:g} m/s, omega0 = {self.omega0:g} rad/s"
+                if self.leader is None else f"leader {self.leader!r}")
+        title = (f"seed 002 Consolini et al. (d = {self.d:g} m, phi = {self.phi:.6g} rad; "
+                 f"V0 = {self.V0:g} m/s, K0 in [{self.K0_minus:g}, {self.K0_plus:g}] rad/m, "
+                 f"W0 = {self.W0:g} m/s; V_p = {self.V_p:g} m/s, Kp in [{self.Kp_minus:g}, "
+                 f"{self.Kp_plus:g}] rad/m; epsilon = {self.epsilon:g} rad/m, M = {self.M:g} 1/s; "
+                 f"{lead})")
+        return FeasibilityReport(title, conds)

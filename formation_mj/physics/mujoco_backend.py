@@ -1,0 +1,394 @@
+"""MuJoCo backend: contact physics, DC motors and the discrete wheel-speed loop.
+
+One control step (``control_dt``) holds the command. Inside it, the wheel-speed loop of
+seed 001 sec. 3.2.4 runs every ``1/Conditions.speed_loop_rate`` seconds: it measures the
+wheel speeds, computes the motor voltages with the PID (3.10) (discretized, zero-order hold)
+plus a back-EMF feed-forward, clamps them at the battery voltage, and holds them for the
+physics steps until its next update. The motors are MuJoCo ``dcmotor`` actuators
+(quasi-static DC motor, τ = (K/R)(u − K ω), seed 001 (3.6)) integrated with
+``implicitfast`` so their back-EMF damping is implicit.
+
+State is read from ``qpos``/``qvel`` (always current after a step); the payload contact
+forces come from ``contact`` sensors of the last physics step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from formation_mj.physics.simulator import CommandMode, COMMAND_MODES, Simulator
+from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.maths import whole_multiple, yaw_from_quat
+from formation_mj.physics.conditions import Conditions
+from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.physics.raycast import MAX_RANGE
+from formation_mj.physics.scene import RANGE_SITES, build_scene, robot_prefix
+
+# Below this speed [m/s] both wheel and ground speed count as standing still (slip = 0).
+SLIP_SPEED_FLOOR = 1e-3
+WARNING_NAMES = [name for name in mujoco.mjtWarning.__members__ if name != "mjNWARNING"]
+
+
+class WheelSpeedLoop:
+    """Discrete PID on the wheel speeds of all robots at once, seed 001 (3.10).
+
+    u = K·ω_ref + K_P e + K_I Σe·T + K_D d,  e = ω_ref − ω  [rad/s],  clamped at ±u_max [V].
+    d is the filtered derivative N s/(s + N) of e, discretized with backward Euler. The
+    integrator does not integrate while the output is clamped (conditional anti-windup), so
+    a saturated motor does not wind up.
+    """
+
+    def __init__(self, kp, ki, kd, n_filter, k_emf, u_max, period):
+        self.kp, self.ki, self.kd = (np.asarray(x, dtype=float) for x in (kp, ki, kd))
+        self.n_filter, self.k_emf, self.u_max = (np.asarray(x, dtype=float) for x in (n_filter, k_emf, u_max))
+        self.period = float(period)
+        self.use_derivative = bool(np.any(self.kd != 0.0))
+        self._u_min = -self.u_max
+        self._ki_period = self.ki * self.period
+        shape = self.k_emf.shape
+        self.integral_term = np.zeros(shape)
+        self.derivative = np.zeros(shape)
+        self.previous_error = np.zeros(shape)
+
+    def set_voltage_limit(self, u_max: np.ndarray) -> None:
+        self.u_max = np.asarray(u_max, dtype=float)
+        self._u_min = -self.u_max
+
+    def reset(self) -> None:
+        self.integral_term[:] = 0.0
+        self.derivative[:] = 0.0
+        self.previous_error[:] = 0.0
+
+    def update(self, reference: np.ndarray, feedforward: np.ndarray, measured: np.ndarray,
+               saturated: np.ndarray) -> np.ndarray:
+        """Voltages for this period; ORs the motors that hit the clamp into ``saturated``.
+        ``feedforward`` is K·ω_ref, computed once per control step by the caller. This runs
+        once per speed-loop period inside the physics loop, so it is kept to a few ufuncs:
+        the integral is kept as the integral term K_I·Σe·T itself."""
+        error = reference - measured
+        raw = self.kp * error
+        raw += feedforward
+        raw += self.integral_term
+        if self.use_derivative:
+            alpha = self.n_filter * self.period
+            self.derivative = (self.derivative + self.n_filter * (error - self.previous_error)) / (1.0 + alpha)
+            self.previous_error = error
+            raw += self.kd * self.derivative
+        voltage = np.minimum(raw, self.u_max)
+        np.maximum(voltage, self._u_min, out=voltage)
+        clamped = voltage != raw
+        saturated |= clamped
+        np.copyto(error, 0.0, where=clamped)
+        error *= self._ki_period
+        self.integral_term += error
+        return voltage
+
+
+class MujocoSimulator(Simulator):
+    """Contact-physics backend. See `formation_mj.physics.simulator.Simulator` for the interface.
+
+    Args:
+        placements: robots (type and initial pose) in order; robot i is ``robot_i/…``.
+        control_dt: controller step [s]; a whole multiple of the speed-loop period.
+        conditions: physical conditions (friction, payload, saturation, rates).
+        payload: optional box on the plates of some robots.
+        obstacles: static obstacles.
+        seed: seed of the generator for any randomness (none in the physics itself).
+    """
+
+    def __init__(self, placements: Sequence[RobotPlacement], control_dt: float,
+                 conditions: Conditions | None = None, payload: PayloadSpec | None = None,
+                 obstacles: Sequence[Obstacle] = (), seed: int = 0, range_sensors: bool = False):
+        self.conditions = conditions or Conditions()
+        self.placements = tuple(placements)
+        self.robots = tuple(p.spec for p in self.placements)
+        self.loops_per_control = whole_multiple("control_dt", control_dt,
+                                                self.conditions.speed_loop_period,
+                                                "the speed-loop period")
+        self.control_dt = float(control_dt)
+        self.steps_per_loop = self.conditions.physics_steps_per_speed_loop
+        self.seed = seed
+        self.scene = build_scene(self.placements, self.conditions, payload, obstacles,
+                                 range_sensors=range_sensors, max_range=MAX_RANGE)
+        self._range_sensors = range_sensors
+        self.model = self.scene.model
+        self.data = mujoco.MjData(self.model)
+        self._index_model()
+        c = self.conditions
+        self.speed_loop = WheelSpeedLoop(
+            kp=self._per_wheel([r.speed_loop.kp for r in self.robots]),
+            ki=self._per_wheel([r.speed_loop.ki for r in self.robots]),
+            kd=self._per_wheel([r.speed_loop.kd for r in self.robots]),
+            n_filter=self._per_wheel([r.speed_loop.derivative_filter for r in self.robots]),
+            k_emf=self._per_wheel([r.motor.motor_constant for r in self.robots]),
+            u_max=self._battery, period=c.speed_loop_period)
+        self.reset()
+
+    # --- set-up ---------------------------------------------------------------------
+    def _per_wheel(self, values) -> np.ndarray:
+        return np.repeat(np.asarray(values, dtype=float)[:, None], 2, axis=1)
+
+    def _index_model(self) -> None:
+        m = self.model
+        n = self.n_robots
+        self._qpos_adr = np.empty(n, dtype=int)
+        self._dof_adr = np.empty(n, dtype=int)
+        self._wheel_dof = np.empty((n, 2), dtype=int)
+        self._wheel_qpos = np.empty((n, 2), dtype=int)
+        self._actuator = np.empty((n, 2), dtype=int)
+        for i in range(n):
+            p = robot_prefix(i)
+            root = m.joint(f"{p}root")
+            self._qpos_adr[i], self._dof_adr[i] = root.qposadr[0], root.dofadr[0]
+            for side, name in enumerate(("left", "right")):
+                self._wheel_dof[i, side] = m.joint(f"{p}{name}_wheel").dofadr[0]
+                self._wheel_qpos[i, side] = m.joint(f"{p}{name}_wheel").qposadr[0]
+                self._actuator[i, side] = m.actuator(f"{p}{name}_wheel_motor").id
+        self._pos_idx = self._qpos_adr[:, None] + np.arange(3)
+        self._quat_idx = self._qpos_adr[:, None] + np.arange(3, 7)
+        self._linvel_idx = self._dof_adr[:, None] + np.arange(3)
+        self._yawrate_idx = self._dof_adr + 5  # free-joint angular velocity is in the body frame
+        self._radius = np.array([r.wheel_radius for r in self.robots])
+        self._half_track = np.array([r.wheel_separation / 2 for r in self.robots])
+        self._wheel_limit = self._per_wheel([r.wheel_speed_limit for r in self.robots])
+        self._inv_radius = 1.0 / self._radius[:, None]
+        self._turn_gain = (self._half_track / self._radius)[:, None] * np.array([-1.0, 1.0])
+        self._battery = self._per_wheel([r.motor.voltage * self.conditions.voltage_scale for r in self.robots])
+        # geom id -> index of the robot it belongs to, -1 for the floor, payload, obstacles
+        self._geom_robot = np.full(m.ngeom, -1, dtype=int)
+        for i in range(n):
+            root_body = m.joint(f"{robot_prefix(i)}root").bodyid[0]
+            in_robot = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == root_body]
+            self._geom_robot[in_robot] = i
+        if self.scene.model.nsensor and self._range_sensors_in(m):
+            self._range_adr = np.array([[m.sensor(f"{robot_prefix(i)}{site}").adr[0] for site in RANGE_SITES]
+                                        for i in range(n)])
+        self._floor_geom = m.geom("floor").id
+        self._castor_geoms = [g for g in range(m.ngeom) if m.geom(g).name.split("/")[-1].startswith("caster")
+                              and (m.geom_contype[g] or m.geom_conaffinity[g])]
+        self._payload_qpos = None
+        self._payload_geom = None
+        self._payload_sensors = None
+        if self.scene.payload is not None:
+            self._payload_qpos = m.joint("payload/root").qposadr[0]
+            self._payload_geom = m.geom("payload/box").id
+            body = m.geom_bodyid[self._payload_geom]
+            self._payload_inertial = (float(m.body_mass[body]), m.body_inertia[body].copy())
+            carriers = self.scene.payload.carriers or tuple(range(n))
+            self._payload_sensors = [(c, m.sensor(f"payload_contact_{c}").adr[0]) for c in carriers]
+        self._warnings = self.data.warning.number
+
+    @staticmethod
+    def _range_sensors_in(m: mujoco.MjModel) -> bool:
+        return any(m.sensor_type[k] == mujoco.mjtSensor.mjSENS_RANGEFINDER for k in range(m.nsensor))
+
+    def reset(self, poses: np.ndarray | None = None) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        if poses is not None:
+            self._place_robots(np.asarray(poses, dtype=float))
+        mujoco.mj_forward(self.model, self.data)
+        self._warnings = self.data.warning.number
+        self.speed_loop.reset()
+        self._voltage = np.zeros((self.n_robots, 2))
+        self._saturated = np.zeros((self.n_robots, 2), dtype=bool)
+        self._physics_steps = 0
+
+    def _place_robots(self, poses: np.ndarray) -> None:
+        """Put the robots at ``poses`` [N, 3] on the floor; a payload moves with its carriers'
+        mean position, at its start height and orientation."""
+        if poses.shape != (self.n_robots, 3) or not np.all(np.isfinite(poses)):
+            raise ValueError(f"poses must be finite with shape ({self.n_robots}, 3), got {poses.shape}")
+        qpos = self.data.qpos
+        qpos[self._pos_idx[:, 0]] = poses[:, 0]
+        qpos[self._pos_idx[:, 1]] = poses[:, 1]
+        half = poses[:, 2] / 2.0
+        quats = np.zeros((self.n_robots, 4))
+        quats[:, 0], quats[:, 3] = np.cos(half), np.sin(half)
+        qpos[self._quat_idx] = quats
+        if self._payload_qpos is not None:
+            carriers = list(self.scene.payload.carriers or range(self.n_robots))
+            qpos[self._payload_qpos:self._payload_qpos + 2] = poses[carriers, :2].mean(axis=0)
+
+    def apply_conditions(self, conditions: Conditions) -> None:
+        """Change the conditions that need no new model — friction of floor, castors and
+        payload, payload mass, battery voltage and motor torque scale — in place (for
+        per-episode randomization; a rebuild costs tens of milliseconds). Solver and rate
+        settings need a new simulator: changing them raises `ConfigError`."""
+        for name in ("physics_timestep", "speed_loop_rate", "solver_iterations", "cone", "impratio"):
+            if getattr(conditions, name) != getattr(self.conditions, name):
+                raise ConfigError(f"conditions.{name}", "cannot change on a built simulator; build a new one")
+        m = self.model
+        m.geom_friction[self._floor_geom, 0] = conditions.floor_friction
+        m.geom_friction[self._castor_geoms, 0] = conditions.castor_friction
+        m.dof_frictionloss[self._wheel_dof.ravel()] = conditions.wheel_stiction
+        if self._payload_geom is not None:
+            m.geom_friction[self._payload_geom, 0] = conditions.payload_friction
+            # from the compiled values, not the current ones: repeated changes must not drift
+            body = m.geom_bodyid[self._payload_geom]
+            mass, inertia = self._payload_inertial
+            m.body_mass[body] = conditions.payload_mass
+            m.body_inertia[body] = inertia * (conditions.payload_mass / mass)
+        for i, robot in enumerate(self.robots):
+            battery = robot.motor.voltage * conditions.voltage_scale
+            for actuator in self._actuator[i]:
+                m.actuator_ctrlrange[actuator] = [-battery, battery]
+                m.actuator_gainprm[actuator, 0] = robot.motor.resistance / conditions.torque_scale
+        self._battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
+        self.speed_loop.set_voltage_limit(self._battery)
+        mujoco.mj_setConst(m, self.data)
+        self.conditions = conditions
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    # --- stepping -------------------------------------------------------------------
+    def wheel_references(self, command: np.ndarray, mode: CommandMode) -> np.ndarray:
+        """Wheel-speed setpoints [N, 2] for a unicycle or wheel command, clamped at the
+        firmware's wheel-speed limit. Unicycle: ω_l,r = (v ∓ ω L/2)/r, seed 001 (3.2)."""
+        if mode == "unicycle":
+            reference = command[:, 1:2] * self._turn_gain
+            reference += command[:, 0:1] * self._inv_radius
+        else:
+            reference = command.copy()
+        np.minimum(reference, self._wheel_limit, out=reference)
+        np.maximum(reference, -self._wheel_limit, out=reference)
+        return reference
+
+    def step(self, command: np.ndarray, mode: CommandMode = "unicycle") -> None:
+        command = np.asarray(command, dtype=float)
+        if command.shape != (self.n_robots, 2):
+            raise ValueError(f"command must have shape ({self.n_robots}, 2), got {command.shape}")
+        if not math.isfinite(command.sum()):  # one reduction: NaN and ±inf both propagate
+            raise ValueError(f"command contains NaN or infinite values: {command.tolist()}")
+        if mode not in COMMAND_MODES:
+            raise ValueError(f"unknown command mode {mode!r}; allowed: {', '.join(COMMAND_MODES)}")
+        d = self.data
+        ctrl = d.ctrl
+        time_before, self._steps_before = d.time, self._physics_steps
+        self._saturated[:] = False
+        if mode == "voltage":
+            self._voltage = np.clip(command, -self._battery, self._battery)
+            self._saturated |= self._voltage != command
+            ctrl[self._actuator] = self._voltage
+            self._advance(self.loops_per_control * self.steps_per_loop)
+        else:
+            reference = self.wheel_references(command, mode)
+            feedforward = self.speed_loop.k_emf * reference
+            for _ in range(self.loops_per_control):
+                self._voltage = self.speed_loop.update(reference, feedforward, d.qvel[self._wheel_dof],
+                                                       self._saturated)
+                ctrl[self._actuator] = self._voltage
+                self._advance(self.steps_per_loop)
+        if self._warnings.any():
+            self._check_divergence(time_before)
+
+    def _advance(self, nstep: int) -> None:
+        mujoco.mj_step(self.model, self.data, nstep)
+        self._physics_steps += nstep
+
+    def _check_divergence(self, time_before: float) -> None:
+        """Raise `SimulationDiverged` if MuJoCo warned during the last control step.
+
+        On a bad acceleration MuJoCo resets the data (time back to 0) and carries on, so the
+        state is finite but meaningless; the physics step that failed is recovered from how
+        far time has run since that reset."""
+        counts = self.data.warning.number
+        names = [f"{WARNING_NAMES[k]} x{counts[k]}" for k in np.flatnonzero(counts)]
+        dt = self.model.opt.timestep
+        step, time = self._physics_steps, self.time
+        expected = time_before + (step - self._steps_before) * dt
+        if time < expected - dt / 2:  # MuJoCo reset the data: count the steps since then
+            step = step - int(round(time / dt)) + 1  # 1-based index of the failing step
+            time = time_before + (step - 1 - self._steps_before) * dt  # when it began
+        raise SimulationDiverged(step, time, "MuJoCo warning " + ", ".join(names))
+
+    # --- readers --------------------------------------------------------------------
+    def robot_poses(self) -> np.ndarray:
+        qpos = self.data.qpos
+        poses = np.empty((self.n_robots, 3))
+        poses[:, :2] = qpos[self._pos_idx[:, :2]]
+        poses[:, 2] = yaw_from_quat(qpos[self._quat_idx])
+        return poses
+
+    def body_velocities(self) -> np.ndarray:
+        qvel = self.data.qvel
+        yaw = yaw_from_quat(self.data.qpos[self._quat_idx])
+        lin = qvel[self._linvel_idx]
+        out = np.empty((self.n_robots, 2))
+        out[:, 0] = lin[:, 0] * np.cos(yaw) + lin[:, 1] * np.sin(yaw)
+        out[:, 1] = qvel[self._yawrate_idx]
+        return out
+
+    def wheel_speeds(self) -> np.ndarray:
+        return self.data.qvel[self._wheel_dof].copy()
+
+    def wheel_angles(self) -> np.ndarray:
+        return self.data.qpos[self._wheel_qpos].copy()
+
+    def motor_voltages(self) -> np.ndarray:
+        return self._voltage.copy()
+
+    def motor_torques(self) -> np.ndarray:
+        return self.data.actuator_force[self._actuator].copy()
+
+    def motor_saturated(self) -> np.ndarray:
+        return self._saturated.copy()
+
+    def slip_ratios(self) -> np.ndarray:
+        v, omega = self.body_velocities().T
+        ground = np.stack([v - omega * self._half_track, v + omega * self._half_track], axis=1)
+        wheel = self.wheel_speeds() * self._radius[:, None]
+        scale = np.maximum(np.abs(wheel), np.abs(ground))
+        moving = scale > SLIP_SPEED_FLOOR
+        return np.where(moving, (wheel - ground) / np.where(moving, scale, 1.0), 0.0)
+
+    def range_readings(self) -> np.ndarray:
+        if not self._range_sensors:
+            raise RuntimeError("this simulator was built without range sensors "
+                               "(MujocoSimulator(..., range_sensors=True))")
+        d = self.data.sensordata[self._range_adr]  # rangefinders report -1 when nothing is hit
+        return np.where((d < 0) | (d > MAX_RANGE), MAX_RANGE, d)
+
+    def robot_tilts(self) -> np.ndarray:
+        quat = self.data.qpos[self._quat_idx]
+        cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
+        return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+
+    def robot_contacts(self) -> np.ndarray:
+        touching = np.zeros(self.n_robots, dtype=bool)
+        pairs = self._geom_robot[self.data.contact.geom[:self.data.ncon]]
+        between = (pairs[:, 0] >= 0) & (pairs[:, 1] >= 0) & (pairs[:, 0] != pairs[:, 1])
+        touching[pairs[between].ravel()] = True
+        return touching
+
+    def payload_pose(self) -> np.ndarray | None:
+        if self._payload_qpos is None:
+            return None
+        return self.data.qpos[self._payload_qpos:self._payload_qpos + 7].copy()
+
+    def payload_tilt(self) -> float | None:
+        pose = self.payload_pose()
+        if pose is None:
+            return None
+        _, x, y = pose[3], pose[4], pose[5]
+        return float(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+    def payload_contact_forces(self) -> np.ndarray | None:
+        if self._payload_sensors is None:
+            return None
+        forces = np.zeros(self.n_robots)
+        sensordata = self.data.sensordata
+        for robot, adr in self._payload_sensors:
+            # [found, fx, fy, fz] in the world frame: the force on the payload (body1) from
+            # the plate (body2) points up; its z component is the carried weight.
+            forces[robot] = -sensordata[adr + 3]
+        return forces
+
+    @property
+    def payload_start_height(self) -> float | None:
+        return self.scene.payload_start_height

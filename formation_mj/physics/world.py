@@ -1,0 +1,47 @@
+"""What a simulated world holds: robots at their initial poses, a payload, static obstacles.
+
+Plain frozen dataclasses below every backend, the scene composition and the scenario loader,
+so that each of them can describe a world without importing another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from formation_mj.physics.robots import RobotSpec
+
+
+@dataclass(frozen=True)
+class RobotPlacement:
+    """A robot of a given type at an initial pose (x [m], y [m], θ [rad])."""
+
+    spec: RobotSpec
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+
+@dataclass(frozen=True)
+class PayloadSpec:
+    """A box carried on the top plates of ``carriers`` (robot indices).
+
+    ``size`` is the full box size (x, y, z) [m]; mass and friction come from `Conditions`.
+    The box starts centred over the carriers' mean position at rest on their plates.
+    """
+
+    size: tuple[float, float, float] = (0.6, 0.6, 0.1)
+    carriers: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static obstacle. ``kind`` is ``box`` (size = half sizes x, y, z), ``cylinder``
+    (size = radius, half height) or ``wall`` (a thin box: size = half length, half
+    thickness, half height). Pose (x, y, yaw)."""
+
+    kind: Literal["box", "cylinder", "wall"]
+    size: tuple[float, ...]
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0

@@ -1,0 +1,388 @@
+"""Scenario files: one TOML file describes one run.
+
+`load_scenario(path)` parses and validates a file strictly — malformed TOML, an unknown key
+at any level, a value of the wrong type or out of range, an unknown robot, reference or
+controller kind all raise `ConfigError` naming the file and the dotted field (e.g.
+``envs/x.toml: conditions.floor_friction: -1 is outside the allowed range (0, 5]``). Nothing
+is simulated or written while loading, so a caller can validate fully before it creates any
+output.
+
+Schema (see the shipped envs/*.toml)::
+
+    name = "s000_ex1_ellipse"     # [A-Za-z0-9_.-]+, also the default output folder name
+    description = "one line"      # optional
+    duration = 200.0              # s, (0, 1e5]
+    control_dt = 0.01             # s, the controller step τ, (0, 1]
+    backend = "kinematic"         # optional: kinematic (default) | mujoco
+    seed = 0                      # optional integer >= 0
+
+    [[robots]]                    # one table per robot, in order; robot i is "robot_i"
+    type = "burger"               # formation_mj.physics.robots.ROBOTS key
+    pose = [0.0, 0.0, 0.0]        # x [m], y [m], θ [rad]
+
+    [reference]                   # formation_mj.control.trajectories.make_reference
+    [formation]                   # optional, formation_mj.control.formation.make_formation
+    [controller]                  # formation_mj.control.controllers.make_controller
+    [payload]                     # optional: size = [sx, sy, sz] (full sizes, m),
+                                  #           carriers = [robot indices] (default: all)
+    [conditions]                  # optional, formation_mj.physics.conditions.Conditions fields
+    [[obstacles]]                 # optional: kind = box | cylinder | wall,
+                                  #   size = MuJoCo half sizes (box: hx, hy, hz;
+                                  #   cylinder: radius, half height; wall: half length,
+                                  #   half thickness, half height), position = [x, y], yaw = rad
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from formation_mj.physics.simulator import BACKENDS
+from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.conditions import Conditions
+from formation_mj.errors import ConfigError
+from formation_mj.resources import shipped_scenario, shipped_scenarios
+from formation_mj.physics.robots import RobotSpec, get_robot
+from formation_mj.control.sensing import Effects
+from formation_mj.maths import whole_multiple
+from formation_mj.validation import check_choice, check_keys, check_number
+
+TOP_LEVEL_KEYS = ("name", "description", "duration", "control_dt", "backend", "seed", "robots",
+                  "reference", "formation", "controller", "payload", "conditions", "obstacles",
+                  "effects")
+# [reference] is optional: leader-follower controllers define their leaders themselves.
+REQUIRED_KEYS = ("name", "duration", "control_dt", "robots", "controller")
+ROBOT_KEYS = ("type", "pose")
+PAYLOAD_KEYS = ("size", "carriers")
+OBSTACLE_KEYS = ("kind", "size", "position", "yaw")
+OBSTACLE_SIZES = {"box": 3, "cylinder": 2, "wall": 3}
+MAX_ROBOTS = 64
+MAX_DURATION = 1.0e5
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario.
+
+    ``reference`` and ``formation`` are the built objects (they are stateless); the
+    controller keeps memory, so the scenario holds its table and `make_controller` builds a
+    fresh one for every run. ``placements`` are in file order: robot i is ``robot_i``.
+    """
+
+    name: str
+    description: str
+    duration: float
+    control_dt: float
+    backend: str
+    seed: int
+    placements: tuple[RobotPlacement, ...]
+    reference: Any
+    formation: Any | None
+    controller_table: Mapping[str, Any]
+    payload: PayloadSpec | None
+    conditions: Conditions
+    obstacles: tuple[Obstacle, ...] = ()
+    source: Path | None = None
+    effects: Effects = Effects()
+
+    @property
+    def robots(self) -> list[RobotSpec]:
+        return [p.spec for p in self.placements]
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.placements)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control steps: floor(duration / control_dt) (at least 1)."""
+        return max(1, int(math.floor(self.duration / self.control_dt + 1e-9)))
+
+    @property
+    def source_name(self) -> str:
+        return str(self.source) if self.source is not None else "<scenario>"
+
+    def make_controller(self):
+        """A fresh controller (no memory of earlier runs) built from the controller table."""
+        from formation_mj.control.controllers import make_controller
+
+        try:
+            return make_controller(copy.deepcopy(dict(self.controller_table)), self.reference,
+                                   self.formation, self.robots, field="controller")
+        except ConfigError as err:
+            raise _sourced(err, self.source) from None
+
+    def replace(self, **changes: Any) -> "Scenario":
+        """A copy with some fields changed; backend/control_dt consistency is re-checked."""
+        new = dataclasses.replace(self, **changes)
+        new.check_backend(new.backend)
+        return new
+
+    def check_backend(self, backend: str) -> None:
+        """Raise `ConfigError` (naming the file) if this scenario cannot run on ``backend``.
+
+        mujoco: control_dt must be a whole multiple of the wheel-speed loop period
+        (conditions.speed_loop_rate) and robots must not start overlapping.
+        """
+        try:
+            _check_backend(backend, self.control_dt, self.conditions, self.placements)
+        except ConfigError as err:
+            raise _sourced(err, self.source) from None
+
+
+def _sourced(err: ConfigError, source: Path | str | None) -> ConfigError:
+    if source is None or err.source is not None:
+        return err
+    return err.with_source(str(source))
+
+
+# --- small typed readers -------------------------------------------------------------------
+def _table(field: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(field, f"expected a table, got {_type_name(value)}")
+    return value
+
+
+def _type_name(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def _string(field: str, value: Any, pattern: re.Pattern | None = None) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(field, f"expected a string, got {_type_name(value)} {value!r}")
+    if pattern is not None and not pattern.match(value):
+        raise ConfigError(field, f"{value!r} must be non-empty and use only letters, digits, "
+                                 "'_', '.' and '-'")
+    return value
+
+
+def _integer(field: str, value: Any, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(field, f"expected an integer, got {_type_name(value)} {value!r}")
+    if not low <= value <= high:
+        raise ConfigError(field, f"{value} is outside the allowed range [{low}, {high}]")
+    return value
+
+
+def _vector(field: str, value: Any, length: int, low: float = -math.inf,
+            high: float = math.inf, low_inclusive: bool = True) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise ConfigError(field, f"expected an array of {length} numbers, got "
+                                 f"{_type_name(value)} {value!r}")
+    if len(value) != length:
+        raise ConfigError(field, f"expected {length} numbers, got {len(value)}")
+    return tuple(check_number(f"{field}[{i}]", v, low, high, low_inclusive)
+                 for i, v in enumerate(value))
+
+
+def _array_of_tables(field: str, value: Any) -> list[dict]:
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise ConfigError(field, f"expected an array of tables ([[{field}]]), got "
+                                 f"{_type_name(value)}")
+    return value
+
+
+# --- sections ------------------------------------------------------------------------------
+def _placements(value: Any) -> tuple[RobotPlacement, ...]:
+    tables = _array_of_tables("robots", value)
+    if not 1 <= len(tables) <= MAX_ROBOTS:
+        raise ConfigError("robots", f"expected 1 to {MAX_ROBOTS} robots, got {len(tables)}")
+    placements = []
+    for i, table in enumerate(tables):
+        field = f"robots[{i}]"
+        check_keys(field, table, ROBOT_KEYS)
+        for key in ROBOT_KEYS:
+            if key not in table:
+                raise ConfigError(f"{field}.{key}", "missing required key")
+        spec = get_robot(_string(f"{field}.type", table["type"]), field=f"{field}.type")
+        x, y, theta = _vector(f"{field}.pose", table["pose"], 3)
+        placements.append(RobotPlacement(spec, x, y, theta))
+    return tuple(placements)
+
+
+def _payload(value: Any, n_robots: int) -> PayloadSpec:
+    table = _table("payload", value)
+    check_keys("payload", table, PAYLOAD_KEYS)
+    if "size" not in table:
+        raise ConfigError("payload.size", "missing required key (full box size [sx, sy, sz] m)")
+    size = _vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    carriers_raw = table.get("carriers", list(range(n_robots)))
+    if not isinstance(carriers_raw, list) or not carriers_raw:
+        raise ConfigError("payload.carriers", "expected a non-empty array of robot indices")
+    carriers = tuple(_integer(f"payload.carriers[{i}]", c, 0, n_robots - 1)
+                     for i, c in enumerate(carriers_raw))
+    if len(set(carriers)) != len(carriers):
+        raise ConfigError("payload.carriers", f"robot indices must be unique, got {list(carriers)}")
+    return PayloadSpec(size=size, carriers=carriers)
+
+
+def _obstacles(value: Any) -> tuple[Obstacle, ...]:
+    obstacles = []
+    for i, table in enumerate(_array_of_tables("obstacles", value)):
+        field = f"obstacles[{i}]"
+        check_keys(field, table, OBSTACLE_KEYS)
+        for key in ("kind", "size"):
+            if key not in table:
+                raise ConfigError(f"{field}.{key}", "missing required key")
+        kind = check_choice(f"{field}.kind", table["kind"], OBSTACLE_SIZES)
+        size = _vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, 100.0,
+                       low_inclusive=False)
+        x, y = _vector(f"{field}.position", table.get("position", [0.0, 0.0]), 2)
+        yaw = check_number(f"{field}.yaw", table.get("yaw", 0.0), -math.inf, math.inf)
+        obstacles.append(Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw))
+    return tuple(obstacles)
+
+
+def _check_backend(backend: str, control_dt: float, conditions: Conditions,
+                   placements: tuple[RobotPlacement, ...]) -> None:
+    check_choice("backend", backend, BACKENDS)
+    if backend != "mujoco":
+        return
+    whole_multiple("control_dt", control_dt, conditions.speed_loop_period,
+                   "the wheel-speed loop period",
+                   context=f"(conditions.speed_loop_rate = {conditions.speed_loop_rate:g} Hz) on the "
+                           "mujoco backend")
+    for i, a in enumerate(placements):
+        for j in range(i):
+            b = placements[j]
+            gap = math.hypot(a.x - b.x, a.y - b.y)
+            need = a.spec.body_radius + b.spec.body_radius
+            if gap < need:
+                raise ConfigError(
+                    f"robots[{i}].pose",
+                    f"robot {i} starts {gap:.3f} m from robot {j}, closer than their body radii "
+                    f"allow ({need:.3f} m): the bodies would overlap on the mujoco backend")
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: Path | str | None = None) -> Scenario:
+    """Validate a parsed scenario table (as from ``tomllib``) and build the `Scenario`."""
+    src = Path(source) if source is not None else None
+    try:
+        return _build(dict(data), src)
+    except ConfigError as err:
+        raise _sourced(err, src) from None
+
+
+def _factory(where: str, fn, *args, **kwargs):
+    """Call another module's factory; stray exceptions become `ConfigError` on ``field``."""
+    try:
+        return fn(*args, **kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError) as err:
+        raise ConfigError(where, f"invalid table: {err}") from None
+
+
+def _build(data: dict, source: Path | None) -> Scenario:
+    check_keys("", data, TOP_LEVEL_KEYS)
+    for key in REQUIRED_KEYS:
+        if key not in data:
+            raise ConfigError(key, "missing required key")
+
+    name = _string("name", data["name"], NAME_PATTERN)
+    description = _string("description", data.get("description", ""))
+    duration = check_number("duration", data["duration"], 0.0, MAX_DURATION, low_inclusive=False)
+    control_dt = check_number("control_dt", data["control_dt"], 0.0, 1.0, low_inclusive=False)
+    if control_dt > duration:
+        raise ConfigError("control_dt", f"{control_dt:g} s is longer than duration = {duration:g} s")
+    backend = check_choice("backend", data.get("backend", "kinematic"), BACKENDS)
+    seed = _integer("seed", data.get("seed", 0), 0, 2**32 - 1)
+    placements = _placements(data["robots"])
+    robots = [p.spec for p in placements]
+
+    conditions_table = _table("conditions", data.get("conditions", {}))
+    conditions = _factory("conditions", Conditions.from_mapping, conditions_table, field="conditions")
+
+    payload = _payload(data["payload"], len(placements)) if "payload" in data else None
+    obstacles = _obstacles(data["obstacles"]) if "obstacles" in data else ()
+
+    from formation_mj.control.controllers import make_controller
+    from formation_mj.control.formation import make_formation
+    from formation_mj.control.trajectories import make_reference
+
+    reference = None
+    if "reference" in data:
+        reference_table = _table("reference", data["reference"])
+        reference = _factory("reference", make_reference, copy.deepcopy(reference_table),
+                             field="reference")
+    effects = _factory("effects", Effects.from_mapping, _table("effects", data.get("effects", {})))
+    formation = None
+    if "formation" in data:
+        formation_table = _table("formation", data["formation"])
+        formation = _factory("formation", make_formation, copy.deepcopy(formation_table),
+                             len(placements), field="formation")
+    controller_table = _table("controller", data["controller"])
+    # Build once now so that unknown names, keys and gains fail at load time.
+    _factory("controller", make_controller, copy.deepcopy(controller_table), reference, formation,
+             robots, field="controller")
+
+    _check_backend(backend, control_dt, conditions, placements)
+    _factory("effects", effects.delay_updates, control_dt)  # rates fit the control step
+    return Scenario(name=name, description=description, duration=duration,
+                    control_dt=control_dt, backend=backend, seed=seed, placements=placements,
+                    reference=reference, formation=formation,
+                    controller_table=copy.deepcopy(controller_table), payload=payload,
+                    conditions=conditions, obstacles=obstacles, source=source, effects=effects)
+
+
+_TOML_POSITION = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
+
+
+def resolve_scenario(path: str | Path) -> Path:
+    """The scenario file ``path`` names: an existing path, else a shipped scenario of that name
+    (``transport_pentagon`` or ``transport_pentagon.toml``, `formation_mj.resources`).
+    `ConfigError` if neither exists, or if the path is not a regular file (a FIFO or a device
+    would block or never end)."""
+    path = Path(path)
+    if not path.exists():
+        shipped = shipped_scenario(str(path))
+        if shipped is None:
+            names = ", ".join(p.stem for p in shipped_scenarios())
+            raise ConfigError("file", f"no such scenario file, and no shipped scenario of that name "
+                                      f"(shipped: {names})", source=str(path))
+        return shipped
+    if path.is_dir():
+        raise ConfigError("file", "is a directory, expected a .toml scenario file", source=str(path))
+    if not path.is_file():
+        raise ConfigError("file", "is not a regular file (a pipe, socket or device); expected a "
+                                  ".toml scenario file", source=str(path))
+    return path
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read, parse and validate a scenario file (or a shipped scenario by name, see
+    `resolve_scenario`); `ConfigError` naming file and field if bad."""
+    path = resolve_scenario(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError("file", "no such scenario file", source=str(path)) from None
+    except IsADirectoryError:
+        raise ConfigError("file", "is a directory, expected a .toml scenario file",
+                          source=str(path)) from None
+    except OSError as err:
+        raise ConfigError("file", f"cannot read: {err.strerror or err}", source=str(path)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError("file", f"not UTF-8 text ({err.reason} at byte {err.start})",
+                          source=str(path)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        message = str(err)
+        where = _TOML_POSITION.search(message)
+        field = "toml"
+        if where:
+            field = f"line {where.group(1)}, column {where.group(2)}"
+            message = message[: where.start()]
+        raise ConfigError(field, f"malformed TOML: {message}", source=str(path)) from None
+    return scenario_from_dict(data, source=path)

@@ -1,0 +1,315 @@
+"""Evaluate a policy for K seeded episodes with the metrics of scenario runs.
+
+``evaluate(policy, env, episodes=K, seed=S)`` runs K episodes, episode j reset with seed
+S + j, and returns per-episode and aggregated results. For every episode it records the
+arrays of a scenario run (`formation_mj.pipeline.runner`'s layout, T = steps taken, N = robots),
+read from the env's simulator ``env.sim`` — the truth, whatever the policy observes:
+
+- state at t_k, before step k: ``t`` [T] s (``infos[agent]["t"]``), ``pose`` [T,N,3],
+  ``vel`` [T,N,2], ``wheel_speed`` [T,N,2], ``target`` [T,N,2] (each robot's formation place
+  B_i(t_k) of the env's formation around the leader riding on the reference; for
+  Tracking-v0 the reference point), ``cmd`` [T,N,2] the policy's (v, ω) before scaling and
+  clipping (``policy.last_command``); with a box: ``payload_pose`` [T,7],
+  ``payload_tilt`` [T], ``payload_contact`` [T,N];
+- what the motors did during step k: ``voltage``, ``torque``, ``saturated``, ``slip``
+  [T,N,2];
+- beyond the runner's layout: ``action`` [T,N,2] (what the env was given), ``reward`` [T],
+  and the state after the last step ``final_t``, ``final_pose`` [N,3],
+  ``final_payload_pose`` [7], ``final_payload_tilt`` (an episode that ends on a drop ends
+  in that state).
+
+Metrics are `formation_mj.pipeline.metrics.compute_metrics` of those records (per robot max and RMS
+position error over the last half, settling time, saturated fraction, max |v|, |ω|, ...);
+the payload's (``payload_dropped``, ``payload_drop_time``, ...) come from
+`formation_mj.pipeline.metrics.payload_metrics` over the records *and* the final state, so that a
+drop that ended the episode counts, at the time the env saw it. Added per episode:
+``return`` (the team reward summed over the steps, counted once), ``length`` (steps),
+``terminated``, ``truncated`` and ``end`` (what ended it: ``truncated``,
+``payload_dropped``, ``collision``, ``flipped``, ``max_distance`` (Tracking-v0), ``terminated``
+(another reason) or ``max_steps``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from formation_mj.errors import ConfigError
+from formation_mj.pipeline.metrics import compute_metrics, payload_metrics
+from formation_mj.rl.policies import Policy, TaskView, from_sb3, make
+from formation_mj.pipeline.runner import read_motors, read_state
+
+ENV_NAMES = ("transport", "tracking")
+TRACKING_ID = "formation_mj/Tracking-v0"
+
+
+def make_env(env_name: str, **env_kwargs: Any):
+    """``"transport"``: transport_v0's parallel env; ``"tracking"``: ``gymnasium.make`` of
+    Tracking-v0 (with its TimeLimit)."""
+    if env_name == "transport":
+        from formation_mj.envs import transport_v0
+
+        return transport_v0.parallel_env(**env_kwargs)
+    if env_name == "tracking":
+        import gymnasium
+
+        import formation_mj.envs  # noqa: F401 — registers the id
+
+        return gymnasium.make(TRACKING_ID, **env_kwargs)
+    raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
+
+
+def _resolve(policy, env, env_kwargs, policy_kwargs, deterministic):
+    """(env, policy, whether we own the env)."""
+    if policy_kwargs and not isinstance(policy, str):
+        raise ConfigError("policy_kwargs", "only for a controller name")
+    if isinstance(policy, Policy):
+        if env is not None and env is not policy.env:
+            raise ConfigError("env", "a Policy acts in the env it was made for: pass env=None "
+                                     "(or that env), or pass a factory env -> Policy")
+        if env_kwargs:
+            raise ConfigError("env_kwargs", "a Policy's env is already built; pass a factory instead")
+        return policy.env, policy, False
+    if env is None:
+        raise ConfigError("env", f"give the env ({', '.join(ENV_NAMES)} or a factory)")
+    if isinstance(env, str):
+        built, owned = make_env(env, **dict(env_kwargs or {})), True
+    elif callable(env) and not hasattr(env, "reset"):
+        built, owned = env(**dict(env_kwargs or {})), True
+    else:
+        if env_kwargs:
+            raise ConfigError("env_kwargs", "the env is already built")
+        built, owned = env, False
+    if isinstance(policy, str):
+        bound = make(policy, built, **dict(policy_kwargs or {}))
+    elif callable(getattr(policy, "predict", None)):
+        bound = from_sb3(policy, built, deterministic=deterministic)
+    elif callable(policy):
+        bound = policy(built)
+        if not isinstance(bound, Policy):
+            raise TypeError(f"the policy factory returned {type(bound).__name__}, not a Policy")
+    else:
+        raise TypeError(f"cannot evaluate {type(policy).__name__}: give a Policy, a controller "
+                        "name, an SB3 model or a factory env -> Policy")
+    return built, bound, owned
+
+
+class _Recorder:
+    def __init__(self, task: TaskView, sim):
+        self.task, self.sim = task, sim
+        self.rows: dict[str, list] = {k: [] for k in (
+            "t", "pose", "vel", "wheel_speed", "target", "cmd", "action", "reward",
+            "voltage", "torque", "saturated", "slip")}
+        self.payload = sim.payload_pose() is not None
+        if self.payload:
+            self.rows.update(payload_pose=[], payload_tilt=[], payload_contact=[])
+
+    def target(self, t: float) -> np.ndarray:
+        task = self.task
+        if task.multi_agent:
+            return task.formation.targets(task.leader_pose(t))
+        return np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
+
+    def before(self, t: float) -> None:
+        r = self.rows
+        r["t"].append(t)
+        r["target"].append(self.target(t))
+        for name, value in read_state(self.sim).items():
+            r[name].append(value)
+
+    def after(self, cmd: np.ndarray, action: np.ndarray, reward: float) -> None:
+        r = self.rows
+        r["cmd"].append(np.array(cmd, dtype=float))
+        r["action"].append(np.array(action, dtype=float))
+        r["reward"].append(float(reward))
+        for name, value in read_motors(self.sim).items():
+            r[name].append(value)
+
+    def records(self, t_final: float) -> dict[str, np.ndarray]:
+        out = {k: np.array(v, dtype=bool if k == "saturated" else float) for k, v in self.rows.items()}
+        out["final_t"] = np.array(t_final)
+        out["final_pose"] = np.array(self.sim.robot_poses(), dtype=float)
+        if self.payload:
+            out["final_payload_pose"] = np.array(self.sim.payload_pose(), dtype=float)
+            out["final_payload_tilt"] = np.array(float(self.sim.payload_tilt()))
+        return out
+
+
+def _actions_array(task: TaskView, actions) -> np.ndarray:
+    if task.multi_agent:
+        return np.stack([np.asarray(actions[a], dtype=float).reshape(2) for a in task.agents])
+    return np.asarray(actions, dtype=float).reshape(1, 2)
+
+
+def _episode_metrics(records: Mapping[str, np.ndarray], carriers) -> dict[str, Any]:
+    robot_keys = ("t", "pose", "target", "cmd", "vel", "saturated")
+    metrics = compute_metrics({k: records[k] for k in robot_keys})
+    if "payload_pose" in records:
+        t = np.append(records["t"], records["final_t"])
+        pose = np.concatenate([records["pose"], records["final_pose"][None]])
+        box = np.concatenate([records["payload_pose"], records["final_payload_pose"][None]])
+        tilt = np.append(records["payload_tilt"], records["final_payload_tilt"])
+        metrics.update(payload_metrics(t, box, tilt, pose, carriers))
+    robots = metrics["robots"]
+    metrics["max_abs_v"] = max(r["max_abs_v"] for r in robots)
+    metrics["max_abs_omega"] = max(r["max_abs_omega"] for r in robots)
+    return metrics
+
+
+def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
+                keep_records: bool = True, video: str | Path | None = None) -> dict[str, Any]:
+    """One episode of ``policy`` in its env, reset with ``seed``; see the module docstring.
+    With ``video``, the episode is also saved as an mp4 there (one frame per env step, played
+    in real time) through the core's `formation_mj.physics.render.VideoWriter`."""
+    task = policy.task
+    env = policy.env
+    sim = task.base.sim
+    observations, infos = env.reset(seed=seed)
+    policy.reset(observations, infos)
+    rec = _Recorder(task, sim)
+    writer = None
+    if video is not None:
+        from formation_mj.physics.render import VideoWriter
+
+        writer = VideoWriter(sim, video, fps=max(1, round(1.0 / task.dt)))
+        writer.capture()
+    total, steps = 0.0, 0
+    terminated = truncated = False
+    last_info: Mapping[str, Any] = {}
+    while True:
+        t = task.time(infos)
+        rec.before(t)
+        actions = policy.act(observations, infos)
+        sent = _actions_array(task, actions)
+        cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
+        observations, rewards, terms, truncs, infos = env.step(actions)
+        if task.multi_agent:
+            reward = float(np.mean([rewards[a] for a in task.agents]))
+            terminated, truncated = any(terms.values()), any(truncs.values())
+            last_info = infos[task.agents[0]]
+        else:
+            reward, terminated, truncated, last_info = float(rewards), bool(terms), bool(truncs), infos
+        rec.after(cmd, sent, reward)
+        if writer is not None:
+            writer.capture()
+        total += reward
+        steps += 1
+        if terminated or truncated or (max_steps is not None and steps >= max_steps):
+            break
+    if writer is not None:
+        writer.close()
+    records = rec.records(task.time(infos))
+    carriers = tuple(range(task.n)) if rec.payload else None
+    metrics = _episode_metrics(records, carriers)
+    if terminated:
+        end = next((k for k in ("payload_dropped", "collision", "flipped") if last_info.get(k)), None)
+        if end is None:
+            limit = task.base.params.get("max_distance")
+            far = limit is not None and last_info.get("distance", 0.0) > limit
+            end = "max_distance" if far else "terminated"
+    else:
+        end = "truncated" if truncated else "max_steps"
+    out = {"seed": seed, "return": total, "length": steps, "terminated": terminated,
+           "truncated": truncated, "end": end, "metrics": metrics}
+    if keep_records:
+        out["records"] = records
+    return out
+
+
+def _mean(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Aggregates over episodes: mean/std return, mean length, counts of endings, and the
+    mean (and worst) of every scalar metric."""
+    returns = [e["return"] for e in episodes]
+    lengths = [e["length"] for e in episodes]
+    metrics = [e["metrics"] for e in episodes]
+    out: dict[str, Any] = {
+        "episodes": len(episodes),
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "terminated": int(sum(e["terminated"] for e in episodes)),
+        "truncated": int(sum(e["truncated"] for e in episodes)),
+        "returns": returns,
+        "lengths": lengths,
+        "ends": [e["end"] for e in episodes],
+    }
+    for key in ("rms_error", "max_error", "saturated_fraction", "max_abs_v", "max_abs_omega"):
+        values = [m[key] for m in metrics]
+        out[f"mean_{key}"] = float(np.mean(values))
+        out[f"worst_{key}"] = float(np.max(values))
+    settle = [m["settling_time"] for m in metrics]
+    out["mean_settling_time"] = _mean(settle)
+    out["never_settled"] = int(sum(s is None for s in settle))
+    if all("payload_dropped" in m for m in metrics):
+        dropped = [m["payload_dropped"] for m in metrics]
+        out["payload_dropped"] = int(sum(dropped))
+        out["payload_drop_fraction"] = float(np.mean(dropped))
+        out["payload_drop_times"] = [m["payload_drop_time"] for m in metrics]
+        out["worst_payload_tilt"] = float(max(m["payload_max_tilt"] for m in metrics))
+    return out
+
+
+def evaluate(policy, env: str | Callable[..., Any] | Any | None = None, episodes: int = 10,
+             seed: int = 0, env_kwargs: Mapping[str, Any] | None = None, *,
+             policy_kwargs: Mapping[str, Any] | None = None, deterministic: bool = True,
+             max_steps: int | None = None, keep_records: bool = True) -> dict[str, Any]:
+    """Run ``episodes`` episodes, episode j reset with seed ``seed + j``.
+
+    Args:
+        policy: a `formation_mj.rl.policies.Policy` (acts in the env it was made for: leave
+            ``env`` None), a controller name (built with `formation_mj.rl.policies.make` and
+            ``policy_kwargs``), an SB3 model (anything with ``predict``; `from_sb3`), or a
+            factory ``env -> Policy``.
+        env: ``"transport"`` / ``"tracking"`` (built with ``env_kwargs``, e.g.
+            ``{"preset": "slippery+saturated"}``), a factory ``(**env_kwargs) -> env``, or
+            an env.
+        deterministic: for SB3 models. max_steps: stop an episode after this many steps
+            (``end = "max_steps"``) — the envs end on their own.
+        keep_records: keep each episode's record arrays under ``"records"``.
+
+    Returns ``{"env", "seed", "policy_uses", "per_episode": [...], **summarize(...)}``: per
+    episode ``seed``, ``return``, ``length``, ``terminated``, ``truncated``, ``end``,
+    ``metrics`` (and ``records``); aggregated ``mean_return``, ``std_return``,
+    ``mean_length``, ``mean_rms_error``, ``worst_max_error``, ``payload_dropped``, ...
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ConfigError("episodes", f"expected a positive integer, got {episodes!r}")
+    if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 1):
+        raise ConfigError("max_steps", f"expected a positive integer or None, got {max_steps!r}")
+    built, bound, owned = _resolve(policy, env, env_kwargs, policy_kwargs, deterministic)
+    try:
+        results = [run_episode(bound, int(seed) + j, max_steps, keep_records) for j in range(episodes)]
+    finally:
+        if owned:
+            built.close()
+    name = env if isinstance(env, str) else type(bound.task.base).__name__
+    return {"env": name, "seed": int(seed), "policy_uses": bound.uses,
+            "per_episode": results, **summarize(results)}
+
+
+def _json_ready(value):
+    """Records dropped and numpy scalars turned into Python ones (for ``json.dumps``)."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items() if k != "records"}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def as_json(result: Mapping[str, Any]) -> dict[str, Any]:
+    """``evaluate``'s result without the record arrays, JSON-serializable."""
+    return _json_ready(dict(result))

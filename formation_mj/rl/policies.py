@@ -1,0 +1,348 @@
+"""Policies: analytical controllers and SB3 models acting in the environments.
+
+A policy acts in one environment — `formation_mj.envs.transport_v0`'s ``parallel_env`` (PettingZoo)
+or ``formation_mj/Tracking-v0`` (Gymnasium, wrappers allowed: the policy reads the task
+definition from ``env.unwrapped``) — through one interface::
+
+    policy = make("s000_saturated_tracking", env)      # or from_sb3(model, env)
+    observations, infos = env.reset(seed=0)
+    policy.reset(observations, infos)
+    while ...:
+        actions = policy.act(observations, infos)       # dict (PettingZoo) / array (Gymnasium)
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+
+Actions are what the env's action space expects: (v, ω) as fractions of ``env.limits``
+(``action_mode="unicycle"``), or the wheel speeds (ω_l, ω_r) as fractions of the
+wheel-speed limit (Tracking-v0 ``action_mode="wheels"``), **clipped to [-1, 1]**, float32.
+``policy.last_command`` keeps the command before scaling and clipping, [N, 2] (v [m/s],
+ω [rad/s]), one row per robot — the controller's raw output, what scenario runs record as
+``cmd`` (for an SB3 model: its clipped action times the limits).
+
+What each policy uses
+---------------------
+
+`ControllerPolicy` (built by `make` from any controller of
+`formation_mj.control.controllers.CONTROLLERS`) gets the same information a controller has in a
+scenario run — every robot's pose and measured (v, ω), the time, the reference, the
+formation — from what the environment provides:
+
+- **transport_v0**, ``source="state"`` (default): the global state ``env.state()`` — robot
+  poses from (x, y, cos θ, sin θ), θ = atan2(sin θ, cos θ), and (v, ω) from
+  ``robot_velocities`` (float32, not noisy: ``sensor_noise`` acts on observations only) —
+  the time ``infos[agent]["t"]``, and the task the env was built with: ``env.reference``
+  (the virtual leader rides on it, as `CircularFormation` with ``leader="reference"``),
+  ``env.formation``, ``env.robot``, ``env.params["control_dt"]`` (the controller's τ).
+  This is a centralized controller, like a scenario run on truth poses.
+- **transport_v0**, ``source="observations"``: each robot's pose rebuilt from its *own*
+  observation and the same task definition: θ_i = θ_0(t) − heading_error_i, p_i = B_i(t) −
+  R(θ_i)·place_error_i, (v, ω) from the observation (noisy with ``sensor_noise``, wrong
+  where ``place_error`` is clipped at ±3 m). Decentralized: no robot reads another's.
+- **Tracking-v0** (no global state): the robot's pose rebuilt from the observation, the
+  reference and the time: θ = θ_d(t) − heading_error, p = p_d(t) − R(θ)·position_error,
+  (v, ω) from the observation (noisy with ``sensor_noise``; exact up to float32 otherwise,
+  since ``max_distance`` terminates before the ±5 m clip).
+
+No policy reads ``env.sim`` (the simulator's truth); `formation_mj.rl.evaluation` does, to record.
+
+`SB3Policy` (`from_sb3`): the model's ``predict`` on each agent's own observation
+(parameter sharing: one model acts for every robot, on the batch of their observations).
+
+Default gains
+-------------
+
+For ``s000_saturated_tracking`` on a TurtleBot3 Burger the defaults are those of
+``envs/transport_pentagon.toml``: v_max = 0.12 m/s, ω_max = 1.25 rad/s, η_v = 6.2 1/m,
+η_ω = 10 1/rad, Ω_max = 0.5 rad/s, ε_θ = 0.05 rad/s. They satisfy seed 000 (9)
+(6.2 < 2(1.25 − 0.1)/(3·0.12) = 6.39), (10) (0.5 < 1.2) and the wheel-speed limit
+(0.12 + 1.25·0.08)/0.033 = 6.67 rad/s ≤ 0.22/0.033. For another robot type they are
+derived by `s000_default_gains` (the same rule, which gives the Burger's values to 3 digits
+and Table 1's v_max, ω_max for ``s000_small``). Any of them can be overridden by keywords of
+`make`; a controller without a rule here needs its parameters given.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from formation_mj.control.controllers import CONTROLLERS, Controller, Observation, make_controller
+from formation_mj.errors import ConfigError
+from formation_mj.maths import to_world_frame, wrap_angle
+from formation_mj.physics.robots import RobotSpec
+
+__all__ = ["ControllerPolicy", "GAIN_RULES", "PENTAGON_BURGER_GAINS", "Policy", "SB3Policy",
+           "TaskView", "from_sb3", "make", "s000_default_gains"]
+
+# envs/transport_pentagon.toml [controller]
+PENTAGON_BURGER_GAINS: dict[str, float] = {
+    "v_max": 0.12, "omega_max": 1.25, "eta_v": 6.2, "eta_omega": 10.0,
+    "Omega_max": 0.5, "epsilon_theta": 0.05,
+}
+
+# Rule of s000_default_gains (fractions read off the pentagon's Burger values).
+_V_SHARE = 0.545  # share of the wheel-speed budget r·ω_wheel^max given to v_max
+_EPSILON_SHARE = 0.04  # ε_θ = 0.04 ω_max  (Burger 0.05)
+_OMEGA_SHARE = 0.4  # Ω_max = 0.4 ω_max  (Burger 0.5; (10) needs < 1 − 0.04)
+_ETA_V_SHARE = 0.97  # η_v = 0.97 × the bound of (9)  (Burger 6.2 of 6.39)
+
+
+def s000_default_gains(robot: RobotSpec) -> dict[str, float]:
+    """Seed 000 gains for ``robot`` that satisfy (9), (10) and the wheel-speed limit.
+
+    Burger: `PENTAGON_BURGER_GAINS`. Other robots, with W = r·ω_wheel^max [m/s] the wheel
+    budget and L the wheel separation:
+
+        v_max = min(v_adv, 0.545 W),  ω_max = min(ω_adv, (W − v_max)/(L/2))   (wheel limit)
+        ε_θ = 0.04 ω_max,  Ω_max = 0.4 ω_max < ω_max − ε_θ                      (10)
+        η_v = 0.97 · 2(ω_max − 2ε_θ)/(3 v_max),  η_ω = 10                      (9)
+
+    (v_adv, ω_adv the robot's advertised limits). For ``s000_small`` this gives Table 1's
+    v_max = 0.52 m/s and ω_max = 11.5 rad/s.
+    """
+    if robot.name == "burger":
+        return dict(PENTAGON_BURGER_GAINS)
+    budget = robot.wheel_radius * robot.wheel_speed_limit
+    v_max = min(robot.v_max, _V_SHARE * budget)
+    omega_max = min(robot.omega_max, (budget - v_max) / (robot.wheel_separation / 2.0))
+    epsilon = _EPSILON_SHARE * omega_max
+    return {
+        "v_max": v_max,
+        "omega_max": omega_max,
+        "eta_v": _ETA_V_SHARE * 2.0 * (omega_max - 2.0 * epsilon) / (3.0 * v_max),
+        "eta_omega": 10.0,
+        "Omega_max": _OMEGA_SHARE * omega_max,
+        "epsilon_theta": epsilon,
+    }
+
+
+# Controller name -> default parameters for a robot type.
+GAIN_RULES: dict[str, Callable[[RobotSpec], dict[str, float]]] = {
+    "s000_saturated_tracking": s000_default_gains,
+}
+
+
+# --- the task an environment defines ---------------------------------------------------
+class TaskView:
+    """What a policy may read of an environment: its kind, agents, task definition and
+    action scaling. ``env`` may be a PettingZoo ParallelEnv or a (wrapped) Gymnasium env;
+    the attributes are read from ``env.unwrapped``."""
+
+    def __init__(self, env):
+        self.env = env
+        base = getattr(env, "unwrapped", env)
+        for attr in ("reference", "robot", "limits", "params"):
+            if not hasattr(base, attr):
+                raise TypeError(f"{type(base).__name__} is not a formation_mj environment "
+                                f"(no {attr!r}); expected transport_v0's parallel_env or "
+                                f"formation_mj/Tracking-v0")
+        self.base = base
+        self.multi_agent = hasattr(base, "possible_agents")
+        if self.multi_agent and not hasattr(base, "state"):
+            raise TypeError("a PettingZoo env needs state(); use the parallel form of transport_v0")
+        self.agents: list[str] = list(base.possible_agents) if self.multi_agent else []
+        self.n = len(self.agents) if self.multi_agent else 1
+        self.reference = base.reference
+        self.formation = getattr(base, "formation", None) if self.multi_agent else None
+        self.robot: RobotSpec = base.robot
+        self.limits = np.asarray(base.limits, dtype=float)
+        self.dt = float(base.params["control_dt"])
+        self.action_mode = base.params.get("action_mode", "unicycle")
+
+    def time(self, infos) -> float:
+        """The time ``infos[agent]["t"]`` (PettingZoo) / ``info["t"]`` (Gymnasium) [s]."""
+        if self.multi_agent:
+            for agent in self.agents:
+                if agent in infos and "t" in infos[agent]:
+                    return float(infos[agent]["t"])
+            raise KeyError("infos carry no 't' for any agent")
+        return float(infos["t"])
+
+    def leader_pose(self, t: float) -> np.ndarray:
+        """The virtual leader's pose at ``t``, as transport_v0 defines it (part of the task)."""
+        return self.base.leader_pose(t)
+
+    def to_actions(self, command: np.ndarray):
+        """Command [N, 2] (v [m/s], ω [rad/s]) -> the env's actions, clipped to [-1, 1]."""
+        command = np.asarray(command, dtype=float).reshape(self.n, 2)
+        if self.action_mode == "wheels":
+            left, right = self.robot.wheel_speeds(command[:, 0], command[:, 1])
+            scaled = np.stack([left, right], axis=1) / self.limits
+        else:
+            scaled = command / self.limits
+        return self.pack(scaled)
+
+    def pack(self, scaled: np.ndarray):
+        scaled = np.clip(np.asarray(scaled, dtype=float).reshape(self.n, 2), -1.0, 1.0).astype(np.float32)
+        if self.multi_agent:
+            return {agent: scaled[i] for i, agent in enumerate(self.agents)}
+        return scaled[0]
+
+    def command_of(self, scaled: np.ndarray) -> np.ndarray:
+        """Actions [N, 2] (already clipped) -> (v, ω) [N, 2] they ask for."""
+        scaled = np.asarray(scaled, dtype=float).reshape(self.n, 2)
+        if self.action_mode == "wheels":
+            wheels = scaled * self.limits
+            v, omega = self.robot.body_velocity(wheels[:, 0], wheels[:, 1])
+            return np.stack([v, omega], axis=1)
+        return scaled * self.limits
+
+
+# --- the interface ---------------------------------------------------------------------
+class Policy(ABC):
+    """Acts in one environment. ``reset`` at the start of every episode, then ``act`` once
+    per step with the observations and infos the env returned.
+
+    Attributes:
+        env: the environment the policy acts in.
+        last_command: [N, 2] (v [m/s], ω [rad/s]) of the last ``act``, before the actions
+            were scaled and clipped (None before the first).
+        uses: one line saying which information the policy reads.
+    """
+
+    uses: str = ""
+
+    def __init__(self, env):
+        self.task = TaskView(env)
+        self.env = env
+        self.last_command: np.ndarray | None = None
+
+    @abstractmethod
+    def reset(self, observations, infos) -> None:
+        """Forget all memory; called with what ``env.reset`` returned."""
+
+    @abstractmethod
+    def act(self, observations, infos):
+        """Actions for this step: ``{agent: float32[2]}`` (PettingZoo) or float32[2]
+        (Gymnasium), each element clipped to [-1, 1]."""
+
+
+class ControllerPolicy(Policy):
+    """A registered controller acting in the env (see the module docstring for what it
+    reads). ``controller`` is the `Controller`; ``last_output`` its last `ControlOutput`;
+    ``params`` the parameters it was built with; ``feasibility`` its report."""
+
+    def __init__(self, env, controller: Controller, params: Mapping[str, Any], source: str = "state"):
+        super().__init__(env)
+        if source not in ("state", "observations"):
+            raise ConfigError("policy.source", f"unknown value {source!r}; allowed: state, observations")
+        if not self.task.multi_agent and source != "observations":
+            source = "observations"  # Tracking-v0 has no global state
+        self.controller = controller
+        self.params = dict(params)
+        self.source = source
+        self.feasibility = controller.feasibility()
+        self.last_output = None
+        self.uses = (
+            "env.state() robot poses and velocities, infos[agent]['t'], env.reference, "
+            "env.formation, env.params['control_dt']" if source == "state" else
+            "each agent's own observation (place/heading error, v, ω), infos[agent]['t'], "
+            "env.reference, env.formation, env.params['control_dt']" if self.task.multi_agent else
+            "the observation (position/heading error, v, ω), info['t'], env.reference, "
+            "env.params['control_dt']")
+
+    # --- what the controller observes ------------------------------------------------
+    def observe(self, observations, infos) -> Observation:
+        """The controller's `Observation` at the current step."""
+        task = self.task
+        t = task.time(infos)
+        if self.source == "state":
+            n = task.n
+            state = np.asarray(task.base.state(), dtype=float)
+            poses4 = state[:4 * n].reshape(n, 4)
+            poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
+            velocities = state[4 * n:6 * n].reshape(n, 2).copy()
+            return Observation(t, poses, velocities)
+        if task.multi_agent:
+            obs = np.stack([np.asarray(observations[a], dtype=float) for a in task.agents])
+            leader = task.leader_pose(t)
+            places = task.formation.targets(leader)
+            theta = leader[2] - obs[:, 2]
+        else:
+            obs = np.asarray(observations, dtype=float).reshape(1, -1)
+            places = np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
+            theta = float(task.reference.heading(t)) - obs[:, 2]
+        world = to_world_frame(obs[:, 0:2], theta)  # place − position, robot frame → world
+        theta = wrap_angle(theta)
+        poses = np.column_stack([places - world, theta])
+        return Observation(t, poses, obs[:, 3:5].copy())
+
+    def reset(self, observations, infos) -> None:
+        self.controller.reset(self.task.n, self.task.dt, self.observe(observations, infos))
+        self.last_command = None
+        self.last_output = None
+
+    def act(self, observations, infos):
+        out = self.controller.compute(self.observe(observations, infos))
+        self.last_output = out
+        self.last_command = np.array(out.cmd, dtype=float).reshape(self.task.n, 2)
+        return self.task.to_actions(self.last_command)
+
+
+def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerPolicy:
+    """The registered controller ``name`` as a policy acting in ``env``.
+
+    Args:
+        name: a key of `formation_mj.control.controllers.CONTROLLERS`.
+        env: transport_v0's parallel env, or a Tracking-v0 env (wrapped or not).
+        source: transport only: ``"state"`` (``env.state()``, default) or ``"observations"``
+            (each robot's own observation); Tracking-v0 always uses its observation.
+        **params: controller parameters overriding the robot's defaults (`GAIN_RULES`;
+            for ``s000_saturated_tracking`` on a Burger those of transport_pentagon.toml).
+
+    Raises `ConfigError` for an unknown controller, an unknown or bad parameter, or a
+    controller without default gains and no parameters given.
+    """
+    if name not in CONTROLLERS:
+        raise ConfigError("policy.name", f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    task = TaskView(env)
+    rule = GAIN_RULES.get(name)
+    if rule is None and not params:
+        raise ConfigError(f"policy.{name}", "no default gains for this controller; give its parameters")
+    gains = {**(rule(task.robot) if rule is not None else {}), **params}
+    formation = task.formation
+    if formation is not None and formation.leader != "reference":
+        raise ConfigError("policy.formation", "the env's virtual leader must ride on the reference")
+    controller = make_controller({"name": name, **gains}, task.reference, formation,
+                                 [task.robot] * task.n, field=f"policy.{name}")
+    return ControllerPolicy(env, controller, gains, source=source)
+
+
+# --- stable-baselines3 -----------------------------------------------------------------
+class SB3Policy(Policy):
+    """An SB3 model (anything with ``predict(obs, deterministic=...)``, e.g. PPO or
+    `formation_mj.rl.training.NormalizedPolicy`) acting for every agent on its own observation
+    (parameter sharing). ``last_command`` = clipped action × limits."""
+
+    uses = "each agent's own observation only"
+
+    def __init__(self, model, env, deterministic: bool = True):
+        super().__init__(env)
+        self.model = model
+        self.deterministic = bool(deterministic)
+
+    def reset(self, observations, infos) -> None:
+        self.last_command = None
+
+    def act(self, observations, infos):
+        task = self.task
+        if task.multi_agent:
+            batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in task.agents])
+        else:
+            batch = np.asarray(observations, dtype=np.float32).reshape(1, -1)
+        actions, _ = self.model.predict(batch, deterministic=self.deterministic)
+        scaled = np.clip(np.asarray(actions, dtype=float).reshape(task.n, 2), -1.0, 1.0)
+        self.last_command = task.command_of(scaled)
+        return task.pack(scaled)
+
+
+def from_sb3(model, env, deterministic: bool = True) -> SB3Policy:
+    """A stable-baselines3 model as a policy in ``env`` (same interface as `make`)."""
+    if not callable(getattr(model, "predict", None)):
+        raise TypeError(f"{type(model).__name__} has no predict(); expected a stable-baselines3 model")
+    space = getattr(model, "action_space", None)
+    if space is not None and getattr(space, "shape", None) not in (None, (2,)):
+        raise ConfigError("policy.model", f"the model's action space has shape {space.shape}, the env's (2,)")
+    return SB3Policy(model, env, deterministic)
+

@@ -1,0 +1,439 @@
+"""PPO training on the testbed's environments, and loading what it saved.
+
+`train_ppo` — PPO (``MlpPolicy``) on ``transport`` (`formation_mj.envs.transport_v0`
+through the parameter-sharing adapter `formation_mj.rl.vec_env.ParallelVecEnv`) or
+``tracking`` (``formation_mj/Tracking-v0`` through SB3's own ``make_vec_env``), with
+checkpoints, resume, TensorBoard logs, a progress bar, seeds and a learning-curve CSV;
+`load_policy` reads back what it saved and `evaluate_sb3` evaluates it with
+`formation_mj.rl.evaluation`. Why the adapter and not SuperSuit: `formation_mj.rl.vec_env`.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from formation_mj.errors import ConfigError
+from formation_mj.rl.vec_env import make_parallel_vec_env
+
+ENV_NAMES = ("transport", "tracking")
+TRACKING_ID = "formation_mj/Tracking-v0"
+CONFIG_FILE = "train_config.json"
+CURVE_FILE = "learning_curve.csv"
+MODEL_FILE = "model.zip"
+VECNORM_FILE = "vecnormalize.pkl"
+CHECKPOINT_DIR = "checkpoints"
+CHECKPOINT_PREFIX = "ppo"
+
+
+# --- environment factories (module-level so that worker processes can unpickle them) -------
+def make_transport_env(**env_kwargs):
+    """A new `formation_mj.envs.transport_v0` ParallelEnv."""
+    from formation_mj.envs import transport_v0
+
+    return transport_v0.parallel_env(**env_kwargs)
+
+
+def make_tracking_env(**env_kwargs):
+    """A new ``formation_mj/Tracking-v0`` Gymnasium env (with its registered TimeLimit)."""
+    import gymnasium as gym
+
+    import formation_mj.envs  # noqa: F401 — registers the id
+
+    return gym.make(TRACKING_ID, **env_kwargs)
+
+
+def _check_env_name(env_name: str) -> str:
+    if env_name not in ENV_NAMES:
+        raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
+    return env_name
+
+
+# --- callbacks -----------------------------------------------------------------------------
+class LearningCurveCallback(BaseCallback):
+    """Appends one CSV row per rollout in which episodes finished: SB3 timesteps, number
+    of episodes, their mean return and mean length (from the ``episode`` infos that
+    Monitor / VecMonitor write). For a multi-agent vector each episode is seen once per
+    agent slot; ``agents_per_episode`` turns slot counts back into episode counts."""
+
+    def __init__(self, path: Path, agents_per_episode: int = 1):
+        super().__init__()
+        self.path = Path(path)
+        self.agents_per_episode = agents_per_episode
+        self._returns: list[float] = []
+        self._lengths: list[int] = []
+
+    def _on_training_start(self) -> None:
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(["timesteps", "episodes", "mean_return",
+                                        "mean_length"])
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            ep = info.get("episode")
+            if ep is not None:
+                self._returns.append(float(ep["r"]))
+                self._lengths.append(int(ep["l"]))
+        return True
+
+    def _flush(self) -> None:
+        if not self._returns:
+            return
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([
+                self.num_timesteps,
+                round(len(self._returns) / self.agents_per_episode, 2),
+                f"{np.mean(self._returns):.6g}", f"{np.mean(self._lengths):.6g}"])
+        self._returns.clear()
+        self._lengths.clear()
+
+    def _on_rollout_end(self) -> None:
+        self._flush()
+
+    def _on_training_end(self) -> None:
+        self._flush()
+
+
+class TqdmCallback(BaseCallback):
+    """A tqdm bar over the timesteps of this learn() call (SB3's own progress bar needs
+    ``rich`` too; this one needs tqdm only)."""
+
+    def __init__(self, total: int, initial: int = 0):
+        super().__init__()
+        self.total = total
+        self.initial = initial
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=self.total, initial=self.initial, unit="step",
+                        dynamic_ncols=True, desc="PPO")
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# --- training ------------------------------------------------------------------------------
+def _checkpoints(out_dir: Path) -> list[tuple[int, Path]]:
+    found = []
+    for path in (out_dir / CHECKPOINT_DIR).glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)
+        if m:
+            found.append((int(m.group(1)), path))
+    return sorted(found)
+
+
+def latest_checkpoint(out_dir: str | Path) -> Path | None:
+    """The checkpoint with the most timesteps under ``out_dir/checkpoints``, or None."""
+    found = _checkpoints(Path(out_dir))
+    return found[-1][1] if found else None
+
+
+def _vecnormalize_of(checkpoint: Path) -> Path:
+    steps = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", checkpoint.name).group(1)
+    return checkpoint.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{steps}_steps.pkl")
+
+
+DEFAULT_PPO_KWARGS: dict[str, Any] = {
+    # n_steps (per slot) is set by train_ppo: about 2048 samples a rollout, a multiple of
+    # batch_size. The rest are SB3's defaults.
+    "batch_size": 64,
+    "n_epochs": 10,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "learning_rate": 3e-4,
+    "ent_coef": 0.0,
+    "clip_range": 0.2,
+}
+
+
+_PPO_FIXED = ("policy", "env", "seed", "device", "tensorboard_log", "verbose", "_init_setup_model")
+
+
+def _check_ppo_kwargs(ppo_kwargs: Mapping[str, Any]) -> None:
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    allowed = [p for p in inspect.signature(PPO.__init__).parameters
+               if p not in ("self", *_PPO_FIXED)]
+    for key in ppo_kwargs:
+        if key not in allowed:
+            raise ConfigError(f"ppo_kwargs.{key}", f"not a PPO keyword here; allowed: "
+                                                   f"{', '.join(allowed)}")
+
+
+def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: dict,
+                       seed: int):
+    """The vector env PPO trains on, and how many slots one episode occupies."""
+    if env_name == "transport":
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        # Build one copy here first: bad keywords raise ConfigError in this process.
+        make_transport_env(**env_kwargs).close()
+        venv = make_parallel_vec_env(functools.partial(make_transport_env, **env_kwargs),
+                                     n_copies=n_envs, n_workers=n_workers, seed=seed)
+        return VecMonitor(venv), venv.n_agents
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    make_tracking_env(**env_kwargs).close()
+    cls = SubprocVecEnv if n_workers > 0 else DummyVecEnv
+    venv = make_vec_env(make_tracking_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
+                        env_kwargs=env_kwargs)
+    return venv, 1
+
+
+def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: int = 0,
+              n_envs: int = 2, n_workers: int = 0, env_kwargs: Mapping[str, Any] | None = None,
+              resume: bool = False, ppo_kwargs: Mapping[str, Any] | None = None,
+              progress: bool = True, checkpoint_every: int = 50_000, normalize: bool = False,
+              torch_threads: int | None = 1, verbose: int = 0):
+    """Train PPO (``MlpPolicy``, CPU) on ``transport`` or ``tracking`` and save it under
+    ``out_dir``.
+
+    Args:
+        env_name: ``"transport"`` (PettingZoo, parameter sharing through `ParallelVecEnv`;
+            SB3 timesteps are agent-steps, ``n_robots`` per environment step) or
+            ``"tracking"`` (Gymnasium ``formation_mj/Tracking-v0``, ``make_vec_env``).
+        total_timesteps: the run's total (SB3) timesteps. With ``resume=True`` the run
+            continues from its latest checkpoint up to this total (nothing is trained if the
+            checkpoint already has it).
+        out_dir: run folder. Written: ``model.zip`` (final), ``checkpoints/ppo_<N>_steps.zip``
+            (every ``checkpoint_every`` timesteps and at the end), ``learning_curve.csv``,
+            ``train_config.json``, TensorBoard logs under ``tb/``, and with ``normalize``
+            ``vecnormalize.pkl`` (and one per checkpoint).
+        seed: PPO's seed (torch, action sampling) and the environments' (copy ``j`` is reset
+            with ``seed + j``).
+        n_envs: environment copies (transport: ``n_envs × n_robots`` slots).
+        n_workers: 0 runs the copies in this process; ``W > 0`` uses worker processes
+            (transport: ``W`` workers sharing the copies; tracking: SB3's SubprocVecEnv, one
+            process per copy).
+        env_kwargs: keywords of the environment (``backend``, ``preset``, ``n_robots``,
+            ``max_cycles``, …), saved in ``train_config.json`` for evaluation.
+        resume: continue from the latest checkpoint (``reset_num_timesteps=False``: the step
+            count, the TensorBoard run and the learning curve continue).
+        ppo_kwargs: overrides of `DEFAULT_PPO_KWARGS` and of ``n_steps`` (per slot).
+        progress: show a tqdm progress bar.
+        checkpoint_every: timesteps between checkpoints.
+        normalize: wrap in ``VecNormalize`` (observations and rewards); its statistics are
+            saved with the model and used by `load_policy`.
+        torch_threads: ``torch.set_num_threads`` (1 suits the small MLP on 2 cores); None
+            leaves torch's default.
+
+    Returns:
+        The trained ``PPO`` model (its env is closed).
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    _check_env_name(env_name)
+    for name, value, low in (("total_timesteps", total_timesteps, 1), ("n_envs", n_envs, 1),
+                             ("n_workers", n_workers, 0),
+                             ("checkpoint_every", checkpoint_every, 1)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+            raise ConfigError(name, f"{value!r} must be an integer >= {low}")
+    if env_name == "transport" and n_workers > n_envs:
+        raise ConfigError("n_workers", f"{n_workers} workers for {n_envs} environment copies; "
+                                       f"use at most --n-envs")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("out_dir", f"{out_dir} exists and is not a folder")
+    _check_ppo_kwargs(ppo_kwargs or {})
+    env_kwargs = dict(env_kwargs or {})
+    config_path = out_dir / CONFIG_FILE
+    checkpoint = None
+    saved: dict = {}
+    if resume:
+        checkpoint = latest_checkpoint(out_dir)
+        if checkpoint is None:
+            raise ConfigError("resume", f"no checkpoint under {out_dir / CHECKPOINT_DIR}")
+        if config_path.exists():
+            saved = json.loads(config_path.read_text())
+            if saved.get("env_name") != env_name:
+                raise ConfigError("resume", f"{out_dir} holds a {saved.get('env_name')} run, "
+                                            f"not {env_name}")
+            # the run goes on in the environment it started in; given keywords override
+            env_kwargs = dict(saved.get("env_kwargs", {}), **env_kwargs)
+    elif latest_checkpoint(out_dir) is not None:
+        raise ConfigError("out_dir", f"{out_dir} already holds a run; use resume (--resume) "
+                                     f"or another folder")
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+
+    venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / CHECKPOINT_DIR).mkdir(exist_ok=True)
+        if checkpoint is not None:
+            vn_path = _vecnormalize_of(checkpoint)
+            if vn_path.exists():
+                venv = VecNormalize.load(str(vn_path), venv)
+                venv.training = True
+            model = PPO.load(str(checkpoint), env=venv, device="cpu",
+                             tensorboard_log=str(out_dir / "tb"), verbose=verbose)
+            # fresh, reproducible randomness for the continued part
+            model.set_random_seed(seed + model.num_timesteps)
+        else:
+            if normalize:
+                venv = VecNormalize(venv, gamma=dict(DEFAULT_PPO_KWARGS,
+                                                     **(ppo_kwargs or {}))["gamma"])
+            kwargs = dict(DEFAULT_PPO_KWARGS, **(ppo_kwargs or {}))
+            if "n_steps" not in kwargs:  # ~2048 samples a rollout, a multiple of batch_size
+                q = kwargs["batch_size"] // math.gcd(kwargs["batch_size"], venv.num_envs)
+                kwargs["n_steps"] = max(q * math.ceil(2048 / venv.num_envs / q), q)
+            model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=verbose,
+                        tensorboard_log=str(out_dir / "tb"), **kwargs)
+            (out_dir / CURVE_FILE).unlink(missing_ok=True)  # a fresh run, a fresh curve
+        config = {
+            "env_name": env_name, "env_kwargs": env_kwargs, "seed": seed, "n_envs": n_envs,
+            "n_workers": n_workers, "normalize": isinstance(venv, VecNormalize),
+            "ppo_kwargs": dict(ppo_kwargs or {}), "total_timesteps": total_timesteps,
+            "agents_per_episode": agents_per_episode,
+        }
+        if checkpoint is not None:
+            config["ppo_kwargs"] = saved.get("ppo_kwargs", {})  # a resumed model keeps its own
+            config["resumed"] = saved.get("resumed", []) + [
+                {"from": checkpoint.name, "seed": seed, "n_envs": n_envs}]
+        config_path.write_text(json.dumps(config, indent=2, default=str) + "\n")
+
+        start = model.num_timesteps
+        remaining = total_timesteps - start if checkpoint is not None else total_timesteps
+        callbacks = [
+            CheckpointCallback(save_freq=max(checkpoint_every // venv.num_envs, 1),
+                               save_path=str(out_dir / CHECKPOINT_DIR),
+                               name_prefix=CHECKPOINT_PREFIX,
+                               save_vecnormalize=isinstance(venv, VecNormalize)),
+            LearningCurveCallback(out_dir / CURVE_FILE, agents_per_episode),
+        ]
+        if progress:
+            callbacks.append(TqdmCallback(total=total_timesteps, initial=start))
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
+                        reset_num_timesteps=checkpoint is None, tb_log_name="PPO")
+        final = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
+        model.save(str(final))
+        model.save(str(out_dir / MODEL_FILE))
+        if isinstance(venv, VecNormalize):
+            venv.save(str(_vecnormalize_of(final)))
+            venv.save(str(out_dir / VECNORM_FILE))
+    finally:
+        venv.close()
+    return model
+
+
+# --- loading and evaluation ----------------------------------------------------------------
+class NormalizedPolicy:
+    """An SB3 model behind the VecNormalize observation statistics it was trained with; has
+    the ``predict`` of an SB3 model."""
+
+    def __init__(self, model, obs_rms, clip_obs: float, epsilon: float):
+        self.model = model
+        self.obs_rms = obs_rms
+        self.clip_obs = clip_obs
+        self.epsilon = epsilon
+        self.observation_space = model.observation_space
+        self.action_space = model.action_space
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+                       -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return self.model.predict(self.normalize(np.asarray(observation)), state, episode_start,
+                                  deterministic)
+
+
+def _run_dir_of(path: Path) -> Path:
+    """The run folder of a model file (``model.zip`` lies in it, checkpoints one below)."""
+    for folder in (path.parent, path.parent.parent):
+        if (folder / CONFIG_FILE).exists():
+            return folder
+    return path.parent
+
+
+def resolve_model_path(path: str | Path) -> Path:
+    """A model file from a path that is either the file or a run folder."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / MODEL_FILE
+    if not path.exists() and path.suffix != ".zip" and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.is_file():
+        raise ConfigError("MODEL", f"{path}: no such model file")
+    return path
+
+
+def load_config(path: str | Path) -> dict:
+    """The ``train_config.json`` of the run a model belongs to ({} if there is none)."""
+    config = _run_dir_of(resolve_model_path(path)) / CONFIG_FILE
+    return json.loads(config.read_text()) if config.exists() else {}
+
+
+def load_policy(path: str | Path):
+    """Load a saved PPO model (a ``.zip`` or a run folder) on the CPU for acting.
+
+    Returns the SB3 ``PPO`` model, or a `NormalizedPolicy` around it when VecNormalize
+    statistics were saved with it (``vecnormalize.pkl`` beside ``model.zip``, or
+    ``ppo_vecnormalize_<N>_steps.pkl`` beside a checkpoint). Either has
+    ``predict(obs, deterministic=True)``. The run's ``train_config.json`` (environment name and
+    keywords) is attached as ``policy.train_config`` when present.
+    """
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    path = resolve_model_path(path)
+    try:
+        model = PPO.load(str(path), device="cpu")
+    except Exception as err:  # noqa: BLE001 — a corrupt/foreign file is bad input
+        raise ConfigError("MODEL", f"{path}: not a PPO model ({err})") from err
+    m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)
+    vn = _vecnormalize_of(path) if m else path.with_name(VECNORM_FILE)
+    policy = model
+    if vn.exists():
+        with vn.open("rb") as f:
+            stats = pickle.load(f)
+        if stats.norm_obs:
+            policy = NormalizedPolicy(model, stats.obs_rms, stats.clip_obs, stats.epsilon)
+    policy.train_config = load_config(path)
+    return policy
+
+
+def evaluate_sb3(model_path: str | Path, episodes: int = 10, seed: int = 0,
+                 env_overrides: Mapping[str, Any] | None = None) -> dict:
+    """Evaluate a saved model on the environment it was trained on (``train_config.json``),
+    with ``env_overrides`` (e.g. another ``preset``) on top of the training keywords.
+
+    Runs `formation_mj.rl.evaluation.evaluate` (which wraps the model with
+    `formation_mj.rl.policies.from_sb3`): the same metrics as scenario runs, plus return and
+    episode length. Returns a JSON-ready dict."""
+    policy = load_policy(model_path)
+    config = policy.train_config
+    if "env_name" not in config:
+        raise ConfigError("MODEL", f"{model_path}: no {CONFIG_FILE} beside the model, so the "
+                                   f"environment it was trained on is unknown")
+    env_name = config["env_name"]
+    env_kwargs = dict(config.get("env_kwargs", {}), **(env_overrides or {}))
+    from formation_mj.rl.evaluation import as_json, evaluate
+
+    result = as_json(evaluate(policy, env_name, episodes, seed, env_kwargs, keep_records=False))
+    result.update(env=env_name, env_kwargs=env_kwargs, model=str(resolve_model_path(model_path)))
+    return result
