@@ -20,9 +20,11 @@ import numpy as np
 
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.physics.world import RobotPlacement
+from formation_mj.physics.footprints import footprint_collisions
+from formation_mj.physics.world import Collisions, RobotPlacement
 
 CommandMode = Literal["unicycle", "wheels", "voltage"]
+
 COMMAND_MODES: tuple[str, ...] = ("unicycle", "wheels", "voltage")
 BACKENDS: tuple[str, ...] = ("kinematic", "mujoco")
 
@@ -122,6 +124,13 @@ class Simulator(ABC):
         gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - (radius[:, None] + radius[None])
         np.fill_diagonal(gap, np.inf)
         return (gap < 0).any(axis=1)
+
+    def collisions(self) -> Collisions:
+        """What touches now: robot–robot pairs (i, j), i < j, and robot–obstacle pairs
+        (i, k) with k the index in the scenario's obstacles. The MuJoCo backend reads its
+        contacts (any geom of robot i against any geom of robot j or obstacle k); the
+        kinematic backend overlaps footprints (`formation_mj.physics.footprints`)."""
+        return footprint_collisions(self.robot_poses(), self.robots, getattr(self, "obstacles", ()))
 
     def payload_pose(self) -> np.ndarray | None:
         """(x, y, z, qw, qx, qy, qz) of the payload, or None without one."""

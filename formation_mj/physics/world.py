@@ -1,4 +1,5 @@
-"""What a simulated world holds: robots at their initial poses, a payload, static obstacles.
+"""What a simulated world holds: robots at their initial poses, a payload, static obstacles,
+and what touches what (`Collisions`).
 
 Plain frozen dataclasses below every backend, the scene composition and the scenario loader,
 so that each of them can describe a world without importing another.
@@ -7,7 +8,7 @@ so that each of them can describe a world without importing another.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from formation_mj.physics.robots import RobotSpec
 
@@ -45,3 +46,14 @@ class Obstacle:
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
+
+
+class Collisions(NamedTuple):
+    """Contacts at one instant: ``robots`` pairs (i, j) with i < j, ``obstacles`` pairs
+    (robot i, obstacle k), both sorted."""
+
+    robots: tuple[tuple[int, int], ...] = ()
+    obstacles: tuple[tuple[int, int], ...] = ()
+
+    def __bool__(self) -> bool:
+        return bool(self.robots or self.obstacles)
