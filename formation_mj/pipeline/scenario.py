@@ -91,6 +91,9 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     source: Path | None = None
     effects: Effects = Effects()
+    # What the loader accepted but a user should hear about (printed before a run, kept in
+    # metrics.json["warnings"]); bad input is refused instead.
+    warnings: tuple[str, ...] = ()
 
     @property
     def robots(self) -> list[RobotSpec]:
