@@ -80,7 +80,10 @@ class RobotSpec:
         v_max, omega_max: the advertised / paper limits of body speed [m/s] and yaw rate
             [rad/s]; controllers use them, the physics may allow less (see README).
         wheel_speed_limit: the firmware's clamp on the wheel-speed command [rad/s].
-        payload_max: advertised payload [kg].
+        payload_max: rated payload [kg]: the maker's figure (Burger 15 kg, Waffle Pi 30 kg,
+            ROBOTIS e-manual) or, where the source gives none (s000_small, mtracker), an
+            assumption stated in the robot's README. A scenario whose box is heavier than
+            its carriers' sum gets a warning (formation_mj.pipeline.scenario).
         top_plate_height: height of the top of the top plate above the floor [m].
         top_plate_radius: half-size of the top plate's footprint [m].
         speed_loop: gains of the wheel-speed loop.

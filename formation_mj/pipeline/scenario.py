@@ -7,18 +7,28 @@ controller kind all raise `ConfigError` naming the file and the dotted field (e.
 is simulated or written while loading, so a caller can validate fully before it creates any
 output.
 
+Refused as well, because a run could not mean what the file says or would never end:
+anything but a regular file of at most 1 MiB (a FIFO would block forever), values nested
+more than 16 levels (Python's TOML parser recurses), a name that is not a safe folder name,
+more than 10 million control steps, a robot placed beyond 10 km of the origin or turned more
+than one turn either way, and a robot placed inside an obstacle (both backends). Accepted with
+a warning in `Scenario.warnings` (the run shows what happens): robots that start overlapping
+on the kinematic backend (its robots are the papers' points; the collision report counts the
+overlap) and a payload heavier than its carriers' combined rated payload.
+
 Schema (see the shipped envs/*.toml)::
 
-    name = "s000_ex1_ellipse"     # [A-Za-z0-9_.-]+, also the default output folder name
+    name = "s000_ex1_ellipse"     # [A-Za-z0-9_.-], 1-100 characters, not starting with '.':
+                                  #   also the default output folder name runs/<name>/
     description = "one line"      # optional
     duration = 200.0              # s, (0, 1e5]
-    control_dt = 0.01             # s, the controller step τ, (0, 1]
+    control_dt = 0.01             # s, the controller step τ, (0, 1]; at most 1e7 steps
     backend = "kinematic"         # optional: kinematic (default) | mujoco
     seed = 0                      # optional integer >= 0
 
     [[robots]]                    # one table per robot, in order; robot i is "robot_i"
     type = "burger"               # formation_mj.physics.robots.ROBOTS key
-    pose = [0.0, 0.0, 0.0]        # x [m], y [m], θ [rad]
+    pose = [0.0, 0.0, 0.0]        # x, y [m] in [-1e4, 1e4], θ [rad] in [-2π, 2π]
 
     [reference]                   # formation_mj.control.trajectories.make_reference
     [formation]                   # optional, formation_mj.control.formation.make_formation
@@ -29,7 +39,9 @@ Schema (see the shipped envs/*.toml)::
     [[obstacles]]                 # optional: kind = box | cylinder | wall,
                                   #   size = MuJoCo half sizes (box: hx, hy, hz;
                                   #   cylinder: radius, half height; wall: half length,
-                                  #   half thickness, half height), position = [x, y], yaw = rad
+                                  #   half thickness, half height), position = [x, y] (m,
+                                  #   as poses), yaw = rad in [-2π, 2π]; no robot may start
+                                  #   inside one
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.simulator import BACKENDS
 from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.physics.conditions import Conditions
@@ -64,7 +77,30 @@ OBSTACLE_KEYS = ("kind", "size", "position", "yaw")
 OBSTACLE_SIZES = {"box": 3, "cylinder": 2, "wall": 3}
 MAX_ROBOTS = 64
 MAX_DURATION = 1.0e5
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9_.\-]+$")
+# The longest run a file may ask for: MAX_DURATION at a 100 Hz control step (the wheel-speed
+# loop rate). Far more than any shipped scenario (at most 40,000 steps), and it keeps an
+# impossible request (1e5 s at 1 µs: 1e11 steps) from being attempted at all.
+MAX_CONTROL_STEPS = 10_000_000
+# The name is also the output folder runs/<name>/: letters, digits, '_', '.' and '-' only (no
+# path separator), not starting with '.' (no '.', '..' or hidden folder). 100 characters
+# leave room under the 255-byte limit of one path component on Linux and macOS for what is
+# put beside or around a name (suffixes, prefixes such as ppo_) and keep it readable.
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]*$")
+MAX_NAME_LENGTH = 100
+# |x|, |y| of robots and obstacles [m]. The MuJoCo floor is an infinite plane, so no arena
+# bounds a pose; 10 km is hundreds of times the extent of any shipped scenario (all within
+# 20 m), still resolved to 2e-12 m in float64 (a wheel moves ~1e-3 m per physics step), and
+# far below where squares of errors overflow (1e300 did) or MuJoCo calls a position bad
+# (mjMAXVAL = 1e10).
+MAX_COORDINATE = 1.0e4
+# |θ| and |yaw| [rad]: one turn either way. A larger heading is almost always degrees written
+# as radians (90 for a quarter turn).
+MAX_ANGLE = 2.0 * math.pi
+# Scenario values nest at most this deep (the shipped files: 4; a piecewise leader: 6).
+# tomllib recurses per level and copy.deepcopy of the tables too, so a deeper file is refused
+# before either can exhaust Python's recursion limit.
+MAX_NESTING = 16
+MAX_FILE_BYTES = 1 << 20  # scenario files are a few kB; this refuses a wrongly chosen file
 
 
 @dataclass(frozen=True)
@@ -92,7 +128,8 @@ class Scenario:
     source: Path | None = None
     effects: Effects = Effects()
     # What the loader accepted but a user should hear about (printed before a run, kept in
-    # metrics.json["warnings"]); bad input is refused instead.
+    # metrics.json["warnings"]); bad input is refused instead. Each is "<field>: <message>"
+    # (the printer adds the file), e.g. "conditions.payload_mass: 80 kg is above ...".
     warnings: tuple[str, ...] = ()
 
     @property
@@ -106,7 +143,7 @@ class Scenario:
     @property
     def n_steps(self) -> int:
         """Number of control steps: floor(duration / control_dt) (at least 1)."""
-        return max(1, int(math.floor(self.duration / self.control_dt + 1e-9)))
+        return _control_steps(self.duration, self.control_dt)
 
     @property
     def source_name(self) -> str:
@@ -123,9 +160,16 @@ class Scenario:
             raise _sourced(err, self.source) from None
 
     def replace(self, **changes: Any) -> "Scenario":
-        """A copy with some fields changed; backend/control_dt consistency is re-checked."""
+        """A copy with some fields changed. Backend/control_dt consistency and the robots'
+        start are re-checked, and the warnings recomputed (unless ``warnings`` is given)."""
         new = dataclasses.replace(self, **changes)
         new.check_backend(new.backend)
+        try:
+            _check_start(new.placements, new.obstacles)
+        except ConfigError as err:
+            raise _sourced(err, new.source) from None
+        if "warnings" not in changes:
+            new = dataclasses.replace(new, warnings=_warnings(new))
         return new
 
     def check_backend(self, backend: str) -> None:
@@ -158,13 +202,56 @@ def _type_name(value: Any) -> str:
             list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
 
 
-def _string(field: str, value: Any, pattern: re.Pattern | None = None) -> str:
+def _string(field: str, value: Any) -> str:
     if not isinstance(value, str):
         raise ConfigError(field, f"expected a string, got {_type_name(value)} {value!r}")
-    if pattern is not None and not pattern.match(value):
-        raise ConfigError(field, f"{value!r} must be non-empty and use only letters, digits, "
-                                 "'_', '.' and '-'")
     return value
+
+
+def _folder_name(field: str, value: Any) -> str:
+    """A name that is safe as one folder name (`NAME_PATTERN`, `MAX_NAME_LENGTH`)."""
+    value = _string(field, value)
+    if len(value) > MAX_NAME_LENGTH:
+        raise ConfigError(field, f"{value[:20]!r}... has {len(value)} characters; at most "
+                                 f"{MAX_NAME_LENGTH} allowed (it names the output folder)")
+    if not NAME_PATTERN.match(value):
+        raise ConfigError(field, f"{value!r} is not a safe folder name: use 1 to "
+                                 f"{MAX_NAME_LENGTH} letters, digits, '_', '.' and '-', not "
+                                 "starting with '.' (it names the output folder runs/<name>/)")
+    return value
+
+
+def _control_steps(duration: float, control_dt: float) -> int:
+    """floor(duration / control_dt) (at least 1); 1e-9 absorbs 200.0 / 0.01 = 19999.999…"""
+    return max(1, int(math.floor(duration / control_dt + 1e-9)))
+
+
+def _check_control_steps(duration: float, control_dt: float) -> None:
+    """At most `MAX_CONTROL_STEPS` steps, i.e. floor(duration / control_dt + 1e-9) <= MAX,
+    tested on the float ratio: it may be inf (control_dt = 5e-324), which floor refuses."""
+    ratio = duration / control_dt
+    if ratio + 1e-9 >= MAX_CONTROL_STEPS + 1:
+        raise ConfigError("control_dt", f"{control_dt:g} s over duration = {duration:g} s is "
+                                        f"{ratio:.3g} control steps; at most "
+                                        f"{MAX_CONTROL_STEPS:,} allowed (e.g. 1e5 s at 0.01 s)")
+
+
+def _check_nesting(data: Mapping[str, Any]) -> None:
+    """`ConfigError` naming the first value nested deeper than `MAX_NESTING` arrays and tables
+    (the document itself is level 1). Iterative, so it cannot itself recurse too deep."""
+    stack: list[tuple[str, Any, int]] = [("", data, 1)]
+    while stack:
+        field, value, level = stack.pop()
+        if isinstance(value, dict):
+            children = [(f"{field}.{k}" if field else str(k), v) for k, v in value.items()]
+        elif isinstance(value, list):
+            children = [(f"{field}[{i}]", v) for i, v in enumerate(value)]
+        else:
+            continue
+        if level > MAX_NESTING:
+            raise ConfigError(field, f"nested more than {MAX_NESTING} arrays or tables deep; "
+                                     "scenario values never need that")
+        stack.extend((f, v, level + 1) for f, v in reversed(children))
 
 
 def _integer(field: str, value: Any, low: int, high: int) -> int:
@@ -207,8 +294,26 @@ def _placements(value: Any) -> tuple[RobotPlacement, ...]:
                 raise ConfigError(f"{field}.{key}", "missing required key")
         spec = get_robot(_string(f"{field}.type", table["type"]), field=f"{field}.type")
         x, y, theta = _vector(f"{field}.pose", table["pose"], 3)
+        _position(f"{field}.pose", (x, y))
+        _angle(f"{field}.pose[2]", theta)
         placements.append(RobotPlacement(spec, x, y, theta))
     return tuple(placements)
+
+
+def _position(field: str, xy: tuple[float, ...]) -> None:
+    """x, y [m] (finite) within `MAX_COORDINATE` of the origin (``field[0]``, ``field[1]``)."""
+    for i, v in enumerate(xy):
+        if abs(v) > MAX_COORDINATE:
+            raise ConfigError(f"{field}[{i}]", f"{v:g} m is outside the allowed range "
+                                               f"[-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] m")
+
+
+def _angle(field: str, value: float) -> float:
+    """An angle [rad] (finite) within one turn either way (`MAX_ANGLE`)."""
+    if abs(value) > MAX_ANGLE:
+        raise ConfigError(field, f"{value:g} rad is more than one turn; allowed [-2π, 2π] rad "
+                                 f"(degrees? {value:g}° is {math.radians(value):.6g} rad)")
+    return value
 
 
 def _payload(value: Any, n_robots: int) -> PayloadSpec:
@@ -239,7 +344,8 @@ def _obstacles(value: Any) -> tuple[Obstacle, ...]:
         size = _vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, 100.0,
                        low_inclusive=False)
         x, y = _vector(f"{field}.position", table.get("position", [0.0, 0.0]), 2)
-        yaw = check_number(f"{field}.yaw", table.get("yaw", 0.0), -math.inf, math.inf)
+        _position(f"{field}.position", (x, y))
+        yaw = _angle(f"{field}.yaw", check_number(f"{field}.yaw", table.get("yaw", 0.0)))
         obstacles.append(Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw))
     return tuple(obstacles)
 
@@ -253,22 +359,72 @@ def _check_backend(backend: str, control_dt: float, conditions: Conditions,
                    "the wheel-speed loop period",
                    context=f"(conditions.speed_loop_rate = {conditions.speed_loop_rate:g} Hz) on the "
                            "mujoco backend")
+    pairs = _overlapping_pairs(placements)
+    if pairs:
+        j, i, gap, need = pairs[0]
+        raise ConfigError(
+            f"robots[{i}].pose",
+            f"robot {i} starts {gap:.3f} m from robot {j}, closer than their body radii "
+            f"allow ({need:.3f} m): the bodies would overlap on the mujoco backend")
+
+
+def _check_start(placements: tuple[RobotPlacement, ...], obstacles: tuple[Obstacle, ...]) -> None:
+    """Refuse a robot whose body (a disc of its ``body_radius``) starts overlapping an
+    obstacle's footprint: on MuJoCo the contact solver throws it (a carried box rose 0.21 m)
+    and the kinematic backend would report a collision from t = 0, neither being the
+    experiment the file describes."""
+    for i, p in enumerate(placements):
+        for k, obstacle in enumerate(obstacles):
+            if disc_obstacle_gap(p.x, p.y, p.spec.body_radius, obstacle) < 0.0:
+                raise ConfigError(
+                    f"robots[{i}].pose",
+                    f"robot {i} at ({p.x:g}, {p.y:g}) starts inside obstacles[{k}] (a "
+                    f"{obstacle.kind} at ({obstacle.x:g}, {obstacle.y:g})): its body (radius "
+                    f"{p.spec.body_radius:g} m) overlaps the obstacle; place it outside")
+
+
+def _overlapping_pairs(placements: tuple[RobotPlacement, ...]
+                       ) -> list[tuple[int, int, float, float]]:
+    """(j, i, distance [m], sum of body radii [m]) for every pair j < i whose bodies overlap."""
+    pairs = []
     for i, a in enumerate(placements):
         for j in range(i):
             b = placements[j]
             gap = math.hypot(a.x - b.x, a.y - b.y)
             need = a.spec.body_radius + b.spec.body_radius
             if gap < need:
-                raise ConfigError(
-                    f"robots[{i}].pose",
-                    f"robot {i} starts {gap:.3f} m from robot {j}, closer than their body radii "
-                    f"allow ({need:.3f} m): the bodies would overlap on the mujoco backend")
+                pairs.append((j, i, gap, need))
+    return pairs
+
+
+def _warnings(scenario: "Scenario") -> tuple[str, ...]:
+    """What the loader accepts but a user should hear about, each "<field>: <message>"."""
+    out = []
+    pairs = _overlapping_pairs(scenario.placements)
+    if pairs and scenario.backend == "kinematic":  # refused on mujoco (`_check_backend`)
+        j, i, gap, need = pairs[0]
+        more = f" (and {len(pairs) - 1} more pair(s))" if len(pairs) > 1 else ""
+        out.append(f"robots[{i}].pose: robot {i} starts {gap:.3f} m from robot {j}, closer than "
+                   f"their body radii allow ({need:.3f} m){more}: the kinematic backend runs "
+                   "them as points and the collision report will count the overlap")
+    if scenario.payload is not None:
+        carriers = [scenario.placements[c].spec for c in scenario.payload.carriers]
+        rated = sum(spec.payload_max for spec in carriers)
+        mass = scenario.conditions.payload_mass
+        if mass > rated:
+            kinds = ", ".join(f"{carriers.count(spec)} x {spec.name} {spec.payload_max:g} kg"
+                              for spec in dict.fromkeys(carriers))
+            out.append(f"conditions.payload_mass: {mass:g} kg is above the carriers' combined "
+                       f"rated payload of {rated:g} kg ({kinds}): the robots carry more than "
+                       "their specification allows")
+    return tuple(out)
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: Path | str | None = None) -> Scenario:
     """Validate a parsed scenario table (as from ``tomllib``) and build the `Scenario`."""
     src = Path(source) if source is not None else None
     try:
+        _check_nesting(data)
         return _build(dict(data), src)
     except ConfigError as err:
         raise _sourced(err, src) from None
@@ -290,12 +446,13 @@ def _build(data: dict, source: Path | None) -> Scenario:
         if key not in data:
             raise ConfigError(key, "missing required key")
 
-    name = _string("name", data["name"], NAME_PATTERN)
+    name = _folder_name("name", data["name"])
     description = _string("description", data.get("description", ""))
     duration = check_number("duration", data["duration"], 0.0, MAX_DURATION, low_inclusive=False)
     control_dt = check_number("control_dt", data["control_dt"], 0.0, 1.0, low_inclusive=False)
     if control_dt > duration:
         raise ConfigError("control_dt", f"{control_dt:g} s is longer than duration = {duration:g} s")
+    _check_control_steps(duration, control_dt)
     backend = check_choice("backend", data.get("backend", "kinematic"), BACKENDS)
     seed = _integer("seed", data.get("seed", 0), 0, 2**32 - 1)
     placements = _placements(data["robots"])
@@ -306,6 +463,7 @@ def _build(data: dict, source: Path | None) -> Scenario:
 
     payload = _payload(data["payload"], len(placements)) if "payload" in data else None
     obstacles = _obstacles(data["obstacles"]) if "obstacles" in data else ()
+    _check_start(placements, obstacles)
 
     from formation_mj.control.controllers import make_controller
     from formation_mj.control.formation import make_formation
@@ -329,11 +487,12 @@ def _build(data: dict, source: Path | None) -> Scenario:
 
     _check_backend(backend, control_dt, conditions, placements)
     _factory("effects", effects.delay_updates, control_dt)  # rates fit the control step
-    return Scenario(name=name, description=description, duration=duration,
-                    control_dt=control_dt, backend=backend, seed=seed, placements=placements,
-                    reference=reference, formation=formation,
-                    controller_table=copy.deepcopy(controller_table), payload=payload,
-                    conditions=conditions, obstacles=obstacles, source=source, effects=effects)
+    scenario = Scenario(name=name, description=description, duration=duration,
+                        control_dt=control_dt, backend=backend, seed=seed, placements=placements,
+                        reference=reference, formation=formation,
+                        controller_table=copy.deepcopy(controller_table), payload=payload,
+                        conditions=conditions, obstacles=obstacles, source=source, effects=effects)
+    return dataclasses.replace(scenario, warnings=_warnings(scenario))
 
 
 _TOML_POSITION = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
@@ -365,6 +524,10 @@ def load_scenario(path: str | Path) -> Scenario:
     `resolve_scenario`); `ConfigError` naming file and field if bad."""
     path = resolve_scenario(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError("file", f"{size:,} bytes is larger than a scenario file may be "
+                                      f"({MAX_FILE_BYTES:,} bytes)", source=str(path))
         raw = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError("file", "no such scenario file", source=str(path)) from None
@@ -380,6 +543,10 @@ def load_scenario(path: str | Path) -> Scenario:
                           source=str(path)) from None
     try:
         data = tomllib.loads(text)
+    except RecursionError:  # tomllib recurses once per nested array or inline table
+        raise ConfigError("toml", f"nested too deeply to parse; scenario values nest at most "
+                                  f"{MAX_NESTING} arrays or tables deep",
+                          source=str(path)) from None
     except tomllib.TOMLDecodeError as err:
         message = str(err)
         where = _TOML_POSITION.search(message)

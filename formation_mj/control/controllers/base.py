@@ -4,15 +4,24 @@ A controller is built from its scenario parameters, ``reset`` once per run with 
 number of robots and its control step, then called once per control step with what it
 may observe. It keeps its own memory (e.g. the previous θ_d of seed 000 (6)) and returns
 the unicycle command it wants, before any saturation by the robot.
+
+Each controller class declares its numeric parameters once, in ``PARAMS`` (name → `Param`:
+default, unit, meaning, allowed range). The base class reads them from a scenario's
+``[controller]`` table (`Controller.from_table`), fills the defaults of direct construction
+(`Controller._set_params`) and reports them (`Controller.params`), so a default or a range
+is written in one place only.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
+
+from formation_mj.validation import check_keys, check_number
 
 
 @dataclass
@@ -59,12 +68,42 @@ class ControlOutput:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Param:
+    """One numeric parameter of a controller.
+
+    Attributes:
+        default: the value when a table or a constructor call leaves it out.
+        unit: its unit (``"1/s"``, ``"m"``, ``"-"``).
+        meaning: what it is, with the equation it enters (e.g. ``seed 000 (7)``).
+        low, high: the allowed range; ``low_inclusive``, ``high_inclusive`` close its ends.
+            The default range (0, inf] is that of a gain.
+    """
+
+    default: float
+    unit: str
+    meaning: str
+    low: float = 0.0
+    high: float = math.inf
+    low_inclusive: bool = False
+    high_inclusive: bool = True
+
+    def read(self, field: str, value: Any) -> float:
+        """``value`` as a float inside the range; `ConfigError` naming ``field`` if not."""
+        return check_number(field, value, self.low, self.high, self.low_inclusive,
+                            self.high_inclusive)
+
+
 class Controller(ABC):
-    """Base class. Subclasses set ``name`` and ``equations`` and implement the three hooks."""
+    """Base class. Subclasses set ``name``, ``equations`` and ``PARAMS`` (plus
+    ``TABLE_KEYS``, the other keys their table may hold) and implement ``build``, ``reset``
+    and ``compute``."""
 
     name: ClassVar[str]
     equations: ClassVar[str] = ""
     needs_ranges: ClassVar[bool] = False  # the runner then passes extras["ranges"]
+    PARAMS: ClassVar[Mapping[str, Param]] = {}
+    TABLE_KEYS: ClassVar[tuple[str, ...]] = ()  # non-numeric keys, read by `build`
 
     def leaders_of(self, i: int) -> tuple[int, ...]:
         """The robots whose messages robot ``i`` needs. When one of them is lost, the runner
@@ -72,12 +111,39 @@ class Controller(ABC):
         return ()
 
     @classmethod
-    @abstractmethod
-    def from_table(cls, table, reference, formation, robots, field: str = "controller") -> "Controller":
+    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
+                   field: str = "controller") -> "Controller":
         """Build from a scenario's ``[controller]`` table (``name`` plus parameters, strict
         keys: an unknown or out-of-range parameter raises `ConfigError` naming
         ``<field>.<key>``), the reference trajectory, the formation (or None) and the robots'
-        specs."""
+        specs. Checks the keys, reads every ``PARAMS`` entry (its default where the table
+        leaves it out), then hands the rest to `build`."""
+        table = dict(table)
+        check_keys(field, table, ("name", *cls.PARAMS, *cls.TABLE_KEYS))
+        params = {key: spec.read(f"{field}.{key}", table.get(key, spec.default))
+                  for key, spec in cls.PARAMS.items()}
+        return cls.build(table, params, reference, formation, list(robots), field)
+
+    @classmethod
+    @abstractmethod
+    def build(cls, table: dict, params: dict[str, float], reference, formation, robots: list,
+              field: str) -> "Controller":
+        """The controller from its checked ``params`` and the table's ``TABLE_KEYS``
+        (validated here, `ConfigError` naming ``<field>.<key>``)."""
+
+    def _set_params(self, params: Mapping[str, float]) -> None:
+        """Set every ``PARAMS`` entry as an attribute: the given value, else its default.
+        `TypeError` for a name that is not a parameter (a typo must fail loudly)."""
+        unknown = sorted(set(params) - set(self.PARAMS))
+        if unknown:
+            raise TypeError(f"{type(self).__name__} has no parameter(s) {unknown}; "
+                            f"parameters: {', '.join(self.PARAMS)}")
+        for key, spec in self.PARAMS.items():
+            setattr(self, key, float(params.get(key, spec.default)))
+
+    def params(self) -> dict[str, float]:
+        """The numeric parameters, name → value."""
+        return {key: getattr(self, key) for key in self.PARAMS}
 
     @abstractmethod
     def reset(self, n_robots: int, dt: float, observation: Observation) -> None:
@@ -102,3 +168,31 @@ def checked_poses(observation: Observation, n_robots: int | None) -> np.ndarray:
     if poses.shape != (n_robots, 3):
         raise ValueError(f"observation.poses must have shape ({n_robots}, 3), got {poses.shape}")
     return poses
+
+
+class LeaderRobots(Controller):
+    """Base of the leader–follower controllers of seed 001 §4.2-4.3: the leader robots in
+    ``self.motions`` ({robot index: `formation_mj.control.leaders.LeaderMotion`}) drive their
+    reference inputs (v_r(t), ω_r(t)) open loop, as in the paper's simulations; a subclass
+    sets ``motions`` in its constructor and computes the followers' rows."""
+
+    motions: dict
+
+    def _reset_leaders(self, n_robots: int, observation: Observation | None) -> None:
+        """Remember the number of robots and their initial poses, from which the leaders'
+        targets are their exact motions (without an observation: where they are)."""
+        self._n = int(n_robots)
+        self._pose0 = (None if observation is None
+                       else np.asarray(observation.poses, dtype=float).copy())
+
+    def _leader_rows(self, t: float, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cmd [N, 2], target [N, 2]) at ``t`` [s] with the leader robots' rows filled —
+        cmd (v_r(t) [m/s], ω_r(t) [rad/s]), target their exact position [m] — and every
+        other row cmd 0, target where the robot is."""
+        cmd = np.zeros((self._n, 2))
+        target = poses[:, :2].copy()
+        for r, motion in self.motions.items():
+            cmd[r] = motion.command(t)
+            if self._pose0 is not None:
+                target[r] = motion.pose(t, self._pose0[r])[:2]
+        return cmd, target

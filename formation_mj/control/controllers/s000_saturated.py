@@ -40,16 +40,16 @@ Choices the slides leave open (documented, tested):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
+                                                   checked_poses)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.formation import CircularFormation, VirtualLeader
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
 
 _D_MIN = 1e-12  # [m]; below it atan2(e_y, e_x) is treated as undefined
 
@@ -61,51 +61,35 @@ class SaturatedTracking(Controller):
         reference: the trajectory (x_d, y_d) of the robot, or of the formation centre.
         formation: a `CircularFormation`, or None (each robot tracks the reference).
         robots: the robots' specs (used by `feasibility` for the wheel-speed limit).
-        v_max: v_max [m/s] of (7). omega_max: ω_max [rad/s] of (8).
-        eta_v: η_v [1/m] of (7). eta_omega: η_ω [1/rad] of (8).
-        Omega_max: Ω_max [rad/s] of (8), (10). epsilon_theta: ε_θ [rad/s] of (9)-(10).
+        **params: the `PARAMS` by name (defaults: seed 000 Table 1): v_max [m/s] of (7),
+            omega_max: ω_max [rad/s] of (8), eta_v: η_v [1/m] of (7), eta_omega: η_ω [1/rad]
+            of (8), Omega_max: Ω_max [rad/s] of (8), (10), epsilon_theta: ε_θ [rad/s] of
+            (9)-(10).
     """
 
     name = "s000_saturated_tracking"
     equations = "seed 000 (2), (6)-(10), (14)-(19)"
-    PARAMS: dict[str, tuple[float, str, str]] = {
-        "v_max": (0.52, "m/s", "maximum translational speed, seed 000 (7)"),
-        "omega_max": (11.5, "rad/s", "maximum angular speed, seed 000 (8)"),
-        "eta_v": (10.0, "1/m", "distance gain, seed 000 (7)"),
-        "eta_omega": (10.0, "1/rad", "heading gain, seed 000 (8)"),
-        "Omega_max": (7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)"),
-        "epsilon_theta": (0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)"),
+    PARAMS = {
+        "v_max": Param(0.52, "m/s", "maximum translational speed, seed 000 (7)"),
+        "omega_max": Param(11.5, "rad/s", "maximum angular speed, seed 000 (8)"),
+        "eta_v": Param(10.0, "1/m", "distance gain, seed 000 (7)"),
+        "eta_omega": Param(10.0, "1/rad", "heading gain, seed 000 (8)"),
+        "Omega_max": Param(7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)"),
+        "epsilon_theta": Param(0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)"),
     }
 
     def __init__(self, reference, formation: CircularFormation | None = None,
-                 robots: Sequence[RobotSpec] = (), *, v_max: float = 0.52,
-                 omega_max: float = 11.5, eta_v: float = 10.0, eta_omega: float = 10.0,
-                 Omega_max: float = 7.9, epsilon_theta: float = 0.1):
+                 robots: Sequence[RobotSpec] = (), **params: float):
         self.reference = reference
         self.formation = formation
         self.robots = list(robots)
-        self.v_max = float(v_max)
-        self.omega_max = float(omega_max)
-        self.eta_v = float(eta_v)
-        self.eta_omega = float(eta_omega)
-        self.Omega_max = float(Omega_max)
-        self.epsilon_theta = float(epsilon_theta)
+        self._set_params(params)
         self._dt: float | None = None
         self._n: int | None = None
 
-    # --- construction from a scenario table -----------------------------------------
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "SaturatedTracking":
-        table = dict(table)
-        check_keys(field, table, ("name", *cls.PARAMS))
-        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, math.inf,
-                                    low_inclusive=False)
-                  for key, (default, _, _) in cls.PARAMS.items()}
+    def build(cls, table, params, reference, formation, robots, field) -> "SaturatedTracking":
         return cls(reference, formation, robots, **params)
-
-    def params(self) -> dict[str, float]:
-        return {key: getattr(self, key) for key in self.PARAMS}
 
     # --- Controller interface --------------------------------------------------------
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:

@@ -52,17 +52,18 @@ robot, in robot order), ``c1``, ``c2``, ``pe_window`` (δ of (4.4) used by the r
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
+                                                   checked_poses)
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import Leader, LeaderMotion, make_leader
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
+from formation_mj.validation import check_number
 
 
 
@@ -83,39 +84,37 @@ class CascadeFormation(Controller):
         pose0: the virtual robot's initial pose q_r,0 (x, y, φ) [m, m, rad].
         offsets: d_ri [m], [N, 2], one row per robot.
         robots: the robots' specs (unused by the law).
-        c1: c1 [1/s] of (4.3). c2: c2 [1/s] of (4.3).
-        pe_window: δ [s] for the report of (4.4).
+        **params: the `PARAMS` by name: c1 [1/s] and c2 [1/s] of (4.3), pe_window: δ [s]
+            for the report of (4.4).
     """
 
     name = "s001_cascade"
     equations = "seed 001 (4.1)-(4.5)"
-    PARAMS: dict[str, tuple[float, str, str]] = {
-        "c1": (1.0, "1/s", "heading gain, seed 001 (4.3) (not given by seed 001)"),
-        "c2": (0.1, "1/s", "along-track gain, seed 001 (4.3) (2 omega_r of §4.1.2: critically damped)"),
-        "pe_window": (10.0, "s", "window delta of the persistent-excitation report, seed 001 (4.4)"),
+    PARAMS = {
+        "c1": Param(1.0, "1/s", "heading gain, seed 001 (4.3) (not given by seed 001)", high=1e6),
+        "c2": Param(0.1, "1/s", "along-track gain, seed 001 (4.3) (2 omega_r of §4.1.2: "
+                                "critically damped)", high=1e6),
+        "pe_window": Param(10.0, "s", "window delta of the persistent-excitation report, "
+                                      "seed 001 (4.4)", high=1e6),
     }
+    TABLE_KEYS = ("leader", "offsets")
 
     def __init__(self, motion: LeaderMotion, pose0: Sequence[float], offsets,
-                 robots: Sequence[RobotSpec] = (), *, c1: float = 1.0, c2: float = 0.1,
-                 pe_window: float = 10.0):
+                 robots: Sequence[RobotSpec] = (), **params: float):
         self.motion = motion
         self.pose0 = np.asarray(pose0, dtype=float).reshape(3)
         self.offsets = np.asarray(offsets, dtype=float).reshape(-1, 2)
         self.robots = list(robots)
-        self.c1, self.c2, self.pe_window = float(c1), float(c2), float(pe_window)
+        self._set_params(params)
         self._n: int | None = None
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "CascadeFormation":
-        table = dict(table)
-        check_keys(field, table, ("name", "leader", "offsets", *cls.PARAMS))
+    def build(cls, table, params, reference, formation, robots, field) -> "CascadeFormation":
         if "leader" not in table:
             raise ConfigError(f"{field}.leader", "missing required key: the virtual reference "
                                                  "robot, e.g. {kind = \"unicycle\", v = 0.1, "
                                                  "omega = 0.05, pose = [0, -2, 0]}")
         leader: Leader = make_leader(table["leader"], f"{field}.leader", pose="required")
-        robots = list(robots)
         raw = table.get("offsets")
         if raw is None:
             raise ConfigError(f"{field}.offsets", "missing required key: d_ri = [dx, dy] [m] "
@@ -129,13 +128,7 @@ class CascadeFormation(Controller):
                 raise ConfigError(f"{field}.offsets[{i}]", f"expected [dx, dy] [m], got {row!r}")
             offsets.append([check_number(f"{field}.offsets[{i}][{k}]", v, -1e4, 1e4)
                             for k, v in enumerate(row)])
-        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, 1e6,
-                                    low_inclusive=False)
-                  for key, (default, _, _) in cls.PARAMS.items()}
         return cls(leader.motion, leader.pose0, offsets, robots, **params)
-
-    def params(self) -> dict[str, float]:
-        return {key: getattr(self, key) for key in self.PARAMS}
 
     # --- Controller interface --------------------------------------------------------
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:

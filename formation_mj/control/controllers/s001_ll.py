@@ -57,17 +57,18 @@ Table (``[controller]``)::
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
+                                                   checked_poses)
 from formation_mj.control.controllers.s001_lpsi import leader_motions, offset_point, robot_index
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
+from formation_mj.validation import check_number
 
 _SIN_MIN = 1e-6
 
@@ -129,47 +130,42 @@ def desired_point(p1, p2, l1: float, l2: float, side_point) -> np.ndarray:
     return p1 + a * u + side * math.sqrt(h2) * nrm
 
 
-class LLFormation(Controller):
+class LLFormation(LeaderRobots):
     """Seed 001 (4.16)-(4.18): one follower on two leaders, leader robots on (v_r(t), ω_r(t)).
 
     Args:
         follower: the follower's index. leaders: the two leaders' indices (paper: 1, 2).
         l_d: (l13^d, l23^d) [m]. motions: {leader robot: `LeaderMotion`}.
-        c: offset c [m]. alpha1, alpha2: α1, α2 [1/s].
+        **params: the `PARAMS` by name: c: offset c [m], alpha1, alpha2: α1, α2 [1/s].
     """
 
     name = "s001_ll"
     equations = "seed 001 (4.16)-(4.18)"
-    PARAMS: dict[str, tuple[float, str, str]] = {
-        "c": (0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.16)"),
-        "alpha1": (1.0, "1/s", "gain on l13, seed 001 (4.17)-(4.18), §4.3.2"),
-        "alpha2": (1.0, "1/s", "gain on l23, seed 001 (4.17)-(4.18), §4.3.2"),
+    PARAMS = {
+        "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.16)",
+                   high=1e3),
+        "alpha1": Param(1.0, "1/s", "gain on l13, seed 001 (4.17)-(4.18), §4.3.2", high=1e3),
+        "alpha2": Param(1.0, "1/s", "gain on l23, seed 001 (4.17)-(4.18), §4.3.2", high=1e3),
     }
+    TABLE_KEYS = ("leader", "follower", "leaders", "l_d")
 
     def __init__(self, follower: int, leaders: Sequence[int], l_d: Sequence[float],
-                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (), *,
-                 c: float = 0.1, alpha1: float = 1.0, alpha2: float = 1.0):
+                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (),
+                 **params: float):
         self.follower = int(follower)
         self.leaders = tuple(int(j) for j in leaders)
         self.l_d = tuple(float(x) for x in l_d)
         self.motions = dict(motions)
         self.robots = list(robots)
-        self.c, self.alpha1, self.alpha2 = float(c), float(alpha1), float(alpha2)
+        self._set_params(params)
         self._n: int | None = None
         self._pose0: np.ndarray | None = None
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "LLFormation":
-        table = dict(table)
-        check_keys(field, table, ("name", "leader", "follower", "leaders", "l_d", *cls.PARAMS))
-        robots = list(robots)
+    def build(cls, table, params, reference, formation, robots, field) -> "LLFormation":
         n = len(robots)
         if n < 3:
             raise ConfigError(field, f"the l-l controller needs at least 3 robots, got {n}")
-        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, 1e3,
-                                    low_inclusive=False)
-                  for key, (default, _, _) in cls.PARAMS.items()}
         for key in ("follower", "leaders", "l_d"):
             if key not in table:
                 raise ConfigError(f"{field}.{key}", "missing required key")
@@ -195,9 +191,6 @@ class LLFormation(Controller):
         motions = leader_motions(table, field, roots)
         return cls(f, leaders, l_d, motions, robots, **params)
 
-    def params(self) -> dict[str, float]:
-        return {key: getattr(self, key) for key in self.PARAMS}
-
     # --- Controller interface --------------------------------------------------------
     def leaders_of(self, i: int) -> tuple[int, ...]:
         return self.leaders if int(i) == self.follower else ()
@@ -206,21 +199,13 @@ class LLFormation(Controller):
         n = int(n_robots)
         if max(self.follower, *self.leaders, *self.motions) >= n:
             raise ValueError(f"robot indices exceed {n} robots")
-        self._n = n
-        self._pose0 = (None if observation is None
-                       else np.asarray(observation.poses, dtype=float).copy())
+        self._reset_leaders(n, observation)
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
         n, c, f = self._n, self.c, self.follower
-        t = float(observation.t)
-        cmd = np.zeros((n, 2))
-        target = poses[:, :2].copy()
+        cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l13", "l23", "e_l13", "e_l23", "sin_g12")}
-        for r, motion in self.motions.items():
-            cmd[r] = motion.command(t)
-            if self._pose0 is not None:
-                target[r] = motion.pose(t, self._pose0[r])[:2]
         k1, k2 = (np.asarray(observation.known(f, j), dtype=float) for j in self.leaders)
         own = poses[f]
         P = offset_point(own, c)

@@ -84,7 +84,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
+                                                   checked_poses)
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion, make_leader
@@ -162,45 +163,41 @@ def theorem2(K1: float, K2: float, l_d: float, psi_d: float, c: float) -> tuple[
     return math.hypot(A, B) / c, math.atan2(B, A)
 
 
-class LPsiFormation(Controller):
+class LPsiFormation(LeaderRobots):
     """Seed 001 (4.8)-(4.13): followers on l–ψ pairs, leader robots on (v_r(t), ω_r(t)).
 
     Args:
         pairs: (follower, leader, l^d [m], ψ^d [rad]) per follower.
         motions: {leader robot index: its `LeaderMotion`}.
         robots: the robots' specs.
-        c: offset c [m]. alpha1, alpha2: α1, α2 [1/s] of (4.10)-(4.11).
+        **params: the `PARAMS` by name: c: offset c [m], alpha1, alpha2: α1, α2 [1/s] of
+            (4.10)-(4.11).
     """
 
     name = "s001_lpsi"
     equations = "seed 001 (4.8)-(4.14)"
-    PARAMS: dict[str, tuple[float, str, str]] = {
-        "c": (0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), (4.12)"),
-        "alpha1": (0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2"),
-        "alpha2": (0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2"),
+    PARAMS = {
+        "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), "
+                             "(4.12)", high=1e3),
+        "alpha1": Param(0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2", high=1e3),
+        "alpha2": Param(0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2", high=1e3),
     }
+    TABLE_KEYS = ("leader", "pairs")
 
     def __init__(self, pairs: Sequence[tuple[int, int, float, float]],
-                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (), *,
-                 c: float = 0.1, alpha1: float = 0.5, alpha2: float = 0.5):
+                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (),
+                 **params: float):
         self.pairs = [(int(f), int(j), float(l_d), float(p_d)) for f, j, l_d, p_d in pairs]
         self.motions = dict(motions)
         self.robots = list(robots)
-        self.c, self.alpha1, self.alpha2 = float(c), float(alpha1), float(alpha2)
+        self._set_params(params)
         self._leader = {f: j for f, j, _, _ in self.pairs}
         self._n: int | None = None
         self._pose0: np.ndarray | None = None
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "LPsiFormation":
-        table = dict(table)
-        check_keys(field, table, ("name", "leader", "pairs", *cls.PARAMS))
-        robots = list(robots)
+    def build(cls, table, params, reference, formation, robots, field) -> "LPsiFormation":
         n = len(robots)
-        params = {key: check_number(f"{field}.{key}", table.get(key, default), 0.0, 1e3,
-                                    low_inclusive=False)
-                  for key, (default, _, _) in cls.PARAMS.items()}
         raw = table.get("pairs")
         if not isinstance(raw, list) or not raw or not all(isinstance(p, dict) for p in raw):
             raise ConfigError(f"{field}.pairs", "expected a non-empty array of tables {follower, "
@@ -243,9 +240,6 @@ class LPsiFormation(Controller):
         motions = leader_motions(table, field, roots)
         return cls(pairs, motions, robots, **params)
 
-    def params(self) -> dict[str, float]:
-        return {key: getattr(self, key) for key in self.PARAMS}
-
     # --- Controller interface --------------------------------------------------------
     def leaders_of(self, i: int) -> tuple[int, ...]:
         j = self._leader.get(int(i))
@@ -259,21 +253,13 @@ class LPsiFormation(Controller):
         missing = [i for i in range(n) if i not in self._leader and i not in self.motions]
         if missing:
             raise ValueError(f"robots {missing} are neither followers nor driven leaders")
-        self._n = n
-        self._pose0 = (None if observation is None
-                       else np.asarray(observation.poses, dtype=float).copy())
+        self._reset_leaders(n, observation)
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
         n, c = self._n, self.c
-        t = float(observation.t)
-        cmd = np.zeros((n, 2))
-        target = poses[:, :2].copy()
+        cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l", "psi", "e_l", "e_psi", "gamma")}
-        for r, motion in self.motions.items():  # leader robots: exactly (v_r(t), ω_r(t))
-            cmd[r] = motion.command(t)
-            if self._pose0 is not None:
-                target[r] = motion.pose(t, self._pose0[r])[:2]
         for f, j, l_d, psi_d in self.pairs:
             xj, yj, phj, vj, wj = (float(x) for x in observation.known(f, j))
             own = poses[f]

@@ -136,37 +136,17 @@ have no avoidance: they drive (v_r(t), ω_r(t)).
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Observation
+from formation_mj.control.controllers.base import ControlOutput, Observation, Param
 from formation_mj.control.controllers.s001_lpsi import LPsiFormation
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
-
-# name: (default, unit, meaning, low, high, low inclusive)
-AVOID_PARAMS: dict[str, tuple[float, str, str, float, float, bool]] = {
-    "k1": (0.1, "m/s", "rate of the desired length, seed 001 (4.20)", 0.0, 10.0, False),
-    "k2": (0.1, "rad/s", "rate of the desired angle, seed 001 (4.20)", 0.0, 100.0, False),
-    "eps_front": (0.2, "m", "front threshold eps_F, seed 001 (4.21)", 0.0, MAX_RANGE, False),
-    "eps_left": (0.17, "m", "left threshold eps_L, seed 001 (4.21)", 0.0, MAX_RANGE, False),
-    "eps_right": (0.17, "m", "right threshold eps_R, seed 001 (4.21)", 0.0, MAX_RANGE, False),
-    "eps_hyst": (0.03, "m", "threshold hysteresis: 'beyond' in the return clauses of (4.21) "
-                            "means reading > eps + eps_hyst, seed 001 sec. 4.4.1", 0.0, MAX_RANGE, True),
-    "d_crit_front": (0.12, "m", "emergency stop: front reading below it -> v = w = 0, seed 001 "
-                               "sec. 5.2.3; below eps_front", 0.0, MAX_RANGE, False),
-    "d_crit_side": (0.07, "m", "emergency stop: left or right reading below it -> v = w = 0, "
-                              "seed 001 sec. 5.2.3; below eps_left, eps_right", 0.0, MAX_RANGE, False),
-    "band_l": (0.01, "m", "hysteresis half width around l^d_0, seed 001 sec. 4.4.1", 0.0, 1.0, True),
-    "band_psi": (0.02, "rad", "hysteresis half width around psi^d_0, seed 001 sec. 4.4.1", 0.0,
-                 1.0, True),
-}
-
 
 def _above(x: float, x0: float, band: float) -> bool:
     return x > x0 + band
@@ -227,32 +207,41 @@ class PSDAvoidance(LPsiFormation):
 
     Args:
         pairs: (follower, leader, l^d_0 [m], ψ^d_0 [rad]) per follower: the initial values.
-        motions, robots, c, alpha1, alpha2: as `LPsiFormation`.
-        k1 [m/s], k2 [rad/s], eps_front, eps_left, eps_right, eps_hyst, d_crit_front,
-        d_crit_side, band_l [m], band_psi [rad]: see the module docstring and `AVOID_PARAMS`.
+        motions, robots: as `LPsiFormation`.
+        **params: the `PARAMS` by name: c, alpha1, alpha2 as `LPsiFormation`; k1 [m/s],
+            k2 [rad/s], eps_front, eps_left, eps_right, eps_hyst, d_crit_front, d_crit_side,
+            band_l [m], band_psi [rad]: see the module docstring.
     """
 
     name = "s001_psd_avoid"
     equations = "seed 001 (4.8)-(4.13), (4.20)-(4.21), sec. 5.2.3"
     needs_ranges = True
-    PARAMS: dict[str, tuple[float, str, str]] = {
+    PARAMS = {
         **LPsiFormation.PARAMS,
-        **{k: (d, u, m) for k, (d, u, m, _, _, _) in AVOID_PARAMS.items()},
+        "k1": Param(0.1, "m/s", "rate of the desired length, seed 001 (4.20)", high=10.0),
+        "k2": Param(0.1, "rad/s", "rate of the desired angle, seed 001 (4.20)", high=100.0),
+        "eps_front": Param(0.2, "m", "front threshold eps_F, seed 001 (4.21)", high=MAX_RANGE),
+        "eps_left": Param(0.17, "m", "left threshold eps_L, seed 001 (4.21)", high=MAX_RANGE),
+        "eps_right": Param(0.17, "m", "right threshold eps_R, seed 001 (4.21)", high=MAX_RANGE),
+        "eps_hyst": Param(0.03, "m", "threshold hysteresis: 'beyond' in the return clauses of "
+                                     "(4.21) means reading > eps + eps_hyst, seed 001 sec. 4.4.1",
+                          high=MAX_RANGE, low_inclusive=True),
+        "d_crit_front": Param(0.12, "m", "emergency stop: front reading below it -> v = w = 0, "
+                                         "seed 001 sec. 5.2.3; below eps_front", high=MAX_RANGE),
+        "d_crit_side": Param(0.07, "m", "emergency stop: left or right reading below it -> "
+                                        "v = w = 0, seed 001 sec. 5.2.3; below eps_left, "
+                                        "eps_right", high=MAX_RANGE),
+        "band_l": Param(0.01, "m", "hysteresis half width around l^d_0, seed 001 sec. 4.4.1",
+                        high=1.0, low_inclusive=True),
+        "band_psi": Param(0.02, "rad", "hysteresis half width around psi^d_0, seed 001 sec. "
+                                       "4.4.1", high=1.0, low_inclusive=True),
     }
 
     def __init__(self, pairs: Sequence[tuple[int, int, float, float]],
-                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (), *,
-                 k1: float = 0.1, k2: float = 0.1, eps_front: float = 0.2,
-                 eps_left: float = 0.17, eps_right: float = 0.17, eps_hyst: float = 0.03,
-                 d_crit_front: float = 0.12, d_crit_side: float = 0.07, band_l: float = 0.01,
-                 band_psi: float = 0.02, **lpsi: float):
-        super().__init__(pairs, motions, robots, **lpsi)
-        self.k1, self.k2 = float(k1), float(k2)
-        self.eps_front, self.eps_left, self.eps_right = float(eps_front), float(eps_left), float(eps_right)
-        self.eps_hyst = float(eps_hyst)
-        self.d_crit_front, self.d_crit_side = float(d_crit_front), float(d_crit_side)
-        self.band_l, self.band_psi = float(band_l), float(band_psi)
-        problem = _crit_problem(self.__dict__)
+                 motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (),
+                 **params: float):
+        super().__init__(pairs, motions, robots, **params)
+        problem = _crit_problem(self.params())
         if problem:
             raise ValueError(problem[1])
         self.initial = [tuple(p) for p in self.pairs]  # (f, j, l^d_0, ψ^d_0)
@@ -261,19 +250,11 @@ class PSDAvoidance(LPsiFormation):
         self._psi_d: dict[int, float] = {}
 
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "PSDAvoidance":
-        table = dict(table)
-        check_keys(field, table, ("name", "leader", "pairs", *LPsiFormation.PARAMS, *AVOID_PARAMS))
-        avoid = {key: check_number(f"{field}.{key}", table.pop(key, default), low, high,
-                                   low_inclusive=inclusive)
-                 for key, (default, _, _, low, high, inclusive) in AVOID_PARAMS.items()}
-        problem = _crit_problem(avoid)
+    def build(cls, table, params, reference, formation, robots, field) -> "PSDAvoidance":
+        problem = _crit_problem(params)
         if problem:
             raise ConfigError(f"{field}.{problem[0]}", problem[1])
-        table["name"] = LPsiFormation.name
-        base = LPsiFormation.from_table(table, reference, formation, robots, field=field)
-        return cls(base.pairs, base.motions, base.robots, **base.params(), **avoid)
+        return super().build(table, params, reference, formation, robots, field)
 
     # --- Controller interface --------------------------------------------------------
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:

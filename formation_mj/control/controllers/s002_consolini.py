@@ -119,19 +119,20 @@ Choices the paper leaves open (documented, tested):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation, checked_poses
+from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
+                                                   checked_poses)
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
 
 _HALF_PI = 0.5 * math.pi
 _BIG = 1.0e6  # |value| accepted for bounds and speeds in tables (typo guard)
+_SIGNED = {"low": -_BIG, "high": _BIG, "low_inclusive": True}  # Param range [-_BIG, _BIG]
 
 
 def _sign(x: float) -> float:
@@ -197,49 +198,47 @@ class ConsoliniLeaderFollower(Controller):
 
     Args:
         robots: the two robots' specs (robot 0 leader, robot 1 follower).
-        v0, omega0: the leader's command v_0 [m/s], ω_0 [rad/s] (Sect. 5: 1.5, 0.4).
-        leader: optional `formation_mj.control.leaders.LeaderMotion` giving (v_0(t), ω_0(t)) instead.
-        d: distance d [m]. phi: angle φ [rad], |φ| < π/2, in the follower's frame.
-        W0, V0: leader speed bounds W_0 ≤ v_0 ≤ V_0 [m/s] (18), (10).
-        K0_minus, K0_plus: leader curvature bounds K_0⁻ ≤ κ_0 ≤ K_0⁺ [rad/m] (10).
-        V_p, Kp_minus, Kp_plus: physical constraint 0 < v ≤ V_p, K_p⁻ ≤ κ ≤ K_p⁺ (11).
-        epsilon: ε [rad/m] of Γ_ε and (24)-(26). M: gain constant M [1/s] of (29).
+        leader: optional `formation_mj.control.leaders.LeaderMotion` giving (v_0(t), ω_0(t))
+            instead of the constant v0, omega0.
         stabilize: True (default): Theorem 2 (27)-(29); False: Theorem 1's (8) only.
+        **params: the `PARAMS` by name —
+            v0, omega0: the leader's command v_0 [m/s], ω_0 [rad/s] (Sect. 5: 1.5, 0.4);
+            d: distance d [m]; phi: angle φ [rad], |φ| < π/2, in the follower's frame;
+            W0, V0: leader speed bounds W_0 ≤ v_0 ≤ V_0 [m/s] (18), (10);
+            K0_minus, K0_plus: leader curvature bounds K_0⁻ ≤ κ_0 ≤ K_0⁺ [rad/m] (10);
+            V_p, Kp_minus, Kp_plus: physical constraint 0 < v ≤ V_p, K_p⁻ ≤ κ ≤ K_p⁺ (11);
+            epsilon: ε [rad/m] of Γ_ε and (24)-(26); M: gain constant M [1/s] of (29).
     """
 
     name = "s002_consolini"
     equations = "seed 002 (2)-(8), (18)-(29)"
-    PARAMS: dict[str, tuple[float, str, str]] = {
-        "v0": (1.5, "m/s", "leader speed v_0, Sect. 5"),
-        "omega0": (0.4, "rad/s", "leader yaw rate omega_0, Sect. 5"),
-        "d": (1.0, "m", "formation distance d, Definition 3"),
-        "phi": (-math.pi / 3.0, "rad", "formation angle phi in the follower frame, |phi| < pi/2 "
-                                       "(Sect. 5 prints pi/3; the minus is reconstructed)"),
-        "W0": (1.0, "m/s", "lower bound W_0 on v_0, (18)"),
-        "V0": (2.0, "m/s", "upper bound V_0 on v_0, (10)"),
-        "K0_minus": (-1.0, "rad/m", "lower bound K_0^- on the leader's curvature, (10)"),
-        "K0_plus": (0.5, "rad/m", "upper bound K_0^+ on the leader's curvature, (10)"),
-        "V_p": (4.0, "m/s", "physical speed bound V_p, (11)"),
-        "Kp_minus": (-2.0, "rad/m", "physical curvature bound K_p^-, (11)"),
-        "Kp_plus": (3.0, "rad/m", "physical curvature bound K_p^+, (11)"),
-        "epsilon": (0.05, "rad/m", "epsilon of Gamma_eps and (24)-(26)"),
-        "M": (1.0, "1/s", "gain constant M of (29)"),
+    PARAMS = {
+        "v0": Param(1.5, "m/s", "leader speed v_0, Sect. 5", high=_BIG),
+        "omega0": Param(0.4, "rad/s", "leader yaw rate omega_0, Sect. 5", **_SIGNED),
+        "d": Param(1.0, "m", "formation distance d, Definition 3", high=_BIG),
+        "phi": Param(-math.pi / 3.0, "rad", "formation angle phi in the follower frame, "
+                                            "|phi| < pi/2 (Sect. 5 prints pi/3; the minus is "
+                                            "reconstructed)",
+                     low=-_HALF_PI, high=_HALF_PI, high_inclusive=False),
+        "W0": Param(1.0, "m/s", "lower bound W_0 on v_0, (18)", high=_BIG),
+        "V0": Param(2.0, "m/s", "upper bound V_0 on v_0, (10)", high=_BIG),
+        "K0_minus": Param(-1.0, "rad/m", "lower bound K_0^- on the leader's curvature, (10)",
+                          **_SIGNED),
+        "K0_plus": Param(0.5, "rad/m", "upper bound K_0^+ on the leader's curvature, (10)",
+                         **_SIGNED),
+        "V_p": Param(4.0, "m/s", "physical speed bound V_p, (11)", high=_BIG),
+        "Kp_minus": Param(-2.0, "rad/m", "physical curvature bound K_p^-, (11)", **_SIGNED),
+        "Kp_plus": Param(3.0, "rad/m", "physical curvature bound K_p^+, (11)", **_SIGNED),
+        "epsilon": Param(0.05, "rad/m", "epsilon of Gamma_eps and (24)-(26)", high=_BIG),
+        "M": Param(1.0, "1/s", "gain constant M of (29)", high=_BIG),
     }
-    OPTIONS = ("stabilize", "leader")
+    TABLE_KEYS = ("stabilize", "leader")
 
-    def __init__(self, robots: Sequence[RobotSpec] = (), *, v0: float = 1.5, omega0: float = 0.4,
-                 leader=None, d: float = 1.0, phi: float = -math.pi / 3.0, W0: float = 1.0,
-                 V0: float = 2.0, K0_minus: float = -1.0, K0_plus: float = 0.5, V_p: float = 4.0,
-                 Kp_minus: float = -2.0, Kp_plus: float = 3.0, epsilon: float = 0.05,
-                 M: float = 1.0, stabilize: bool = True):
+    def __init__(self, robots: Sequence[RobotSpec] = (), *, leader=None, stabilize: bool = True,
+                 **params: float):
         self.robots = list(robots)
-        self.v0, self.omega0 = float(v0), float(omega0)
         self.leader = leader
-        self.d, self.phi = float(d), float(phi)
-        self.W0, self.V0 = float(W0), float(V0)
-        self.K0_minus, self.K0_plus = float(K0_minus), float(K0_plus)
-        self.V_p, self.Kp_minus, self.Kp_plus = float(V_p), float(Kp_minus), float(Kp_plus)
-        self.epsilon, self.M = float(epsilon), float(M)
+        self._set_params(params)
         self.stabilize = bool(stabilize)
         if not self.d > 0:
             raise ValueError("d must be positive")
@@ -259,28 +258,17 @@ class ConsoliniLeaderFollower(Controller):
 
     # --- construction from a scenario table -----------------------------------------
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "ConsoliniLeaderFollower":
-        """Strict keys: ``name``, the `PARAMS`, ``stabilize`` (bool) and ``leader`` (a
+    def build(cls, table, params, reference, formation, robots, field) -> "ConsoliniLeaderFollower":
+        """Besides the `PARAMS`: ``stabilize`` (bool) and ``leader`` (a
         `formation_mj.control.leaders.make_leader` table, instead of ``v0``/``omega0``). The
         reference trajectory is not used; a formation table is refused (d, φ are here)."""
-        table = dict(table)
-        check_keys(field, table, ("name", *cls.PARAMS, *cls.OPTIONS))
-        robots = list(robots)
         if len(robots) != 2:
             raise ConfigError("robots", f"{cls.name} needs exactly 2 robots (0: leader, 1: "
                                         f"follower), got {len(robots)}")
         if formation is not None:
             raise ConfigError("formation", f"{cls.name} takes no [formation] table: the (d, phi)-"
                                            "formation is set by controller.d, controller.phi")
-        p = {}
-        for key, (default, _, _) in cls.PARAMS.items():
-            p[key] = check_number(f"{field}.{key}", table.get(key, default), -_BIG, _BIG)
-        positive = ("v0", "d", "W0", "V0", "V_p", "epsilon", "M")
-        for key in positive:
-            check_number(f"{field}.{key}", p[key], 0.0, _BIG, low_inclusive=False)
-        check_number(f"{field}.phi", p["phi"], -_HALF_PI, _HALF_PI, low_inclusive=False,
-                     high_inclusive=False)
+        p = params
         if p["V0"] < p["W0"]:
             raise ConfigError(f"{field}.V0",
                               f"{p['V0']:g} is below W0 = {p['W0']:g} (W0 <= v0 <= V0)")
@@ -299,10 +287,7 @@ class ConsoliniLeaderFollower(Controller):
                 raise ConfigError(f"{field}.leader", "give either leader or v0/omega0, not both")
             from formation_mj.control.leaders import make_leader
             leader = make_leader(table["leader"], field=f"{field}.leader", pose="forbidden").motion
-        return cls(robots, leader=leader, stabilize=stabilize, **p)
-
-    def params(self) -> dict[str, float]:
-        return {key: getattr(self, key) for key in self.PARAMS}
+        return cls(robots, leader=leader, stabilize=stabilize, **params)
 
     # --- Controller interface --------------------------------------------------------
     def leaders_of(self, i: int) -> tuple[int, ...]:
