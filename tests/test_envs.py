@@ -7,7 +7,7 @@ import numpy as np
 import pettingzoo
 import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
-from pettingzoo.test import api_test, parallel_api_test, render_test
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import formation_mj.envs  # noqa: F401  (registers the ids)
@@ -56,6 +56,10 @@ def test_tracking_wheel_action_mode_scales_to_the_wheel_limit():
 # --- transport_v0 --------------------------------------------------------------------------
 def test_transport_parallel_api():
     parallel_api_test(transport(max_cycles=60), num_cycles=150)
+
+
+def test_transport_passes_pettingzoo_max_cycles_test():
+    max_cycles_test(transport_v0)
 
 
 def test_transport_aec_api():

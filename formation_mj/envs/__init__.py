@@ -21,7 +21,7 @@ def register_envs() -> None:
     import gymnasium
 
     if TRACKING_ID not in gymnasium.registry:
-        gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking:TrackingEnv",
+        gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking:env",
                            max_episode_steps=400)
     try:
         from pettingzoo.env_registry.registration import _get_registry, register

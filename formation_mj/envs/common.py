@@ -1,21 +1,25 @@
 """Pieces both environments share: one argument spec that both validates keywords and
-writes the docstring's table, observation layouts that give both the space bounds and the
-observation table, the action scaling with clip counting, the command channel (delay and
-packet loss) and rendering.
+writes the docstring's table, the observation layout that the environment writes its
+observations with, the space bounds and the docstring table come from, and the policies
+decode with; the action checks with clip counting, the command channel (delay and packet
+loss), rendering, and `FormationEnvBase`, the step skeleton both environments run
+(divergence caught, calls before reset refused, copies by pickle and deepcopy).
 """
 
 from __future__ import annotations
 
-import math
 import os
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
+import gymnasium
 import numpy as np
 
-from formation_mj.errors import ConfigError
-from formation_mj.validation import check_number
+from formation_mj.envs.presets import PRESETS, ConditionSampler
+from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.physics.conditions import Conditions
+from formation_mj.validation import check_choice, check_number
 
 
 # --- keyword arguments ---------------------------------------------------------------------
@@ -59,11 +63,28 @@ def number_in(low: float, high: float, low_inclusive: bool = True):
     return lambda field, value: check_number(field, value, low, high, low_inclusive=low_inclusive)
 
 
+def numbers_in(meaning: Sequence[str], low: float, high: float, low_inclusive: bool = True):
+    """A keyword check: a list or tuple of ``len(meaning)`` numbers, each in [low, high]
+    (or (low, high]); ``meaning`` names the elements for the error message."""
+    def check(field: str, value: Any) -> tuple[float, ...]:
+        if not (isinstance(value, (list, tuple)) and len(value) == len(meaning)):
+            raise ConfigError(field, f"expected {len(meaning)} numbers ({', '.join(meaning)}), got {value!r}")
+        return tuple(check_number(f"{field}[{i}]", x, low, high, low_inclusive=low_inclusive)
+                     for i, x in enumerate(value))
+    return check
+
+
 def a_table(field: str, value: Any) -> dict:
     """A keyword check: a dict (a TOML-style table)."""
     if not isinstance(value, dict):
         raise ConfigError(field, f"expected a table (dict), got {value!r}")
     return dict(value)
+
+
+def check_render_mode(field: str, value: Any) -> Any:
+    if value not in (None, "rgb_array", "human"):
+        raise ConfigError(field, f"unknown render mode {value!r}; allowed: None, 'rgb_array', 'human'")
+    return value
 
 
 def table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -81,6 +102,17 @@ def arguments_table(spec: Sequence[Argument]) -> str:
     return table(["keyword", "default", "meaning"], [(a.name, repr(a.default), a.doc) for a in spec])
 
 
+# Keywords both environments take, with the same meaning.
+CONDITION_ARGUMENTS = [
+    Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}", lambda f, v: check_choice(f, v, PRESETS)),
+    Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
+    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
+]
+W_DIVERGED = Argument("w_diverged", 10.0, "penalty when the physics diverges (the episode then "
+                      "terminates)", number_in(0.0, 1e6))
+RENDER_MODE = Argument("render_mode", None, "None, 'rgb_array' or 'human' (needs a display)", check_render_mode)
+
+
 # --- observations ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ObservationField:
@@ -94,36 +126,69 @@ class ObservationField:
     doc: str
 
 
-def layout_bounds(layout: Sequence[ObservationField]) -> tuple[np.ndarray, np.ndarray]:
-    low = np.concatenate([np.full(f.size, f.low) for f in layout]).astype(np.float32)
-    high = np.concatenate([np.full(f.size, f.high) for f in layout]).astype(np.float32)
-    return low, high
+class ObservationLayout:
+    """An observation vector as named fields laid end to end. The environment writes each
+    field through ``slice(name)`` (or ``index(name)`` for a one-element field), its space
+    takes ``low``/``high``, its docstring ``table()``, and a policy that decodes
+    observations reads them through the same slices — one definition of the layout.
+    """
 
+    def __init__(self, fields: Sequence[ObservationField]):
+        self.fields = tuple(fields)
+        self._slices: dict[str, slice] = {}
+        start = 0
+        for f in self.fields:
+            if f.name in self._slices:
+                raise ValueError(f"observation field {f.name!r} appears twice")
+            self._slices[f.name] = slice(start, start + f.size)
+            start += f.size
+        self.size = start
+        self.low = np.concatenate([np.full(f.size, f.low) for f in self.fields]).astype(np.float32)
+        self.high = np.concatenate([np.full(f.size, f.high) for f in self.fields]).astype(np.float32)
 
-def layout_table(layout: Sequence[ObservationField]) -> str:
-    rows, start = [], 0
-    for f in layout:
-        index = str(start) if f.size == 1 else f"{start}-{start + f.size - 1}"
-        rows.append((index, f.name, f"[{f.low:g}, {f.high:g}]", f.unit, f.doc))
-        start += f.size
-    return table(["index", "name", "range", "unit", "meaning"], rows)
+    def slice(self, name: str) -> slice:
+        """Where field ``name`` lies in the vector."""
+        try:
+            return self._slices[name]
+        except KeyError:
+            raise KeyError(f"no field {name!r}; fields: {', '.join(self._slices)}") from None
 
+    def index(self, name: str) -> int:
+        """The position of the one-element field ``name``."""
+        where = self.slice(name)
+        if where.stop - where.start != 1:
+            raise ValueError(f"{name} has {where.stop - where.start} elements; use slice({name!r})")
+        return where.start
 
-# --- episodes --------------------------------------------------------------------------------
-def draw_episode(sampler, sim, rng: np.random.Generator):
-    """This episode's `EpisodeConditions`, drawn from ``rng``; the simulator takes their
-    physics (in place) when they differ from what it has."""
-    episode = sampler.sample(rng)
-    if episode.physics != sim.conditions:
-        sim.apply_conditions(episode.physics)
-    return episode
+    def space(self) -> gymnasium.spaces.Box:
+        return gymnasium.spaces.Box(self.low, self.high, dtype=np.float32)
+
+    def table(self) -> str:
+        rows = []
+        for f in self.fields:
+            where = self._slices[f.name]
+            index = str(where.start) if f.size == 1 else f"{where.start}-{where.stop - 1}"
+            rows.append((index, f.name, f"[{f.low:g}, {f.high:g}]", f.unit, f.doc))
+        return table(["index", "name", "range", "unit", "meaning"], rows)
 
 
 # --- actions ---------------------------------------------------------------------------------
-def check_actions(actions: np.ndarray, where: str) -> None:
-    """A NaN or infinite action is a bug in the policy: refuse it before it reaches physics."""
-    if not math.isfinite(float(np.sum(actions))):
-        raise ValueError(f"{where}: action contains NaN or infinite values: {np.asarray(actions).tolist()}")
+def action_array(value: Any, where: str) -> np.ndarray:
+    """One agent's action as float[2]. Anything but two real numbers is a bug in the
+    policy (a string, a complex number, a (1, 2) array): refuse it with ``ValueError``."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":  # signed, unsigned, float: not bool, complex, str, object
+        raise ValueError(f"{where} must be real numbers (int or float), got {array.dtype} values {value!r}")
+    if array.shape != (2,):
+        raise ValueError(f"{where} must have shape (2,), got {array.shape}")
+    return array.astype(float)
+
+
+def check_finite(actions: np.ndarray, env_name: str) -> None:
+    """A NaN or infinite action is a bug in the policy: refuse it before it reaches physics.
+    (Finite values, however large, are clipped.)"""
+    if not np.isfinite(actions).all():
+        raise ValueError(f"{env_name}: action contains NaN or infinite values: {actions.tolist()}")
 
 
 def clip_unit(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -201,8 +266,105 @@ def has_display() -> bool:
 RENDER_MODES = ["rgb_array", "human"] if has_display() else ["rgb_array"]
 
 
-def check_render_mode(field: str, value: Any) -> Any:
-    if value not in (None, "rgb_array", "human"):
-        raise ConfigError(field, f"unknown render mode {value!r}; allowed: None, 'rgb_array', 'human'")
-    return value
+# --- episodes --------------------------------------------------------------------------------
+def draw_episode(sampler, sim, rng: np.random.Generator):
+    """This episode's `EpisodeConditions`, drawn from ``rng``; the simulator takes their
+    physics (in place) when they differ from what it has."""
+    episode = sampler.sample(rng)
+    if episode.physics != sim.conditions:
+        sim.apply_conditions(episode.physics)
+    return episode
 
+
+class FormationEnvBase:
+    """What both environments do the same way. A subclass sets ``NAME`` and ``ARGUMENTS``,
+    calls `_configure` first in its ``__init__`` and sets ``sim``, ``sampler`` and
+    ``limits`` (the action scale); its ``reset`` calls `_start_episode`, its ``step``
+    `_step_physics` and then builds its observation and reward.
+
+    - **Calls before reset** raise ``RuntimeError`` saying so.
+    - **Divergence**: a `SimulationDiverged` from the simulator ends the episode instead of
+      escaping ``step``; it is kept in ``self.diverged`` until the next reset (which puts the
+      simulator back to a clean state: MuJoCo's ``mj_resetData``), and `divergence_info` is
+      what the step's info says about it.
+    - **Copies**: ``pickle``, ``cloudpickle`` and ``copy.deepcopy`` copy the whole episode
+      state — simulator (MuJoCo's model and data), generator, channel queue, counters — so a
+      copy goes on bit for bit as the original would. The renderer (a GL context or a viewer
+      window) is not copied: the copy opens its own when it first renders.
+    """
+
+    NAME: str = ""
+    ARGUMENTS: Sequence[Argument] = ()
+
+    def _configure(self, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        self.params = parse_arguments(self.ARGUMENTS, kwargs, self.NAME)
+        self.render_mode = self.params["render_mode"]
+        self._renderer = EnvRenderer(self.render_mode)
+        self.t, self.steps = 0.0, 0
+        self.channel: CommandChannel | None = None  # None until the first reset
+        self.diverged: SimulationDiverged | None = None
+        return self.params
+
+    def _condition_sampler(self, base: Conditions | None = None) -> ConditionSampler:
+        """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords on top of
+        ``base``; a bad value raises `ConfigError` naming this env and the keyword."""
+        p = self.params
+        try:
+            return ConditionSampler(p["preset"], p["conditions"], p["randomize"], base=base or Conditions())
+        except ConfigError as err:
+            raise ConfigError(f"{self.NAME}.{err.field}", err.message) from None
+
+    def _require_reset(self, call: str) -> None:
+        if self.channel is None:
+            raise RuntimeError(f"{self.NAME}: {call}() before reset(); call reset() first")
+
+    def _start_episode(self, episode, poses: np.ndarray, rng: np.random.Generator) -> None:
+        """Robots at ``poses`` [N, 3], at rest, a fresh channel, the clocks at zero."""
+        self.sim.reset(poses)
+        self.channel = CommandChannel(len(poses), episode.action_delay, episode.packet_loss, rng)
+        self.t, self.steps = 0.0, 0
+        self.diverged = None
+
+    def _step_physics(self, raw: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control step of actions ``raw`` [N, 2]: refused if not finite, clipped to
+        [-1, 1], scaled by ``limits``, sent through the channel and held by the simulator.
+        Returns the clipped actions, how many elements each row had clipped, and which
+        robots lost their packet. A divergence is caught into ``self.diverged``."""
+        check_finite(raw, self.NAME)
+        clipped, n_clipped = clip_unit(raw)
+        executed, lost = self.channel.send(clipped * self.limits)
+        try:
+            self.sim.step(executed, mode)
+        except SimulationDiverged as err:
+            self.diverged = err
+        self.steps += 1
+        self.t = self.steps * self.params["control_dt"]
+        return clipped, n_clipped, lost
+
+    def divergence_info(self) -> dict[str, Any]:
+        """``diverged``: None, or what the simulator detected; with it ``diverged_step``
+        (physics step) and ``diverged_time`` [s]."""
+        err = self.diverged
+        if err is None:
+            return {"diverged": None}
+        return {"diverged": err.reason, "diverged_step": err.step, "diverged_time": err.time}
+
+    def _render_human(self) -> None:
+        """``human`` renders at every reset and step (so a missing display shows at reset)."""
+        if self.render_mode == "human":
+            self.render()
+
+    def render(self):
+        return self._renderer.render(self.sim)
+
+    def close(self):
+        self._renderer.close()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._renderer = EnvRenderer(self.render_mode)

@@ -97,7 +97,7 @@ class ConditionSampler:
                 raise ConfigError(f"randomize.{key}", f"cannot be randomized; allowed: {', '.join(RANDOMIZABLE)}")
             if not (isinstance(bounds, (tuple, list)) and len(bounds) == 2):
                 raise ConfigError(f"randomize.{key}", f"expected (low, high), got {bounds!r}")
-            low, high = (float(b) for b in bounds)
+            low, high = (check_number(f"randomize.{key}[{i}]", b) for i, b in enumerate(bounds))
             if low > high:
                 raise ConfigError(f"randomize.{key}", f"low {low:g} > high {high:g}")
             self._values({key: low}, "randomize")  # both ends must be valid values

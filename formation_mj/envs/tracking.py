@@ -14,15 +14,14 @@ import numpy as np
 
 from formation_mj.physics import make_simulator
 from formation_mj.physics.world import RobotPlacement
-from formation_mj.envs.common import (RENDER_MODES, Argument, CommandChannel, EnvRenderer,
-                                      ObservationField, a_table, arguments_table, check_actions,
-                                      check_render_mode, clip_unit, draw_episode, layout_bounds,
-                                      layout_table, number_in, parse_arguments, table,)
+from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
+                                      Argument, FormationEnvBase, ObservationField,
+                                      ObservationLayout, a_table, action_array, arguments_table,
+                                      draw_episode, number_in, numbers_in, table)
 from formation_mj.maths import to_body_frame, wrap_angle
-from formation_mj.envs.presets import PRESETS, ConditionSampler
 from formation_mj.physics.robots import get_robot
 from formation_mj.control.trajectories import make_reference
-from formation_mj.validation import check_choice, check_number
+from formation_mj.validation import check_choice
 
 NAME = "Tracking-v0"
 
@@ -36,58 +35,58 @@ ARGUMENTS = [
     Argument("control_dt", 0.1, "seconds per step (commands held)", number_in(0.0, 1.0, False)),
     Argument("backend", "mujoco", "'mujoco' or 'kinematic'",
              lambda f, v: check_choice(f, v, ("mujoco", "kinematic"))),
-    Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}", lambda f, v: check_choice(f, v, PRESETS)),
-    Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
-    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
+    *CONDITION_ARGUMENTS,
     Argument("start_noise", (0.3, 0.5), "uniform start offset from the reference (position [m], heading [rad])",
-             lambda f, v: tuple(check_number(f"{f}[{i}]", x, 0.0, 5.0) for i, x in enumerate(v))),
+             numbers_in(("position [m]", "heading [rad]"), 0.0, 5.0)),
     Argument("max_distance", 2.0, "farther than this from the reference [m] terminates", number_in(0.0, 100.0, False)),
     Argument("w_position", 1.0, "weight of the distance to the reference point [1/m]", number_in(0.0, 1e6)),
     Argument("w_heading", 0.1, "weight of |heading error|/π", number_in(0.0, 1e6)),
     Argument("w_control", 0.01, "weight of the squared action", number_in(0.0, 1e6)),
+    W_DIVERGED,
     Argument("flip_angle", 1.0, "tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
-    Argument("render_mode", None, "None, 'rgb_array' or 'human' (needs a display)", check_render_mode),
+    RENDER_MODE,
 ]
 
-OBSERVATION = [
+OBSERVATION = ObservationLayout([
     ObservationField("position_error", 2, -5.0, 5.0, "m", "reference point minus position, robot frame"),
     ObservationField("heading_error", 1, -np.pi, np.pi, "rad", "reference heading minus heading"),
     ObservationField("v", 1, -1.0, 1.0, "m/s", "measured forward speed"),
     ObservationField("omega", 1, -10.0, 10.0, "rad/s", "measured yaw rate"),
     ObservationField("wheel_speeds", 2, -100.0, 100.0, "rad/s", "left, right wheel speed"),
     ObservationField("reference_velocity", 2, -2.0, 2.0, "m/s", "reference velocity, robot frame"),
-]
+])
 
 REWARD_TERMS = [
     ("position", "−w_position · ‖p_d(t) − p‖"),
     ("heading", "−w_heading · |wrap(θ_d(t) − θ)| / π, θ_d the reference's heading"),
     ("control", "−w_control · ‖a‖²  (a after clipping to [-1, 1])"),
+    ("diverged", "−w_diverged if the physics diverged this step (position and heading are then "
+                 "those of the last good state)"),
 ]
 
 
-class TrackingEnv(gymnasium.Env):
+class TrackingEnv(FormationEnvBase, gymnasium.Env):
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
+    NAME = NAME
+    ARGUMENTS = ARGUMENTS
+    observation_layout = OBSERVATION
 
     def __init__(self, **kwargs: Any):
-        self.params = p = parse_arguments(ARGUMENTS, kwargs, NAME)
-        self.render_mode = p["render_mode"]
+        p = self._configure(kwargs)
         self.robot = get_robot(p["robot"])
         self.reference = make_reference(p["reference"], field=f"{NAME}.reference")
-        self.sampler = ConditionSampler(p["preset"], p["conditions"], p["randomize"])
+        self.sampler = self._condition_sampler()
         if p["action_mode"] == "unicycle":
             self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         else:
             self.limits = np.full(2, self.robot.wheel_speed_limit)
-        low, high = layout_bounds(OBSERVATION)
-        self._obs_low, self._obs_high = low, high
-        self.observation_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = OBSERVATION.space()
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.episode = self.sampler.fixed()
         x, y = self.reference.position(0.0)
         start = RobotPlacement(self.robot, float(x), float(y), float(self.reference.heading(0.0)))
         self.sim = make_simulator(p["backend"], [start], p["control_dt"], self.episode.physics)
-        self._renderer = EnvRenderer(self.render_mode)
-        self.t, self.steps = 0.0, 0
+        self._last = None  # (observation, distance, heading error) of the last good state
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -96,57 +95,76 @@ class TrackingEnv(gymnasium.Env):
         pos_noise, yaw_noise = self.params["start_noise"]
         x, y = self.reference.position(0.0) + rng.uniform(-pos_noise, pos_noise, 2)
         theta = float(self.reference.heading(0.0)) + rng.uniform(-yaw_noise, yaw_noise)
-        self.sim.reset(np.array([[x, y, theta]]))
-        self.channel = CommandChannel(1, episode.action_delay, episode.packet_loss, rng)
-        self.t, self.steps = 0.0, 0
-        return self._observation(), {"t": 0.0, "conditions": episode}
+        self._start_episode(episode, np.array([[x, y, theta]]), rng)
+        pose = self.sim.robot_poses()[0]
+        observation = self._observation(pose)
+        self._last = (observation, *self._errors(pose))
+        self._render_human()
+        return observation.copy(), {"t": 0.0, "conditions": episode}
 
     def step(self, action):
-        raw = np.asarray(action, dtype=float).reshape(1, 2)
-        check_actions(raw, NAME)
-        clipped, n_clipped = clip_unit(raw)
-        executed, lost = self.channel.send(clipped * self.limits)
-        self.sim.step(executed, self.params["action_mode"])
-        self.steps += 1
-        self.t = self.steps * self.params["control_dt"]
+        self._require_reset("step")
+        if self.diverged is not None:
+            raise RuntimeError(f"{NAME}: the physics diverged in the last step ({self.diverged}); call reset()")
+        raw = action_array(action, f"{NAME}: action").reshape(1, 2)
+        clipped, n_clipped, lost = self._step_physics(raw, self.params["action_mode"])
         p = self.params
-        pose = self.sim.robot_poses()[0]
-        distance = float(np.linalg.norm(self.reference.position(self.t) - pose[:2]))
-        heading_error = float(wrap_angle(self.reference.heading(self.t) - pose[2]))
+        if self.diverged is None:
+            pose = self.sim.robot_poses()[0]
+            distance, heading_error = self._errors(pose)
+            flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
+            observation = self._observation(pose)
+            self._last = (observation, distance, heading_error)
+        else:  # the simulator's state means nothing now: the last good one stands in
+            observation, distance, heading_error = self._last
+            flipped = False
         parts = {
             "position": -p["w_position"] * distance,
             "heading": -p["w_heading"] * abs(heading_error) / np.pi,
             "control": -p["w_control"] * float(np.sum(clipped ** 2)),
+            "diverged": -p["w_diverged"] * float(self.diverged is not None),
         }
-        flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
-        terminated = distance > p["max_distance"] or flipped
+        terminated = distance > p["max_distance"] or flipped or self.diverged is not None
         info = {"t": self.t, "distance": distance, "heading_error": heading_error,
                 "action_clipped": int(n_clipped[0]), "packet_lost": bool(lost[0]), "flipped": flipped,
-                **{f"reward_{k}": v for k, v in parts.items()}}
-        if self.render_mode == "human":
-            self.render()
+                **self.divergence_info(), **{f"reward_{k}": v for k, v in parts.items()}}
+        self._render_human()
         # Time limits are the TimeLimit wrapper's (max_episode_steps): never a termination here.
-        return self._observation(), float(sum(parts.values())), terminated, False, info
+        return observation.copy(), float(sum(parts.values())), terminated, False, info
 
-    def render(self):
-        return self._renderer.render(self.sim)
+    def _errors(self, pose: np.ndarray) -> tuple[float, float]:
+        """Distance to the reference point [m] and heading error [rad] of ``pose`` now."""
+        distance = float(np.linalg.norm(self.reference.position(self.t) - pose[:2]))
+        return distance, float(wrap_angle(self.reference.heading(self.t) - pose[2]))
 
-    def close(self):
-        self._renderer.close()
-
-    def _observation(self) -> np.ndarray:
-        pose = self.sim.robot_poses()[0]
+    def _observation(self, pose: np.ndarray) -> np.ndarray:
         theta = pose[2]
-        obs = np.concatenate([
-            to_body_frame(self.reference.position(self.t) - pose[:2], theta),
-            [wrap_angle(self.reference.heading(self.t) - theta)],
-            self.sim.body_velocities()[0],
-            self.sim.wheel_speeds()[0],
-            to_body_frame(self.reference.velocity(self.t), theta),
-        ])
+        layout = self.observation_layout
+        obs = np.empty(layout.size)
+        obs[layout.slice("position_error")] = to_body_frame(self.reference.position(self.t) - pose[:2], theta)
+        obs[layout.index("heading_error")] = wrap_angle(self.reference.heading(self.t) - theta)
+        obs[layout.index("v")], obs[layout.index("omega")] = self.sim.body_velocities()[0]
+        obs[layout.slice("wheel_speeds")] = self.sim.wheel_speeds()[0]
+        obs[layout.slice("reference_velocity")] = to_body_frame(self.reference.velocity(self.t), theta)
         if self.episode.sensor_noise > 0:
             obs = obs + self.np_random.normal(0.0, self.episode.sensor_noise, obs.shape)
-        return np.clip(obs, self._obs_low, self._obs_high).astype(np.float32)
+        return np.clip(obs, layout.low, layout.high).astype(np.float32)
+
+
+def env(**kwargs: Any) -> TrackingEnv:
+    """The registry's entry point (``gymnasium.make("formation_mj/Tracking-v0", …)``).
+
+    A function rather than the class because ``gymnasium.make`` reads the render modes from
+    the entry point: for ``"human"`` missing there it substitutes its own pygame
+    ``HumanRendering`` wrapper, and the class lists ``"human"`` (MuJoCo's viewer) only where
+    a display exists. This function lists every mode the env implements, so ``"human"``
+    reaches the env, which off-screen says that it needs a display (as transport_v0 does),
+    while ``"rgb_array_list"`` still gets Gymnasium's ``RenderCollection``.
+    """
+    return TrackingEnv(**kwargs)
+
+
+env.metadata = {**TrackingEnv.metadata, "render_modes": ["rgb_array", "human"]}
 
 
 TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajectory (seed 000 Example 1 style).
@@ -158,23 +176,31 @@ TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajec
 
     **Action**: Box(-1, 1, (2,), float32). ``action_mode="unicycle"``: (v, ω) as fractions of
     the robot's v_max and ω_max; ``"wheels"``: (ω_l, ω_r) as fractions of the wheel-speed
-    limit. Values outside [-1, 1] are clipped and counted in ``info["action_clipped"]``; NaN
-    or infinite actions raise ``ValueError``.
+    limit. Values outside [-1, 1] (however large) are clipped and counted in
+    ``info["action_clipped"]``; NaN or infinite values, and anything but two real numbers
+    (shape (1, 2), strings, complex numbers), raise ``ValueError``.
 
     **Observation** (float32, robot frame, clipped to the ranges; plus Gaussian noise of std
     ``sensor_noise`` when set):
 
-{layout_table(OBSERVATION)}
+{OBSERVATION.table()}
 
     **Reward**: the sum of the parts reported as ``info["reward_<part>"]``:
 
 {table(["part", "value"], REWARD_TERMS)}
 
     **Episode end**: *terminated* when the robot is farther than ``max_distance`` from the
-    reference point or tilts more than ``flip_angle``; *truncated* by the registered
+    reference point, tilts more than ``flip_angle``, or the physics diverged (the simulator
+    raised `SimulationDiverged`: ``info["diverged"]`` says what it detected, with
+    ``diverged_step`` and ``diverged_time``; the observation returned is the last good one,
+    and the env must be reset before it steps again); *truncated* by the registered
     TimeLimit after 400 steps (``max_episode_steps``), never terminated for time. ``info``
-    carries ``t``, ``distance``, ``heading_error``, ``packet_lost``, ``flipped``; after reset,
-    the drawn ``conditions``.
+    carries ``t``, ``distance``, ``heading_error``, ``packet_lost``, ``flipped``,
+    ``diverged`` (None while the physics is sound); after reset, the drawn ``conditions``.
+
+    **Copies**: the env pickles and deep-copies mid-episode; the copy goes on exactly as the
+    original would (see `formation_mj.envs.common.FormationEnvBase`). The layout is
+    ``env.observation_layout`` (`formation_mj.envs.common.ObservationLayout`).
 
     **Arguments** (keywords; an unknown one raises ``ConfigError``):
 

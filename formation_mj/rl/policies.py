@@ -42,6 +42,10 @@ formation — from what the environment provides:
   (v, ω) from the observation (noisy with ``sensor_noise``; exact up to float32 otherwise,
   since ``max_distance`` terminates before the ±5 m clip).
 
+Observations and the state are decoded through the env's own ``env.observation_layout``
+and ``env.state_layout`` (`formation_mj.envs.common.ObservationLayout`, the objects the env
+writes them with), never through indices written here.
+
 No policy reads ``env.sim`` (the simulator's truth); `formation_mj.rl.evaluation` does, to record.
 
 `SB3Policy` (`from_sb3`): the model's ``predict`` on each agent's own observation
@@ -132,7 +136,7 @@ class TaskView:
     def __init__(self, env):
         self.env = env
         base = getattr(env, "unwrapped", env)
-        for attr in ("reference", "robot", "limits", "params"):
+        for attr in ("reference", "robot", "limits", "params", "observation_layout"):
             if not hasattr(base, attr):
                 raise TypeError(f"{type(base).__name__} is not a formation_mj environment "
                                 f"(no {attr!r}); expected transport_v0's parallel_env or "
@@ -149,6 +153,10 @@ class TaskView:
         self.limits = np.asarray(base.limits, dtype=float)
         self.dt = float(base.params["control_dt"])
         self.action_mode = base.params.get("action_mode", "unicycle")
+        # the env's own layouts (formation_mj.envs.common.ObservationLayout): what decodes
+        # observations and the state here is what wrote them there
+        self.observation_layout = base.observation_layout
+        self.state_layout = getattr(base, "state_layout", None)
 
     def time(self, infos) -> float:
         """The time ``infos[agent]["t"]`` (PettingZoo) / ``info["t"]`` (Gymnasium) [s]."""
@@ -248,25 +256,29 @@ class ControllerPolicy(Policy):
         task = self.task
         t = task.time(infos)
         if self.source == "state":
-            n = task.n
+            n, layout = task.n, task.state_layout
             state = np.asarray(task.base.state(), dtype=float)
-            poses4 = state[:4 * n].reshape(n, 4)
+            poses4 = state[layout.slice("robot_poses")].reshape(n, 4)  # x, y, cos θ, sin θ
             poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
-            velocities = state[4 * n:6 * n].reshape(n, 2).copy()
+            velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
             return Observation(t, poses, velocities)
+        layout = task.observation_layout
         if task.multi_agent:
             obs = np.stack([np.asarray(observations[a], dtype=float) for a in task.agents])
             leader = task.leader_pose(t)
             places = task.formation.targets(leader)
-            theta = leader[2] - obs[:, 2]
+            theta = leader[2] - obs[:, layout.index("heading_error")]
+            error = obs[:, layout.slice("place_error")]
         else:
             obs = np.asarray(observations, dtype=float).reshape(1, -1)
             places = np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
-            theta = float(task.reference.heading(t)) - obs[:, 2]
-        world = to_world_frame(obs[:, 0:2], theta)  # place − position, robot frame → world
+            theta = float(task.reference.heading(t)) - obs[:, layout.index("heading_error")]
+            error = obs[:, layout.slice("position_error")]
+        world = to_world_frame(error, theta)  # place − position, robot frame → world
         theta = wrap_angle(theta)
         poses = np.column_stack([places - world, theta])
-        return Observation(t, poses, obs[:, 3:5].copy())
+        velocities = obs[:, [layout.index("v"), layout.index("omega")]]
+        return Observation(t, poses, velocities)
 
     def reset(self, observations, infos) -> None:
         self.controller.reset(self.task.n, self.task.dt, self.observe(observations, infos))

@@ -14,16 +14,33 @@ episode **only** when the step's info has ``TimeLimit.truncated = True`` and a
 state the robot was in when the clock ran out must be bootstrapped; a termination (payload
 dropped, collision, flip) is a real end with value 0.
 
-SuperSuit (3.11, ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1(...,
-base_class="stable_baselines3")``) is not used because its SB3 wrapper returns
-``dones = terminations | truncations`` and never writes ``TimeLimit.truncated``: every
-``max_cycles`` time-out reaches PPO as a termination, the value target of the last states
-of every episode is wrong (0 instead of the bootstrapped value), and the policy learns that
-the world ends at step ``max_cycles``. Correcting it from outside would need a wrapper
-between SuperSuit's two layers that re-derives the flag from the per-agent truncations it
-has already merged, plus the ``render_mode`` it demands of the environment; an adapter of
-our own (`ParallelVecEnv`: one step loop shared by the in-process and the worker path) is
-simpler to read and to test than that.
+The PettingZoo tutorial path, SuperSuit, and its caveats
+-------------------------------------------------------
+SuperSuit 3.11 works on transport_v0 (``pip install supersuit``; the env pickles, and
+``concat_vec_envs_v1`` cloudpickles it once per copy, into worker processes with
+``num_cpus > 1``)::
+
+    import supersuit as ss
+    venv = ss.pettingzoo_env_to_vec_env_v1(transport_v0.parallel_env(max_cycles=300))
+    venv = ss.concat_vec_envs_v1(venv, 4, num_cpus=0, base_class="stable_baselines3")
+    venv.venv.reset(seed=0)          # copy j gets seed 0 + j (see the second caveat)
+    model = PPO("MlpPolicy", venv).learn(100_000)
+
+(tests/test_supersuit.py trains it and checks that worker processes step as the
+in-process copies do). Two caveats make this adapter the project's path:
+
+* **Truncation arrives as termination.** SuperSuit's SB3 wrapper returns
+  ``dones = terminations | truncations`` and never writes ``TimeLimit.truncated``: every
+  ``max_cycles`` time-out reaches PPO as a termination, the value target of the last states
+  of every episode is wrong (0 instead of the bootstrapped value), and the policy learns
+  that the world ends at step ``max_cycles``. Correcting it from outside would need a
+  wrapper between SuperSuit's two layers that re-derives the flag from the per-agent
+  truncations it has already merged; this adapter (one step loop shared by the in-process
+  and the worker path) reports it right.
+* **No seeding through SB3.** Its vector has no ``seed()``, so ``PPO(…, seed=s)`` raises
+  ``AttributeError``; seed the copies with ``venv.venv.reset(seed=s)`` before training.
+  Unseeded, every copy is a clone of the one env that was pickled, generator included,
+  and all copies start every episode alike.
 
 So, in this adapter, when a copy's episode ends every slot of that copy reports
 ``done = True`` with
@@ -35,7 +52,9 @@ So, in this adapter, when a copy's episode ends every slot of that copy reports
   ``DummyVecEnv``),
 
 and the copy is reset at once (auto-reset). The per-agent infos of the environment are
-passed through.
+passed through. A physics divergence is such an end: the environment terminates the
+episode with ``info["diverged"]`` set (`formation_mj.envs.common.FormationEnvBase`), and
+training goes on with the copy reset.
 
 Episode ends that are not simultaneous
 --------------------------------------
