@@ -2,8 +2,9 @@
 
 1. The five-Burger + box transport scene (envs/transport_pentagon.toml) under its seed 000
    controller: mean mj_step time and contacts per step, simulator time per control step and
-   its ratio to the raw physics it contains, the real-time factor of the whole run loop, and
-   render frames/s at 640x480.
+   its ratio to the raw physics it contains (measured interleaved, step by step, against a
+   bit-identical twin), the real-time factor of the whole run loop, and render frames/s at
+   640x480.
 2. The kinematic backend's real-time factor on envs/s000_ex2_pentagon.toml.
 3. Speed vs fidelity: physics settings against a high-accuracy reference (1 ms, elliptic
    cones, 100 iterations): straight-line speed of a Burger at full voltage, mean slip ratio
@@ -48,67 +49,109 @@ SETTINGS = {
 }
 
 
-def _run_controller(scenario, on_step=None):
-    """Controller + simulator loop; ``on_step(k, sim)`` before each step. Returns the
-    simulator, the wall time of the loop and of the simulator steps in the second half."""
+def _run_controller(scenario, on_step=None, before_step=None):
+    """Controller + simulator loop; ``before_step(k, sim)`` right before each step and
+    ``on_step(k, sim, stepped)`` after it, with the wall time the simulator step took.
+    Returns the simulator and the loop's wall time."""
     controller, sim = build(scenario, "mujoco")
     sim.reset()
     controller.reset(sim.n_robots, scenario.control_dt, Observation(0.0, sim.robot_poses(), sim.body_velocities()))
-    n_steps = scenario.n_steps
-    half_sim_time, contacts = 0.0, 0
     loop_start = time.perf_counter()
-    for k in range(n_steps):
+    for k in range(scenario.n_steps):
         out = controller.compute(Observation(sim.time, sim.robot_poses(), sim.body_velocities()))
-        if on_step is not None:
-            on_step(k, sim)
+        if before_step is not None:
+            before_step(k, sim)
         t0 = time.perf_counter()
         sim.step(out.cmd, "unicycle")
-        if k >= n_steps // 2:
-            half_sim_time += time.perf_counter() - t0
-            contacts += sim.data.ncon
-    return sim, time.perf_counter() - loop_start, half_sim_time, contacts
+        stepped = time.perf_counter() - t0
+        if on_step is not None:
+            on_step(k, sim, stepped)
+    return sim, time.perf_counter() - loop_start
 
 
-def transport_loop(scenario, seconds: float):
-    """Timing figures of the transport scenario on MuJoCo. The raw-physics figure replays the
-    second half's exact ctrl sequence with bare mj_step calls from the same state (the run
-    is deterministic, so a second, instrumented pass logs the same sequence)."""
+def transport_loop(scenario, seconds: float, repeats: int = 5):
+    """Timing figures of the transport scenario on MuJoCo.
+
+    The simulator's overhead over the raw physics it contains is measured interleaved, so
+    that a machine whose load changes during the run biases both sides alike: a first pass
+    logs the ctrl sequence of the second half (the run is deterministic); a second pass
+    copies the whole MjData (solver warm start included) into a twin at the half and times,
+    next to each timed ``sim.step``, the twin's bare ``mj_step`` calls on that control step's
+    ctrl sequence — before the step on even control steps, after it on odd ones, so that
+    neither side always finds the caches warmed by the other. The twin stays bit-identical
+    to the simulator (``twin_identical``). The second pass runs ``repeats`` times and each
+    control step keeps its fastest time on either side, which drops the moments another
+    process had the core. A last, uninstrumented pass gives the real-time factor of the
+    whole loop."""
     scenario = replace(scenario, duration=seconds)
     n_steps = scenario.n_steps
-    half = n_steps - n_steps // 2
-    sim, loop_time, half_sim_time, contacts = _run_controller(scenario)
+    half = n_steps // 2
+    log: list = []  # (ctrl, nstep) fed to mj_step from control step `half` on, in order
 
-    log: dict = {"ctrl": []}
-
-    def instrument(k, sim):
-        if k == n_steps // 2:
-            d = sim.data
-            log["state"] = (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.time)
-            advance = sim._advance
+    def instrument(k, sim, _):
+        if k == half - 1:
+            advance, d = sim._advance, sim.data
 
             def logged(nstep):
-                log["ctrl"].append((d.ctrl.copy(), nstep))
+                log.append((d.ctrl.copy(), nstep))
                 advance(nstep)
 
             sim._advance = logged
 
-    replay_sim, *_ = _run_controller(scenario, instrument)
-    m, d = replay_sim.model, replay_sim.data
-    d.qpos[:], d.qvel[:], d.act[:], d.time = log["state"]
-    mujoco.mj_forward(m, d)
-    raw_steps = sum(n for _, n in log["ctrl"])
-    t0 = time.perf_counter()
-    for ctrl, nstep in log["ctrl"]:
-        d.ctrl[:] = ctrl
-        mujoco.mj_step(m, d, nstep)
-    raw_time = time.perf_counter() - t0
+    _run_controller(scenario, instrument)
+    timed = n_steps - half
+    sim_times, raw_times = np.full((repeats, timed), np.inf), np.full((repeats, timed), np.inf)
+    monitor_times = np.full((repeats, timed), np.inf)  # the plausibility check, timed once more
+    counts = dict(contacts=0, raw_steps=0)
+    twin: dict = {}
+
+    def replay(k, sim):
+        m, d = sim.model, twin["data"]
+        chunk = next(twin["chunks"])
+        t0 = time.perf_counter()
+        for ctrl, nstep in chunk:
+            d.ctrl[:] = ctrl
+            mujoco.mj_step(m, d, nstep)
+        raw_times[twin["repeat"], k - half] = time.perf_counter() - t0
+        counts["raw_steps"] += sum(n for _, n in chunk)
+
+    def before(k, sim):
+        if k >= half and k % 2 == 0:
+            replay(k, sim)
+
+    def measure(k, sim, stepped):
+        if k == half - 1:  # the state every timed step starts from
+            twin["data"] = mujoco.MjData(sim.model)
+            mujoco.mj_copyData(twin["data"], sim.model, sim.data)
+            twin["chunks"] = iter([log[i:i + sim.loops_per_control]
+                                   for i in range(0, len(log), sim.loops_per_control)])
+        if k < half:
+            return
+        if k % 2 == 1:
+            replay(k, sim)
+        sim_times[twin["repeat"], k - half] = stepped
+        t0 = time.perf_counter()
+        sim.monitor.check(sim.data.qpos, sim.data.qvel)  # no side effects: the same check again
+        monitor_times[twin["repeat"], k - half] = time.perf_counter() - t0
+        counts["contacts"] += sim.data.ncon
+
+    identical = True
+    for r in range(repeats):
+        twin["repeat"] = r
+        sim, _ = _run_controller(scenario, measure, before)
+        identical &= bool(np.array_equal(twin["data"].qpos, sim.data.qpos))
+    _, loop_time = _run_controller(scenario)
+    sim_best, raw_best = sim_times.min(axis=0).sum(), raw_times.min(axis=0).sum()
     return dict(
-        mj_step_us=raw_time / raw_steps * 1e6,
-        contacts=contacts / half,
-        sim_step_ms=half_sim_time / half * 1e3,
-        overhead=half_sim_time / raw_time - 1.0,
+        mj_step_us=raw_best / (counts["raw_steps"] / repeats) * 1e6,
+        contacts=counts["contacts"] / (timed * repeats),
+        sim_step_ms=sim_best / timed * 1e3,
+        overhead=sim_best / raw_best - 1.0,
+        monitor=monitor_times.min(axis=0).sum() / raw_best,
+        monitor_us=monitor_times.min(axis=0).mean() * 1e6,
+        twin_identical=identical,
         rtf=seconds / loop_time,
-        physics_rtf=(half * scenario.control_dt) / half_sim_time,
+        physics_rtf=(timed * scenario.control_dt) / sim_best,
         payload_z=float(sim.payload_pose()[2]),
     )
 
@@ -187,7 +230,8 @@ def fidelity_table(scenario, seconds: float) -> list[str]:
         conditions = Conditions(**settings)
         figures = dict(speed=straight_line_speed(conditions), slip=slippery_slip(conditions),
                        drift=payload_drift(conditions))
-        timing = transport_loop(replace(scenario, conditions=scenario.conditions.replace(**settings)), seconds)
+        timing = transport_loop(replace(scenario, conditions=scenario.conditions.replace(**settings)), seconds,
+                                repeats=2)
         figures["cost"] = 1e3 / timing["physics_rtf"]  # ms of simulator time per simulated second
         ref = ref or figures
         rows.append(
@@ -213,7 +257,9 @@ def main() -> None:
           f"{c.cone}, speed loop {c.speed_loop_rate:g} Hz, control_dt {scenario.control_dt * 1e3:g} ms ==")
     print(f"mj_step                       {t['mj_step_us']:8.1f} µs/step, {t['contacts']:.1f} contacts/step")
     print(f"simulator per control step    {t['sim_step_ms']:8.3f} ms "
-          f"({t['overhead'] * 100:+.1f}% over the raw physics it contains; target <= +10%)")
+          f"({t['overhead'] * 100:+.1f}% over the raw physics it contains, measured interleaved; "
+          f"target <= +10%; twin {'bit-identical' if t['twin_identical'] else 'DIVERGED'})")
+    print(f"  of which plausibility check {t['monitor_us']:8.1f} µs per control step ({t['monitor'] * 100:.1f}% of the raw physics)")
     print(f"real-time factor, whole loop  {t['rtf']:8.1f}x (controller + simulator; target >= 50x)")
     print(f"real-time factor, simulator   {t['physics_rtf']:8.1f}x")
     print(f"payload height at the end     {t['payload_z']:8.3f} m (still carried)")

@@ -2,8 +2,9 @@
 
 `ConfigError` is for bad input (a scenario file, a keyword, a condition value): it names
 the source, the field and what is allowed, so the CLI can print one line and exit 2.
-`SimulationDiverged` is for physics that blew up (NaN, MuJoCo warnings): it names the
-step and time at which it was detected, so a NaN never leaves the simulator.
+`SimulationDiverged` is for physics that blew up (NaN, MuJoCo warnings, or a finite state no
+robot could reach, found by `formation_mj.physics.monitor`): it names the step and time at
+which it was detected and why, so a NaN or a robot at 1000 m/s never leaves the simulator.
 """
 
 from __future__ import annotations
@@ -34,12 +35,13 @@ class ConfigError(ValueError):
 
 
 class SimulationDiverged(RuntimeError):
-    """The physics produced NaN/Inf or MuJoCo raised a warning.
+    """The physics produced NaN/Inf, MuJoCo raised a warning, or the state is implausible.
 
     Args:
         step: physics step index at which the divergence was detected.
         time: simulation time in seconds at that step.
-        reason: what was detected (e.g. ``"NaN in qacc"`` or a MuJoCo warning name).
+        reason: what was detected (e.g. ``"NaN in qacc"``, a MuJoCo warning name, or
+            ``"robot_2 body speed 331.3 m/s exceeds the bound 0.591 m/s ..."``).
     """
 
     def __init__(self, step: int, time: float, reason: str):

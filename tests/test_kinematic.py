@@ -196,7 +196,8 @@ def test_wrap_angle_range():
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_overflowing_state_raises():
-    sim = KinematicSimulator([RobotPlacement(SMALL, 1.79e308, 0.0, 0.0)], 0.01)
+    # a finite command whose displacement over a (long) step overflows to inf
+    sim = KinematicSimulator([RobotPlacement(SMALL, 1.0, 0.0, 0.0)], 10.0)
     with pytest.raises(SimulationDiverged, match="non-finite robot state"):
-        sim.step(np.array([[1e308, 0.0]]))
-    assert sim.robot_poses()[0, 0] == 1.79e308
+        sim.step(np.array([[1.79e308, 0.0]]))
+    assert sim.robot_poses()[0, 0] == 1.0

@@ -27,7 +27,7 @@ REQUIRED = {
     mujoco.mjtObj.mjOBJ_ACTUATOR: ["left_wheel_motor", "right_wheel_motor"],
     mujoco.mjtObj.mjOBJ_BODY: ["top_plate"],
     mujoco.mjtObj.mjOBJ_GEOM: ["top_plate", "left_wheel", "right_wheel"],
-    mujoco.mjtObj.mjOBJ_SITE: ["top_plate", "imu", "range_front", "range_left", "range_right"],
+    mujoco.mjtObj.mjOBJ_SITE: ["top_plate", "range_front", "range_left", "range_right"],
     mujoco.mjtObj.mjOBJ_CAMERA: ["camera"],
     mujoco.mjtObj.mjOBJ_KEY: ["home"],
 }
@@ -108,6 +108,21 @@ def xml_without_comments(path) -> str:
     # MuJoCo's parser accepts "--" inside comments (the viewer hints use it), a strict XML
     # parser does not: strip the comments and look at the elements as text.
     return re.sub(r"<!--.*?-->", "", path.read_text(), flags=re.S)
+
+
+def test_robot_file_has_no_sensors_and_runs_carry_only_the_ones_they_read(robot):
+    """Sensors are computed every physics step and lag qpos by one step after mj_step; the
+    simulator reads qpos/qvel, so a robot file has none, and a composed run holds only the
+    rangefinders and payload contact sensors the backend reads."""
+    from formation_mj.physics.mujoco_backend import MujocoSimulator
+    from formation_mj.physics.world import PayloadSpec
+
+    assert robot_model(robot.name).nsensor == 0
+    assert build_scene([RobotPlacement(robot)]).model.nsensor == 0
+    carried = MujocoSimulator([RobotPlacement(robot, 0.0, 0.0), RobotPlacement(robot, 0.0, 0.5)], 0.02,
+                              payload=PayloadSpec((0.3, 0.8, 0.05)), range_sensors=True)
+    types = sorted(mujoco.mjtSensor(t).name for t in carried.model.sensor_type)
+    assert types == ["mjSENS_CONTACT"] * 2 + ["mjSENS_RANGEFINDER"] * 6
 
 
 def test_robot_file_has_no_option_and_scene_includes_floor(robot):
@@ -306,7 +321,7 @@ def test_build_scene_composes_the_robot(robot):
         assert abs(actuator.gainprm[0] - robot.motor.resistance) < TOL
         assert abs(actuator.gainprm[1] - robot.motor.motor_constant) < TOL
     assert model.body(p + "top_plate").id > 0
-    assert model.site(p + "imu").id >= 0 and model.camera(p + "camera").id >= 0
+    assert model.site(p + "range_front").id >= 0 and model.camera(p + "camera").id >= 0
     assert model.nkey == 0  # the robot's keyframe is dropped on composition
     data = mujoco.MjData(model)
     for _ in range(100):

@@ -92,6 +92,18 @@ def test_invalid_conditions_name_the_field(field, changes):
     assert "allowed" in str(info.value) or "whole multiple" in str(info.value)
 
 
+def test_the_floor_is_the_arena():
+    """floor.xml draws the plane as big as the arena the monitor enforces, and the built scene
+    writes it from formation_mj.physics.world."""
+    from formation_mj.physics.scene import FLOOR_XML
+    from formation_mj.physics.world import ARENA_HALF_SIZE
+
+    drawn = mujoco.MjModel.from_xml_path(str(FLOOR_XML)).geom("floor").size[:2]
+    assert list(drawn) == [ARENA_HALF_SIZE, ARENA_HALF_SIZE] == [25.0, 25.0]
+    model = build_scene([RobotPlacement(ROBOTS["burger"])]).model
+    assert list(model.geom("floor").size[:2]) == [ARENA_HALF_SIZE, ARENA_HALF_SIZE]
+
+
 def test_voltage_and_torque_scale_reach_the_motors():
     burger = ROBOTS["burger"]
     sim = MujocoSimulator([RobotPlacement(burger)], 0.02, Conditions(voltage_scale=0.5, torque_scale=0.5))

@@ -1,6 +1,10 @@
 <!-- Default floor: a flat plane with a checker texture (motion shows in videos) and one
      light. Its friction is the floor-wheel friction; priority 1 makes it the value used for
-     wheel contacts (formation_mj.scene overrides it from Conditions.floor_friction). -->
+     wheel contacts (formation_mj.physics.scene overrides it from Conditions.floor_friction).
+     Its size, 50 m x 50 m (half sizes 25 25), is the arena: MuJoCo collides with a plane as
+     if it were infinite and only draws it this big, so the plausibility monitor
+     (formation_mj.physics.monitor) treats a robot past the edge as having left the arena
+     (formation_mj.physics.world.ARENA_HALF_SIZE; the scene builder writes it from there). -->
 <mujoco model="floor">
   <!-- Default physics settings of the project (formation_mj.conditions.Conditions); implicitfast
        integrates the motors' back-EMF damping implicitly, so light wheels stay stable. -->
@@ -16,6 +20,6 @@
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 5" dir="0 0 -1" directional="true" castshadow="false"/>
-    <geom name="floor" type="plane" size="0 0 0.05" material="grid" priority="1" friction="1 0.005 0.0001"/>
+    <geom name="floor" type="plane" size="25 25 0.05" material="grid" priority="1" friction="1 0.005 0.0001"/>
   </worldbody>
 </mujoco>

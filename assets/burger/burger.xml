@@ -55,7 +55,6 @@
       </body>
       <geom name="caster" class="castor" pos="-0.081 0 0.005"/>
       <geom name="caster_visual" class="visual" type="sphere" size="0.005" pos="-0.081 0 0.005" rgba="0.6 0.6 0.6 1"/>
-      <site name="imu" pos="0 0 0.05" size="0.005"/>
       <!-- Range-finder sites: a rangefinder measures along the site's +z axis. -->
       <site name="range_front" pos="0.04 0 0.1" zaxis="1 0 0" size="0.005"/>
       <site name="range_left" pos="-0.032 0.07 0.1" zaxis="0 1 0" size="0.005"/>
@@ -82,19 +81,10 @@
     <dcmotor name="right_wheel_motor" class="motor" joint="right_wheel"/>
   </actuator>
 
-  <sensor>
-    <framepos name="pos" objtype="site" objname="imu"/>
-    <framequat name="quat" objtype="site" objname="imu"/>
-    <velocimeter name="local_linvel" site="imu"/>
-    <gyro name="gyro" site="imu"/>
-    <framelinvel name="global_linvel" objtype="site" objname="imu"/>
-    <jointpos name="left_wheel_pos" joint="left_wheel"/>
-    <jointpos name="right_wheel_pos" joint="right_wheel"/>
-    <jointvel name="left_wheel_vel" joint="left_wheel"/>
-    <jointvel name="right_wheel_vel" joint="right_wheel"/>
-    <actuatorfrc name="left_wheel_torque" actuator="left_wheel_motor"/>
-    <actuatorfrc name="right_wheel_torque" actuator="right_wheel_motor"/>
-  </sensor>
+  <!-- No sensors: formation_mj reads the state from qpos/qvel, which are current after
+       mj_step, while sensors are computed at the start of a step and lag it by one
+       (assets/README.md). The scene builder adds the rangefinders and payload contact
+       sensors that runs read. -->
 
   <keyframe>
     <key name="home" qpos="0 0 0 1 0 0 0 0 0"/>

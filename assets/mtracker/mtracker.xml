@@ -63,7 +63,6 @@
       <geom name="caster_front" class="castor" pos="0.045 0 0.008"/>
       <geom name="caster_rear_visual" class="visual" type="sphere" size="0.006" pos="-0.06 0 0.006" rgba="0.6 0.6 0.6 1"/>
       <geom name="caster_front_visual" class="visual" type="sphere" size="0.006" pos="0.045 0 0.008" rgba="0.6 0.6 0.6 1"/>
-      <site name="imu" pos="0 0 0.04" size="0.004"/>
       <!-- Range-finder sites: a rangefinder measures along the site's +z axis. The side ones
            sit behind the wheels so that their rays pass clear of them. -->
       <site name="range_front" pos="0.055 0 0.05" zaxis="1 0 0" size="0.004"/>
@@ -91,19 +90,10 @@
     <dcmotor name="right_wheel_motor" class="motor" joint="right_wheel"/>
   </actuator>
 
-  <sensor>
-    <framepos name="pos" objtype="site" objname="imu"/>
-    <framequat name="quat" objtype="site" objname="imu"/>
-    <velocimeter name="local_linvel" site="imu"/>
-    <gyro name="gyro" site="imu"/>
-    <framelinvel name="global_linvel" objtype="site" objname="imu"/>
-    <jointpos name="left_wheel_pos" joint="left_wheel"/>
-    <jointpos name="right_wheel_pos" joint="right_wheel"/>
-    <jointvel name="left_wheel_vel" joint="left_wheel"/>
-    <jointvel name="right_wheel_vel" joint="right_wheel"/>
-    <actuatorfrc name="left_wheel_torque" actuator="left_wheel_motor"/>
-    <actuatorfrc name="right_wheel_torque" actuator="right_wheel_motor"/>
-  </sensor>
+  <!-- No sensors: formation_mj reads the state from qpos/qvel, which are current after
+       mj_step, while sensors are computed at the start of a step and lag it by one
+       (assets/README.md). The scene builder adds the rangefinders and payload contact
+       sensors that runs read. -->
 
   <keyframe>
     <key name="home" qpos="0 0 0 1 0 0 0 0 0"/>

@@ -4,6 +4,32 @@ Every switch that makes the physics differ from the papers' ideal unicycle lives
 wheel slip (floor friction), castor drag, the payload, motor saturation (battery voltage
 and torque scale), the rate of the wheel-speed loop and the physics integration settings.
 Scenario files give them in a ``[conditions]`` table; keywords take the same names.
+
+The solver settings are limited to what gives valid physics. A sweep of the five-Burger
+transport scene (3 s runs) over 2,520 combinations of solver iterations (2-100), timestep
+(1-20 ms), cone, floor friction (0.05-5) and impratio (1-1000), and probes of the other
+frictions and the payload mass, found robots at up to 10^13 m/s, sunk 5 cm into the floor
+or their box thrown a metre up whenever one of these held, and none of it otherwise
+(``benchmarks/conditions_sweep.py`` runs the issue's grid and the corners of the ranges
+below):
+
+- fewer than 20 solver iterations (at 15, a pyramidal cone on ice still blew up);
+- ``impratio`` above 100 (elliptic cones; 300 blew up at 20 iterations);
+- a physics step above 10 ms: MuJoCo then raises every contact's time constant (0.02 s)
+  to 2 × timestep (its ``refsafe``), softer than modelled — five Burgers at rest under a
+  200 kg box sink 17.8 mm at 20 ms against 4.4 mm at 5 or 10 ms (and with ``refsafe`` off
+  the 20 ms step throws them 10 m up);
+- with ``cone = "pyramidal"``, whose edges carry the normal force as well as the friction:
+  a friction coefficient (floor, castor or payload) above 1 — the contact softens with μ²:
+  at μ = 5 the robots sank 48 mm into the floor under a 3 kg box, at μ = 1.5 11 mm under
+  200 kg (8 mm at μ = 1, as with the elliptic cone) — or below 0.05 — the pyramid
+  degenerates: a frictionless castor (μ = 0) sent robots off at 100-1000 m/s, a box with
+  μ = 0.001 on the plates pushed them into the floor —, or ``impratio`` above 3 (at 10,
+  robots on a μ = 0.1 floor reached 0.7 m/s at the 10 ms step). The elliptic cone (the
+  default) showed none of this anywhere in its ranges.
+
+What still goes wrong inside these ranges is caught while running by the plausibility
+monitor (`formation_mj.physics.monitor`).
 """
 
 from __future__ import annotations
@@ -12,6 +38,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from formation_mj.errors import ConfigError
 from formation_mj.maths import whole_multiple
 from formation_mj.validation import check_choice, check_keys, check_number
 
@@ -26,11 +53,19 @@ NUMERIC_FIELDS: dict[str, tuple[float, float, bool, bool, str, str]] = {
     "voltage_scale": (0.0, 2.0, False, True, "-", "battery voltage as a fraction of the robot's nominal battery voltage"),
     "torque_scale": (0.0, 2.0, False, True, "-", "motor stall torque as a fraction of the datasheet value (no-load speed kept)"),
     "speed_loop_rate": (1.0, 5000.0, True, True, "Hz", "rate of the discrete wheel-speed PI loop (seed 001 sec. 3.2.4)"),
-    "physics_timestep": (1e-4, 0.02, True, True, "s", "MuJoCo integration step"),
-    "solver_iterations": (1, 1000, True, True, "-", "maximum constraint-solver iterations per physics step"),
-    "impratio": (1.0, 1000.0, True, True, "-", "friction-to-normal impedance ratio of elliptic cones (higher: less creep)"),
+    "physics_timestep": (1e-4, 0.01, True, True, "s", "MuJoCo integration step (above 10 ms MuJoCo softens the contacts)"),
+    "solver_iterations": (20, 1000, True, True, "-", "maximum constraint-solver iterations per physics step (fewer blew up)"),
+    "impratio": (1.0, 100.0, True, True, "-", "friction-to-normal impedance ratio of the friction cones (higher: less creep)"),
 }
 CONES = ("pyramidal", "elliptic")
+# Narrower ranges with cone = "pyramidal": field -> (low, high, why), see the module docstring.
+_PYRAMID_FRICTION = "outside it the friction pyramid softens or degenerates and robots sink or are flung off"
+PYRAMIDAL_RANGES: dict[str, tuple[float, float, str]] = {
+    "floor_friction": (0.05, 1.0, _PYRAMID_FRICTION),
+    "castor_friction": (0.05, 1.0, _PYRAMID_FRICTION),
+    "payload_friction": (0.05, 1.0, _PYRAMID_FRICTION),
+    "impratio": (1.0, 3.0, "a stiffer friction pyramid flung robots off a slippery floor"),
+}
 
 
 @dataclass(frozen=True)
@@ -56,6 +91,15 @@ class Conditions:
             value = check_number(f"conditions.{name}", getattr(self, name), low, high, lo_inc, hi_inc)
             object.__setattr__(self, name, int(value) if name == "solver_iterations" else value)
         check_choice("conditions.cone", self.cone, CONES)
+        if self.cone == "pyramidal":
+            for name, (low, high, why) in PYRAMIDAL_RANGES.items():
+                value = getattr(self, name)
+                if not low <= value <= high:
+                    wide_low, wide_high, low_inclusive, _, _, _ = NUMERIC_FIELDS[name]
+                    wide = f"{'[' if low_inclusive else '('}{wide_low:g}, {wide_high:g}]"
+                    raise ConfigError(f"conditions.{name}",
+                                      f"{value:g} is outside the allowed range [{low:g}, {high:g}] with "
+                                      f"cone = 'pyramidal' ({why}); cone = 'elliptic' allows {wide}")
         whole_multiple("conditions.speed_loop_rate", self.speed_loop_period, self.physics_timestep,
                        "physics_timestep =", label=f"the speed-loop period 1/{self.speed_loop_rate:g} s")
 

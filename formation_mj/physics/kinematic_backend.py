@@ -32,6 +32,11 @@ one given. ``saturate=True`` clips each wheel speed to ``spec.wheel_speed_limit`
 the body velocity is recomputed from the clipped wheel speeds). `Conditions`, payload and
 obstacles are accepted for interface compatibility and ignored (no contact, no slip, no
 payload: the payload readers return None). ``seed`` is unused; the model is deterministic.
+
+The ideal model has no physics to go implausible, but its robots can still leave the floor
+(a controller gone wrong, an unsaturated command): a step that takes a robot past the
+arena's edge (`formation_mj.physics.world.ARENA_HALF_SIZE`, 25 m; the papers' scenes stay
+within 14 m) raises `SimulationDiverged`, as on the MuJoCo backend.
 """
 
 from __future__ import annotations
@@ -42,8 +47,9 @@ from typing import Sequence
 import numpy as np
 
 from formation_mj.maths import wrap_angle
+from formation_mj.physics.monitor import arena_violation, check_in_arena
 from formation_mj.physics.simulator import COMMAND_MODES, Simulator
-from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import SimulationDiverged
 from formation_mj.validation import check_choice, check_number
@@ -91,12 +97,14 @@ class KinematicSimulator(Simulator):
         self._initial = np.array([[p.x, p.y, p.theta] for p in placements], dtype=float)
         if not np.all(np.isfinite(self._initial)):
             raise ValueError("initial poses must be finite")
+        check_in_arena(self.placements)
         n = len(placements)
         self._r = np.array([s.wheel_radius for s in self.robots])
         self._half_track = np.array([s.wheel_separation / 2.0 for s in self.robots])
         self._k = np.array([s.motor.motor_constant for s in self.robots])
         self._limit = np.array([s.wheel_speed_limit for s in self.robots])
         self._shape = (n, 2)
+        self._arena_squared = ARENA_HALF_SIZE ** 2
         self.reset()
 
     # --- Simulator interface ----------------------------------------------------------
@@ -154,7 +162,8 @@ class KinematicSimulator(Simulator):
     def step(self, command: np.ndarray, mode: str = "unicycle") -> None:
         """Hold ``command`` [N, 2] for ``control_dt`` and integrate seed 000 (1) with RK4.
 
-        Raises `SimulationDiverged` (state left unchanged) if the new state is not finite.
+        Raises `SimulationDiverged` (state left unchanged) if the new state is not finite or
+        a robot left the arena.
         """
         cmd = np.array(command, dtype=float)  # a copy: the state must not alias the caller
         if cmd.shape != self._shape:
@@ -185,11 +194,19 @@ class KinematicSimulator(Simulator):
         if dead_band is not None:
             v, omega = self._stick(v, omega, dead_band)
         x, y, theta = _rk4_unicycle_fast(self._x, self._y, self._theta, v, omega, self.control_dt)
-        # Σ x_i y_i is non-finite if any x_i or y_i is (inf·0 = NaN); θ⁺ = θ + τω is finite
-        # since the command is. One reduction instead of isfinite calls (hot path).
-        if not math.isfinite(np.dot(x, y)):
-            self._diverged(~(np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)),
-                           "non-finite robot state", cmd, mode)
+        # Σ (x_i² + y_i²) is NaN or inf if any x_i or y_i is, and it is below the arena's
+        # A² if every robot is inside the inscribed circle; only otherwise are the robots
+        # looked at one by one. θ⁺ = θ + τω is finite since the command is. Two reductions
+        # instead of isfinite and bound checks per robot (hot path).
+        spread = x.dot(x) + y.dot(y)
+        if not spread <= self._arena_squared:  # also True for NaN
+            if not math.isfinite(spread):
+                self._diverged(~(np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)),
+                               "non-finite robot state", cmd, mode)
+            outside = arena_violation(x, y)
+            if outside is not None:
+                raise SimulationDiverged(self._steps + 1, (self._steps + 1) * self.control_dt,
+                                         f"{outside}; command was {cmd.tolist()} in mode {mode!r}")
         # θ is kept unwrapped inside (readers wrap it); 1e5 rad still has 1e-11 rad resolution.
         self._x, self._y, self._theta = x, y, theta
         self._v, self._omega = v, omega

@@ -9,19 +9,28 @@ physics steps until its next update. The motors are MuJoCo ``dcmotor`` actuators
 ``implicitfast`` so their back-EMF damping is implicit.
 
 State is read from ``qpos``/``qvel`` (always current after a step); the payload contact
-forces come from ``contact`` sensors of the last physics step.
+forces come from ``contact`` sensors of the last physics step. (The robot files carry no
+frame sensors: MuJoCo evaluates sensors at the start of a step, so after ``mj_step`` they
+lag ``qpos`` by one physics step; see assets/README.md.)
+
+After every control step `formation_mj.physics.monitor.StateMonitor` checks that the state
+is physically plausible (speeds within what the motors allow, robots on the floor and above
+it, the payload not thrown); `SimulationDiverged` names what it found, like MuJoCo's own
+warnings.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Sequence
 
 import mujoco
 import numpy as np
 
+from formation_mj.physics.monitor import StateMonitor, check_in_arena
 from formation_mj.physics.simulator import CommandMode, COMMAND_MODES, Simulator
-from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import Collisions, Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.maths import whole_multiple, yaw_from_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError, SimulationDiverged
@@ -106,6 +115,8 @@ class MujocoSimulator(Simulator):
         self.conditions = conditions or Conditions()
         self.placements = tuple(placements)
         self.robots = tuple(p.spec for p in self.placements)
+        self.obstacles = tuple(obstacles)
+        check_in_arena(self.placements)
         self.loops_per_control = whole_multiple("control_dt", control_dt,
                                                 self.conditions.speed_loop_period,
                                                 "the speed-loop period")
@@ -167,6 +178,10 @@ class MujocoSimulator(Simulator):
         if self.scene.model.nsensor and self._range_sensors_in(m):
             self._range_adr = np.array([[m.sensor(f"{robot_prefix(i)}{site}").adr[0] for site in RANGE_SITES]
                                         for i in range(n)])
+        # geom id -> index of the obstacle it is, -1 for every other geom (collisions())
+        self._geom_obstacle = np.full(m.ngeom, -1, dtype=int)
+        for k in range(len(self.obstacles)):
+            self._geom_obstacle[m.geom(f"obstacle_{k}").id] = k
         self._floor_geom = m.geom("floor").id
         self._castor_geoms = [g for g in range(m.ngeom) if m.geom(g).name.split("/")[-1].startswith("caster")
                               and (m.geom_contype[g] or m.geom_conaffinity[g])]
@@ -180,11 +195,30 @@ class MujocoSimulator(Simulator):
             self._payload_inertial = (float(m.body_mass[body]), m.body_inertia[body].copy())
             carriers = self.scene.payload.carriers or tuple(range(n))
             self._payload_sensors = [(c, m.sensor(f"payload_contact_{c}").adr[0]) for c in carriers]
+        payload_joint = m.joint("payload/root") if self._payload_qpos is not None else None
+        self.monitor = StateMonitor(
+            self.robots, self.conditions, self._qpos_adr, self._dof_adr, self._wheel_dof,
+            payload_qpos=None if payload_joint is None else payload_joint.qposadr[0],
+            payload_dof=None if payload_joint is None else payload_joint.dofadr[0],
+            payload_start_height=self.scene.payload_start_height)
         self._warnings = self.data.warning.number
 
     @staticmethod
     def _range_sensors_in(m: mujoco.MjModel) -> bool:
         return any(m.sensor_type[k] == mujoco.mjtSensor.mjSENS_RANGEFINDER for k in range(m.nsensor))
+
+    # --- copying (pickle, deepcopy: environments are copied by vector wrappers) ---
+    def __getstate__(self) -> dict:
+        """Everything but the scene's `mujoco.MjSpec`, which cannot be pickled and which
+        nothing reads after compilation. MjModel and MjData pickle exactly (warnings and the
+        solver's warm start included), so a copy steps on bit for bit."""
+        state = self.__dict__.copy()
+        state["scene"] = dataclasses.replace(self.scene, spec=None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._warnings = self.data.warning.number  # a view into MjData: re-bind to the copy's
 
     def reset(self, poses: np.ndarray | None = None) -> None:
         mujoco.mj_resetData(self.model, self.data)
@@ -239,6 +273,7 @@ class MujocoSimulator(Simulator):
                 m.actuator_gainprm[actuator, 0] = robot.motor.resistance / conditions.torque_scale
         self._battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
         self.speed_loop.set_voltage_limit(self._battery)
+        self.monitor.set_conditions(conditions)
         mujoco.mj_setConst(m, self.data)
         self.conditions = conditions
 
@@ -286,6 +321,9 @@ class MujocoSimulator(Simulator):
                 self._advance(self.steps_per_loop)
         if self._warnings.any():
             self._check_divergence(time_before)
+        implausible = self.monitor.check(d.qpos, d.qvel)
+        if implausible is not None:
+            raise SimulationDiverged(self._physics_steps, self.time, implausible)
 
     def _advance(self, nstep: int) -> None:
         mujoco.mj_step(self.model, self.data, nstep)
@@ -358,6 +396,21 @@ class MujocoSimulator(Simulator):
         quat = self.data.qpos[self._quat_idx]
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
         return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+
+    def collisions(self) -> Collisions:
+        """From the contacts of the last physics step: any geom of robot i against any geom
+        of robot j or of obstacle k (the floor and the payload are not collisions)."""
+        geoms = self.data.contact.geom[:self.data.ncon]
+        robot = self._geom_robot[geoms]
+        obstacle = self._geom_obstacle[geoms]
+        between = (robot[:, 0] >= 0) & (robot[:, 1] >= 0) & (robot[:, 0] != robot[:, 1])
+        robot_pairs = {tuple(sorted(pair)) for pair in robot[between].tolist()}
+        # a robot geom against an obstacle geom, in either order
+        hits = np.concatenate([np.column_stack([robot[:, 0], obstacle[:, 1]]),
+                               np.column_stack([robot[:, 1], obstacle[:, 0]])])
+        hits = hits[(hits[:, 0] >= 0) & (hits[:, 1] >= 0)]
+        obstacle_pairs = {tuple(pair) for pair in hits.tolist()}
+        return Collisions(tuple(sorted(robot_pairs)), tuple(sorted(obstacle_pairs)))
 
     def robot_contacts(self) -> np.ndarray:
         touching = np.zeros(self.n_robots, dtype=bool)

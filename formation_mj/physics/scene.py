@@ -14,7 +14,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.maths import yaw_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
@@ -157,6 +157,7 @@ def build_scene(placements: Sequence[RobotPlacement], conditions: Conditions | N
     _set_options(spec, conditions)
     floor = spec.geom("floor")
     floor.friction = [conditions.floor_friction, floor.friction[1], floor.friction[2]]
+    floor.size = [ARENA_HALF_SIZE, ARENA_HALF_SIZE, floor.size[2]]  # drawn size; collides as infinite
     for i, placement in enumerate(placements):
         frame = spec.worldbody.add_frame(pos=[placement.x, placement.y, 0.0], quat=yaw_quat(placement.theta))
         spec.attach(_robot_spec(placement, conditions), prefix=robot_prefix(i), frame=frame)

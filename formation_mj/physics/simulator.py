@@ -61,7 +61,9 @@ class Simulator(ABC):
         battery voltage); the kinematic backend is the papers' ideal model and applies them
         as given unless built with ``saturate=True``. The caller records its own command, so
         the recorded controller output is never the clipped one.
-        Raises `SimulationDiverged` if the physics produced NaN or a MuJoCo warning.
+        Raises `SimulationDiverged` if the physics produced NaN or a MuJoCo warning, or a
+        state no robot could reach (`formation_mj.physics.monitor`: speeds beyond what the
+        motors allow, a robot off or through the floor, the payload thrown).
         """
 
     def apply_conditions(self, conditions: Conditions) -> None:

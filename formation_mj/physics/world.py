@@ -1,5 +1,5 @@
-"""What a simulated world holds: robots at their initial poses, a payload, static obstacles,
-and what touches what (`Collisions`).
+"""What a simulated world holds: the arena's size, robots at their initial poses, a payload,
+static obstacles, and what touches what (`Collisions`).
 
 Plain frozen dataclasses below every backend, the scene composition and the scenario loader,
 so that each of them can describe a world without importing another.
@@ -11,6 +11,12 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 from formation_mj.physics.robots import RobotSpec
+
+# Half the side of the square floor [m], centred on the origin: the plane's size in
+# assets/arenas/floor.xml (the scene builder writes it from here). MuJoCo collides with a
+# plane as if it were infinite; a robot past this edge has left the arena
+# (formation_mj.physics.monitor). The shipped scenarios stay within 14 m.
+ARENA_HALF_SIZE = 25.0
 
 
 @dataclass(frozen=True)
