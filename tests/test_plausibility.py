@@ -264,15 +264,20 @@ def test_a_robot_driven_into_a_wall_collides_on_both_backends(backend):
 
 
 # --- the arena on both backends -----------------------------------------------------------------
-@pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
-def test_robots_placed_off_the_floor_are_refused(backend):
+def test_robots_placed_off_the_floor_are_refused_on_mujoco():
     with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(30, 0\) m is off the floor; allowed \|x\|, \|y\| <= 25 m"):
-        make_simulator(backend, [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)
+        make_simulator("mujoco", [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)
 
 
-def test_the_ideal_unicycle_leaving_the_floor_is_stopped_with_its_state_kept():
-    sim = make_simulator("kinematic", [RobotPlacement(BURGER, 10.0, 0.0), RobotPlacement(BURGER, 24.0, 0.0)], 0.1)
-    with pytest.raises(SimulationDiverged, match=r"robot_1 left the arena: \(x, y\) = \(25\.050, 0\.000\) m") as info:
+def test_the_ideal_unicycle_needs_no_floor_but_stays_in_the_world():
+    make_simulator("kinematic", [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)  # open plane
+    with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(20000, 0\) m is outside the world; allowed \|x\|, \|y\| <= 10000 m"):
+        make_simulator("kinematic", [RobotPlacement(BURGER), RobotPlacement(BURGER, 2.0e4, 0.0)], 0.02)
+
+
+def test_the_ideal_unicycle_leaving_the_world_is_stopped_with_its_state_kept():
+    sim = make_simulator("kinematic", [RobotPlacement(BURGER, 10.0, 0.0), RobotPlacement(BURGER, 9999.0, 0.0)], 0.1)
+    with pytest.raises(SimulationDiverged, match=r"robot_1 left the arena: \(x, y\) = \(10000\.050, 0\.000\) m, the world ends") as info:
         for _ in range(30):
             sim.step(np.array([[0.0, 0.0], [1.5, 0.0]]))
-    assert info.value.step == 7 and sim.robot_poses()[1, 0] == pytest.approx(24.9)  # the last step on the floor
+    assert info.value.step == 7 and sim.robot_poses()[1, 0] == pytest.approx(9999.9)  # the last step inside

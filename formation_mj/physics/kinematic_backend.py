@@ -33,10 +33,11 @@ the body velocity is recomputed from the clipped wheel speeds). `Conditions`, pa
 obstacles are accepted for interface compatibility and ignored (no contact, no slip, no
 payload: the payload readers return None). ``seed`` is unused; the model is deterministic.
 
-The ideal model has no physics to go implausible, but its robots can still leave the floor
-(a controller gone wrong, an unsaturated command): a step that takes a robot past the
-arena's edge (`formation_mj.physics.world.ARENA_HALF_SIZE`, 25 m; the papers' scenes stay
-within 14 m) raises `SimulationDiverged`, as on the MuJoCo backend.
+The ideal model has no physics to go implausible and needs no floor (the papers simulate
+it in the open plane), but a controller gone wrong or an unbounded command can still send
+its robots off towards overflow: a step that takes a robot past the world's edge
+(`formation_mj.physics.world.WORLD_HALF_SIZE`, 10 km, the bound on scenario poses) raises
+`SimulationDiverged`, as a non-finite state does.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ import numpy as np
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.monitor import arena_violation, check_in_arena
 from formation_mj.physics.simulator import COMMAND_MODES, Simulator
-from formation_mj.physics.world import ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import SimulationDiverged
 from formation_mj.validation import check_choice, check_number
@@ -97,14 +98,14 @@ class KinematicSimulator(Simulator):
         self._initial = np.array([[p.x, p.y, p.theta] for p in placements], dtype=float)
         if not np.all(np.isfinite(self._initial)):
             raise ValueError("initial poses must be finite")
-        check_in_arena(self.placements)
+        check_in_arena(self.placements, WORLD_HALF_SIZE)
         n = len(placements)
         self._r = np.array([s.wheel_radius for s in self.robots])
         self._half_track = np.array([s.wheel_separation / 2.0 for s in self.robots])
         self._k = np.array([s.motor.motor_constant for s in self.robots])
         self._limit = np.array([s.wheel_speed_limit for s in self.robots])
         self._shape = (n, 2)
-        self._arena_squared = ARENA_HALF_SIZE ** 2
+        self._arena_squared = WORLD_HALF_SIZE ** 2
         self.reset()
 
     # --- Simulator interface ----------------------------------------------------------
@@ -203,7 +204,7 @@ class KinematicSimulator(Simulator):
             if not math.isfinite(spread):
                 self._diverged(~(np.isfinite(x) & np.isfinite(y) & np.isfinite(theta)),
                                "non-finite robot state", cmd, mode)
-            outside = arena_violation(x, y)
+            outside = arena_violation(x, y, half_size=WORLD_HALF_SIZE)
             if outside is not None:
                 raise SimulationDiverged(self._steps + 1, (self._steps + 1) * self.control_dt,
                                          f"{outside}; command was {cmd.tolist()} in mode {mode!r}")

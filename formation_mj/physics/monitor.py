@@ -72,23 +72,28 @@ def speed_bound(robots: Sequence[RobotSpec], conditions: Conditions) -> float:
     return SPEED_MARGIN * top_speed(robots, conditions)
 
 
-def check_in_arena(placements: Sequence[RobotPlacement]) -> None:
-    """`ConfigError` naming the first robot placed off the floor."""
+def check_in_arena(placements: Sequence[RobotPlacement], half_size: float = ARENA_HALF_SIZE) -> None:
+    """`ConfigError` naming the first robot placed beyond ``half_size`` (off the floor by
+    default)."""
+    where = "off the floor" if half_size == ARENA_HALF_SIZE else "outside the world"
     for i, p in enumerate(placements):
-        if not (abs(p.x) <= ARENA_HALF_SIZE and abs(p.y) <= ARENA_HALF_SIZE):
-            raise ConfigError(f"robots[{i}].pose", f"({p.x:g}, {p.y:g}) m is off the floor; allowed "
-                              f"|x|, |y| <= {ARENA_HALF_SIZE:g} m")
+        if not (abs(p.x) <= half_size and abs(p.y) <= half_size):
+            raise ConfigError(f"robots[{i}].pose", f"({p.x:g}, {p.y:g}) m is {where}; allowed "
+                              f"|x|, |y| <= {half_size:g} m")
 
 
-def arena_violation(x: np.ndarray, y: np.ndarray, what: str = "robot") -> str | None:
-    """Why the positions ``x``, ``y`` [m] (one per robot) are off the floor, or None."""
-    outside = np.flatnonzero(~((np.abs(x) <= ARENA_HALF_SIZE) & (np.abs(y) <= ARENA_HALF_SIZE)))
+def arena_violation(x: np.ndarray, y: np.ndarray, what: str = "robot",
+                    half_size: float = ARENA_HALF_SIZE) -> str | None:
+    """Why the positions ``x``, ``y`` [m] (one per robot) are beyond ``half_size`` (the
+    floor's edge by default), or None."""
+    outside = np.flatnonzero(~((np.abs(x) <= half_size) & (np.abs(y) <= half_size)))
     if outside.size == 0:
         return None
     i = int(outside[0])
     name = robot_name(i) if what == "robot" else what
-    return (f"{name} left the arena: (x, y) = ({_metres(x[i])}, {_metres(y[i])}) m, the floor ends at "
-            f"|x|, |y| = {ARENA_HALF_SIZE:g} m")
+    edge = "the floor ends" if half_size == ARENA_HALF_SIZE else "the world ends"
+    return (f"{name} left the arena: (x, y) = ({_metres(x[i])}, {_metres(y[i])}) m, {edge} at "
+            f"|x|, |y| = {half_size:g} m")
 
 
 def _metres(value: float) -> str:

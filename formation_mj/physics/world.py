@@ -17,6 +17,12 @@ from formation_mj.physics.robots import RobotSpec
 # plane as if it were infinite; a robot past this edge has left the arena
 # (formation_mj.physics.monitor). The shipped scenarios stay within 14 m.
 ARENA_HALF_SIZE = 25.0
+# Half the side of the world [m]: how far from the origin anything may be placed in a
+# scenario, and where the kinematic backend's ideal unicycles (which need no floor: the
+# papers simulate them in the open plane) count as gone. 10 km is hundreds of times the
+# extent of any shipped scenario, still resolved to 2e-12 m in float64, and far below where
+# squares of errors overflow (a pose of 1e300 did) or MuJoCo calls a position bad (1e10).
+WORLD_HALF_SIZE = 1.0e4
 
 
 @dataclass(frozen=True)

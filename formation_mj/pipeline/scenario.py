@@ -57,7 +57,7 @@ from typing import Any, Mapping
 
 from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.simulator import BACKENDS
-from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenario, shipped_scenarios
@@ -87,12 +87,9 @@ MAX_CONTROL_STEPS = 10_000_000
 # put beside or around a name (suffixes, prefixes such as ppo_) and keep it readable.
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]*$")
 MAX_NAME_LENGTH = 100
-# |x|, |y| of robots and obstacles [m]. The MuJoCo floor is an infinite plane, so no arena
-# bounds a pose; 10 km is hundreds of times the extent of any shipped scenario (all within
-# 20 m), still resolved to 2e-12 m in float64 (a wheel moves ~1e-3 m per physics step), and
-# far below where squares of errors overflow (1e300 did) or MuJoCo calls a position bad
-# (mjMAXVAL = 1e10).
-MAX_COORDINATE = 1.0e4
+# |x|, |y| of robots and obstacles [m]: the world's edge (formation_mj.physics.world says why
+# 10 km). The MuJoCo backend also refuses robots off its 50 m floor when it is built.
+MAX_COORDINATE = WORLD_HALF_SIZE
 # |θ| and |yaw| [rad]: one turn either way. A larger heading is almost always degrees written
 # as radians (90 for a quarter turn).
 MAX_ANGLE = 2.0 * math.pi
