@@ -1,7 +1,8 @@
 """The ``formation-mj`` command line.
 
-    formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--video] [--no-progress]
-    formation-mj demo [--out DIR]
+    formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--overwrite]
+                              [--video] [--no-progress]
+    formation-mj demo [--out DIR] [--overwrite]
     formation-mj list
     formation-mj check SCENARIO
     formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
@@ -9,21 +10,32 @@
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
-(default ``runs/<scenario name>/``). ``demo`` runs ``envs/transport_pentagon.toml`` on the
-MuJoCo backend with video (default ``runs/demo/``). ``run --backend both`` runs the scenario
-on both backends into DIR/kinematic/ and DIR/mujoco/ and writes DIR/comparison.json with
-their metrics side by side (also printed). ``list`` prints the robot types, controllers,
-condition presets and shipped scenarios, one line each. ``check`` prints the controller's
-feasibility report without running (exit status 1 if a condition fails).
+(default ``runs/<scenario name>/``). DIR must be new or empty, or hold an earlier run that
+``--overwrite`` replaces whole; the run is written aside and put in place at the end, so DIR
+never mixes two runs' files (`formation_mj.pipeline.output`). ``demo`` runs
+``envs/transport_pentagon.toml`` on the MuJoCo backend with video (default ``runs/demo/``).
+``run --backend both`` runs the scenario on both backends into DIR/kinematic/ and
+DIR/mujoco/ and writes DIR/comparison.json with their metrics side by side (also printed).
+``list`` prints the robot types, controllers, condition presets and shipped scenarios, one
+line each. ``check`` prints the controller's feasibility report without running (exit
+status 1 if a condition fails).
 
-Bad input — a missing, malformed or invalid scenario file — prints one line
-``error: <file>: <field>: <message>`` to stderr and exits with status 2 before anything is
-written. A physics divergence exits with status 1 after writing what was valid.
+Exit status of ``run`` and ``demo``:
+
+- 0: the run completed;
+- 1: the physics diverged (what was valid before it is written; metrics.json["diverged"]);
+- 2: bad input — a missing, malformed or invalid scenario file, an --out folder that is
+  refused or cannot be written, a run too long for the memory — printed as one line
+  ``error: <file>: <field>: <message>`` (or ``error: --out: ...``) on stderr, before
+  anything is written;
+- 130 / 143: interrupted by SIGINT (Ctrl-C) / SIGTERM: the loop stops, what was recorded is
+  written (metrics.json["interrupted"] is true) and the video closed.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -34,6 +46,7 @@ from formation_mj.resources import shipped_scenarios
 DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
+EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -58,12 +71,16 @@ def _parser() -> argparse.ArgumentParser:
                      help="simulator backend (default: the scenario's); both: side by side")
     run.add_argument("--out", metavar="DIR", default=None,
                      help="output folder (default: runs/<scenario name>/)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace an earlier run in DIR (whole)")
     run.add_argument("--video", action="store_true", help="also write DIR/video.mp4")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     demo = sub.add_parser("demo", help="five Burgers carrying a box on MuJoCo, with video")
     demo.add_argument("--out", metavar="DIR", default="runs/demo",
                       help="output folder (default: runs/demo/)")
+    demo.add_argument("--overwrite", action="store_true",
+                      help="replace an earlier run in DIR (whole)")
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("list", help="robot types, controllers, condition presets and scenarios")
@@ -74,59 +91,81 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
-         progress: bool) -> int:
+         progress: bool, overwrite: bool) -> int:
+    from formation_mj.pipeline.output import RunFolder
     from formation_mj.pipeline.runner import run
     from formation_mj.pipeline.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
-    out_dir = Path(out) if out is not None else Path("runs") / scenario.name
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError("--out", f"{out_dir} exists and is not a folder",
-                          source=scenario.source_name)
+    # The folder is checked before the simulator is built (the loader has checked that the
+    # name is one safe folder name); nothing is made until run() has validated the backend,
+    # the simulator and the memory.
+    folder = RunFolder(out if out is not None else Path("runs") / scenario.name,
+                       overwrite=overwrite, field="--out")
     if backend == "both":
-        return _run_both(scenario, out_dir, video, progress)
-    # run() validates the backend and builds the controller and the simulator before it
-    # creates out_dir, so bad input leaves nothing behind.
-    result = run(scenario, backend=backend, out_dir=out_dir, video=video, progress=progress)
+        return _run_both(scenario, folder, video, progress)
+    result = run(scenario, backend=backend, out_dir=folder, video=video, progress=progress)
+    return _exit_status(result, scenario)
+
+
+def _exit_status(result, scenario, backend: str = "") -> int:
+    where = f" ({backend})" if backend else ""
+    if result.interrupted is not None:
+        print(f"interrupted by {signal.Signals(result.interrupted).name} at t = "
+              f"{result.metrics['simulated_time']:.2f} s; wrote what was recorded to "
+              f"{result.out_dir}/", file=sys.stderr)
+        return EXIT_SIGNAL_BASE + result.interrupted
     if result.diverged is not None:
-        print(f"error: {scenario.source_name}: simulation: {result.diverged}", file=sys.stderr)
+        print(f"error: {scenario.source_name}: simulation{where}: {result.diverged}",
+              file=sys.stderr)
         return EXIT_DIVERGED
     return 0
 
 
-COMPARED = ("rms_error", "max_error", "settling_time", "saturated_fraction", "real_time_factor")
+COMPARED = ("rms_error", "max_error", "settling_time", "time_to_5cm", "saturated_fraction",
+            "real_time_factor")
 
 
-def _run_both(scenario, out_dir: Path, video: bool, progress: bool) -> int:
-    """The scenario on the ideal unicycle and on contact physics; metrics side by side."""
+def _run_both(scenario, folder, video: bool, progress: bool) -> int:
+    """The scenario on the ideal unicycle and on contact physics; metrics side by side.
+
+    Both halves are written inside the folder's staging copy, which replaces DIR at the end
+    with comparison.json; an interrupted first half skips the second."""
     import json
 
-    from formation_mj.pipeline.runner import build, run
+    from formation_mj.pipeline.runner import build, check_memory, run
 
     for backend in ("kinematic", "mujoco"):  # validate both before writing anything
         build(scenario, backend)
-    results = {backend: run(scenario, backend=backend, out_dir=out_dir / backend, video=video,
-                            progress=progress, verbose=backend == "kinematic")
-               for backend in ("kinematic", "mujoco")}
-    rows = {key: {b: r.metrics.get(key) for b, r in results.items()} for key in COMPARED}
-    for robot in range(scenario.n_robots):
-        for key in ("rms_error", "max_error", "max_abs_v", "max_abs_omega"):
-            rows[f"robot_{robot}.{key}"] = {b: r.metrics["robots"][robot][key] if r.metrics.get("robots") else None
-                                            for b, r in results.items()}
-    if scenario.payload is not None:
-        rows["payload_dropped"] = {b: r.metrics.get("payload_dropped") for b, r in results.items()}
-    (out_dir / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
-    print(f"{'metric':34s} {'kinematic':>12s} {'mujoco':>12s}")
+        check_memory(scenario, backend)
+    results = {}
+    with folder:
+        for backend in ("kinematic", "mujoco"):
+            results[backend] = run(scenario, backend=backend, out_dir=folder.part(backend),
+                                   video=video, progress=progress)
+            if results[backend].interrupted is not None:
+                break
+        rows = {key: {b: r.metrics.get(key) for b, r in results.items()} for key in COMPARED}
+        rows["collisions"] = {b: len(r.collisions) for b, r in results.items()}
+        for robot in range(scenario.n_robots):
+            for key in ("rms_error", "max_error", "max_abs_v", "max_abs_omega"):
+                rows[f"robot_{robot}.{key}"] = {
+                    b: r.metrics["robots"][robot][key] if r.metrics.get("robots") else None
+                    for b, r in results.items()}
+        if scenario.payload is not None:
+            rows["payload_dropped"] = {b: r.metrics.get("payload_dropped")
+                                       for b, r in results.items()}
+        (folder.staging / "comparison.json").write_text(json.dumps(rows, indent=2) + "\n")
+        out_dir = folder.commit()
+    backends = list(results)
+    print(f"{'metric':34s} " + " ".join(f"{b:>12s}" for b in backends))
     for key, values in rows.items():
         cells = [("-" if v is None else f"{v:12.4g}" if isinstance(v, float) else f"{str(v):>12s}")
                  for v in values.values()]
-        print(f"{key:34s} {cells[0]:>12s} {cells[1]:>12s}")
-    print(f"wrote {out_dir}/: kinematic/, mujoco/, comparison.json")
-    diverged = [b for b, r in results.items() if r.diverged is not None]
-    for backend in diverged:
-        print(f"error: {scenario.source_name}: simulation ({backend}): {results[backend].diverged}",
-              file=sys.stderr)
-    return EXIT_DIVERGED if diverged else 0
+        print(f"{key:34s} " + " ".join(f"{c:>12s}" for c in cells))
+    print(f"wrote {out_dir}/: {', '.join(b + '/' for b in backends)}, comparison.json")
+    statuses = [_exit_status(r, scenario, b) for b, r in results.items()]
+    return max(statuses)
 
 
 def _check(scenario_path: str) -> int:
@@ -261,9 +300,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(argv) if argv is not None else None)
     try:
         if args.command == "run":
-            return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress)
+            return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress,
+                        args.overwrite)
         if args.command == "demo":
-            return _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress)
+            return _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress,
+                        args.overwrite)
         if args.command in ("train", "evaluate"):
             return _train(args) if args.command == "train" else _evaluate(args)
         if args.command == "check":
@@ -272,6 +313,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print("error: " + " ".join(str(err).splitlines()), file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # Ctrl-C outside a run's loop (loading, building): no traceback
+        print("interrupted", file=sys.stderr)
+        return EXIT_SIGNAL_BASE + signal.SIGINT
 
 
 if __name__ == "__main__":

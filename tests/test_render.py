@@ -1,7 +1,9 @@
-"""Off-screen rendering through EGL/OSMesa: a short transport run writes a real mp4."""
+"""Off-screen rendering through EGL/OSMesa: a short transport run writes a real mp4; the
+video file appears only when finished, and its ffmpeg child is gone after it."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from formation_mj.physics.render import FrameRenderer
+from formation_mj.physics.render import FrameRenderer, VideoWriter
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
 
@@ -45,3 +47,50 @@ def test_kinematic_run_renders_in_the_same_scene():
     assert first.shape == (240, 320, 3)
     assert first.std() > 5  # floor texture and robot, not a blank image
     assert np.abs(second - first).max() > 50  # the robot drove off: pixels changed strongly
+
+
+def _ffmpeg_children() -> list[int]:
+    """PIDs of live ffmpeg processes whose parent is this process (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name = text[text.index("(") + 1:text.rindex(")")]
+        state, ppid = text[text.rindex(")") + 2:].split()[:2]
+        if int(ppid) == os.getpid() and state != "Z" and "ffmpeg" in name:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _kinematic_sim():
+    from formation_mj.physics import make_simulator
+
+    scenario = load_scenario(ROOT / "envs" / "s000_ex1_ellipse.toml")
+    return make_simulator("kinematic", scenario.placements, scenario.control_dt,
+                          scenario.conditions)
+
+
+def test_video_appears_only_when_finished_and_ffmpeg_is_gone(tmp_path):
+    sim = _kinematic_sim()
+    path = tmp_path / "video.mp4"
+    with VideoWriter(sim, path, fps=10, width=160, height=128) as writer:
+        for _ in range(100):  # 1 s at control_dt = 0.01 s: a frame due at 0, 0.1, ..., 1.0 s: 11
+            sim.step(np.array([[0.3, 1.0]]))
+            writer.capture()
+        assert writer.frames == 11
+        assert not path.exists()  # still being written, under another name
+        assert _ffmpeg_children()  # the encoder runs
+    assert not _ffmpeg_children() and not writer.partial.exists()
+    assert iio.imread(path).shape == (11, 128, 160, 3)
+
+
+def test_a_discarded_or_empty_video_leaves_nothing(tmp_path):
+    sim = _kinematic_sim()
+    with pytest.raises(RuntimeError):
+        with VideoWriter(sim, tmp_path / "a.mp4", width=160, height=128) as writer:
+            writer.capture()
+            raise RuntimeError("the run failed")
+    assert VideoWriter(sim, tmp_path / "b.mp4", width=160, height=128).close() == 0
+    assert list(tmp_path.iterdir()) == [] and not _ffmpeg_children()

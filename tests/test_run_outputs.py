@@ -130,8 +130,8 @@ class OverLimit(Controller):
         self.v, self.w = v, w
 
     @classmethod
-    def from_table(cls, table, reference, formation, robots, field="controller"):
-        return cls(2 * robots[0].v_max, 2 * robots[0].omega_max)
+    def build(cls, table, params, reference, formation, robots, field):
+        return cls(robots[0].v_max, robots[0].omega_max)
 
     def reset(self, n_robots, dt, observation):
         self.n, self.k = n_robots, 0

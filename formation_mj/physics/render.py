@@ -82,17 +82,28 @@ class VideoWriter:
     """Writes an mp4 of a run: call ``capture()`` after every control step; it grabs a frame
     whenever simulation time has reached the next frame time (``fps`` frames per simulated
     second), so the video plays in real time.
+
+    The frames go to ffmpeg (imageio-ffmpeg's child process) under a temporary name beside
+    ``path`` (``.<stem>.partial.mp4``: ffmpeg takes the container from the extension);
+    `close` finishes the file, waits for ffmpeg to exit and renames it to ``path``, so a
+    reader never sees a half-written ``path``. `discard` stops ffmpeg and removes the
+    temporary file. As a context manager it closes on success and discards on an error.
     """
 
     def __init__(self, sim: Simulator, path: str | Path, fps: int = 30, width: int = 640,
                  height: int = 480):
         self.sim = sim
         self.path = Path(path)
+        self.partial = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         self.fps = fps
         self.frames = 0
         self._frame_renderer = FrameRenderer(sim, width, height)
-        self._writer = imageio.get_writer(str(self.path), fps=fps, codec="libx264",
-                                          macro_block_size=16, quality=7)
+        try:
+            self._writer = imageio.get_writer(str(self.partial), fps=fps, codec="libx264",
+                                              macro_block_size=16, quality=7)
+        except BaseException:
+            self._frame_renderer.close()
+            raise
 
     def capture(self) -> bool:
         """Append a frame if one is due; returns whether it did."""
@@ -102,8 +113,38 @@ class VideoWriter:
         self.frames += 1
         return True
 
+    def _stop(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            try:
+                writer.close()  # closes ffmpeg's stdin and waits for it to exit
+            finally:
+                self._frame_renderer.close()
+
     def close(self) -> int:
-        """Finish the file; returns the number of frames written."""
-        self._writer.close()
-        self._frame_renderer.close()
+        """Finish the file and put it at ``path``; returns the number of frames written.
+        With no frame there is no valid video: nothing is left and 0 is returned."""
+        if self._writer is None:
+            return self.frames
+        if self.frames == 0:
+            self.discard()
+            return 0
+        self._stop()
+        self.partial.replace(self.path)
         return self.frames
+
+    def discard(self) -> None:
+        """Stop ffmpeg and remove the unfinished file."""
+        try:
+            self._stop()
+        finally:
+            self.partial.unlink(missing_ok=True)
+
+    def __enter__(self) -> "VideoWriter":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()

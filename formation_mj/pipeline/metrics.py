@@ -6,26 +6,33 @@ Definitions (all per robot, in scenario order):
   desired position at that step (its formation slot, or the reference for one robot).
 - ``max_error`` / ``rms_error``: max and root-mean-square of e_i over the last half of the
   run (records with t ≥ t_end / 2).
-- ``settling_time``: the first recorded time after which e_i stays inside the settling band
-  until the end of the run; ``settling_band`` = max(``SETTLING_THRESHOLD`` = 5 cm,
-  (1 + ``SETTLING_MARGIN``) × max of e_i over the last half), with a 5 % margin as in the
-  classic 5 % settling criterion (so a flat plateau settles where it starts). A controller that converges to its target settles into the
-  classic 5 cm band; the seeds' saturated controllers converge only to a neighbourhood
-  (seed 000's robot lags its moving target by D* ≈ 0.16 m, its ultimate bound b_D), and
-  then the band is that ultimate bound as the run shows it (in the spirit of the seed 000
-  figure "D(t) ≤ b_D for t > 22 s"). It is 0.0 if the error was always inside the band, and
-  None (never settled) while the error still grows: when its max over the last quarter of
-  the run exceeds (1 + margin) × its max over the third quarter plus ``SETTLING_GROWTH``
-  (1 cm).
-- ``time_to_5cm``: the first recorded time after which e_i stays below 5 cm (``None``,
-  JSON null, if it is above 5 cm at the last record).
+- ``settling_time``: the time to settle into the robot's *final band* — the first recorded
+  time after which e_i stays inside ``settling_band`` until the end of the run, where
+  ``settling_band`` = max(``SETTLING_THRESHOLD`` = 5 cm, (1 + ``SETTLING_MARGIN``) × max of
+  e_i over the last half), with a 5 % margin as in the classic 5 % settling criterion (so a
+  flat plateau settles where it starts). It is measured against the error the run ends
+  with, not against an absolute accuracy: a controller that converges to its target settles
+  into the classic 5 cm band; the seeds' saturated controllers converge only to a
+  neighbourhood (seed 000's robot lags its moving target by D* ≈ 0.16 m, its ultimate bound
+  b_D), and then the band is that ultimate bound as the run shows it (in the spirit of the
+  seed 000 figure "D(t) ≤ b_D for t > 22 s"), however wide. It is 0.0 if the error was
+  always inside the band, and None (never settled) while the error still grows: when its
+  max over the last quarter of the run exceeds (1 + margin) × its max over the third quarter
+  plus ``SETTLING_GROWTH`` (1 cm). Read it beside ``time_to_5cm``.
+- ``time_to_5cm``: the time to come within the absolute 5 cm band — the first recorded time
+  after which e_i stays below 5 cm (``None``, JSON null, if it is above 5 cm at the last
+  record).
 - ``saturated_fraction``: fraction of control steps during which at least one of the robot's
   two motors was saturated (``Simulator.motor_saturated``).
 - ``max_abs_v`` / ``max_abs_omega``: max |v| [m/s] and |ω| [rad/s] of the measured body
   velocity; ``max_abs_cmd_v`` / ``max_abs_cmd_omega`` the same for the controller's output
   before saturation.
 
-Payload (when the scenario carries one):
+Run-level: ``max_error``, ``rms_error`` (over all robots), ``saturated_fraction`` (their mean),
+``settling_time``, ``time_to_5cm`` (the last robot's; None if any robot never),
+``settling_band`` (the widest robot's).
+
+Payload (when the scenario carries one and the backend simulates it):
 
 - ``payload_dropped``: whether the box was dropped, defined as its centre falling more than
   ``DROP_HEIGHT`` (5 cm) below its start height, or its tilt exceeding ``DROP_TILT``
@@ -116,7 +123,7 @@ def robot_metrics(t: np.ndarray, pose: np.ndarray, target: np.ndarray, cmd: np.n
             "final_error": _f(err[-1, i]),
             "settling_time": settling_time(t, err[:, i]),
             "settling_band": settling_band(t, err[:, i]),
-            "time_to_5cm": time_below(t, err[:, i], 0.05),
+            "time_to_5cm": time_below(t, err[:, i], SETTLING_THRESHOLD),
             "saturated_fraction": sat,
             "max_abs_v": _f(np.max(np.abs(vel[:, i, 0]))),
             "max_abs_omega": _f(np.max(np.abs(vel[:, i, 1]))),
@@ -166,8 +173,10 @@ def compute_metrics(records: Mapping[str, np.ndarray], *,
         "rms_error": float(math.sqrt(np.mean([r["rms_error"] ** 2 for r in robots]))),
         "saturated_fraction": float(np.mean([r["saturated_fraction"] for r in robots])),
     }
-    settle = [r["settling_time"] for r in robots]
-    out["settling_time"] = None if any(s is None for s in settle) else max(settle)
+    for key in ("settling_time", "time_to_5cm"):
+        times = [r[key] for r in robots]
+        out[key] = None if any(s is None for s in times) else max(times)
+    out["settling_band"] = max(r["settling_band"] for r in robots)
     if "payload_pose" in records:
         out.update(payload_metrics(t, records["payload_pose"], records.get("payload_tilt"),
                                    records["pose"], carriers))

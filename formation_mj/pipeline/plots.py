@@ -3,23 +3,32 @@
 Drawn with matplotlib's object API on the Agg canvas (no pyplot, no display, no global
 backend switch), one PNG per figure under ``DIR/plots/``:
 
-- ``xy.png``: the reference path (dashed) and each robot's path, start (o) and end (■), and
-  the robots' final targets (×);
+- ``xy.png``: the reference path (dashed) and each robot's path, start (o) and end (■), the
+  robots' final targets (×), the scenario's obstacles (grey) and where each collision began
+  (red ✱: between the two robots, or at the robot that hit an obstacle);
 - ``errors.png``: position error |p_i − target_i| vs time, linear and logarithmic, with the
   5 cm settling threshold;
 - ``velocities.png``: measured v(t) and ω(t) per robot (the controller's command thin)
   against ±v_max and ±ω_max (dashed);
 - ``payload.png`` (with a payload): box height, tilt and the carriers' contact forces.
+
+Long runs are drawn from at most `MAX_PLOT_POINTS` samples per curve (every k-th record,
+the last one kept): a figure cannot show more, and matplotlib would hold every point.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from formation_mj.physics.world import Obstacle
 from formation_mj.pipeline.metrics import DROP_TILT, SETTLING_THRESHOLD, position_errors
+
+MAX_PLOT_POINTS = 20_000
+OBSTACLE_COLOR = "0.55"
+COLLISION_STYLE = dict(marker="*", color="red", ms=13, mec="k", mew=0.6, ls="none")
 
 
 def _figure(rows: int = 1, height: float = 4.0):
@@ -43,10 +52,51 @@ def _label(i: int, n: int) -> str:
     return "robot" if n == 1 else f"robot {i}"
 
 
+def _draw_obstacle(ax, obstacle: Obstacle) -> None:
+    """Its footprint: a disc for a cylinder, a rotated rectangle (half sizes x, y) for a box
+    or a wall (`formation_mj.physics.world.Obstacle`)."""
+    from matplotlib.patches import Circle, Rectangle
+
+    style = dict(facecolor=OBSTACLE_COLOR, edgecolor="k", lw=0.6, alpha=0.8)
+    if obstacle.kind == "cylinder":
+        ax.add_patch(Circle((obstacle.x, obstacle.y), obstacle.size[0], **style))
+    else:
+        hx, hy = obstacle.size[0], obstacle.size[1]
+        ax.add_patch(Rectangle((obstacle.x - hx, obstacle.y - hy), 2 * hx, 2 * hy,
+                               angle=float(np.degrees(obstacle.yaw)), rotation_point="center",
+                               **style))
+
+
+def _collision_points(t: np.ndarray, pose: np.ndarray,
+                      collisions: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    """[M, 2] where each collision began: the two robots' midpoint, or the robot's position."""
+    points = []
+    for c in collisions:
+        k = min(int(np.searchsorted(t, c["t_start"] - 1e-9)), len(t) - 1)
+        who = list(c["robots"]) if "robots" in c else [c["robot"]]
+        points.append(pose[k, who, :2].mean(axis=0))
+    return np.array(points).reshape(-1, 2)
+
+
 def plot_xy(path: Path, t: np.ndarray, pose: np.ndarray, target: np.ndarray,
-            reference_xy: np.ndarray | None = None, title: str = "") -> Path:
+            reference_xy: np.ndarray | None = None, title: str = "",
+            obstacles: Sequence[Obstacle] = (),
+            collisions: Sequence[Mapping[str, Any]] = ()) -> Path:
+    xy_figure(t, pose, target, reference_xy, title, obstacles, collisions).savefig(path)
+    return path
+
+
+def xy_figure(t: np.ndarray, pose: np.ndarray, target: np.ndarray,
+              reference_xy: np.ndarray | None = None, title: str = "",
+              obstacles: Sequence[Obstacle] = (),
+              collisions: Sequence[Mapping[str, Any]] = ()):
+    """The figure of ``xy.png`` (a matplotlib `Figure`): paths, obstacles, collisions."""
     fig, (ax,) = _figure(height=6.0)
     n = pose.shape[1]
+    for obstacle in obstacles:
+        _draw_obstacle(ax, obstacle)
+    if obstacles:
+        ax.plot([], [], "s", color=OBSTACLE_COLOR, mec="k", label="obstacle")
     if reference_xy is not None:
         ax.plot(reference_xy[:, 0], reference_xy[:, 1], "k--", lw=1.0, label="reference")
     for i, c in enumerate(_colors(n)):
@@ -57,6 +107,10 @@ def plot_xy(path: Path, t: np.ndarray, pose: np.ndarray, target: np.ndarray,
     if n >= 3:  # the final formation, robots joined in order
         ring = np.concatenate([pose[-1, :, :2], pose[-1, :1, :2]])
         ax.plot(ring[:, 0], ring[:, 1], color="0.4", lw=0.8, ls=":", label="final formation")
+    if len(collisions):
+        where = _collision_points(t, pose, collisions)
+        ax.plot(where[:, 0], where[:, 1], **COLLISION_STYLE, zorder=5,
+                label=f"collision ({len(collisions)})")
     ax.plot([], [], "ko", mfc="none", label="start")
     ax.plot([], [], "ks", label="end")
     ax.plot([], [], "kx", label="final target")
@@ -65,8 +119,7 @@ def plot_xy(path: Path, t: np.ndarray, pose: np.ndarray, target: np.ndarray,
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title or "paths")
     ax.legend(fontsize=8, loc="best")
-    fig.savefig(path)
-    return path
+    return fig
 
 
 def plot_errors(path: Path, t: np.ndarray, pose: np.ndarray, target: np.ndarray,
@@ -142,16 +195,30 @@ def plot_payload(path: Path, t: np.ndarray, payload_pose: np.ndarray,
     return path
 
 
+def _thinned(records: Mapping[str, np.ndarray], max_points: int) -> dict[str, np.ndarray]:
+    """Every k-th record (and the last) so that at most about ``max_points`` remain."""
+    length = len(records["t"])
+    if length <= max_points:
+        return dict(records)
+    keep = np.unique(np.r_[np.arange(0, length, -(-length // max_points)), length - 1])
+    return {key: value[keep] for key, value in records.items()
+            if np.ndim(value) and len(value) == length}
+
+
 def write_plots(plot_dir: Path, records: Mapping[str, np.ndarray], *,
                 reference_xy: np.ndarray | None = None, v_max: Sequence[float] = (),
                 omega_max: Sequence[float] = (), carriers: Sequence[int] = (),
-                title: str = "") -> list[Path]:
-    """Write every figure for ``records`` (keys as in trajectory.npz) into ``plot_dir``."""
+                obstacles: Sequence[Obstacle] = (),
+                collisions: Sequence[Mapping[str, Any]] = (), title: str = "") -> list[Path]:
+    """Write every figure for ``records`` (keys as in trajectory.npz) into ``plot_dir``;
+    ``collisions`` as in ``metrics.json["collisions"]``."""
     plot_dir = Path(plot_dir)
     plot_dir.mkdir(parents=True, exist_ok=True)
+    records = _thinned(records, MAX_PLOT_POINTS)
     t, pose, target = records["t"], records["pose"], records["target"]
     paths = [
-        plot_xy(plot_dir / "xy.png", t, pose, target, reference_xy, title),
+        plot_xy(plot_dir / "xy.png", t, pose, target, reference_xy, title, obstacles,
+                collisions),
         plot_errors(plot_dir / "errors.png", t, pose, target),
         plot_velocities(plot_dir / "velocities.png", t, records["vel"], records["cmd"],
                         v_max, omega_max),

@@ -1,68 +1,101 @@
 """Run a scenario: controller and simulator in a loop, then write the results.
 
-``run(scenario)`` validates the backend choice, builds a fresh controller and the simulator
-(`formation_mj.physics.simulator.make_simulator`), prints the controller's feasibility report, and then
-for every control step k (t_k = k·control_dt)::
+``run(scenario)`` goes through three stages:
 
-    obs = Observation(t_k, sim.robot_poses(), sim.body_velocities())
-    out = controller.compute(obs)           # cmd recorded here, BEFORE any saturation
-    sim.step(out.cmd, "unicycle")           # the simulator clips to the hardware
+1. **set-up** (`_set_up`): the backend choice, a fresh controller and the simulator
+   (`formation_mj.physics.make_simulator`), the output folder (`RunFolder`: checked, not yet
+   made) and the memory the records will need (`record_bytes`, refused beyond
+   `MEMORY_FRACTION` of the machine's available memory). Bad input raises a one-line
+   `ConfigError` here, before anything is created. Then the header, the scenario's warnings
+   and the controller's feasibility report are printed.
+2. **the loop** (`_loop`), for every control step k (t_k = k·control_dt)::
 
-With the scenario's ``[effects]`` (seed 001's real-robot effects, `formation_mj.control.sensing`)
-the controller samples every ``1/controller_rate`` s and its output is held in between (the
-recorded ``cmd`` and ``target`` are the held ones); it sees odometry instead of the truth
-when encoders are modelled, and its robots' messages pass a channel with delay and loss — a
-robot that lost a message of one of its leaders (``Controller.leaders_of``) keeps its
-previous command at that sample.
+       obs = Observation(t_k, sim.robot_poses(), sim.body_velocities())
+       out = controller.compute(obs)           # cmd recorded here, BEFORE any saturation
+       sim.step(out.cmd, "unicycle")           # the simulator clips to the hardware
+
+   With the scenario's ``[effects]`` (seed 001's real-robot effects,
+   `formation_mj.control.sensing`) the controller samples every ``1/controller_rate`` s and
+   its output is held in between (the recorded ``cmd`` and ``target`` are the held ones);
+   it sees odometry instead of the truth when encoders are modelled, and its robots'
+   messages pass a channel with delay and loss — a robot that lost a message of one of its
+   leaders (``Controller.leaders_of``) keeps its previous command at that sample.
+3. **finishing** (`_finish`): metrics, then ``trajectory.npz``, ``plots/*.png``,
+   ``video.mp4`` and ``metrics.json`` written into the run folder's staging copy, which
+   then replaces the output folder whole (`formation_mj.pipeline.output`).
 
 Recorded arrays (``trajectory.npz``; robot order = scenario order; T = number of control
-steps, N = robots). State at t_k (read before the step):
+steps, N = robots). State at t_k (read before the step, `formation_mj.pipeline.recorder`):
 
 - ``t`` [T] s; ``pose`` [T,N,3] (x, y, θ) true; ``vel`` [T,N,2] measured (v, ω);
   ``measured_pose`` [T,N,3] the odometry the controller saw (with encoders only);
   ``wheel_speed`` [T,N,2] (left, right) rad/s;
 - ``cmd`` [T,N,2] the controller's (v, ω) output before saturation; ``target`` [T,N,2] each
   robot's desired position; ``info_<name>`` [T,N] the controller's diagnostics;
-- with a payload: ``payload_pose`` [T,7] (x, y, z, qw, qx, qy, qz), ``payload_tilt`` [T] rad,
-  ``payload_contact`` [T,N] plate normal forces N.
+- with a payload on a backend that simulates it (MuJoCo): ``payload_pose`` [T,7]
+  (x, y, z, qw, qx, qy, qz), ``payload_tilt`` [T] rad, ``payload_contact`` [T,N] plate
+  normal forces N.
 
 What the motors did during [t_k, t_k + control_dt) (read after the step):
 ``voltage`` [T,N,2] V, ``torque`` [T,N,2] N·m, ``saturated`` [T,N,2] bool, ``slip`` [T,N,2].
 
-Outputs in ``out_dir``: ``trajectory.npz``, ``metrics.json`` (see `formation_mj.pipeline.metrics`),
-``plots/*.png`` (see `formation_mj.pipeline.plots`) and, with ``video=True``, ``video.mp4`` through
-`formation_mj.physics.render.VideoWriter`. Nothing is created before the scenario, the backend and
-the simulator have been validated and built.
+Contacts (`Simulator.collisions`, read at t_k) are kept as intervals in
+``metrics.json["collisions"]`` (`formation_mj.pipeline.recorder.CollisionLog`), listed in
+the summary and marked on ``plots/xy.png``.
 
-A physics divergence (`SimulationDiverged`, or a non-finite state or command) stops the run:
-the records before it are written (never a NaN), ``metrics.json`` names the step, time and
-reason under ``diverged``, and the returned `RunResult` carries the error.
+How a run can end (``metrics.json`` and `RunResult` say which):
+
+- completed: every step ran;
+- **diverged** (`SimulationDiverged`, or a non-finite state or command): the records before
+  it are written (never a NaN) and ``metrics.json["diverged"]`` names the step, time and
+  reason;
+- **interrupted** by SIGINT or SIGTERM: the handlers (installed only while the run folder
+  is open, the previous ones restored after) note the signal, the loop stops before its
+  next step, and what was recorded is written as usual with ``"interrupted": true``,
+  ``"interrupted_by"`` and ``simulated_time`` the time reached; the video is closed
+  properly. A repeated signal while the files are written is ignored (writing takes
+  seconds); SIGKILL leaves the output folder as it was before the run.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
-from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.pipeline.scenario import Scenario, load_scenario
 from formation_mj.control.sensing import Perception
+from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.pipeline.output import RunFolder
+from formation_mj.pipeline.recorder import CollisionLog, Recorder, read_motors, read_state
+from formation_mj.pipeline.scenario import Scenario, load_scenario
 
 VIDEO_FPS = 30
 VIDEO_SIZE = (640, 480)
 PROGRESS_MIN_STEPS = 2000  # runs shorter than this show no progress bar
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# The records are kept in memory (the metrics look back over the whole run and the .npz is
+# written whole); a run whose records would need more than this fraction of the memory
+# available at its start is refused — the rest is room for the copies made while writing.
+MEMORY_FRACTION = 0.5
+# Controller diagnostics (info_<name>) per robot per step counted by `record_bytes`; the
+# shipped controllers report at most 10 (s001_psd_avoid).
+INFO_ALLOWANCE = 12
 
 
 @dataclass
 class RunResult:
-    """What a run produced. ``records`` holds the arrays written to trajectory.npz."""
+    """What a run produced. ``records`` holds the arrays written to trajectory.npz;
+    ``interrupted`` the number of the signal that stopped the run (None if none did)."""
 
     scenario: Scenario
     backend: str
@@ -73,72 +106,148 @@ class RunResult:
     frames: int | None = None
     diverged: SimulationDiverged | None = None
     wall_time: float = 0.0
+    interrupted: int | None = None
+    collisions: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return self.diverged is None
+        """The run completed: it neither diverged nor was interrupted."""
+        return self.diverged is None and self.interrupted is None
 
 
-def read_state(sim) -> dict[str, np.ndarray]:
-    """What a record holds of the simulator at t_k, before the step (the module docstring
-    lists the arrays); `formation_mj.rl.evaluation` records episodes with it too."""
-    state = {"pose": np.array(sim.robot_poses(), dtype=float),
-             "vel": np.array(sim.body_velocities(), dtype=float),
-             "wheel_speed": np.array(sim.wheel_speeds(), dtype=float)}
-    box = sim.payload_pose()
-    if box is not None:
-        state["payload_pose"] = np.array(box, dtype=float)
-        state["payload_tilt"] = float(sim.payload_tilt())
-        state["payload_contact"] = np.array(sim.payload_contact_forces(), dtype=float)
-    return state
+# --- memory -----------------------------------------------------------------------------
+def record_bytes(n_steps: int, n_robots: int, payload: bool, encoders: bool) -> int:
+    """Bytes of the records of ``n_steps`` steps (the layout of the module docstring, with
+    `INFO_ALLOWANCE` diagnostics per robot)."""
+    per_robot = 3 + 2 * 7 + INFO_ALLOWANCE  # pose; vel cmd target wheel_speed voltage torque slip
+    floats = 1 + n_robots * (per_robot + (3 if encoders else 0))
+    if payload:
+        floats += 7 + 1 + n_robots
+    return n_steps * (8 * floats + 2 * n_robots)  # + saturated, one byte per wheel
 
 
-def read_motors(sim) -> dict[str, np.ndarray]:
-    """What the motors did during the last control step (read after it)."""
-    return {"voltage": np.array(sim.motor_voltages(), dtype=float),
-            "torque": np.array(sim.motor_torques(), dtype=float),
-            "saturated": np.array(sim.motor_saturated(), dtype=bool),
-            "slip": np.array(sim.slip_ratios(), dtype=float)}
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (Linux MemAvailable, else free pages)."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
-class _Recorder:
-    """Preallocated arrays for T steps of N robots."""
+def _size(n_bytes: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if n_bytes < 1000 or unit == "PB":
+            return f"{n_bytes:.3g} {unit}"
+        n_bytes /= 1000
 
-    def __init__(self, n_steps: int, n: int, payload: bool):
-        self.k = 0
-        z2 = lambda: np.zeros((n_steps, n, 2))  # noqa: E731
-        self.arrays: dict[str, np.ndarray] = {
-            "t": np.zeros(n_steps),
-            "pose": np.zeros((n_steps, n, 3)),
-            "vel": z2(), "cmd": z2(), "target": z2(), "wheel_speed": z2(),
-            "voltage": z2(), "torque": z2(), "slip": z2(),
-            "saturated": np.zeros((n_steps, n, 2), dtype=bool),
-        }
-        if payload:
-            self.arrays.update(payload_pose=np.zeros((n_steps, 7)),
-                               payload_tilt=np.zeros(n_steps),
-                               payload_contact=np.zeros((n_steps, n)))
-        self.info: dict[str, np.ndarray] = {}
-        self.n_steps, self.n = n_steps, n
 
-    def info_row(self, name: str, value: Any) -> None:
-        arr = self.info.get(name)
-        if arr is None:
-            if np.shape(value) != (self.n,):
-                return
-            arr = self.info[name] = np.full((self.n_steps, self.n), np.nan)
-        try:
-            arr[self.k] = value
-        except (ValueError, TypeError):  # a diagnostic that changed shape: leave it NaN
-            pass
+def check_memory(scenario: Scenario, backend: str) -> int:
+    """The records' bytes, or `ConfigError` (naming ``duration``) when they cannot fit."""
+    payload = scenario.payload is not None and backend == "mujoco"
+    need = record_bytes(scenario.n_steps, scenario.n_robots, payload,
+                        scenario.effects.encoders is not None)
+    have = available_memory()
+    if need > MEMORY_FRACTION * have:
+        raise ConfigError("duration", f"{scenario.duration:g} s at control_dt = "
+                          f"{scenario.control_dt:g} s is {scenario.n_steps} steps whose records "
+                          f"need {_size(need)}, more than {MEMORY_FRACTION:.0%} of the "
+                          f"{_size(have)} of memory available; shorten the run or raise "
+                          "control_dt", source=scenario.source_name)
+    return need
 
-    def result(self, length: int) -> dict[str, np.ndarray]:
-        out = {k: v[:length].copy() for k, v in self.arrays.items()}
-        for name, v in self.info.items():
-            v = v[:length]
-            if np.all(np.isfinite(v)):  # never write NaN (a key absent on some steps is dropped)
-                out[f"info_{name}"] = v.copy()
-        return out
+
+# --- set-up -----------------------------------------------------------------------------
+def build(scenario: Scenario, backend: str | None = None):
+    """Validate the backend choice and build (controller, simulator) for ``scenario``.
+
+    Raises `ConfigError` naming the scenario file; creates no files.
+    """
+    from formation_mj.physics import make_simulator
+
+    backend = backend or scenario.backend
+    scenario.check_backend(backend)
+    controller = scenario.make_controller()
+    try:
+        sim = make_simulator(backend, scenario.placements, scenario.control_dt,
+                             scenario.conditions, payload=scenario.payload,
+                             obstacles=scenario.obstacles, seed=scenario.seed,
+                             range_sensors=controller.needs_ranges)
+    except ConfigError as err:
+        raise (err.with_source(scenario.source_name) if err.source is None else err) from None
+    return controller, sim
+
+
+@dataclass
+class _Setup:
+    scenario: Scenario
+    backend: str
+    controller: Any
+    sim: Any
+    report: Any  # the controller's FeasibilityReport, or None
+    folder: RunFolder | None
+    record_bytes: int
+
+
+def _set_up(scenario, backend, out_dir, video, controller, simulator, overwrite) -> _Setup:
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    backend = backend or scenario.backend
+    if video and out_dir is None:
+        raise ConfigError("video", "a video needs an output folder (out_dir)")
+    folder = out_dir if isinstance(out_dir, RunFolder) or out_dir is None else \
+        RunFolder(out_dir, overwrite=overwrite)
+    if simulator is None:
+        built, sim = build(scenario, backend)
+    else:
+        scenario.check_backend(backend)
+        built = None if controller is not None else scenario.make_controller()
+        sim = simulator
+    ctrl = controller if controller is not None else built
+    need = check_memory(scenario, backend)
+    return _Setup(scenario, backend, ctrl, sim, ctrl.feasibility(), folder, need)
+
+
+def _print_header(setup: _Setup, stream: TextIO) -> None:
+    s = setup.scenario
+    print(f"scenario {s.name} ({s.source_name}) on the {setup.backend} backend: "
+          f"{s.n_robots} robot(s), {s.duration:g} s at control_dt = {s.control_dt:g} s",
+          file=stream)
+    if setup.record_bytes >= 100e6:
+        print(f"records: up to {_size(setup.record_bytes)} of memory by the end of the run",
+              file=stream)
+    for warning in s.warnings:
+        print(f"warning: {warning}", file=stream)
+    if setup.report is not None:
+        print(setup.report.format(), file=stream)
+    stream.flush()
+
+
+# --- the loop ---------------------------------------------------------------------------
+class _StopSignals:
+    """SIGINT/SIGTERM handlers that only note the signal (module docstring), installed for
+    the ``with`` block; signals reach Python's main thread only, so elsewhere it is a no-op."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _note(self, signum, frame) -> None:
+        if self.received is None:
+            self.received = signum
+
+    def __enter__(self) -> "_StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._note)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 def _finite(a: np.ndarray, b: np.ndarray) -> bool:
@@ -146,6 +255,107 @@ def _finite(a: np.ndarray, b: np.ndarray) -> bool:
     if math.isfinite(float(a.sum()) + float(b.sum())):
         return True
     return bool(np.isfinite(a).all() and np.isfinite(b).all())  # the sum only overflowed
+
+
+def _diagnostic(value: Any, n: int) -> bool:
+    """A controller diagnostic that fits an info_<name> [T, N] column: N numbers."""
+    value = np.asarray(value)
+    return value.shape == (n,) and value.dtype.kind in "biuf"
+
+
+@dataclass
+class _Outcome:
+    length: int  # complete records
+    diverged: SimulationDiverged | None
+    wall: float
+
+
+def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _StopSignals,
+          bar) -> _Outcome:
+    from formation_mj.control.controllers.base import Observation
+
+    scenario, ctrl, sim = setup.scenario, setup.controller, setup.sim
+    n, dt, effects = scenario.n_robots, scenario.control_dt, scenario.effects
+    every = effects.controller_period_steps(dt)  # control steps per controller sample
+    perception = Perception(effects, sim, dt, np.random.default_rng(scenario.seed),
+                            needs_ranges=ctrl.needs_ranges)
+    # a lone robot in an empty arena touches nothing: skip the contact query (~20 µs a step)
+    can_touch = n > 1 or bool(scenario.obstacles)
+    start = time.perf_counter()
+    k = 0
+    try:
+        sim.reset()
+        perception.reset()
+        poses, vels = perception.measured()
+        ctrl.reset(n, dt * every, Observation(0.0, poses, vels))
+        cmd = np.zeros((n, 2))
+        for k in range(scenario.n_steps):
+            if stop.received is not None:
+                break
+            t = round(k * dt, 12)  # t_k = k·τ without accumulated float noise
+            rec.new_row()
+            state = read_state(sim)  # the truth, for the records (and the ideal sensors)
+            poses, vels = state["pose"], state["vel"]
+            if not _finite(poses, vels):
+                raise SimulationDiverged(k, t, "non-finite robot pose or velocity")
+            if can_touch:
+                contacts.update(t, sim.collisions())
+            if k % every == 0:  # a controller sample; its output is held until the next
+                out = ctrl.compute(perception.observation(t, truth=(poses, vels)))
+                fresh_cmd = np.array(out.cmd, dtype=float).reshape(n, 2)
+                target = np.array(out.target, dtype=float).reshape(n, 2)
+                if not _finite(fresh_cmd, target):
+                    raise SimulationDiverged(k, t, "non-finite controller output "
+                                                   f"(cmd {fresh_cmd.tolist()}, target {target.tolist()})")
+                # a robot that lost a leader's message skips this update (seed 001 sec. 4.2.2)
+                skipped = perception.lost(ctrl) if k > 0 else np.zeros(n, dtype=bool)
+                cmd = np.where(skipped[:, None], cmd, fresh_cmd)
+                info = {f"info_{name}": np.asarray(value, dtype=float)  # NaN where absent
+                        for name, value in out.info.items() if _diagnostic(value, n)}
+            if effects.encoders is not None:
+                rec.put("measured_pose", perception.measured()[0])
+            rec.put("t", t)
+            rec.put("cmd", cmd)
+            rec.put("target", target)
+            rec.put_all(state)
+            rec.put_all(info)
+            # a copy: whatever the simulator clips, the recorded cmd stays the controller's
+            sim.step(cmd.copy(), "unicycle")
+            perception.sense()
+            rec.put_all(read_motors(sim))
+            if writer is not None:
+                writer.capture()
+            if bar is not None and k % 100 == 99:
+                bar.update(100)
+        else:
+            k = scenario.n_steps
+        return _Outcome(k, None, time.perf_counter() - start)
+    except SimulationDiverged as err:
+        # record k is incomplete; everything before it is finite
+        return _Outcome(k, err, time.perf_counter() - start)
+
+
+# --- finishing --------------------------------------------------------------------------
+def _finite_records(rec: Recorder, length: int, dt: float,
+                    diverged: SimulationDiverged | None):
+    """The records, never a NaN: an info_ column absent or non-finite on some step is
+    dropped, and the records are cut before the first step with any other non-finite value
+    (a backend reading that turned non-finite in the step that then raised)."""
+    records = rec.finish(length)
+    for name in [k for k in records if k.startswith("info_")]:
+        if not np.isfinite(records[name]).all():
+            del records[name]
+    bad = np.zeros(length, dtype=bool)
+    for arr in records.values():
+        if arr.dtype != bool and arr.size:
+            bad |= ~np.isfinite(arr.reshape(length, -1)).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        if diverged is None:
+            diverged = SimulationDiverged(first, first * dt, "non-finite recorded value")
+        records = {key: arr[:first] for key, arr in records.items()}
+        length = first
+    return records, length, diverged
 
 
 def _limits(scenario: Scenario) -> tuple[list[float], list[float]]:
@@ -186,36 +396,102 @@ def _reference_xy(scenario: Scenario, t_end: float) -> np.ndarray | None:
         return None
 
 
-def build(scenario: Scenario, backend: str | None = None):
-    """Validate the backend choice and build (controller, simulator) for ``scenario``.
+def _metrics(setup: _Setup, records, length: int, outcome: _Outcome,
+             diverged: SimulationDiverged | None, interrupted: int | None,
+             collisions: list[dict[str, Any]]) -> dict[str, Any]:
+    from formation_mj.pipeline.metrics import compute_metrics
 
-    Raises `ConfigError` naming the scenario file; creates no files.
-    """
-    from formation_mj.physics import make_simulator
+    scenario, report = setup.scenario, setup.report
+    carriers = tuple(scenario.payload.carriers) if "payload_pose" in records else None
+    metrics: dict[str, Any] = compute_metrics(records, carriers=carriers) if length else {}
+    sim_time = length * scenario.control_dt
+    metrics.update({
+        "scenario": scenario.name,
+        "source": scenario.source_name,
+        "backend": setup.backend,
+        "robots": metrics.get("robots", []),
+        "robot_types": [s.name for s in scenario.robots],
+        "control_dt": scenario.control_dt,
+        "duration": scenario.duration,
+        "seed": scenario.seed,
+        "simulated_time": sim_time,  # the time reached
+        "wall_time": outcome.wall,
+        "real_time_factor": sim_time / outcome.wall if outcome.wall > 0 else None,
+        "feasible": None if report is None else bool(report.ok),
+        "payload_simulated": "payload_pose" in records if scenario.payload is not None else None,
+        "collisions": collisions,
+        "warnings": list(scenario.warnings),
+        "diverged": None if diverged is None else {
+            "step": diverged.step, "time": diverged.time, "reason": diverged.reason,
+            "message": str(diverged)},
+        "interrupted": interrupted is not None,
+        "interrupted_by": None if interrupted is None else signal.Signals(interrupted).name,
+    })
+    return metrics
 
-    backend = backend or scenario.backend
-    scenario.check_backend(backend)
-    controller = scenario.make_controller()
+
+def _finish(setup: _Setup, rec: Recorder, contacts: CollisionLog, outcome: _Outcome,
+            frames: int | None, interrupted: int | None) -> RunResult:
+    """The records (finite), the collision intervals and the metrics of a run."""
+    dt = setup.scenario.control_dt
+    records, length, diverged = _finite_records(rec, outcome.length, dt, outcome.diverged)
+    collisions = contacts.intervals(length * dt)
+    metrics = _metrics(setup, records, length, outcome, diverged, interrupted, collisions)
+    if frames is not None:
+        metrics["video_frames"] = frames
+    return RunResult(scenario=setup.scenario, backend=setup.backend, records=records,
+                     metrics=metrics, out_dir=setup.folder.path if setup.folder else None,
+                     frames=frames, diverged=diverged, wall_time=outcome.wall,
+                     interrupted=interrupted, collisions=collisions)
+
+
+def _write(folder: RunFolder, result: RunResult) -> dict[str, Path]:
+    """trajectory.npz, plots/ and metrics.json (last: it marks a finished run) into the
+    folder's staging copy (the video is there already), which then replaces the output
+    folder; returns the files by name (``trajectory``, ``metrics``, ``plot_xy``, ...,
+    ``video``) at their final place."""
+    from formation_mj.pipeline.plots import write_plots
+
+    scenario, records, staging = result.scenario, result.records, folder.staging
+    names = []
     try:
-        sim = make_simulator(backend, scenario.placements, scenario.control_dt,
-                             scenario.conditions, payload=scenario.payload,
-                             obstacles=scenario.obstacles, seed=scenario.seed,
-                             range_sensors=controller.needs_ranges)
-    except ConfigError as err:
-        raise (err.with_source(scenario.source_name) if err.source is None else err) from None
-    return controller, sim
+        if len(records.get("t", ())):
+            np.savez_compressed(staging / "trajectory.npz", **records)
+            names.append("trajectory.npz")
+            v_max, omega_max = _limits(scenario)
+            carriers = scenario.payload.carriers if "payload_pose" in records else ()
+            plots = write_plots(staging / "plots", records,
+                                reference_xy=_reference_xy(scenario, float(records["t"][-1])),
+                                v_max=v_max, omega_max=omega_max, carriers=carriers,
+                                obstacles=scenario.obstacles, collisions=result.collisions,
+                                title=scenario.name)
+            names += [f"plots/{p.name}" for p in plots]
+        (staging / "metrics.json").write_text(
+            json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n")
+        names.append("metrics.json")
+    except OSError as err:  # e.g. the disk filled up
+        raise ConfigError(folder.field, f"{folder.shown}: cannot write there "
+                          f"({err.strerror or err})") from None
+    if result.frames:
+        names.append("video.mp4")
+    out = folder.commit()
+    return {(f"plot_{Path(name).stem}" if name.startswith("plots/") else Path(name).stem):
+            out / name for name in names}
 
 
+# --- the entry point --------------------------------------------------------------------
 def run(scenario: Scenario | str | Path, backend: str | None = None,
-        out_dir: str | Path | None = None, video: bool = False, progress: bool = True, *,
-        controller=None, simulator=None, verbose: bool = True,
-        stream: TextIO | None = None) -> RunResult:
+        out_dir: str | Path | RunFolder | None = None, video: bool = False,
+        progress: bool = True, *, controller=None, simulator=None, verbose: bool = True,
+        stream: TextIO | None = None, overwrite: bool = False) -> RunResult:
     """Run ``scenario`` (a `Scenario` or a path to its TOML file) and write its outputs.
 
     Args:
         backend: ``kinematic`` or ``mujoco``; default the scenario's own.
-        out_dir: folder for trajectory.npz, metrics.json, plots/ and video.mp4; None writes
-            nothing (the records and metrics are still returned).
+        out_dir: folder for trajectory.npz, metrics.json, plots/ and video.mp4 (or a
+            `RunFolder` already checked); None writes nothing (the records and metrics are
+            still returned). It must be new, empty or — with ``overwrite`` — hold an
+            earlier run, which the new one replaces whole (`formation_mj.pipeline.output`).
         video: also write ``out_dir/video.mp4`` (needs ``out_dir``).
         progress: show a progress bar (only on a terminal, for runs of
             ``PROGRESS_MIN_STEPS`` steps or more).
@@ -223,202 +499,113 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
             learned policies); it is reset before the run.
         simulator: use this simulator (already built for the scenario's robots) instead of
             one from `make_simulator`; it is reset before the run.
-        verbose: print the feasibility report and a summary to ``stream`` (default stdout).
+        verbose: print the header, warnings, feasibility report and a summary to ``stream``
+            (default stdout).
+        overwrite: replace an earlier run in ``out_dir``.
+
+    Raises `ConfigError` for bad input (before anything is written). A divergence or an
+    interrupt (SIGINT/SIGTERM) is not raised: see `RunResult.diverged` / ``interrupted``.
     """
-    from formation_mj.control.controllers.base import Observation
-
     stream = stream or sys.stdout
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    backend = backend or scenario.backend
-    if video and out_dir is None:
-        raise ConfigError("video", "a video needs an output folder (out_dir)")
-    if simulator is None:
-        ctrl_built, sim = build(scenario, backend)
-    else:
-        scenario.check_backend(backend)
-        ctrl_built, sim = (None if controller is not None else scenario.make_controller()), simulator
-    ctrl = controller if controller is not None else ctrl_built
-
-    report = ctrl.feasibility()
+    setup = _set_up(scenario, backend, out_dir, video, controller, simulator, overwrite)
     if verbose:
-        print(f"scenario {scenario.name} ({scenario.source_name}) on the {backend} backend: "
-              f"{scenario.n_robots} robot(s), {scenario.duration:g} s at "
-              f"control_dt = {scenario.control_dt:g} s", file=stream)
-        if report is not None:
-            print(report.format(), file=stream)
-        stream.flush()
-
-    out_path = Path(out_dir) if out_dir is not None else None
-    if out_path is not None:
-        out_path.mkdir(parents=True, exist_ok=True)
-    writer = None
-    if video:
-        from formation_mj.physics.render import VideoWriter
-
-        writer = VideoWriter(sim, out_path / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
-                             height=VIDEO_SIZE[1])
-
-    n, dt, n_steps = scenario.n_robots, scenario.control_dt, scenario.n_steps
-    has_payload = scenario.payload is not None
-    rec = _Recorder(n_steps, n, has_payload)
-    if scenario.effects.encoders is not None:  # what the controller believed: its odometry
-        rec.arrays["measured_pose"] = np.zeros((n_steps, n, 3))
-    A = rec.arrays
-    diverged: SimulationDiverged | None = None
-    bar = None
-    if progress and n_steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_steps, unit="step", desc=scenario.name, file=sys.stderr,
-                   mininterval=0.5, leave=False)
-
-    start = time.perf_counter()
-    k = 0
-    effects = scenario.effects
-    every = effects.controller_period_steps(dt)  # control steps per controller sample
-    perception = Perception(effects, sim, dt, np.random.default_rng(scenario.seed),
-                            needs_ranges=ctrl.needs_ranges)
-    try:
-        sim.reset()
-        perception.reset()
-        poses, vels = perception.measured()
-        ctrl.reset(n, dt * every, Observation(0.0, poses, vels))
-        cmd = np.zeros((n, 2))
-        for k in range(n_steps):
-            t = round(k * dt, 12)  # t_k = k·τ without accumulated float noise
-            rec.k = k
-            state = read_state(sim)  # the truth, for the records (and the ideal sensors)
-            poses, vels = state["pose"], state["vel"]
-            if not _finite(poses, vels):
-                raise SimulationDiverged(k, t, "non-finite robot pose or velocity")
-            if k % every == 0:  # a controller sample; its output is held until the next
-                observation = perception.observation(t, truth=(poses, vels))
-                out = ctrl.compute(observation)
-                fresh_cmd = np.array(out.cmd, dtype=float).reshape(n, 2)
-                target = np.array(out.target, dtype=float).reshape(n, 2)
-                if not _finite(fresh_cmd, target):
-                    raise SimulationDiverged(k, t, "non-finite controller output "
-                                                   f"(cmd {fresh_cmd.tolist()}, target {target.tolist()})")
-                # a robot that lost a leader's message skips this update (seed 001 sec. 4.2.2)
-                skipped = perception.lost(ctrl) if k > 0 else np.zeros(n, dtype=bool)
-                cmd = np.where(skipped[:, None], cmd, fresh_cmd)
-                info = out.info
-            if effects.encoders is not None:
-                A["measured_pose"][k] = perception.measured()[0]
-            A["t"][k] = t
-            A["cmd"][k] = cmd
-            A["target"][k] = target
-            for name, value in state.items():
-                A[name][k] = value
-            for name, value in info.items():
-                rec.info_row(name, value)
-            # a copy: whatever the simulator clips, the recorded cmd stays the controller's
-            sim.step(cmd.copy(), "unicycle")
-            perception.sense()
-            for name, value in read_motors(sim).items():
-                A[name][k] = value
-            if writer is not None:
-                writer.capture()
-            if bar is not None and k % 100 == 99:
-                bar.update(100)
-        length = n_steps
-    except SimulationDiverged as err:
-        diverged = err
-        length = k  # record k is incomplete; everything before it is finite
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - start
-
-    records = rec.result(length)
-    # Never write a NaN: drop any record that is not finite (e.g. a backend reading that
-    # turned non-finite in the step that then raised).
-    bad = np.zeros(length, dtype=bool)
-    for key, arr in records.items():
-        if arr.dtype != bool and arr.size:
-            bad |= ~np.isfinite(arr.reshape(length, -1)).all(axis=1)
-    if bad.any():
-        first = int(np.flatnonzero(bad)[0])
-        if diverged is None:
-            diverged = SimulationDiverged(first, first * dt, "non-finite recorded value")
-        records = {key: arr[:first] for key, arr in records.items()}
-        length = first
-
-    from formation_mj.pipeline.metrics import compute_metrics
-
-    carriers = tuple(scenario.payload.carriers) if has_payload else None
-    metrics: dict[str, Any] = compute_metrics(records, carriers=carriers) if length else {}
-    sim_time = length * dt
-    metrics.update({
-        "scenario": scenario.name,
-        "source": scenario.source_name,
-        "backend": backend,
-        "robots": metrics.get("robots", []),
-        "robot_types": [s.name for s in scenario.robots],
-        "control_dt": dt,
-        "duration": scenario.duration,
-        "seed": scenario.seed,
-        "simulated_time": sim_time,
-        "wall_time": wall,
-        "real_time_factor": sim_time / wall if wall > 0 else None,
-        "feasible": None if report is None else bool(report.ok),
-        "diverged": None if diverged is None else {
-            "step": diverged.step, "time": diverged.time, "reason": diverged.reason,
-            "message": str(diverged)},
-    })
-
-    files: dict[str, Path] = {}
-    frames = None
-    if out_path is not None:
-        if length:
-            files["trajectory"] = out_path / "trajectory.npz"
-            np.savez_compressed(files["trajectory"], **records)
-            v_max, omega_max = _limits(scenario)
-            for p in _plots(out_path / "plots", records, scenario, v_max, omega_max, carriers):
-                files[f"plot_{p.stem}"] = p
-        files["metrics"] = out_path / "metrics.json"
-        files["metrics"].write_text(json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
-                                    + "\n")
-    if writer is not None:
-        frames = writer.close()
-        files["video"] = out_path / "video.mp4"
-        metrics["video_frames"] = frames
-        files["metrics"].write_text(json.dumps(_json_safe(metrics), indent=2, allow_nan=False)
-                                    + "\n")
-
-    result = RunResult(scenario=scenario, backend=backend, records=records, metrics=metrics,
-                       out_dir=out_path, files=files, frames=frames, diverged=diverged,
-                       wall_time=wall)
+        _print_header(setup, stream)
+    folder = setup.folder
+    with _StopSignals() as stop:
+        staging = folder.open() if folder is not None else None
+        try:
+            rec, contacts = Recorder(), CollisionLog()
+            with _progress_bar(setup.scenario, progress) as bar, \
+                    _video(setup.sim, staging, video) as writer:
+                outcome = _loop(setup, rec, contacts, writer, stop, bar)
+            result = _finish(setup, rec, contacts, outcome,
+                             writer.frames if writer is not None else None, stop.received)
+            if folder is not None:
+                result.files = _write(folder, result)
+        finally:
+            if folder is not None:
+                folder.discard()  # what is left after an error; nothing after a commit
     if verbose:
         _summary(result, stream)
     return result
 
 
-def _plots(plot_dir: Path, records, scenario: Scenario, v_max, omega_max, carriers):
-    from formation_mj.pipeline.plots import write_plots
+@contextmanager
+def _progress_bar(scenario: Scenario, progress: bool):
+    """A tqdm bar on a terminal for runs of `PROGRESS_MIN_STEPS` or more, else None."""
+    if not (progress and scenario.n_steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty()):
+        yield None
+        return
+    from tqdm import tqdm
 
-    return write_plots(plot_dir, records,
-                       reference_xy=_reference_xy(scenario, float(records["t"][-1])),
-                       v_max=v_max, omega_max=omega_max, carriers=carriers or (),
-                       title=scenario.name)
+    with tqdm(total=scenario.n_steps, unit="step", desc=scenario.name, file=sys.stderr,
+              mininterval=0.5, leave=False) as bar:
+        yield bar
+
+
+def _video(sim, staging: Path | None, video: bool):
+    """The run's `VideoWriter` into the staging folder (closed when the loop ends,
+    discarded on an error), or a null context."""
+    if not video:
+        return nullcontext()
+    from formation_mj.physics.render import VideoWriter
+
+    return VideoWriter(sim, staging / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
+                       height=VIDEO_SIZE[1])
+
+
+# --- the summary ------------------------------------------------------------------------
+def _significant(x: float, digits: int = 2) -> str:
+    """``x`` with at least ``digits`` significant digits and no exponent (117, 2.5, 0.034)."""
+    if x == 0 or not math.isfinite(x):
+        return f"{x:g}"
+    decimals = max(0, digits - 1 - math.floor(math.log10(abs(x))))
+    return f"{x:.{decimals}f}"
+
+
+def _collision_text(collisions: list[dict[str, Any]], shown: int = 3) -> str:
+    def one(c):
+        who = (f"robots {c['robots'][0]}-{c['robots'][1]}" if "robots" in c
+               else f"robot {c['robot']}-obstacle {c['obstacle']}")
+        end = "the end" if c["until_end"] else f"{c['t_end']:.2f} s"
+        return f"{who} from {c['t_start']:.2f} s to {end}"
+
+    if not collisions:
+        return "collisions: none"
+    text = "; ".join(one(c) for c in collisions[:shown])
+    more = f"; ... ({len(collisions)} in all, see metrics.json)" if len(collisions) > shown else ""
+    return f"COLLISIONS: {text}{more}"
 
 
 def _summary(result: RunResult, stream: TextIO) -> None:
     m = result.metrics
     if result.diverged is not None:
         print(f"DIVERGED: {result.diverged}", file=stream)
+    if result.interrupted is not None:
+        print(f"INTERRUPTED by {m['interrupted_by']} at t = {m['simulated_time']:.2f} s of "
+              f"{m['duration']:g} s: the metrics cover what was recorded", file=stream)
     if m.get("robots"):
-        settle = m.get("settling_time")
+        band, settle, near = m["settling_band"], m["settling_time"], m["time_to_5cm"]
         print(f"max error (last half) {m['max_error']:.4f} m, rms {m['rms_error']:.4f} m, "
-              f"settling time {'never' if settle is None else f'{settle:.2f} s'}, "
-              f"saturated {100 * m['saturated_fraction']:.1f}% of steps, "
-              f"real-time factor {m['real_time_factor'] or 0:.0f}x", file=stream)
-    if "payload_dropped" in m:
+              f"saturated {100 * m['saturated_fraction']:.1f}% of steps", file=stream)
+        print(f"time to 5 cm: {'never' if near is None else f'{near:.2f} s'}; time into "
+              f"the final band (<= {band:.3f} m): "
+              f"{'never' if settle is None else f'{settle:.2f} s'}", file=stream)
+    print(_collision_text(result.collisions), file=stream)
+    if m.get("payload_simulated") is False:
+        print(f"payload: not simulated on the {result.backend} backend (no contact physics)",
+              file=stream)
+    elif "payload_dropped" in m:
         when = m["payload_drop_time"]
         print(f"payload {'DROPPED at t = %.2f s' % when if m['payload_dropped'] else 'held'}, "
               f"max tilt {m['payload_max_tilt']:.3f} rad", file=stream)
-    if result.out_dir is not None:
-        extra = f", video.mp4 ({result.frames} frames)" if result.frames is not None else ""
-        print(f"wrote {result.out_dir}/: trajectory.npz, metrics.json, plots/{extra}",
-              file=stream)
+    rtf = m.get("real_time_factor")
+    if rtf is not None:
+        print(f"real-time factor {_significant(rtf)}x ({m['simulated_time']:g} s simulated in "
+              f"{m['wall_time']:.3g} s)", file=stream)
+    if result.out_dir is not None and result.files:
+        written = [name for key, name in (("trajectory", "trajectory.npz"),
+                                          ("metrics", "metrics.json"), ("plot_xy", "plots/"),
+                                          ("video", f"video.mp4 ({result.frames} frames)"))
+                   if key in result.files]
+        print(f"wrote {result.out_dir}/: {', '.join(written)}", file=stream)

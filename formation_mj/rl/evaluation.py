@@ -39,8 +39,8 @@ import numpy as np
 
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.metrics import compute_metrics, payload_metrics
+from formation_mj.pipeline.recorder import Recorder, read_motors, read_state
 from formation_mj.rl.policies import Policy, TaskView, from_sb3, make
-from formation_mj.pipeline.runner import read_motors, read_state
 
 ENV_NAMES = ("transport", "tracking")
 TRACKING_ID = "formation_mj/Tracking-v0"
@@ -97,45 +97,21 @@ def _resolve(policy, env, env_kwargs, policy_kwargs, deterministic):
     return built, bound, owned
 
 
-class _Recorder:
-    def __init__(self, task: TaskView, sim):
-        self.task, self.sim = task, sim
-        self.rows: dict[str, list] = {k: [] for k in (
-            "t", "pose", "vel", "wheel_speed", "target", "cmd", "action", "reward",
-            "voltage", "torque", "saturated", "slip")}
-        self.payload = sim.payload_pose() is not None
-        if self.payload:
-            self.rows.update(payload_pose=[], payload_tilt=[], payload_contact=[])
+def _target(task: TaskView, t: float) -> np.ndarray:
+    """[N, 2] each robot's formation place at t (Tracking-v0: the reference point)."""
+    if task.multi_agent:
+        return task.formation.targets(task.leader_pose(t))
+    return np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
 
-    def target(self, t: float) -> np.ndarray:
-        task = self.task
-        if task.multi_agent:
-            return task.formation.targets(task.leader_pose(t))
-        return np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
 
-    def before(self, t: float) -> None:
-        r = self.rows
-        r["t"].append(t)
-        r["target"].append(self.target(t))
-        for name, value in read_state(self.sim).items():
-            r[name].append(value)
-
-    def after(self, cmd: np.ndarray, action: np.ndarray, reward: float) -> None:
-        r = self.rows
-        r["cmd"].append(np.array(cmd, dtype=float))
-        r["action"].append(np.array(action, dtype=float))
-        r["reward"].append(float(reward))
-        for name, value in read_motors(self.sim).items():
-            r[name].append(value)
-
-    def records(self, t_final: float) -> dict[str, np.ndarray]:
-        out = {k: np.array(v, dtype=bool if k == "saturated" else float) for k, v in self.rows.items()}
-        out["final_t"] = np.array(t_final)
-        out["final_pose"] = np.array(self.sim.robot_poses(), dtype=float)
-        if self.payload:
-            out["final_payload_pose"] = np.array(self.sim.payload_pose(), dtype=float)
-            out["final_payload_tilt"] = np.array(float(self.sim.payload_tilt()))
-        return out
+def _final_state(records: dict[str, np.ndarray], sim, t_final: float) -> dict[str, np.ndarray]:
+    """The records plus the state after the last step (``final_*``)."""
+    records["final_t"] = np.array(t_final)
+    records["final_pose"] = np.array(sim.robot_poses(), dtype=float)
+    if "payload_pose" in records:
+        records["final_payload_pose"] = np.array(sim.payload_pose(), dtype=float)
+        records["final_payload_tilt"] = np.array(float(sim.payload_tilt()))
+    return records
 
 
 def _actions_array(task: TaskView, actions) -> np.ndarray:
@@ -169,7 +145,7 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
     sim = task.base.sim
     observations, infos = env.reset(seed=seed)
     policy.reset(observations, infos)
-    rec = _Recorder(task, sim)
+    rec = Recorder()  # the runner's recorder: the same arrays as a scenario run
     writer = None
     if video is not None:
         from formation_mj.physics.render import VideoWriter
@@ -181,7 +157,10 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
     last_info: Mapping[str, Any] = {}
     while True:
         t = task.time(infos)
-        rec.before(t)
+        rec.new_row()
+        rec.put("t", t)
+        rec.put("target", _target(task, t))
+        rec.put_all(read_state(sim))
         actions = policy.act(observations, infos)
         sent = _actions_array(task, actions)
         cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
@@ -192,7 +171,10 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
             last_info = infos[task.agents[0]]
         else:
             reward, terminated, truncated, last_info = float(rewards), bool(terms), bool(truncs), infos
-        rec.after(cmd, sent, reward)
+        rec.put("cmd", np.array(cmd, dtype=float))
+        rec.put("action", sent)
+        rec.put("reward", reward)
+        rec.put_all(read_motors(sim))
         if writer is not None:
             writer.capture()
         total += reward
@@ -201,8 +183,8 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
             break
     if writer is not None:
         writer.close()
-    records = rec.records(task.time(infos))
-    carriers = tuple(range(task.n)) if rec.payload else None
+    records = _final_state(rec.finish(), sim, task.time(infos))
+    carriers = tuple(range(task.n)) if "payload_pose" in records else None
     metrics = _episode_metrics(records, carriers)
     if terminated:
         end = next((k for k in ("payload_dropped", "collision", "flipped") if last_info.get(k)), None)
