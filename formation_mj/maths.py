@@ -19,7 +19,10 @@ TWO_PI = 2.0 * math.pi
 
 def wrap_angle(theta):
     """θ wrapped to (-π, π] [rad], elementwise; angles already inside are returned
-    bit-exactly (a scalar gives a numpy float)."""
+    bit-exactly. A Python (or numpy) float gives a float, computed with `math` (controllers
+    wrap scalars many times per step, and numpy's scalar path costs ten times more)."""
+    if isinstance(theta, float):
+        return theta - TWO_PI * math.ceil((theta - math.pi) / TWO_PI)
     return theta - TWO_PI * np.ceil((theta - math.pi) / TWO_PI)
 
 

@@ -29,14 +29,60 @@ def disc_obstacle_gap(x: float, y: float, radius: float, obstacle: Obstacle) -> 
     return outside + inside - radius
 
 
+class Footprints:
+    """The footprints of one world's robots and obstacles, prepared once so that
+    `collisions` (called every control step by a run) is a few vectorised operations.
+
+    A pair is reported only if its footprints overlap; when nothing overlaps (the usual
+    case) no Python loop runs. Obstacles are checked against every robot's disc with
+    `disc_obstacle_gap`'s geometry, vectorised: rectangles in their own frames, discs by
+    centre distance."""
+
+    def __init__(self, robots: Sequence[RobotSpec], obstacles: Sequence[Obstacle] = ()):
+        self.radius = np.array([r.body_radius for r in robots], dtype=float)
+        touch = self.radius[:, None] + self.radius[None]
+        # pairs i < j only: the lower triangle and the diagonal can never count
+        self._touch_squared = np.where(np.triu(np.ones_like(touch, dtype=bool), k=1), touch ** 2, -1.0)
+        self.obstacles = tuple(obstacles)
+        rects = [k for k, o in enumerate(self.obstacles) if o.kind != "cylinder"]
+        discs = [k for k, o in enumerate(self.obstacles) if o.kind == "cylinder"]
+        self._rect_index = np.array(rects, dtype=int)
+        self._rect_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in rects]).reshape(-1, 2)
+        yaw = np.array([self.obstacles[k].yaw for k in rects])
+        self._rect_cos, self._rect_sin = np.cos(yaw), np.sin(yaw)
+        self._rect_half = np.array([self.obstacles[k].size[:2] for k in rects]).reshape(-1, 2)
+        self._disc_index = np.array(discs, dtype=int)
+        self._disc_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in discs]).reshape(-1, 2)
+        self._disc_radius = np.array([self.obstacles[k].size[0] for k in discs])
+
+    def collisions(self, poses: np.ndarray) -> Collisions:
+        """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap,
+        for robot poses [N, 3] (or positions [N, 2])."""
+        xy = np.asarray(poses, dtype=float)[:, :2]
+        offset = xy[:, None] - xy[None]
+        overlap = np.einsum("ijk,ijk->ij", offset, offset) < self._touch_squared
+        robot_pairs = ()
+        if overlap.any():
+            robot_pairs = tuple((int(a), int(b)) for a, b in zip(*np.nonzero(overlap)))
+        if not self.obstacles:
+            return Collisions(robot_pairs, ())
+        hits = []  # (robot, obstacle)
+        if self._rect_index.size:
+            d = xy[:, None] - self._rect_centre[None]  # [N, R, 2]
+            lx = np.abs(self._rect_cos * d[..., 0] + self._rect_sin * d[..., 1]) - self._rect_half[:, 0]
+            ly = np.abs(-self._rect_sin * d[..., 0] + self._rect_cos * d[..., 1]) - self._rect_half[:, 1]
+            gap = (np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(np.maximum(lx, ly), 0.0)
+                   - self.radius[:, None])
+            hits += [(int(r), int(self._rect_index[k])) for r, k in zip(*np.nonzero(gap < 0.0))]
+        if self._disc_index.size:
+            d = xy[:, None] - self._disc_centre[None]
+            gap = np.hypot(d[..., 0], d[..., 1]) - self._disc_radius - self.radius[:, None]
+            hits += [(int(r), int(self._disc_index[k])) for r, k in zip(*np.nonzero(gap < 0.0))]
+        return Collisions(robot_pairs, tuple(sorted(hits)))
+
+
 def footprint_collisions(poses: np.ndarray, robots: Sequence[RobotSpec],
                          obstacles: Sequence[Obstacle] = ()) -> Collisions:
-    """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap."""
-    xy = np.asarray(poses, dtype=float)[:, :2]
-    radius = np.array([r.body_radius for r in robots])
-    gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - (radius[:, None] + radius[None])
-    i, j = np.nonzero(np.triu(gap < 0.0, k=1))
-    robot_pairs = tuple((int(a), int(b)) for a, b in zip(i, j))
-    obstacle_pairs = tuple((r, k) for r in range(len(xy)) for k, obstacle in enumerate(obstacles)
-                           if disc_obstacle_gap(xy[r, 0], xy[r, 1], radius[r], obstacle) < 0.0)
-    return Collisions(robot_pairs, obstacle_pairs)
+    """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap
+    (one-off; a simulator keeps a `Footprints`)."""
+    return Footprints(robots, obstacles).collisions(poses)

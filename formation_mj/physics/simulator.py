@@ -20,7 +20,7 @@ import numpy as np
 
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.physics.footprints import footprint_collisions
+from formation_mj.physics.footprints import Footprints
 from formation_mj.physics.world import Collisions, RobotPlacement
 
 CommandMode = Literal["unicycle", "wheels", "voltage"]
@@ -132,7 +132,10 @@ class Simulator(ABC):
         (i, k) with k the index in the scenario's obstacles. The MuJoCo backend reads its
         contacts (any geom of robot i against any geom of robot j or obstacle k); the
         kinematic backend overlaps footprints (`formation_mj.physics.footprints`)."""
-        return footprint_collisions(self.robot_poses(), self.robots, getattr(self, "obstacles", ()))
+        footprints = getattr(self, "_footprints", None)
+        if footprints is None:  # built on first use: the robots and obstacles never change
+            footprints = self._footprints = Footprints(self.robots, getattr(self, "obstacles", ()))
+        return footprints.collisions(self.robot_poses())
 
     def payload_pose(self) -> np.ndarray | None:
         """(x, y, z, qw, qx, qy, qz) of the payload, or None without one."""
