@@ -66,7 +66,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     run = sub.add_parser("run", help="run a scenario file and write its outputs")
-    run.add_argument("scenario", help="scenario TOML file (see envs/)")
+    run.add_argument("scenario",
+                     help="scenario TOML file, or the name of a shipped one (formation-mj list)")
     run.add_argument("--backend", choices=("kinematic", "mujoco", "both"), default=None,
                      help="simulator backend (default: the scenario's); both: side by side")
     run.add_argument("--out", metavar="DIR", default=None,
@@ -85,7 +86,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("list", help="robot types, controllers, condition presets and scenarios")
     check = sub.add_parser("check", help="print a scenario's feasibility report without running")
-    check.add_argument("scenario", help="scenario TOML file (see envs/)")
+    check.add_argument("scenario",
+                       help="scenario TOML file, or the name of a shipped one (formation-mj list)")
     _add_training_parsers(sub)
     return parser
 

@@ -1,0 +1,36 @@
+"""The README's Python examples run as written (the evaluate example used to raise "a Policy
+acts in the env it was made for")."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+BLOCKS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
+
+
+def _block(marker: str) -> str:
+    found = [b for b in BLOCKS if marker in b]
+    assert len(found) == 1, f"expected one README python block with {marker!r}, got {len(found)}"
+    return found[0]
+
+
+def test_the_environment_example_builds_both_envs():
+    namespace: dict = {}
+    exec(compile(_block('gymnasium.make("formation_mj/Tracking-v0"'), "README", "exec"), namespace)
+    env = namespace["env"]  # the last one made: transport_v0
+    observations, _ = env.reset(seed=0)
+    assert len(observations) == 5
+
+
+def test_the_evaluate_example_runs_as_written(capsys):
+    namespace: dict = {}
+    exec(compile(_block("evaluation.evaluate("), "README", "exec"), namespace)
+    result = namespace["result"]
+    assert result["seed"] == 0 and len(result["per_episode"]) == 2
+    assert all(e["length"] == 50 for e in result["per_episode"])
+    assert math.isfinite(result["mean_return"]) and 0.0 < result["mean_rms_error"] < 1.0
+    printed = capsys.readouterr().out.split()
+    assert len(printed) == 2 and all(math.isfinite(float(x)) for x in printed)
