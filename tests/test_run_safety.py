@@ -172,10 +172,11 @@ def test_an_unusable_out_is_one_line_and_writes_nothing(tmp_path, case):
     out, message = BAD_OUTS[case]
     out = str(tmp_path / out)  # an absolute `out` stays as it is
     before = sorted(p.name for p in tmp_path.iterdir())
-    line = _one_error_line(_cli("run", str(scenario), "--out", out, "--no-progress",
-                                cwd=tmp_path))
+    proc = _cli("run", str(scenario), "--out", out, "--no-progress", cwd=tmp_path)
+    line = _one_error_line(proc)
     assert line.startswith("error: --out: ") and message in line, line
     assert len(line) < 400  # readable, even for a path of 10,000 characters
+    assert proc.stdout == ""  # refused before the run's header: the error is all there is
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 

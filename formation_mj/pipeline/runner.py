@@ -508,12 +508,13 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
     """
     stream = stream or sys.stdout
     setup = _set_up(scenario, backend, out_dir, video, controller, simulator, overwrite)
-    if verbose:
-        _print_header(setup, stream)
     folder = setup.folder
     with _StopSignals() as stop:
+        # first: a folder that cannot be written is bad input, refused before any output
         staging = folder.open() if folder is not None else None
         try:
+            if verbose:
+                _print_header(setup, stream)
             rec, contacts = Recorder(), CollisionLog()
             with _progress_bar(setup.scenario, progress) as bar, \
                     _video(setup.sim, staging, video) as writer:
