@@ -6,6 +6,11 @@ physics or written into a real MjData, as a blown-up integration would leave the
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,6 +21,8 @@ from formation_mj.physics.monitor import SPEED_MARGIN, speed_bound
 from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.world import ARENA_HALF_SIZE, Collisions, Obstacle, PayloadSpec, RobotPlacement
+
+REPO = Path(__file__).resolve().parent.parent
 
 BURGER = ROBOTS["burger"]
 FULL = BURGER.motor.voltage
@@ -281,3 +288,30 @@ def test_the_ideal_unicycle_leaving_the_world_is_stopped_with_its_state_kept():
         for _ in range(30):
             sim.step(np.array([[0.0, 0.0], [1.5, 0.0]]))
     assert info.value.step == 7 and sim.robot_poses()[1, 0] == pytest.approx(9999.9)  # the last step inside
+
+
+def test_a_divergence_through_the_cli_exits_1_and_says_so(tmp_path):
+    """The documented exit status of a diverged run: the ideal unicycle of seed 000 Example 1
+    tracks its ellipse (10 m × 6 m) centred 5 m from the world's edge, so it leaves the world
+    after about a quarter turn; what was valid is written, and metrics.json names the step,
+    time and reason."""
+    text = (REPO / "envs" / "s000_ex1_ellipse.toml").read_text()
+    text = text.replace("pose = [0.0, -1.0, 0.5]", "pose = [9995.0, -1.0, 0.5]")
+    text = text.replace("center = [0.0, 0.0]", "center = [9995.0, 0.0]")
+    assert "9995.0, 0.0" in text and "9995.0, -1.0" in text
+    scenario = tmp_path / "edge.toml"
+    scenario.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "formation_mj", "run", str(scenario), "--out",
+                           str(tmp_path / "out"), "--no-progress"], capture_output=True,
+                          text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "DIVERGED: physics diverged at step" in proc.stdout
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {scenario}: simulation: ")
+    assert "robot_0 left the arena" in lines[0] and "the world ends at |x|, |y| = 10000 m" in lines[0]
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    diverged = metrics["diverged"]
+    assert diverged["reason"].startswith("robot_0 left the arena")
+    assert 0.0 < diverged["time"] < 200.0 and diverged["step"] == round(diverged["time"] / 0.01)
+    records = np.load(tmp_path / "out" / "trajectory.npz")
+    assert np.isfinite(records["pose"]).all() and np.abs(records["pose"][:, 0, 0]).max() <= 1.0e4
