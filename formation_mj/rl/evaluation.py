@@ -54,9 +54,7 @@ def make_env(env_name: str, **env_kwargs: Any):
 
         return transport_v0.parallel_env(**env_kwargs)
     if env_name == "tracking":
-        import gymnasium
-
-        import formation_mj.envs  # noqa: F401 — registers the id
+        import gymnasium  # the id is registered by importing formation_mj
 
         return gymnasium.make(TRACKING_ID, **env_kwargs)
     raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")

@@ -44,9 +44,7 @@ def make_transport_env(**env_kwargs):
 
 def make_tracking_env(**env_kwargs):
     """A new ``formation_mj/Tracking-v0`` Gymnasium env (with its registered TimeLimit)."""
-    import gymnasium as gym
-
-    import formation_mj.envs  # noqa: F401 — registers the id
+    import gymnasium as gym  # the id is registered by importing formation_mj
 
     return gym.make(TRACKING_ID, **env_kwargs)
 
