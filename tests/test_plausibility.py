@@ -315,3 +315,27 @@ def test_a_divergence_through_the_cli_exits_1_and_says_so(tmp_path):
     assert 0.0 < diverged["time"] < 200.0 and diverged["step"] == round(diverged["time"] / 0.01)
     records = np.load(tmp_path / "out" / "trajectory.npz")
     assert np.isfinite(records["pose"]).all() and np.abs(records["pose"][:, 0, 0]).max() <= 1.0e4
+
+
+def test_vectorised_footprints_agree_with_the_pairwise_geometry():
+    """`Footprints.collisions` (prepared once, vectorised) reports exactly the pairs that the
+    one-pair geometry (`disc_obstacle_gap`, centre distances) says overlap, over 2000 random
+    layouts of six Burgers among a rotated box, a cylinder and a wall."""
+    from formation_mj.physics.footprints import Footprints, disc_obstacle_gap
+
+    obstacles = [Obstacle("box", (0.3, 0.2, 0.2), 0.5, 0.5, 0.7), Obstacle("cylinder", (0.25, 0.2), -0.5, 0.3),
+                 Obstacle("wall", (1.0, 0.02, 0.2), 0.0, -1.0, 0.2)]
+    footprints = Footprints([BURGER] * 6, obstacles)
+    rng = np.random.default_rng(3)
+    seen_robot = seen_obstacle = 0
+    for _ in range(2000):
+        xy = rng.uniform(-1.5, 1.5, (6, 2))
+        found = footprints.collisions(xy)
+        robots = tuple((i, j) for i in range(6) for j in range(i + 1, 6)
+                       if np.linalg.norm(xy[i] - xy[j]) < 2 * BURGER.body_radius)
+        hits = tuple((r, k) for r in range(6) for k, o in enumerate(obstacles)
+                     if disc_obstacle_gap(xy[r, 0], xy[r, 1], BURGER.body_radius, o) < 0.0)
+        assert found == Collisions(robots, hits)
+        seen_robot += bool(robots)
+        seen_obstacle += bool(hits)
+    assert seen_robot > 500 and seen_obstacle > 500  # both kinds were exercised

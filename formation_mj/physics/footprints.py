@@ -79,10 +79,3 @@ class Footprints:
             gap = np.hypot(d[..., 0], d[..., 1]) - self._disc_radius - self.radius[:, None]
             hits += [(int(r), int(self._disc_index[k])) for r, k in zip(*np.nonzero(gap < 0.0))]
         return Collisions(robot_pairs, tuple(sorted(hits)))
-
-
-def footprint_collisions(poses: np.ndarray, robots: Sequence[RobotSpec],
-                         obstacles: Sequence[Obstacle] = ()) -> Collisions:
-    """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap
-    (one-off; a simulator keeps a `Footprints`)."""
-    return Footprints(robots, obstacles).collisions(poses)
