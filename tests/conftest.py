@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 
@@ -21,3 +23,25 @@ def mujoco_log_file(tmp_path_factory):
     log = mujoco.MjLogConfig.get()
     log.logfile = previous
     log.set()
+
+
+def _live_children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command name) of the live processes whose parent is ``pid``, from /proc."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name = text[text.index("(") + 1:text.rindex(")")]
+        state, ppid = text[text.rindex(")") + 2:].split()[:2]
+        if int(ppid) == pid and state != "Z":
+            found.append((int(stat.parent.name), name))
+    return found
+
+
+@pytest.fixture
+def live_children():
+    """``live_children(pid)``: (pid, name) of the live child processes of ``pid`` (to check
+    that no encoder outlives a run)."""
+    return _live_children

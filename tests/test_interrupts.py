@@ -58,21 +58,6 @@ def _wait_for_the_loop(proc: subprocess.Popen, then: float) -> str:
     return "".join(header)
 
 
-def _children(pid: int) -> list[tuple[int, str]]:
-    """(pid, command name) of the live processes whose parent is ``pid``, from /proc."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        name = text[text.index("(") + 1:text.rindex(")")]
-        state, ppid = text[text.rindex(")") + 2:].split()[:2]
-        if int(ppid) == pid and state != "Z":
-            found.append((int(stat.parent.name), name))
-    return found
-
-
 def _processes_mentioning(text: str) -> list[str]:
     """Command lines of live processes that contain ``text``."""
     found = []
@@ -110,7 +95,7 @@ def test_a_signal_stops_the_run_and_writes_what_was_recorded(tmp_path, signum, s
 
 
 @pytest.mark.slow
-def test_sigterm_closes_the_video_and_leaves_no_ffmpeg(tmp_path):
+def test_sigterm_closes_the_video_and_leaves_no_ffmpeg(tmp_path, live_children):
     """Before: a truncated video.mp4 only, and the ffmpeg child still alive 2 s later."""
     out = tmp_path / "out"
     proc = _start("run", str(_long_scenario(tmp_path, "transport_pentagon")), "--backend",
@@ -118,7 +103,7 @@ def test_sigterm_closes_the_video_and_leaves_no_ffmpeg(tmp_path):
     _wait_for_the_loop(proc, then=0.0)
     # the encoder starts with the first frame; once it runs, the check below means something
     deadline = time.monotonic() + 60.0
-    while not (ffmpeg := [c for c in _children(proc.pid) if "ffmpeg" in c[1]]):
+    while not (ffmpeg := [c for c in live_children(proc.pid) if "ffmpeg" in c[1]]):
         assert time.monotonic() < deadline and proc.poll() is None, "no ffmpeg child"
         time.sleep(0.1)
     time.sleep(1.0)

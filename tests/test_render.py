@@ -49,21 +49,6 @@ def test_kinematic_run_renders_in_the_same_scene():
     assert np.abs(second - first).max() > 50  # the robot drove off: pixels changed strongly
 
 
-def _ffmpeg_children() -> list[int]:
-    """PIDs of live ffmpeg processes whose parent is this process (from /proc)."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        name = text[text.index("(") + 1:text.rindex(")")]
-        state, ppid = text[text.rindex(")") + 2:].split()[:2]
-        if int(ppid) == os.getpid() and state != "Z" and "ffmpeg" in name:
-            found.append(int(stat.parent.name))
-    return found
-
-
 def _kinematic_sim():
     from formation_mj.physics import make_simulator
 
@@ -72,7 +57,12 @@ def _kinematic_sim():
                           scenario.conditions)
 
 
-def test_video_appears_only_when_finished_and_ffmpeg_is_gone(tmp_path):
+def _ffmpeg(live_children) -> list[int]:
+    """PIDs of this process's live ffmpeg children."""
+    return [pid for pid, name in live_children(os.getpid()) if "ffmpeg" in name]
+
+
+def test_video_appears_only_when_finished_and_ffmpeg_is_gone(tmp_path, live_children):
     sim = _kinematic_sim()
     path = tmp_path / "video.mp4"
     with VideoWriter(sim, path, fps=10, width=160, height=128) as writer:
@@ -81,16 +71,16 @@ def test_video_appears_only_when_finished_and_ffmpeg_is_gone(tmp_path):
             writer.capture()
         assert writer.frames == 11
         assert not path.exists()  # still being written, under another name
-        assert _ffmpeg_children()  # the encoder runs
-    assert not _ffmpeg_children() and not writer.partial.exists()
+        assert _ffmpeg(live_children)  # the encoder runs
+    assert not _ffmpeg(live_children) and not writer.partial.exists()
     assert iio.imread(path).shape == (11, 128, 160, 3)
 
 
-def test_a_discarded_or_empty_video_leaves_nothing(tmp_path):
+def test_a_discarded_or_empty_video_leaves_nothing(tmp_path, live_children):
     sim = _kinematic_sim()
     with pytest.raises(RuntimeError):
         with VideoWriter(sim, tmp_path / "a.mp4", width=160, height=128) as writer:
             writer.capture()
             raise RuntimeError("the run failed")
     assert VideoWriter(sim, tmp_path / "b.mp4", width=160, height=128).close() == 0
-    assert list(tmp_path.iterdir()) == [] and not _ffmpeg_children()
+    assert list(tmp_path.iterdir()) == [] and not _ffmpeg(live_children)
