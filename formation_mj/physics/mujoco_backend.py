@@ -412,13 +412,6 @@ class MujocoSimulator(Simulator):
         obstacle_pairs = {tuple(pair) for pair in hits.tolist()}
         return Collisions(tuple(sorted(robot_pairs)), tuple(sorted(obstacle_pairs)))
 
-    def robot_contacts(self) -> np.ndarray:
-        touching = np.zeros(self.n_robots, dtype=bool)
-        pairs = self._geom_robot[self.data.contact.geom[:self.data.ncon]]
-        between = (pairs[:, 0] >= 0) & (pairs[:, 1] >= 0) & (pairs[:, 0] != pairs[:, 1])
-        touching[pairs[between].ravel()] = True
-        return touching
-
     def payload_pose(self) -> np.ndarray | None:
         if self._payload_qpos is None:
             return None

@@ -119,13 +119,11 @@ class Simulator(ABC):
         return np.zeros(self.n_robots)
 
     def robot_contacts(self) -> np.ndarray:
-        """[N] bool: the robot touches another robot. This default compares centre distances
-        with the robots' ``body_radius``; the MuJoCo backend reads its contacts."""
-        xy = self.robot_poses()[:, :2]
-        radius = np.array([r.body_radius for r in self.robots])
-        gap = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - (radius[:, None] + radius[None])
-        np.fill_diagonal(gap, np.inf)
-        return (gap < 0).any(axis=1)
+        """[N] bool: the robot touches another robot (a robot pair of `collisions`)."""
+        touching = np.zeros(self.n_robots, dtype=bool)
+        for i, j in self.collisions().robots:
+            touching[i] = touching[j] = True
+        return touching
 
     def collisions(self) -> Collisions:
         """What touches now: robot–robot pairs (i, j), i < j, and robot–obstacle pairs
