@@ -298,3 +298,27 @@ def test_controller_policy_decodes_observations_with_the_envs_layout():
         obs, _, _, _, info = tracking.step(policy.act(obs, info))
         seen = policy.observe(obs, info)
         np.testing.assert_allclose(seen.poses[0], tracking.sim.robot_poses()[0], atol=2e-6)
+
+
+def test_an_evaluated_episode_that_diverges_says_so_and_keeps_the_last_good_state():
+    """evaluate() names a divergence as the episode's end and takes the final state from
+    the last record, not from the blown-up simulator."""
+    from formation_mj.rl import evaluation
+
+    class BlowsUpAtStep3(policies.ControllerPolicy):
+        def act(self, observations, infos):
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls == 4:
+                _blow_up_wheel(self.env.sim)
+            return super().act(observations, infos)
+
+    env = transport(max_cycles=50)
+    base = policies.make("s000_saturated_tracking", env)
+    policy = BlowsUpAtStep3(env, base.controller, base.params)
+    episode = evaluation.evaluate(policy, episodes=1, seed=0)["per_episode"][0]
+    assert episode["end"] == "diverged" and episode["terminated"] and episode["length"] == 4
+    assert isinstance(episode["diverged"], str) and episode["diverged"]
+    records = episode["records"]
+    np.testing.assert_array_equal(records["final_pose"], records["pose"][-1])
+    assert np.abs(records["final_pose"][:, :2]).max() < 5.0  # a place on the circle, not garbage
+    assert episode["metrics"]["payload_dropped"] is False

@@ -24,8 +24,9 @@ the payload's (``payload_dropped``, ``payload_drop_time``, ...) come from
 `formation_mj.pipeline.metrics.payload_metrics` over the records *and* the final state, so that a
 drop that ended the episode counts, at the time the env saw it. Added per episode:
 ``return`` (the team reward summed over the steps, counted once), ``length`` (steps),
-``terminated``, ``truncated`` and ``end`` (what ended it: ``truncated``,
-``payload_dropped``, ``collision``, ``flipped``, ``max_distance`` (Tracking-v0), ``terminated``
+``terminated``, ``truncated``, ``diverged`` (the simulator's reason, or None) and ``end``
+(what ended it: ``truncated``, ``diverged`` (the final state is then the last recorded
+one), ``payload_dropped``, ``collision``, ``flipped``, ``max_distance`` (Tracking-v0), ``terminated``
 (another reason) or ``max_steps``).
 """
 
@@ -102,8 +103,17 @@ def _target(task: TaskView, t: float) -> np.ndarray:
     return np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
 
 
-def _final_state(records: dict[str, np.ndarray], sim, t_final: float) -> dict[str, np.ndarray]:
-    """The records plus the state after the last step (``final_*``)."""
+def _final_state(records: dict[str, np.ndarray], sim, t_final: float,
+                 diverged: bool) -> dict[str, np.ndarray]:
+    """The records plus the state after the last step (``final_*``). After a divergence the
+    simulator's state means nothing: the final state is then the last one recorded."""
+    if diverged:
+        records["final_t"] = np.array(records["t"][-1])
+        records["final_pose"] = records["pose"][-1].copy()
+        if "payload_pose" in records:
+            records["final_payload_pose"] = records["payload_pose"][-1].copy()
+            records["final_payload_tilt"] = np.array(records["payload_tilt"][-1])
+        return records
     records["final_t"] = np.array(t_final)
     records["final_pose"] = np.array(sim.robot_poses(), dtype=float)
     if "payload_pose" in records:
@@ -181,11 +191,13 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
             break
     if writer is not None:
         writer.close()
-    records = _final_state(rec.finish(), sim, task.time(infos))
+    diverged = last_info.get("diverged")
+    records = _final_state(rec.finish(), sim, task.time(infos), diverged is not None)
     carriers = tuple(range(task.n)) if "payload_pose" in records else None
     metrics = _episode_metrics(records, carriers)
     if terminated:
-        end = next((k for k in ("payload_dropped", "collision", "flipped") if last_info.get(k)), None)
+        end = next((k for k in ("diverged", "payload_dropped", "collision", "flipped")
+                    if last_info.get(k)), None)
         if end is None:
             limit = task.base.params.get("max_distance")
             far = limit is not None and last_info.get("distance", 0.0) > limit
@@ -193,7 +205,7 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
     else:
         end = "truncated" if truncated else "max_steps"
     out = {"seed": seed, "return": total, "length": steps, "terminated": terminated,
-           "truncated": truncated, "end": end, "metrics": metrics}
+           "truncated": truncated, "end": end, "diverged": diverged, "metrics": metrics}
     if keep_records:
         out["records"] = records
     return out
