@@ -6,7 +6,8 @@
     formation-mj list
     formation-mj check SCENARIO
     formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
-                       [--workers W] [--resume] [--backend ...] [--preset ...] [--no-progress]
+                       [--workers W] [--threads T] [--resume] [--backend ...] [--preset ...]
+                       [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
@@ -231,6 +232,8 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--n-envs", type=int, default=2, help="environment copies")
     train.add_argument("--workers", type=int, default=0,
                        help="worker processes (0: copies run in this process)")
+    train.add_argument("--threads", type=int, default=1,
+                       help="transport, --workers 0: threads stepping the copies' physics")
     train.add_argument("--resume", action="store_true",
                        help="continue from the latest checkpoint in --out")
     train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
@@ -277,7 +280,7 @@ def _train(args) -> int:
             raise ConfigError("--ppo", "expected a JSON object of PPO keywords")
     out = Path(args.out) if args.out is not None else Path("runs") / f"ppo_{args.env}"
     model = train_ppo(args.env, args.timesteps, out, seed=args.seed, n_envs=args.n_envs,
-                      n_workers=args.workers, env_kwargs=env_kwargs, resume=args.resume,
+                      n_workers=args.workers, threads=args.threads, env_kwargs=env_kwargs, resume=args.resume,
                       ppo_kwargs=ppo_kwargs, progress=not args.no_progress,
                       checkpoint_every=args.checkpoint_every, normalize=args.normalize)
     print(f"trained {model.num_timesteps} timesteps; model: {out / 'model.zip'}")

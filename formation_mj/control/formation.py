@@ -89,6 +89,17 @@ class CircularFormation:
         out[:, 1] = y0 + self.radius * (s * self._cos + c * self._sin)
         return out
 
+    def targets_batch(self, leader_poses: np.ndarray) -> np.ndarray:
+        """`targets` of B leader poses [B, 3] at once: [B, N, 2] [m], seed 000 (15), with
+        numpy's cos/sin (the batched environments compute every copy with this one
+        function, so a copy equals the single environment bit for bit)."""
+        leader = np.asarray(leader_poses, dtype=float)
+        c, s = np.cos(leader[:, 2:3]), np.sin(leader[:, 2:3])
+        out = np.empty((leader.shape[0], self.angles.size, 2))
+        out[..., 0] = leader[:, 0:1] + self.radius * (c * self._cos - s * self._sin)
+        out[..., 1] = leader[:, 1:2] + self.radius * (s * self._cos + c * self._sin)
+        return out
+
     def initial_leader_pose(self, reference) -> np.ndarray:
         """``leader_pose`` if given, else (x_d(0), y_d(0), heading of the reference at 0)."""
         if self.leader_pose is not None:

@@ -216,6 +216,33 @@ class CommandChannel:
         return self.held.copy(), lost
 
 
+class BatchedCommandChannel:
+    """The `CommandChannel` of B copies at once: copy b behaves exactly as its own
+    ``CommandChannel(n_robots, delay_b, loss_b, rng_b)`` (the same draws from its generator,
+    in the same order). A copy with no delay and no loss passes its commands straight
+    through without a Python call per copy (the nominal case; that channel draws nothing)."""
+
+    def __init__(self, n_envs: int, n_robots: int):
+        self.n_robots = n_robots
+        self.channels: list[CommandChannel | None] = [None] * n_envs
+        self.ideal = np.ones(n_envs, dtype=bool)
+
+    def reset(self, env_id: int, delay: int, loss: float, rng: np.random.Generator) -> None:
+        """Copy ``env_id`` starts an episode with a fresh channel (``delay`` steps, ``loss``)."""
+        self.channels[env_id] = CommandChannel(self.n_robots, delay, loss, rng)
+        self.ideal[env_id] = delay == 0 and loss == 0
+
+    def send(self, commands: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Commands [B, N, 2] the robots execute now, and which robots lost their packet [B, N].
+        Copies not ``active`` (bool [B]) keep their queue as it is."""
+        executed = np.array(commands, dtype=float)
+        lost = np.zeros(executed.shape[:2], dtype=bool)
+        for b in np.flatnonzero(~self.ideal):
+            if active is None or active[b]:
+                executed[b], lost[b] = self.channels[b].send(commands[b])
+        return executed, lost
+
+
 # --- rendering -------------------------------------------------------------------------------
 class EnvRenderer:
     """``rgb_array``: frames from `formation_mj.physics.render.FrameRenderer`; ``human``: MuJoCo's
@@ -276,6 +303,17 @@ def draw_episode(sampler, sim, rng: np.random.Generator):
     return episode
 
 
+def condition_sampler(params: Mapping[str, Any], env_name: str, base: Conditions | None = None) -> ConditionSampler:
+    """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords in
+    ``params`` on top of ``base``; a bad value raises `ConfigError` naming the env and the
+    keyword."""
+    try:
+        return ConditionSampler(params["preset"], params["conditions"], params["randomize"],
+                                base=base or Conditions())
+    except ConfigError as err:
+        raise ConfigError(f"{env_name}.{err.field}", err.message) from None
+
+
 class FormationEnvBase:
     """What both environments do the same way. A subclass sets ``NAME`` and ``ARGUMENTS``,
     calls `_configure` first in its ``__init__`` and sets ``sim``, ``sampler`` and
@@ -306,13 +344,7 @@ class FormationEnvBase:
         return self.params
 
     def _condition_sampler(self, base: Conditions | None = None) -> ConditionSampler:
-        """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords on top of
-        ``base``; a bad value raises `ConfigError` naming this env and the keyword."""
-        p = self.params
-        try:
-            return ConditionSampler(p["preset"], p["conditions"], p["randomize"], base=base or Conditions())
-        except ConfigError as err:
-            raise ConfigError(f"{self.NAME}.{err.field}", err.message) from None
+        return condition_sampler(self.params, self.NAME, base)
 
     def _require_reset(self, call: str) -> None:
         if self.channel is None:

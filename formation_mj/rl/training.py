@@ -22,7 +22,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from formation_mj.errors import ConfigError
-from formation_mj.rl.vec_env import make_parallel_vec_env
+from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
 ENV_NAMES = ("transport", "tracking")
 TRACKING_ID = "formation_mj/Tracking-v0"
@@ -177,11 +177,17 @@ def _check_ppo_kwargs(ppo_kwargs: Mapping[str, Any]) -> None:
 
 
 def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: dict,
-                       seed: int):
+                       seed: int, threads: int = 1):
     """The vector env PPO trains on, and how many slots one episode occupies."""
     if env_name == "transport":
         from stable_baselines3.common.vec_env import VecMonitor
 
+        if n_workers == 0:  # the copies batched in this process, their physics in C threads
+            from formation_mj.envs import transport_v0
+
+            venv = BatchedVecEnv(transport_v0.vector_env(num_envs=n_envs, threads=threads, **env_kwargs))
+            venv.seed(seed)
+            return VecMonitor(venv), venv.n_agents
         # Build one copy here first: bad keywords raise ConfigError in this process.
         make_transport_env(**env_kwargs).close()
         venv = make_parallel_vec_env(functools.partial(make_transport_env, **env_kwargs),
@@ -201,7 +207,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
               n_envs: int = 2, n_workers: int = 0, env_kwargs: Mapping[str, Any] | None = None,
               resume: bool = False, ppo_kwargs: Mapping[str, Any] | None = None,
               progress: bool = True, checkpoint_every: int = 50_000, normalize: bool = False,
-              torch_threads: int | None = 1, verbose: int = 0):
+              torch_threads: int | None = 1, verbose: int = 0, threads: int = 1):
     """Train PPO (``MlpPolicy``, CPU) on ``transport`` or ``tracking`` and save it under
     ``out_dir``.
 
@@ -219,9 +225,11 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         seed: PPO's seed (torch, action sampling) and the environments' (copy ``j`` is reset
             with ``seed + j``).
         n_envs: environment copies (transport: ``n_envs × n_robots`` slots).
-        n_workers: 0 runs the copies in this process; ``W > 0`` uses worker processes
-            (transport: ``W`` workers sharing the copies; tracking: SB3's SubprocVecEnv, one
-            process per copy).
+        n_workers: 0 runs the copies in this process (transport: batched,
+            `formation_mj.rl.vec_env.BatchedVecEnv` over ``transport_v0.vector_env``); ``W > 0``
+            uses worker processes (transport: ``W`` workers sharing the copies through
+            `ParallelVecEnv`; tracking: SB3's SubprocVecEnv, one process per copy).
+        threads: transport with ``n_workers=0``: C threads stepping the copies' physics.
         env_kwargs: keywords of the environment (``backend``, ``preset``, ``n_robots``,
             ``max_cycles``, …), saved in ``train_config.json`` for evaluation.
         resume: continue from the latest checkpoint (``reset_num_timesteps=False``: the step
@@ -244,7 +252,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
 
     _check_env_name(env_name)
     for name, value, low in (("total_timesteps", total_timesteps, 1), ("n_envs", n_envs, 1),
-                             ("n_workers", n_workers, 0),
+                             ("n_workers", n_workers, 0), ("threads", threads, 1),
                              ("checkpoint_every", checkpoint_every, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ConfigError(name, f"{value!r} must be an integer >= {low}")
@@ -276,7 +284,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
 
-    venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed)
+    venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed, threads)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / CHECKPOINT_DIR).mkdir(exist_ok=True)
@@ -302,7 +310,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             (out_dir / CURVE_FILE).unlink(missing_ok=True)  # a fresh run, a fresh curve
         config = {
             "env_name": env_name, "env_kwargs": env_kwargs, "seed": seed, "n_envs": n_envs,
-            "n_workers": n_workers, "normalize": isinstance(venv, VecNormalize),
+            "n_workers": n_workers, "threads": threads, "normalize": isinstance(venv, VecNormalize),
             "ppo_kwargs": dict(ppo_kwargs or {}), "total_timesteps": total_timesteps,
             "agents_per_episode": agents_per_episode,
         }

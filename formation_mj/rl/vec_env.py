@@ -419,3 +419,79 @@ def make_parallel_vec_env(env_fn: Callable[[], Any], n_copies: int, n_workers: i
     if seed is not None:
         venv.seed(seed)
     return venv
+
+
+class BatchedVecEnv(VecEnv):
+    """A stable-baselines3 ``VecEnv`` over a batched multi-agent env
+    (`formation_mj.envs.transport_vector.TransportVectorEnv`): one slot per robot of every
+    copy, ``num_envs = B × N``, one policy for all robots (parameter sharing), the copies'
+    physics stepped together in C threads.
+
+    The slots follow `ParallelVecEnv`'s rules (module docstring): copy b's robots are slots
+    ``b·N … b·N + N − 1``; when a copy's episode ends all its slots report ``done`` with
+    ``terminal_observation`` and ``TimeLimit.truncated = truncated and not terminated``, and
+    the copy is already reset (the batched env auto-resets in the same step); ``seed(s)``
+    makes the next ``reset()`` seed copy b with ``s + b``. A slot's info carries the per-robot
+    figures ``place_error``, ``action_clipped`` and the copy's ``reward_<part>``s and
+    ``diverged`` only where its episode ended (building B × N full dicts every step would
+    cost more than the physics of a small batch). Same seed, same numbers as
+    `ParallelVecEnv` over ``parallel_env`` copies (tests/test_transport_vector.py).
+    """
+
+    def __init__(self, venv):
+        self.venv = venv
+        self.n_copies, self.n_agents = venv.num_envs, venv.n_agents
+        super().__init__(self.n_copies * self.n_agents, venv.single_observation_space,
+                         venv.single_action_space)
+        self._seed: int | None = None
+        self._actions = None
+
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._seed = seed
+        return [seed + b for b in range(self.n_copies) for _ in range(self.n_agents)]
+
+    def reset(self):
+        obs, infos = self.venv.reset(seed=self._seed)
+        self._seed = None
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs.reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.n_copies, self.n_agents, -1)
+
+    def step_wait(self):
+        obs, rewards, terminations, truncations, info = self.venv.step(self._actions)
+        done = info["_final_observation"]
+        dones = np.repeat(done, self.n_agents)
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for b in np.flatnonzero(done):
+            timeout = bool(truncations[b, 0] and not terminations[b, 0])
+            for i in range(self.n_agents):
+                infos[b * self.n_agents + i] = {
+                    "terminal_observation": info["final_observation"][b, i].copy(),
+                    "TimeLimit.truncated": timeout, "diverged": info["diverged"][b],
+                    "place_error": float(info["place_error"][b, i]),
+                    **{key: float(value[b]) for key, value in info.items() if key.startswith("reward_")}}
+        return (obs.reshape(self.num_envs, -1), rewards.reshape(-1).astype(np.float32), dones, infos)
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        value = getattr(self.venv, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self):
+        return []

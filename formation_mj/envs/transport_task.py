@@ -1,0 +1,350 @@
+"""The transport task: N robots carry a box along the reference of a virtual leader.
+
+Everything about the task that does not depend on how many copies run: the keywords
+(`ARGUMENTS`), the observation and state layouts, the reward terms, and the functions that
+compute observations, rewards and episode ends over a leading batch axis ``[B, …]``. The
+PettingZoo env (`formation_mj.envs.transport_v0.TransportEnv`) calls them with B = 1, the
+vector env (`formation_mj.envs.transport_vector.TransportVectorEnv`) with B copies, so a
+copy of the vector env equals the parallel env under the same seed bit for bit
+(dm_control's physics/task split: the simulators read the physics, this module scores it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_mj.physics import make_simulator
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
+from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, W_DIVERGED, Argument,
+                                      ObservationField, ObservationLayout, a_table,
+                                      condition_sampler, integer_in, number_in, numbers_in,
+                                      parse_arguments)
+from formation_mj.errors import ConfigError
+from formation_mj.maths import wrap_angle, yaw_from_quat
+from formation_mj.control.formation import CircularFormation
+from formation_mj.physics.robots import get_robot
+from formation_mj.control.trajectories import make_reference
+from formation_mj.validation import check_choice
+
+NAME = "transport_v0"
+DROP_HEIGHT = 0.05  # [m] below its start height the box counts as dropped (as in metrics)
+DROP_TILT = 0.5  # [rad]
+
+
+def _scenario_path(field: str, value: Any) -> str | None:
+    if value is not None and not isinstance(value, (str, Path)):
+        raise ConfigError(field, f"expected a scenario file path, got {value!r}")
+    return None if value is None else str(value)
+
+
+ARGUMENTS = [
+    Argument("scenario", None, "a scenario TOML file whose robots (type, number), formation "
+             "(radius, angles), reference, payload size and conditions replace the defaults "
+             "below; keywords given explicitly still win", _scenario_path),
+    Argument("n_robots", 5, "number of robots N (agents robot_0 … robot_{N-1})", integer_in(2, 16)),
+    Argument("robot", "burger", "robot type of every robot (formation_mj.physics.robots.ROBOTS)",
+             lambda f, v: get_robot(v, f).name),
+    Argument("formation_radius", 0.25, "R_f [m] of the circular formation, seed 000 (14)",
+             number_in(0.0, 10.0, False)),
+    Argument("reference", {"kind": "circle", "radius": 2.0, "period": 200.0},
+             "the virtual leader's reference, a formation_mj.control.trajectories table", a_table),
+    Argument("payload_size", (0.6, 0.6, 0.1), "full size of the box [m]",
+             numbers_in(("x [m]", "y [m]", "z [m]"), 0.0, 5.0, low_inclusive=False)),
+    Argument("control_dt", 0.1, "seconds per env step (commands held, zero-order hold)",
+             number_in(0.0, 1.0, False)),
+    Argument("max_cycles", 300, "steps before truncation", integer_in(1, 10**7)),
+    Argument("backend", "mujoco", "'mujoco' (contact physics) or 'kinematic' (ideal unicycle, no box)",
+             lambda f, v: check_choice(f, v, ("mujoco", "kinematic"))),
+    *CONDITION_ARGUMENTS,
+    Argument("start_lag", 0.15, "robots start this far behind their places [m] (law (7) needs D > 0)",
+             number_in(0.0, 1.0)),
+    Argument("start_noise", (0.02, 0.05), "uniform start perturbation (position [m], heading [rad])",
+             numbers_in(("position [m]", "heading [rad]"), 0.0, 1.0)),
+    Argument("k_neighbors", 2, "nearest robots in each observation", integer_in(1, 15)),
+    Argument("w_formation", 1.0, "weight of the mean place error [1/m]", number_in(0.0, 1e6)),
+    Argument("w_payload_slip", 1.0, "weight of the box's speed relative to its carriers [s/m]", number_in(0.0, 1e6)),
+    Argument("w_tilt", 1.0, "weight of the box's tilt [1/rad]", number_in(0.0, 1e6)),
+    Argument("w_control", 0.01, "weight of the mean squared action", number_in(0.0, 1e6)),
+    Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
+    Argument("w_drop", 10.0, "penalty when the box drops", number_in(0.0, 1e6)),
+    W_DIVERGED,
+    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
+    RENDER_MODE,
+]
+
+
+def observation_layout(k: int) -> ObservationLayout:
+    """Per-agent observation, in the robot's own frame (x forward, y left)."""
+    return ObservationLayout([
+        ObservationField("place_error", 2, -3.0, 3.0, "m", "own formation place minus own position"),
+        ObservationField("heading_error", 1, -np.pi, np.pi, "rad", "leader heading minus own heading"),
+        ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
+        ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
+        ObservationField("leader_velocity", 2, -1.0, 1.0, "m/s", "the leader's reference velocity"),
+        ObservationField("payload_offset", 2, -3.0, 3.0, "m", "box centre minus own position"),
+        ObservationField("payload_yaw", 1, -np.pi, np.pi, "rad", "box yaw minus own heading"),
+        ObservationField("payload_tilt", 1, 0.0, np.pi, "rad", "angle of the box's z axis from vertical"),
+        ObservationField("neighbours", 2 * k, -6.0, 6.0, "m",
+                         f"positions of the {k} nearest robots, nearest first"),
+    ])
+
+
+def state_layout(n: int) -> ObservationLayout:
+    """Global state for centralized critics, in the world frame."""
+    return ObservationLayout([
+        ObservationField("robot_poses", 4 * n, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of every robot"),
+        ObservationField("robot_velocities", 2 * n, -10.0, 10.0, "m/s, rad/s", "v, ω of every robot"),
+        ObservationField("places", 2 * n, -1e3, 1e3, "m", "every robot's formation place"),
+        ObservationField("leader", 4, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of the virtual leader"),
+        ObservationField("leader_velocity", 2, -10.0, 10.0, "m/s", "the leader's reference velocity"),
+        ObservationField("payload", 5, -1e3, 1e3, "m, rad", "box x, y, z, yaw, tilt"),
+        ObservationField("time", 1, 0.0, 1e7, "s", "time since reset"),
+    ])
+
+
+REWARD_TERMS = [
+    ("formation", "−w_formation · mean_i ‖place_i − p_i‖"),
+    ("payload_slip", "−w_payload_slip · ‖Δ(box − carriers' centroid)‖ / control_dt"),
+    ("tilt", "−w_tilt · box tilt"),
+    ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
+    ("collision", "−w_collision if any two robots touch"),
+    ("drop", "−w_drop if the box dropped this step"),
+    ("diverged", "−w_diverged if the physics diverged this step (formation and tilt are then "
+                 "those of the last good state, slip, collision and drop 0)"),
+]
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the simulators read at one instant, for B copies of the task (B = 1 in the
+    parallel env); observations, rewards and state all use it, so each step reads the
+    simulator once."""
+
+    t: np.ndarray  # [B] [s]
+    poses: np.ndarray  # [B, N, 3]
+    velocities: np.ndarray  # [B, N, 2]
+    leader: np.ndarray  # [B, 3] (x, y, θ)
+    leader_velocity: np.ndarray  # [B, 2]
+    places: np.ndarray  # [B, N, 2]
+    box: np.ndarray  # [B, 5] (x, y, z, yaw, tilt)
+
+    def where(self, keep: np.ndarray, other: "Snapshot") -> "Snapshot":
+        """This snapshot for the copies ``keep`` (bool [B]), ``other``'s for the rest."""
+        def pick(a, b):
+            return np.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)), a, b)
+        return Snapshot(*(pick(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)))
+
+
+# --- the task, over a leading batch axis -------------------------------------------------------
+# The parallel env (B = 1) and the vector env (B copies) call the same functions, so copy b of
+# the vector env equals a parallel env under the same seed bit for bit.
+def leader_poses(reference, t: np.ndarray) -> np.ndarray:
+    """The virtual leader rides on the reference: [B, 3] (x_d(t), y_d(t), heading of ẋ_d)
+    at times ``t`` [B] [s]."""
+    t = np.asarray(t, dtype=float)
+    out = np.empty((t.size, 3))
+    out[:, :2] = reference.position(t)
+    out[:, 2] = reference.heading(t)
+    return out
+
+
+def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation) -> Snapshot:
+    """The snapshot of B copies from their simulator readings (``payload_poses`` [B, 7] and
+    ``payload_tilts`` [B], or None on the kinematic backend)."""
+    leader = leader_poses(reference, t)
+    box = np.empty((len(leader), 5))
+    if payload_poses is None:  # kinematic: a virtual box rides level on the centroid, leader's heading
+        box[:, :2] = poses[..., :2].mean(axis=1)
+        box[:, 2] = 0.0
+        box[:, 3] = leader[:, 2]
+        box[:, 4] = 0.0
+    else:
+        box[:, :3] = payload_poses[:, :3]
+        box[:, 3] = yaw_from_quat(payload_poses[:, 3:7])
+        box[:, 4] = payload_tilts
+    return Snapshot(t=np.asarray(t, dtype=float), poses=poses, velocities=velocities, leader=leader,
+                    leader_velocity=reference.velocity(t), places=formation.targets_batch(leader), box=box)
+
+
+def box_offsets(now: Snapshot) -> np.ndarray:
+    """[B, 2] box centre minus the robots' centroid [m] (zero on the kinematic backend)."""
+    return now.box[:, :2] - now.poses[..., :2].mean(axis=1)
+
+
+def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
+    """[B, N, size] observations (float64, before noise and clipping), each in its robot's
+    frame (see `observation_layout`)."""
+    xy, theta = now.poses[..., :2], now.poses[..., 2]
+    b, n = theta.shape
+    offsets = xy[:, None, :, :] - xy[:, :, None, :]  # [b, i, j] = p_j − p_i
+    distance = offsets[..., 0] ** 2 + offsets[..., 1] ** 2
+    distance[:, np.arange(n), np.arange(n)] = np.inf
+    nearest = np.argsort(distance, axis=2)[..., :k]
+    neighbours = np.take_along_axis(offsets, nearest[..., None], axis=2)  # [B, N, k, 2]
+    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+    # every planar vector of robot i rotated into its frame at once: [B, N, m, 2]
+    vectors = np.concatenate([(now.places - xy)[:, :, None],
+                              np.broadcast_to(now.leader_velocity[:, None, None, :], (b, n, 1, 2)),
+                              (now.box[:, None, None, :2] - xy[:, :, None]), neighbours], axis=2)
+    body = np.stack([c * vectors[..., 0] + s * vectors[..., 1],
+                     -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
+    obs = np.empty((b, n, layout.size))
+    obs[..., layout.slice("place_error")] = body[:, :, 0]
+    obs[..., layout.index("heading_error")] = wrap_angle(now.leader[:, 2:3] - theta)
+    obs[..., layout.index("v")] = now.velocities[..., 0]
+    obs[..., layout.index("omega")] = now.velocities[..., 1]
+    obs[..., layout.slice("leader_velocity")] = body[:, :, 1]
+    obs[..., layout.slice("payload_offset")] = body[:, :, 2]
+    obs[..., layout.index("payload_yaw")] = wrap_angle(now.box[:, 3:4] - theta)
+    obs[..., layout.index("payload_tilt")] = now.box[:, 4:5]
+    obs[..., layout.slice("neighbours")] = body[:, :, 3:].reshape(b, n, 2 * k)
+    return obs
+
+
+def finish_observations(obs: np.ndarray, noise: np.ndarray, rngs, layout: ObservationLayout) -> np.ndarray:
+    """Gaussian sensor noise of std ``noise[b]`` on copy b (drawn from its generator
+    ``rngs[b]``), clipped to the layout's ranges, as float32."""
+    for b in np.flatnonzero(noise > 0):
+        obs[b] += rngs[b].normal(0.0, noise[b], obs.shape[1:])
+    np.clip(obs, layout.low, layout.high, out=obs)
+    return obs.astype(np.float32)
+
+
+def global_state(now: Snapshot, layout: ObservationLayout) -> np.ndarray:
+    """[B, size] global state (world frame, see `state_layout`), clipped, float32."""
+    b = len(now.t)
+    state = np.empty((b, layout.size))
+    poses = now.poses
+    state[:, layout.slice("robot_poses")] = np.stack(
+        [poses[..., 0], poses[..., 1], np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1).reshape(b, -1)
+    state[:, layout.slice("robot_velocities")] = now.velocities.reshape(b, -1)
+    state[:, layout.slice("places")] = now.places.reshape(b, -1)
+    leader = now.leader
+    state[:, layout.slice("leader")] = np.stack(
+        [leader[:, 0], leader[:, 1], np.cos(leader[:, 2]), np.sin(leader[:, 2])], axis=-1)
+    state[:, layout.slice("leader_velocity")] = now.leader_velocity
+    state[:, layout.slice("payload")] = now.box
+    state[:, layout.index("time")] = now.t
+    return np.clip(state, layout.low, layout.high).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """The reward parts (name -> [B], `REWARD_TERMS`) and episode-end flags [B] of a step."""
+
+    parts: dict[str, np.ndarray]
+    place_error: np.ndarray  # [B, N] [m]
+    dropped: np.ndarray
+    collided: np.ndarray
+    flipped: np.ndarray
+    box_offset: np.ndarray  # [B, 2], the next step's slip anchor
+
+    @property
+    def reward(self) -> np.ndarray:
+        """[B] team reward: the sum of the parts in `REWARD_TERMS` order."""
+        return sum(self.parts.values())
+
+
+def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start_height: np.ndarray | None,
+          sound: np.ndarray, contacts: np.ndarray, tilts: np.ndarray, p: Mapping[str, Any]) -> StepOutcome:
+    """Reward parts and episode ends of B copies. ``actions`` [B, N, 2] after clipping;
+    ``sound`` [B]: the copy's physics did not diverge (a diverged copy's ``now`` is its last
+    good snapshot and its contacts and tilts are not read); ``contacts`` [B, N] and ``tilts``
+    [B, N] from the simulators; ``box_start_height`` [B] [m] or None without a box."""
+    gap = now.places - now.poses[..., :2]
+    error = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
+    offset = box_offsets(now)
+    moved = offset - slip_anchor
+    slip = np.sqrt(moved[:, 0] ** 2 + moved[:, 1] ** 2) / p["control_dt"]
+    if box_start_height is None:
+        dropped = np.zeros(len(error), dtype=bool)
+    else:
+        dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
+    collided = sound & contacts.any(axis=1)
+    flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
+    parts = {
+        "formation": -p["w_formation"] * error.mean(axis=1),
+        "payload_slip": -p["w_payload_slip"] * slip,
+        "tilt": -p["w_tilt"] * now.box[:, 4],
+        "control": -p["w_control"] * np.mean(np.sum(actions ** 2, axis=2), axis=1),
+        "collision": -p["w_collision"] * collided,
+        "drop": -p["w_drop"] * dropped,
+        "diverged": -p["w_diverged"] * ~sound,
+    }
+    return StepOutcome(parts, error, dropped, collided, flipped, offset)
+
+
+def start_poses(reference, formation, start_lag: float, start_noise, rng: np.random.Generator) -> np.ndarray:
+    """[N, 3] start poses of one copy: every robot ``start_lag`` [m] behind its place along
+    the leader's heading, perturbed uniformly by ``start_noise`` (position [m], heading
+    [rad]) from ``rng``."""
+    leader = leader_poses(reference, np.zeros(1))
+    places = formation.targets_batch(leader)[0]
+    leader = leader[0]
+    heading = np.array([np.cos(leader[2]), np.sin(leader[2])])
+    pos_noise, yaw_noise = start_noise
+    n = len(places)
+    poses = np.empty((n, 3))
+    poses[:, :2] = places - start_lag * heading + rng.uniform(-pos_noise, pos_noise, (n, 2))
+    poses[:, 2] = leader[2] + rng.uniform(-yaw_noise, yaw_noise, n)
+    return poses
+
+
+def _task_from_scenario(path: str, explicit: Mapping[str, Any]) -> dict[str, Any]:
+    """The task of a scenario file (robots, formation, reference, payload, conditions), minus
+    what the caller gave explicitly as keywords."""
+    from formation_mj.pipeline.scenario import load_scenario
+
+    scenario = load_scenario(path)
+    types = {r.name for r in scenario.robots}
+    if len(types) != 1:
+        raise ConfigError(f"{NAME}.scenario", f"{path}: robots of one type are needed, got {sorted(types)}")
+    task: dict[str, Any] = {"robot": types.pop(), "n_robots": scenario.n_robots,
+                            "base_conditions": scenario.conditions}
+    if scenario.formation is not None and not {"n_robots", "formation_radius"} & set(explicit):
+        task["formation_radius"] = scenario.formation.radius
+        task["angles"] = scenario.formation.angles
+    if scenario.reference is not None and "reference" not in explicit:
+        task["reference_object"] = scenario.reference
+    if scenario.payload is not None:
+        task["payload_size"] = scenario.payload.size
+    return {k: v for k, v in task.items() if k not in explicit}
+
+
+class TransportTask:
+    """The task configured from ``transport_v0``'s keywords (a scenario file's robots,
+    formation, reference, payload and conditions merged in, explicit keywords winning): the
+    robot type, the reference and formation, the condition sampler, the action scale and
+    the layouts; `build_simulator` makes one world of it."""
+
+    def __init__(self, kwargs: Mapping[str, Any]):
+        p = parse_arguments(ARGUMENTS, kwargs, NAME)
+        task = _task_from_scenario(p["scenario"], kwargs) if p["scenario"] else {}
+        p.update({k: v for k, v in task.items() if k in p})
+        self.params = p
+        self.robot = get_robot(p["robot"])
+        n = p["n_robots"]
+        self.possible_agents = [f"robot_{i}" for i in range(n)]
+        self.reference = task.get("reference_object") or make_reference(p["reference"], field=f"{NAME}.reference")
+        angles = task.get("angles", 2.0 * np.pi * np.arange(n) / n)
+        self.formation = CircularFormation(p["formation_radius"], angles, leader="reference")
+        self.sampler = condition_sampler(p, NAME, base=task.get("base_conditions"))
+        self.k = min(p["k_neighbors"], n - 1)
+        self.limits = np.array([self.robot.v_max, self.robot.omega_max])
+        self.observation_layout = observation_layout(self.k)
+        self.state_layout = state_layout(n)
+
+    def build_simulator(self):
+        """One world of this task: the robots on their places at t = 0, under the preset's
+        fixed conditions (the vector env builds one per copy)."""
+        p = self.params
+        places = self.formation.targets_batch(leader_poses(self.reference, np.zeros(1)))[0]
+        heading = float(self.reference.heading(0.0))
+        placements = [RobotPlacement(self.robot, x, y, heading) for x, y in places]
+        payload = PayloadSpec(p["payload_size"]) if p["backend"] == "mujoco" else None
+        return make_simulator(p["backend"], placements, p["control_dt"], self.sampler.fixed().physics,
+                              payload=payload)

@@ -1,0 +1,186 @@
+"""transport_v0.vector_env: B copies stepped together equal B parallel envs bit for bit;
+shapes, auto-reset, divergence of one copy, bad input, the SB3 adapter, threads."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from formation_mj.envs import transport_v0
+from formation_mj.errors import ConfigError
+
+RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.3), "action_delay": (0, 2),
+                             "floor_friction": (0.3, 1.0), "payload_mass": (1.0, 4.0)})
+INFO_ARRAYS = ("t", "payload_dropped", "collision", "flipped", "reward_formation", "reward_payload_slip",
+               "reward_tilt", "reward_control", "reward_collision", "reward_drop", "reward_diverged")
+
+
+def _rows(d, agents):
+    return np.stack([d[a] for a in agents])
+
+
+def assert_copies_equal_singles(kwargs, n_envs=3, steps=30, seed=7, threads=1):
+    """Copy b of the vector env against parallel_env(seed + b), action for action, through
+    auto-resets (the single env reset without a seed when its episode ends)."""
+    venv = transport_v0.vector_env(num_envs=n_envs, threads=threads, **kwargs)
+    singles = [transport_v0.parallel_env(**kwargs) for _ in range(n_envs)]
+    obs, _ = venv.reset(seed=seed)
+    agents = singles[0].possible_agents
+    for b, single in enumerate(singles):
+        assert np.array_equal(obs[b], _rows(single.reset(seed=seed + b)[0], agents))
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(steps):
+        actions = rng.uniform(-1.2, 1.2, (n_envs, len(agents), 2))
+        obs, rewards, terms, truncs, info = venv.step(actions)
+        for b, single in enumerate(singles):
+            o, r, te, tr, inf = single.step({a: actions[b, i] for i, a in enumerate(agents)})
+            done = te["robot_0"] or tr["robot_0"]
+            assert bool(info["_final_observation"][b]) == done
+            last = info["final_observation"][b] if done else obs[b]
+            assert np.array_equal(last, _rows(o, agents))
+            assert np.array_equal(rewards[b], _rows(r, agents))
+            assert np.array_equal(terms[b], _rows(te, agents)) and np.array_equal(truncs[b], _rows(tr, agents))
+            for key in INFO_ARRAYS:
+                assert info[key][b] == inf["robot_0"][key], key
+            for key in ("place_error", "action_clipped", "packet_lost"):
+                assert np.array_equal(info[key][b], [inf[a][key] for a in agents]), key
+            assert info["diverged"][b] == inf["robot_0"]["diverged"]
+            if done:
+                ends += 1
+                assert np.array_equal(obs[b], _rows(single.reset()[0], agents))
+        assert np.array_equal(venv.state()[0], singles[0].state())
+    venv.close()
+    return ends
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [{}, RANDOMIZED, {"preset": "slippery+saturated"}],
+                         ids=["nominal", "randomized", "slippery+saturated"])
+def test_mujoco_copies_equal_parallel_envs_bit_for_bit(extra):
+    ends = assert_copies_equal_singles(dict(max_cycles=12, **extra))
+    assert ends >= 6  # every copy went through at least two auto-resets
+
+
+@pytest.mark.slow
+def test_two_threads_give_the_same_numbers_as_one():
+    def run(threads):
+        venv = transport_v0.vector_env(num_envs=4, threads=threads, max_cycles=8)
+        out = [venv.reset(seed=3)[0]]
+        rng = np.random.default_rng(1)
+        for _ in range(12):
+            step = venv.step(rng.uniform(-1, 1, (4, 5, 2)))
+            out += [step[0], step[1]]
+        venv.close()
+        return out
+    for a, b in zip(run(1), run(2)):
+        assert np.array_equal(a, b)
+
+
+def test_kinematic_copies_equal_parallel_envs_bit_for_bit():
+    pytest.importorskip("formation_mj.physics.batched_kinematic")
+    ends = assert_copies_equal_singles(dict(backend="kinematic", max_cycles=10, **RANDOMIZED), steps=25)
+    assert ends >= 6
+
+
+def test_shapes_spaces_and_reset_infos():
+    venv = transport_v0.vector_env(num_envs=2, n_robots=3, backend="kinematic")
+    obs, info = venv.reset(seed=0)
+    assert obs.shape == venv.observation_space.shape == (2, 3, venv.single_observation_space.shape[0])
+    assert obs.dtype == np.float32 and venv.observation_space.contains(obs)
+    assert venv.action_space.shape == (2, 3, 2)
+    assert len(info["conditions"]) == 2 and np.array_equal(info["t"], [0.0, 0.0])
+    obs, rewards, terms, truncs, info = venv.step(np.zeros((2, 3, 2)))
+    assert rewards.shape == terms.shape == truncs.shape == (2, 3)
+    assert info["place_error"].shape == (2, 3) and info["t"].tolist() == [0.1, 0.1]
+    assert venv.state().shape == (2, venv.state_layout.size)
+
+
+@pytest.mark.slow
+def test_a_copy_that_diverges_ends_alone_and_is_reset():
+    venv = transport_v0.vector_env(num_envs=3)
+    venv.reset(seed=0)
+    venv.batch.sims[1].data.qvel[:] = 50.0  # far beyond what the motors allow
+    obs, rewards, terms, truncs, info = venv.step(np.zeros((3, 5, 2)))
+    assert terms[:, 0].tolist() == [False, True, False]
+    assert info["diverged"][1] is not None and "speed" in info["diverged"][1]
+    assert info["diverged"][0] is None and info["diverged_step"][0] == -1
+    assert info["reward_diverged"][1] == -10.0
+    # the copy was reset at once: its robots stand still at their start again
+    assert np.allclose(venv.batch.body_velocities()[1], 0.0, atol=1e-6)
+    assert np.all(np.isfinite(obs))
+    venv.step(np.zeros((3, 5, 2)))
+    assert venv._steps.tolist() == [2, 1, 2]
+
+
+def test_bad_arguments_and_actions_are_refused():
+    for field, kwargs in (("num_envs", {"num_envs": 0}), ("num_envs", {"num_envs": "4"}),
+                          ("threads", {"threads": 0}), ("threads", {"threads": 1.5})):
+        with pytest.raises(ConfigError, match=f"transport_v0.{field}"):
+            transport_v0.vector_env(backend="kinematic", **kwargs)
+    with pytest.raises(ConfigError, match="transport_v0.w_tilt"):
+        transport_v0.vector_env(num_envs=2, backend="kinematic", w_tilt=-1)
+    venv = transport_v0.vector_env(num_envs=2, backend="kinematic")
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step(np.zeros((2, 5, 2)))
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 5, 2\)"):
+        venv.step(np.zeros((2, 5)))
+    bad = np.zeros((2, 5, 2))
+    bad[1, 3, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        venv.step(bad)
+    with pytest.raises(ValueError, match="real numbers"):
+        venv.step(np.full((2, 5, 2), "a"))
+    with pytest.raises(ValueError, match="3 seeds for 2 copies"):
+        venv.reset(seed=[1, 2, 3])
+
+
+@pytest.mark.slow
+def test_sb3_adapter_matches_the_process_adapter():
+    """BatchedVecEnv (batched copies) and ParallelVecEnv (parallel_env copies) give PPO the
+    same observations, rewards, dones and terminal observations."""
+    from formation_mj.rl.training import make_transport_env
+    from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
+    import functools
+
+    kwargs = dict(max_cycles=6, **RANDOMIZED)
+    batched = BatchedVecEnv(transport_v0.vector_env(num_envs=2, **kwargs))
+    batched.seed(11)
+    reference = make_parallel_vec_env(functools.partial(make_transport_env, **kwargs), n_copies=2, seed=11)
+    assert batched.num_envs == reference.num_envs == 10
+    assert np.array_equal(batched.reset(), reference.reset())
+    rng = np.random.default_rng(2)
+    for _ in range(14):
+        actions = rng.uniform(-1, 1, (10, 2)).astype(np.float32)
+        batched.step_async(actions)
+        reference.step_async(actions)
+        (o1, r1, d1, i1), (o2, r2, d2, i2) = batched.step_wait(), reference.step_wait()
+        assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
+        for a, b in zip(i1, i2):
+            if "terminal_observation" in b:
+                assert np.array_equal(a["terminal_observation"], b["terminal_observation"])
+                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+    batched.close()
+    reference.close()
+
+
+SCRIPT = """
+import hashlib, numpy as np
+from formation_mj.envs import transport_v0
+venv = transport_v0.vector_env(num_envs=3, backend="kinematic", max_cycles=5, randomize={"sensor_noise": (0, 0.1)})
+h = hashlib.sha256(venv.reset(seed=5)[0].tobytes())
+rng = np.random.default_rng(0)
+for _ in range(12):
+    h.update(venv.step(rng.uniform(-1, 1, (3, 5, 2)))[0].tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_same_seed_same_numbers_across_processes():
+    digests = {subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                              check=True).stdout.strip() for _ in range(2)}
+    assert len(digests) == 1 and len(digests.pop()) == 64
