@@ -113,13 +113,14 @@ class BatchedSimulator(ABC):
 
 def check_commands(commands: np.ndarray, n_envs: int, n_robots: int) -> np.ndarray:
     """``commands`` as float [B, N, 2]; ``ValueError`` for another shape or a value that is
-    not finite (one reduction: NaN and ±inf both propagate)."""
+    not finite (one reduction first: NaN and ±inf both propagate into the sum)."""
     commands = np.asarray(commands, dtype=float)
     if commands.shape != (n_envs, n_robots, 2):
         raise ValueError(f"commands must have shape ({n_envs}, {n_robots}, 2), got {commands.shape}")
-    if not np.isfinite(commands.sum()):
+    if not np.isfinite(commands.sum()):  # (a sum of huge finite values can overflow too)
         bad = np.flatnonzero(~np.isfinite(commands).all(axis=(1, 2)))
-        raise ValueError(f"commands of copies {bad.tolist()} contain NaN or infinite values")
+        if bad.size:
+            raise ValueError(f"commands of copies {bad.tolist()} contain NaN or infinite values")
     return commands
 
 
