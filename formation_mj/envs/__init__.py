@@ -1,7 +1,9 @@
 """Gymnasium and PettingZoo environments on the physics core.
 
 - ``gymnasium.make("formation_mj/Tracking-v0", …)``: one robot tracks a reference
-  (`formation_mj.envs.tracking.TrackingEnv`).
+  (`formation_mj.envs.tracking.TrackingEnv`); ``gymnasium.make_vec(…, num_envs=B,
+  vectorization_mode="vector_entry_point")``: B copies stepped together
+  (`formation_mj.envs.tracking_vector.TrackingVectorEnv`).
 - `formation_mj.envs.transport_v0`: N robots carry a box (PettingZoo ``parallel_env``,
   ``env``, ``raw_env``; ``pettingzoo.make("parallel", "formation_mj/Transport-v0")``).
 
@@ -22,6 +24,7 @@ def register_envs() -> None:
 
     if TRACKING_ID not in gymnasium.registry:
         gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking:env",
+                           vector_entry_point="formation_mj.envs.tracking_vector:TrackingVectorEnv",
                            max_episode_steps=400)
     try:
         from pettingzoo.env_registry.registration import _get_registry, register

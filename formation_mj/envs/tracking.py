@@ -92,13 +92,10 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
         super().reset(seed=seed)
         rng = self.np_random
         self.episode = episode = draw_episode(self.sampler, self.sim, rng)
-        pos_noise, yaw_noise = self.params["start_noise"]
-        x, y = self.reference.position(0.0) + rng.uniform(-pos_noise, pos_noise, 2)
-        theta = float(self.reference.heading(0.0)) + rng.uniform(-yaw_noise, yaw_noise)
-        self._start_episode(episode, np.array([[x, y, theta]]), rng)
-        pose = self.sim.robot_poses()[0]
-        observation = self._observation(pose)
-        self._last = (observation, *self._errors(pose))
+        start = start_pose(self.reference, self.params["start_noise"], rng)
+        self._start_episode(episode, start[None], rng)
+        observation, distance, heading_error = self._observe()
+        self._last = (observation, distance, heading_error)
         self._render_human()
         return observation.copy(), {"t": 0.0, "conditions": episode}
 
@@ -109,46 +106,93 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
         raw = action_array(action, f"{NAME}: action").reshape(1, 2)
         clipped, n_clipped, lost = self._step_physics(raw, self.params["action_mode"])
         p = self.params
-        if self.diverged is None:
-            pose = self.sim.robot_poses()[0]
-            distance, heading_error = self._errors(pose)
+        diverged = self.diverged is not None
+        if not diverged:
+            observation, distance, heading_error = self._observe()
             flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
-            observation = self._observation(pose)
             self._last = (observation, distance, heading_error)
         else:  # the simulator's state means nothing now: the last good one stands in
             observation, distance, heading_error = self._last
             flipped = False
-        parts = {
-            "position": -p["w_position"] * distance,
-            "heading": -p["w_heading"] * abs(heading_error) / np.pi,
-            "control": -p["w_control"] * float(np.sum(clipped ** 2)),
-            "diverged": -p["w_diverged"] * float(self.diverged is not None),
-        }
-        terminated = distance > p["max_distance"] or flipped or self.diverged is not None
+        parts, reward = reward_parts(p, np.array([distance]), np.array([heading_error]), clipped,
+                                     np.array([diverged]))
+        terminated = bool(is_terminated(p, np.array([distance]), np.array([flipped]), np.array([diverged]))[0])
         info = {"t": self.t, "distance": distance, "heading_error": heading_error,
                 "action_clipped": int(n_clipped[0]), "packet_lost": bool(lost[0]), "flipped": flipped,
-                **self.divergence_info(), **{f"reward_{k}": v for k, v in parts.items()}}
+                **self.divergence_info(), **{f"reward_{k}": float(v[0]) for k, v in parts.items()}}
         self._render_human()
         # Time limits are the TimeLimit wrapper's (max_episode_steps): never a termination here.
-        return observation.copy(), float(sum(parts.values())), terminated, False, info
+        return observation.copy(), float(reward[0]), terminated, False, info
 
-    def _errors(self, pose: np.ndarray) -> tuple[float, float]:
-        """Distance to the reference point [m] and heading error [rad] of ``pose`` now."""
-        distance = float(np.linalg.norm(self.reference.position(self.t) - pose[:2]))
-        return distance, float(wrap_angle(self.reference.heading(self.t) - pose[2]))
+    def _observe(self) -> tuple[np.ndarray, float, float]:
+        """The observation of the state now, the distance to the reference point [m] and the
+        heading error [rad] (`tracking_state` with one copy)."""
+        raw, distance, heading_error = tracking_state(
+            self.reference, np.array([self.t]), self.sim.robot_poses()[None, 0],
+            self.sim.body_velocities()[None, 0], self.sim.wheel_speeds()[None, 0])
+        observation = noisy_observations(raw, np.array([self.episode.sensor_noise]), [self.np_random])
+        return observation[0], float(distance[0]), float(heading_error[0])
 
-    def _observation(self, pose: np.ndarray) -> np.ndarray:
-        theta = pose[2]
-        layout = self.observation_layout
-        obs = np.empty(layout.size)
-        obs[layout.slice("position_error")] = to_body_frame(self.reference.position(self.t) - pose[:2], theta)
-        obs[layout.index("heading_error")] = wrap_angle(self.reference.heading(self.t) - theta)
-        obs[layout.index("v")], obs[layout.index("omega")] = self.sim.body_velocities()[0]
-        obs[layout.slice("wheel_speeds")] = self.sim.wheel_speeds()[0]
-        obs[layout.slice("reference_velocity")] = to_body_frame(self.reference.velocity(self.t), theta)
-        if self.episode.sensor_noise > 0:
-            obs = obs + self.np_random.normal(0.0, self.episode.sensor_noise, obs.shape)
-        return np.clip(obs, layout.low, layout.high).astype(np.float32)
+
+# --- the task's math over a leading batch axis: TrackingEnv (B = 1) and TrackingVectorEnv ---
+def start_pose(reference, start_noise: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
+    """(x, y, θ) of a start: the reference's start offset uniformly by up to ``start_noise``
+    (position [m] per axis, heading [rad]); three draws from ``rng``."""
+    pos_noise, yaw_noise = start_noise
+    x, y = reference.position(0.0) + rng.uniform(-pos_noise, pos_noise, 2)
+    theta = float(reference.heading(0.0)) + rng.uniform(-yaw_noise, yaw_noise)
+    return np.array([x, y, theta])
+
+
+def tracking_state(reference, t: np.ndarray, poses: np.ndarray, velocities: np.ndarray,
+                   wheel_speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For B copies at times ``t`` [B] with robot ``poses`` [B, 3], body ``velocities``
+    [B, 2] and ``wheel_speeds`` [B, 2]: the noise-free observations [B, OBSERVATION.size]
+    (float64, not clipped), the distances to the reference point [B] [m] and the heading
+    errors [B] [rad]. Row b depends on row b of the inputs only (and bit for bit not on B)."""
+    t = np.asarray(t, dtype=float)
+    theta = poses[:, 2]
+    error = reference.position(t) - poses[:, :2]
+    heading_error = wrap_angle(reference.heading(t) - theta)
+    layout = OBSERVATION
+    obs = np.empty((len(t), layout.size))
+    obs[:, layout.slice("position_error")] = to_body_frame(error, theta)
+    obs[:, layout.index("heading_error")] = heading_error
+    obs[:, layout.index("v")] = velocities[:, 0]
+    obs[:, layout.index("omega")] = velocities[:, 1]
+    obs[:, layout.slice("wheel_speeds")] = wheel_speeds
+    obs[:, layout.slice("reference_velocity")] = to_body_frame(reference.velocity(t), theta)
+    return obs, np.linalg.norm(error, axis=-1), heading_error
+
+
+def noisy_observations(raw: np.ndarray, noise: np.ndarray, rngs) -> np.ndarray:
+    """Observations [B, size] float32: ``raw`` plus, for each copy b with ``noise[b]`` > 0,
+    Gaussian noise of that std drawn from ``rngs[b]`` (``size`` draws), clipped to the ranges."""
+    obs = raw
+    noisy = np.flatnonzero(noise > 0)
+    if len(noisy):
+        obs = raw.copy()
+        for b in noisy:
+            obs[b] = raw[b] + rngs[b].normal(0.0, noise[b], raw.shape[1])
+    return np.clip(obs, OBSERVATION.low, OBSERVATION.high).astype(np.float32)
+
+
+def reward_parts(params, distance: np.ndarray, heading_error: np.ndarray, clipped: np.ndarray,
+                 diverged: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The reward parts of `REWARD_TERMS`, each [B], and their sum [B], from the distances and
+    heading errors [B], the clipped actions [B, 2] and whether each copy diverged [B]."""
+    parts = {
+        "position": -params["w_position"] * distance,
+        "heading": -params["w_heading"] * np.abs(heading_error) / np.pi,
+        "control": -params["w_control"] * np.sum(clipped ** 2, axis=-1),
+        "diverged": -params["w_diverged"] * diverged.astype(float),
+    }
+    return parts, parts["position"] + parts["heading"] + parts["control"] + parts["diverged"]
+
+
+def is_terminated(params, distance: np.ndarray, flipped: np.ndarray, diverged: np.ndarray) -> np.ndarray:
+    """[B] bool: farther than ``max_distance`` from the reference, flipped, or diverged."""
+    return (distance > params["max_distance"]) | flipped | diverged
 
 
 def env(**kwargs: Any) -> TrackingEnv:
