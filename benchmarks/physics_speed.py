@@ -9,7 +9,9 @@
 3. Speed vs fidelity: physics settings against a high-accuracy reference (1 ms, elliptic
    cones, 100 iterations): straight-line speed of a Burger at full voltage, mean slip ratio
    on a slippery floor (μ = 0.05, first second of a 0.15 m/s step), drift of a 5 kg box on
-   four Burgers at rest over 10 s, and the transport scene's cost per simulated second.
+   four Burgers at rest over 10 s, and the transport scene's cost per simulated second
+   (the rows use the default wheel-speed loop, in the physics, but the last: the discrete
+   loop at 100 Hz).
 
 Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/physics_speed.py`` (``--quick`` for less).
 """
@@ -46,6 +48,7 @@ SETTINGS = {
     "10 ms elliptic": dict(physics_timestep=0.01, cone="elliptic", solver_iterations=20, impratio=10.0),
     "5 ms pyramidal": dict(physics_timestep=0.005, cone="pyramidal", solver_iterations=20, impratio=1.0),
     "5 ms elliptic, impratio 1": dict(physics_timestep=0.005, cone="elliptic", solver_iterations=20, impratio=1.0),
+    "5 ms elliptic, discrete loop 100 Hz": dict(speed_loop="discrete"),
 }
 
 
@@ -74,7 +77,9 @@ def transport_loop(scenario, seconds: float, repeats: int = 5):
 
     The simulator's overhead over the raw physics it contains is measured interleaved, so
     that a machine whose load changes during the run biases both sides alike: a first pass
-    logs the ctrl sequence of the second half (the run is deterministic); a second pass
+    logs what each ``mj_step`` call of the second half was given — ctrl, and the activations
+    and the slew limits and gains of the physics speed loop, which the simulator writes
+    before the call (the run is deterministic); a second pass
     copies the whole MjData (solver warm start included) into a twin at the half and times,
     next to each timed ``sim.step``, the twin's bare ``mj_step`` calls on that control step's
     ctrl sequence — before the step on even control steps, after it on odd ones, so that
@@ -86,14 +91,15 @@ def transport_loop(scenario, seconds: float, repeats: int = 5):
     scenario = replace(scenario, duration=seconds)
     n_steps = scenario.n_steps
     half = n_steps // 2
-    log: list = []  # (ctrl, nstep) fed to mj_step from control step `half` on, in order
+    log: list = []  # (ctrl, act, slew limits, gains, nstep) fed to mj_step from control step `half` on
 
     def instrument(k, sim, _):
         if k == half - 1:
-            advance, d = sim._advance, sim.data
+            advance, m, d = sim._advance, sim.model, sim.data
 
             def logged(nstep):
-                log.append((d.ctrl.copy(), nstep))
+                log.append((d.ctrl.copy(), d.act.copy(), m.actuator_dynprm[:, 7].copy(),
+                            m.actuator_gainprm[:, 4:7].copy(), nstep))
                 advance(nstep)
 
             sim._advance = logged
@@ -104,16 +110,21 @@ def transport_loop(scenario, seconds: float, repeats: int = 5):
     monitor_times = np.full((repeats, timed), np.inf)  # the plausibility check, timed once more
     counts = dict(contacts=0, raw_steps=0)
     twin: dict = {}
+    physics_loop = scenario.conditions.speed_loop == "physics"
 
     def replay(k, sim):
         m, d = sim.model, twin["data"]
         chunk = next(twin["chunks"])
         t0 = time.perf_counter()
-        for ctrl, nstep in chunk:
+        for ctrl, act, slew, gains, nstep in chunk:
             d.ctrl[:] = ctrl
+            if physics_loop:  # what the simulator writes before its one call
+                d.act[:] = act
+                m.actuator_dynprm[:, 7] = slew
+                m.actuator_gainprm[:, 4:7] = gains
             mujoco.mj_step(m, d, nstep)
         raw_times[twin["repeat"], k - half] = time.perf_counter() - t0
-        counts["raw_steps"] += sum(n for _, n in chunk)
+        counts["raw_steps"] += sum(entry[-1] for entry in chunk)
 
     def before(k, sim):
         if k >= half and k % 2 == 0:
@@ -254,7 +265,8 @@ def main() -> None:
     t = transport_loop(scenario, seconds)
     c = scenario.conditions
     print(f"\n== transport_pentagon: 5 Burgers + 3 kg box, {seconds:g} s, physics {c.physics_timestep * 1e3:g} ms "
-          f"{c.cone}, speed loop {c.speed_loop_rate:g} Hz, control_dt {scenario.control_dt * 1e3:g} ms ==")
+          f"{c.cone}, speed loop {c.speed_loop if c.speed_loop == 'physics' else f'{c.speed_loop_rate:g} Hz'}, "
+          f"control_dt {scenario.control_dt * 1e3:g} ms ==")
     print(f"mj_step                       {t['mj_step_us']:8.1f} µs/step, {t['contacts']:.1f} contacts/step")
     print(f"simulator per control step    {t['sim_step_ms']:8.3f} ms "
           f"({t['overhead'] * 100:+.1f}% over the raw physics it contains, measured interleaved; "

@@ -104,12 +104,17 @@ def test_the_floor_is_the_arena():
     assert list(model.geom("floor").size[:2]) == [ARENA_HALF_SIZE, ARENA_HALF_SIZE]
 
 
-def test_voltage_and_torque_scale_reach_the_motors():
+@pytest.mark.parametrize("speed_loop", ["physics", "discrete"])
+def test_voltage_and_torque_scale_reach_the_motors(speed_loop):
     burger = ROBOTS["burger"]
-    sim = MujocoSimulator([RobotPlacement(burger)], 0.02, Conditions(voltage_scale=0.5, torque_scale=0.5))
+    sim = MujocoSimulator([RobotPlacement(burger)], 0.02, Conditions(voltage_scale=0.5, torque_scale=0.5,
+                                                                      speed_loop=speed_loop))
     m = sim.model
     actuator = m.actuator("robot_0/left_wheel_motor")
-    assert actuator.ctrlrange[1] == pytest.approx(0.5 * burger.motor.voltage)
+    if speed_loop == "physics":  # the on-board controller's drive-voltage clamp Vmax
+        assert actuator.gainprm[7] == pytest.approx(0.5 * burger.motor.voltage)
+    else:  # the voltage input's range
+        assert actuator.ctrlrange[1] == pytest.approx(0.5 * burger.motor.voltage)
     resistance, k = actuator.gainprm[0], actuator.gainprm[1]
     assert k == pytest.approx(burger.motor.motor_constant)
     assert resistance == pytest.approx(burger.motor.resistance / 0.5)

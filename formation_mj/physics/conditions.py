@@ -2,7 +2,9 @@
 
 Every switch that makes the physics differ from the papers' ideal unicycle lives here:
 wheel slip (floor friction), castor drag, the payload, motor saturation (battery voltage
-and torque scale), the rate of the wheel-speed loop and the physics integration settings.
+and torque scale), where the wheel-speed loop runs (``speed_loop``: inside MuJoCo's motor
+actuator, continuous, or seed 001's discrete loop in Python at ``speed_loop_rate``) and the
+physics integration settings.
 Scenario files give them in a ``[conditions]`` table; keywords take the same names.
 
 The solver settings are limited to what gives valid physics. A sweep of the five-Burger
@@ -52,12 +54,17 @@ NUMERIC_FIELDS: dict[str, tuple[float, float, bool, bool, str, str]] = {
     "payload_friction": (0.0, 5.0, False, True, "-", "sliding friction box-top plate"),
     "voltage_scale": (0.0, 2.0, False, True, "-", "battery voltage as a fraction of the robot's nominal battery voltage"),
     "torque_scale": (0.0, 2.0, False, True, "-", "motor stall torque as a fraction of the datasheet value (no-load speed kept)"),
-    "speed_loop_rate": (1.0, 5000.0, True, True, "Hz", "rate of the discrete wheel-speed PI loop (seed 001 sec. 3.2.4)"),
+    "speed_loop_rate": (1.0, 5000.0, True, True, "Hz", "rate of the discrete wheel-speed PI loop (seed 001 sec. 3.2.4; speed_loop = 'discrete' only)"),
     "physics_timestep": (1e-4, 0.01, True, True, "s", "MuJoCo integration step (above 10 ms MuJoCo softens the contacts)"),
     "solver_iterations": (20, 1000, True, True, "-", "maximum constraint-solver iterations per physics step (fewer blew up)"),
     "impratio": (1.0, 100.0, True, True, "-", "friction-to-normal impedance ratio of the friction cones (higher: less creep)"),
 }
 CONES = ("pyramidal", "elliptic")
+# Where the wheel-speed PI of seed 001 (3.10) runs: "physics" — inside MuJoCo's dcmotor
+# actuator, evaluated every physics step, one mj_step call per control step (the default);
+# "discrete" — in Python at speed_loop_rate with zero-order hold, seed 001 sec. 3.2.4 (for
+# fidelity studies of the sampled loop). See formation_mj/physics/mujoco_backend.py.
+SPEED_LOOPS = ("physics", "discrete")
 # Narrower ranges with cone = "pyramidal": field -> (low, high, why), see the module docstring.
 _PYRAMID_FRICTION = "outside it the friction pyramid softens or degenerates and robots sink or are flung off"
 PYRAMIDAL_RANGES: dict[str, tuple[float, float, str]] = {
@@ -85,12 +92,14 @@ class Conditions:
     solver_iterations: int = 20
     impratio: float = 10.0
     cone: str = "elliptic"
+    speed_loop: str = "physics"
 
     def __post_init__(self):
         for name, (low, high, lo_inc, hi_inc, _, _) in NUMERIC_FIELDS.items():
             value = check_number(f"conditions.{name}", getattr(self, name), low, high, lo_inc, hi_inc)
             object.__setattr__(self, name, int(value) if name == "solver_iterations" else value)
         check_choice("conditions.cone", self.cone, CONES)
+        check_choice("conditions.speed_loop", self.speed_loop, SPEED_LOOPS)
         if self.cone == "pyramidal":
             for name, (low, high, why) in PYRAMIDAL_RANGES.items():
                 value = getattr(self, name)

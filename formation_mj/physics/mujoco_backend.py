@@ -1,12 +1,39 @@
-"""MuJoCo backend: contact physics, DC motors and the discrete wheel-speed loop.
+"""MuJoCo backend: contact physics, DC motors and the wheel-speed loop.
 
-One control step (``control_dt``) holds the command. Inside it, the wheel-speed loop of
-seed 001 sec. 3.2.4 runs every ``1/Conditions.speed_loop_rate`` seconds: it measures the
-wheel speeds, computes the motor voltages with the PID (3.10) (discretized, zero-order hold)
-plus a back-EMF feed-forward, clamps them at the battery voltage, and holds them for the
-physics steps until its next update. The motors are MuJoCo ``dcmotor`` actuators
-(quasi-static DC motor, τ = (K/R)(u − K ω), seed 001 (3.6)) integrated with
-``implicitfast`` so their back-EMF damping is implicit.
+One control step (``control_dt``) holds the command. The motors are MuJoCo ``dcmotor``
+actuators (quasi-static DC motor, τ = (K/R)(u − K ω), seed 001 (3.6)) integrated with
+``implicitfast`` so their back-EMF damping is implicit. The wheel-speed PI of seed 001
+(3.10) runs in one of two places (``Conditions.speed_loop``):
+
+- ``"physics"`` (default): inside the actuator, every physics step, so that a control step
+  is ONE ``mujoco.mj_step(model, data, physics_steps_per_control)`` call with no Python
+  between the physics steps. The dcmotor's on-board controller (inputs "pos vel voltage")
+  commands τ = kp_t (θ_ref − θ) + kd_t (ω_ref − ω) [N·m] and drives the voltage
+  v = (R/K) τ + K ω [V], clamped at the battery (its Vmax). The position setpoint θ_ref
+  [rad] is the slew-limited activation of the "pos" input: `begin_step` sets the input to
+  where the ramp must end, θ_ref(t0) + ω_ref·control_dt, and the slew limit to |ω_ref|, so
+  θ_ref ramps at exactly ω_ref through the control step inside MuJoCo (ctrl held constant).
+  θ_ref − θ is then the integral of the wheel-speed error, and with the gains of
+  `formation_mj.physics.robots.SpeedLoopGains.physics_gains` the voltage law is seed 001
+  (3.10) with its back-EMF feed-forward, in continuous time. Anti-windup: at the start of
+  each control step the lead θ_ref − θ is cut back (never through zero) to where the
+  demanded voltage sits at the clamp — the integral cannot wind up by more than
+  ω_ref·control_dt inside one step.
+- ``"discrete"``: seed 001 sec. 3.2.4 in Python every ``1/Conditions.speed_loop_rate``
+  seconds: it measures the wheel speeds, computes the motor voltages with the PID (3.10)
+  (discretized, zero-order hold) plus a back-EMF feed-forward, clamps them at the battery
+  voltage, and holds them for the physics steps until its next update (`WheelSpeedLoop`;
+  the actuators take the voltage directly).
+
+``voltage`` commands drive the terminal voltage in both: in the physics loop through the
+actuator's raw "voltage" input, with the controller's gains switched to kp_t = 0,
+kd_t = K²/R and ω_ref = 0 — its drive voltage (R/K)(−K²/R ω) + K ω is then exactly 0 and
+the motor sees the commanded voltage alone (MuJoCo compensates back-EMF in the controller
+path only).
+
+For batching, a control step is `begin_step` (validation, ctrl and model parameters
+written) + the physics + `end_step` (divergence and plausibility checks); `step` does all
+three when `single_call` is true.
 
 State is read from ``qpos``/``qvel`` (always current after a step); the payload contact
 forces come from ``contact`` sensors of the last physics step. (The robot files carry no
@@ -97,16 +124,30 @@ class WheelSpeedLoop:
         return voltage
 
 
+# Slew limit [rad/s] written for a zero wheel-speed command: MuJoCo reads 0 as "unlimited",
+# and a setpoint that is already where it should be must stay there.
+_HOLD_SLEW = 1e-12
+# The slew limit is |ω_ref| times this, so that rounding cannot leave the ramp a hair short
+# of its end point after physics_steps_per_control steps (the last step lands exactly).
+_SLEW_MARGIN = 1.0 + 1e-9
+
+
 class MujocoSimulator(Simulator):
     """Contact-physics backend. See `formation_mj.physics.simulator.Simulator` for the interface.
 
     Args:
         placements: robots (type and initial pose) in order; robot i is ``robot_i/…``.
-        control_dt: controller step [s]; a whole multiple of the speed-loop period.
+        control_dt: controller step [s]; a whole multiple of the physics timestep (and,
+            with ``speed_loop = "discrete"``, of the speed-loop period).
         conditions: physical conditions (friction, payload, saturation, rates).
         payload: optional box on the plates of some robots.
         obstacles: static obstacles.
         seed: seed of the generator for any randomness (none in the physics itself).
+
+    Attributes:
+        physics_steps_per_control: physics steps in one control step.
+        single_call: whether a control step is one ``mj_step(model, data,
+            physics_steps_per_control)`` between `begin_step` and `end_step` (see there).
     """
 
     def __init__(self, placements: Sequence[RobotPlacement], control_dt: float,
@@ -117,11 +158,20 @@ class MujocoSimulator(Simulator):
         self.robots = tuple(p.spec for p in self.placements)
         self.obstacles = tuple(obstacles)
         check_in_arena(self.placements)
-        self.loops_per_control = whole_multiple("control_dt", control_dt,
-                                                self.conditions.speed_loop_period,
-                                                "the speed-loop period")
+        c = self.conditions
+        self.physics_loop = c.speed_loop == "physics"
+        if self.physics_loop:
+            self.physics_steps_per_control = whole_multiple("control_dt", control_dt, c.physics_timestep,
+                                                            "the physics timestep")
+            # the loop runs every physics step: one "loop" of all the steps, for callers that
+            # count mj_step calls as loops_per_control calls of steps_per_loop steps
+            self.loops_per_control, self.steps_per_loop = 1, self.physics_steps_per_control
+        else:
+            self.loops_per_control = whole_multiple("control_dt", control_dt, c.speed_loop_period,
+                                                    "the speed-loop period")
+            self.steps_per_loop = c.physics_steps_per_speed_loop
+            self.physics_steps_per_control = self.loops_per_control * self.steps_per_loop
         self.control_dt = float(control_dt)
-        self.steps_per_loop = self.conditions.physics_steps_per_speed_loop
         self.seed = seed
         self.scene = build_scene(self.placements, self.conditions, payload, obstacles,
                                  range_sensors=range_sensors, max_range=MAX_RANGE)
@@ -129,7 +179,6 @@ class MujocoSimulator(Simulator):
         self.model = self.scene.model
         self.data = mujoco.MjData(self.model)
         self._index_model()
-        c = self.conditions
         self.speed_loop = WheelSpeedLoop(
             kp=self._per_wheel([r.speed_loop.kp for r in self.robots]),
             ki=self._per_wheel([r.speed_loop.ki for r in self.robots]),
@@ -137,7 +186,16 @@ class MujocoSimulator(Simulator):
             n_filter=self._per_wheel([r.speed_loop.derivative_filter for r in self.robots]),
             k_emf=self._per_wheel([r.motor.motor_constant for r in self.robots]),
             u_max=self._battery, period=c.speed_loop_period)
+        self._gains_for_voltage = False  # the physics loop's gains as compiled (speed commands)
+        self._set_motor_parameters(c)
         self.reset()
+
+    @property
+    def single_call(self) -> bool:
+        """True if every control step is one ``mj_step(model, data, physics_steps_per_control)``
+        call with nothing between the physics steps: the physics loop, or the discrete loop
+        at one update per control step. ``voltage`` commands are one call in any case."""
+        return self.physics_loop or self.loops_per_control == 1
 
     # --- set-up ---------------------------------------------------------------------
     def _per_wheel(self, values) -> np.ndarray:
@@ -159,6 +217,11 @@ class MujocoSimulator(Simulator):
                 self._wheel_dof[i, side] = m.joint(f"{p}{name}_wheel").dofadr[0]
                 self._wheel_qpos[i, side] = m.joint(f"{p}{name}_wheel").qposadr[0]
                 self._actuator[i, side] = m.actuator(f"{p}{name}_wheel_motor").id
+        # ctrl index of each motor's first input: the voltage (discrete loop) or the position
+        # setpoint, then the velocity setpoint and the voltage (physics loop)
+        self._ctrl = m.actuator_ctrladr[self._actuator]
+        self._slew_act = m.actuator_actadr[self._actuator]  # the slewed position setpoint (physics loop)
+        self._motor_k = self._per_wheel([r.motor.motor_constant for r in self.robots])
         self._pos_idx = self._qpos_adr[:, None] + np.arange(3)
         self._quat_idx = self._qpos_adr[:, None] + np.arange(3, 7)
         self._linvel_idx = self._dof_adr[:, None] + np.arange(3)
@@ -202,6 +265,8 @@ class MujocoSimulator(Simulator):
             payload_dof=None if payload_joint is None else payload_joint.dofadr[0],
             payload_start_height=self.scene.payload_start_height)
         self._warnings = self.data.warning.number
+        self._dt = float(m.opt.timestep)
+        self._bind_views()
 
     @staticmethod
     def _range_sensors_in(m: mujoco.MjModel) -> bool:
@@ -219,6 +284,18 @@ class MujocoSimulator(Simulator):
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._warnings = self.data.warning.number  # a view into MjData: re-bind to the copy's
+        self._bind_views()
+
+    def _bind_views(self) -> None:
+        """Views into this simulator's MjModel/MjData arrays for the per-step code (each
+        attribute access through the bindings builds a new array object, ~0.5 µs); they
+        must be re-bound whenever model or data are new objects (unpickling)."""
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._act, self._ctrl_all = self.data.act, self.data.ctrl
+        self._dynprm = self.model.actuator_dynprm.reshape(-1)  # a view: dynprm is C-contiguous
+        if not np.shares_memory(self._dynprm, self.model.actuator_dynprm):
+            raise RuntimeError("actuator_dynprm is not contiguous: the slew limits would not reach MuJoCo")
+        self._slew_prm = self._actuator.ravel() * self.model.actuator_dynprm.shape[1] + 7
 
     def reset(self, poses: np.ndarray | None = None) -> None:
         mujoco.mj_resetData(self.model, self.data)
@@ -229,7 +306,12 @@ class MujocoSimulator(Simulator):
         self.speed_loop.reset()
         self._voltage = np.zeros((self.n_robots, 2))
         self._saturated = np.zeros((self.n_robots, 2), dtype=bool)
+        self._reference = np.zeros((self.n_robots, 2))  # ω_ref held by the physics loop [rad/s]
+        self._held_lead = np.zeros((self.n_robots, 2))  # θ_ref − θ kept through voltage commands [rad]
+        self._last_mode = "unicycle"
+        self._readout_current = True  # motor_voltages/_saturated of the physics loop are up to date
         self._physics_steps = 0
+        self._time_before, self._steps_before = 0.0, 0
 
     def _place_robots(self, poses: np.ndarray) -> None:
         """Put the robots at ``poses`` [N, 3] on the floor; a payload moves with its carriers'
@@ -252,7 +334,7 @@ class MujocoSimulator(Simulator):
         payload, payload mass, battery voltage and motor torque scale — in place (for
         per-episode randomization; a rebuild costs tens of milliseconds). Solver and rate
         settings need a new simulator: changing them raises `ConfigError`."""
-        for name in ("physics_timestep", "speed_loop_rate", "solver_iterations", "cone", "impratio"):
+        for name in ("physics_timestep", "speed_loop_rate", "speed_loop", "solver_iterations", "cone", "impratio"):
             if getattr(conditions, name) != getattr(self.conditions, name):
                 raise ConfigError(f"conditions.{name}", "cannot change on a built simulator; build a new one")
         m = self.model
@@ -266,16 +348,48 @@ class MujocoSimulator(Simulator):
             mass, inertia = self._payload_inertial
             m.body_mass[body] = conditions.payload_mass
             m.body_inertia[body] = inertia * (conditions.payload_mass / mass)
-        for i, robot in enumerate(self.robots):
-            battery = robot.motor.voltage * conditions.voltage_scale
-            for actuator in self._actuator[i]:
-                m.actuator_ctrlrange[actuator] = [-battery, battery]
-                m.actuator_gainprm[actuator, 0] = robot.motor.resistance / conditions.torque_scale
-        self._battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
-        self.speed_loop.set_voltage_limit(self._battery)
+        self._set_motor_parameters(conditions)
         self.monitor.set_conditions(conditions)
         mujoco.mj_setConst(m, self.data)
         self.conditions = conditions
+
+    def _set_motor_parameters(self, conditions: Conditions) -> None:
+        """Battery voltage V = voltage_scale·V_nom [V] and resistance R/torque_scale [Ω] of
+        every motor (gainprm[0] is R), and with the physics loop the controller's clamp
+        Vmax = V (gainprm[7]) and gains (gainprm[4] kp_t, gainprm[6] kd_t, which depend on R:
+        `SpeedLoopGains.physics_gains`). With the discrete loop the battery is the voltage
+        input's ctrlrange."""
+        m = self.model
+        self._battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
+        self.speed_loop.set_voltage_limit(self._battery)
+        resistance = self._per_wheel([r.motor.resistance / conditions.torque_scale for r in self.robots])
+        m.actuator_gainprm[self._actuator, 0] = resistance
+        self._k_over_r = self._motor_k / resistance  # torque per volt [N·m/V]
+        self._r_over_k = resistance / self._motor_k
+        if self.physics_loop:
+            gains = [r.speed_loop.physics_gains(r.motor, conditions.torque_scale) for r in self.robots]
+            self._kp_t = self._per_wheel([g[0] for g in gains])  # [N·m/rad] on θ_ref − θ
+            self._kd_t = self._per_wheel([g[1] for g in gains])  # [N·m·s/rad] on ω_ref − ω
+            if not np.all(self._kp_t > 0):
+                raise ConfigError("robots", "the physics wheel-speed loop needs K_I > 0 for every robot type")
+            m.actuator_gainprm[self._actuator, 7] = self._battery
+            self._write_gains()
+        else:
+            m.actuator_ctrlrange[self._ctrl, 0] = -self._battery
+            m.actuator_ctrlrange[self._ctrl, 1] = self._battery
+
+    def _write_gains(self) -> None:
+        """The physics loop's controller gains for the kind of command being held: the speed
+        PI, or for voltage commands kp_t = 0 and kd_t = K²/R, which with ω_ref = 0 make the
+        controller's drive voltage (R/K)(−K²/R ω) + K ω vanish, leaving the raw voltage input
+        (MuJoCo's migration note for its controller redesign: add K²/R to kd)."""
+        gainprm = self.model.actuator_gainprm
+        if self._gains_for_voltage:
+            gainprm[self._actuator, 4] = 0.0
+            gainprm[self._actuator, 6] = self._motor_k * self._k_over_r
+        else:
+            gainprm[self._actuator, 4] = self._kp_t
+            gainprm[self._actuator, 6] = self._kd_t
 
     @property
     def time(self) -> float:
@@ -294,7 +408,7 @@ class MujocoSimulator(Simulator):
         np.maximum(reference, -self._wheel_limit, out=reference)
         return reference
 
-    def step(self, command: np.ndarray, mode: CommandMode = "unicycle") -> None:
+    def _validated(self, command, mode: CommandMode) -> np.ndarray:
         command = np.asarray(command, dtype=float)
         if command.shape != (self.n_robots, 2):
             raise ValueError(f"command must have shape ({self.n_robots}, 2), got {command.shape}")
@@ -302,25 +416,134 @@ class MujocoSimulator(Simulator):
             raise ValueError(f"command contains NaN or infinite values: {command.tolist()}")
         if mode not in COMMAND_MODES:
             raise ValueError(f"unknown command mode {mode!r}; allowed: {', '.join(COMMAND_MODES)}")
+        return command
+
+    def step(self, command: np.ndarray, mode: CommandMode = "unicycle") -> None:
+        if self.single_call or mode == "voltage":
+            self.begin_step(command, mode)
+            self._advance(self.physics_steps_per_control)
+            self.end_step()
+            return
+        # the discrete loop, several updates per control step
+        command = self._validated(command, mode)
+        self._start_step(mode)
+        d = self.data
+        reference = self.wheel_references(command, mode)
+        feedforward = self.speed_loop.k_emf * reference
+        for _ in range(self.loops_per_control):
+            self._voltage = self.speed_loop.update(reference, feedforward, d.qvel[self._wheel_dof],
+                                                   self._saturated)
+            d.ctrl[self._ctrl] = self._voltage
+            self._advance(self.steps_per_loop)
+        self.end_step()
+
+    def begin_step(self, command: np.ndarray, mode: CommandMode = "unicycle") -> None:
+        """First part of a control step for a batch stepper: validate ``command`` [N, 2]
+        (see `Simulator.step`), write the ctrl (and, with the physics loop, the slew limits
+        and setpoints) into this simulator's own ``model``/``data``, and record what
+        `end_step` needs. The caller then runs ``mujoco.mj_step(sim.model, sim.data,
+        sim.physics_steps_per_control)``, reports it with `count_physics_steps`, and calls
+        `end_step`. Only for a `single_call` simulator (or a ``voltage`` command): the
+        discrete loop with several updates per control step needs `step`."""
+        command = self._validated(command, mode)
+        if mode != "voltage" and not self.single_call:
+            raise RuntimeError(f"the discrete speed loop runs {self.loops_per_control} updates per control "
+                               "step here (speed_loop_rate above the control rate): use step()")
+        self._start_step(mode)
         d = self.data
         ctrl = d.ctrl
-        time_before, self._steps_before = d.time, self._physics_steps
-        self._saturated[:] = False
         if mode == "voltage":
             self._voltage = np.clip(command, -self._battery, self._battery)
             self._saturated |= self._voltage != command
-            ctrl[self._actuator] = self._voltage
-            self._advance(self.loops_per_control * self.steps_per_loop)
+            if self.physics_loop:
+                self._begin_voltage()
+                ctrl[self._ctrl + 2] = self._voltage
+            else:
+                ctrl[self._ctrl] = self._voltage
+        elif self.physics_loop:
+            self._begin_physics_loop(self.wheel_references(command, mode))
         else:
             reference = self.wheel_references(command, mode)
-            feedforward = self.speed_loop.k_emf * reference
-            for _ in range(self.loops_per_control):
-                self._voltage = self.speed_loop.update(reference, feedforward, d.qvel[self._wheel_dof],
-                                                       self._saturated)
-                ctrl[self._actuator] = self._voltage
-                self._advance(self.steps_per_loop)
+            self._voltage = self.speed_loop.update(reference, self.speed_loop.k_emf * reference,
+                                                   d.qvel[self._wheel_dof], self._saturated)
+            ctrl[self._ctrl] = self._voltage
+
+    def _start_step(self, mode: CommandMode) -> None:
+        self._time_before, self._steps_before = self.data.time, self._physics_steps
+        self._saturated[:] = False
+        self._last_mode = mode
+
+    def _begin_voltage(self) -> None:
+        """Physics loop, voltage command: switch the controller off (`_write_gains`), keep the
+        setpoint where it is, and remember the lead θ_ref − θ for the next speed command."""
+        d = self.data
+        if not self._gains_for_voltage:
+            self._held_lead = d.act[self._slew_act] - d.qpos[self._wheel_qpos]
+            self._gains_for_voltage = True
+            self._write_gains()
+        d.ctrl[self._ctrl] = d.act[self._slew_act]
+        d.ctrl[self._ctrl + 1] = 0.0
+        self.model.actuator_dynprm[self._actuator, 7] = _HOLD_SLEW
+        self._readout_current = True
+
+    def _begin_physics_loop(self, reference: np.ndarray) -> None:
+        """Physics loop, wheel-speed setpoints ``reference`` [N, 2] (rad/s): ramp the position
+        setpoint from θ_ref(t0) to θ_ref(t0) + ω_ref·control_dt at the slew limit |ω_ref|, with
+        the velocity setpoint ω_ref. Anti-windup first (see the module docstring)."""
+        act, ctrl = self._act, self._ctrl_all
+        theta = self._qpos[self._wheel_qpos]
+        if self._gains_for_voltage:  # back from voltage commands: the lead as it was left
+            self._gains_for_voltage = False
+            self._write_gains()
+            act[self._slew_act] = theta + self._held_lead
+            ctrl[self._ctrl + 2] = 0.0
+        omega = self._qvel[self._wheel_dof]
+        setpoint = act[self._slew_act]
+        # MuJoCo evaluates the force with the activation a step ahead (actearly): the
+        # setpoint the first physics step sees is θ_ref(t0) + ω_ref·dt
+        advance = reference * self._dt
+        lead = setpoint - theta
+        lead += advance
+        p_term = reference - omega
+        p_term *= self._kd_t
+        demand = self._kp_t * lead
+        demand += p_term  # τ the controller asks for [N·m]
+        back_emf = self._motor_k * omega
+        drive = self._r_over_k * demand
+        drive += back_emf  # the voltage it would drive, unclamped [V]
+        beyond = np.abs(drive) > self._battery
+        if beyond.any():
+            # the lead that puts the demand at the clamp ±V, τ = (K/R)(±V − K ω), never
+            # through zero
+            tau_high = self._k_over_r * (self._battery - back_emf)
+            tau_low = self._k_over_r * (-self._battery - back_emf)
+            high = np.maximum((tau_high - p_term) / self._kp_t, 0.0)
+            low = np.minimum((tau_low - p_term) / self._kp_t, 0.0)
+            setpoint = theta + np.clip(lead, low, high) - advance
+            act[self._slew_act] = setpoint
+            self._saturated |= beyond
+        setpoint += reference * self.control_dt
+        ctrl[self._ctrl] = setpoint
+        ctrl[self._ctrl + 1] = reference
+        slew = np.abs(reference).ravel()
+        slew *= _SLEW_MARGIN
+        slew += _HOLD_SLEW
+        self._dynprm[self._slew_prm] = slew
+        self._reference = reference
+        self._readout_current = False
+
+    def count_physics_steps(self, nstep: int) -> None:
+        """Add ``nstep`` physics steps that a caller ran on ``data`` itself (a batch stepper
+        between `begin_step` and `end_step`) to the count that `SimulationDiverged` reports;
+        call it before `end_step`."""
+        self._physics_steps += int(nstep)
+
+    def end_step(self) -> None:
+        """Last part of a control step: raise `SimulationDiverged` if MuJoCo warned during it
+        or the state is implausible (`formation_mj.physics.monitor`)."""
         if self._warnings.any():
-            self._check_divergence(time_before)
+            self._check_divergence(self._time_before)
+        d = self.data
         implausible = self.monitor.check(d.qpos, d.qvel)
         if implausible is not None:
             raise SimulationDiverged(self._physics_steps, self.time, implausible)
@@ -369,13 +592,40 @@ class MujocoSimulator(Simulator):
         return self.data.qpos[self._wheel_qpos].copy()
 
     def motor_voltages(self) -> np.ndarray:
+        """The terminal voltage [V]: the discrete loop's held output or the voltage command
+        (clipped); with the physics loop, the voltage its controller drives in the state at
+        the end of the control step, the command held on, v = (R/K)(kp_t (θ_ref + ω_ref·dt
+        − θ) + kd_t (ω_ref − ω)) + K ω, clamped at ±V (θ_ref one physics step dt ahead, as
+        MuJoCo evaluates it)."""
+        self._physics_readout()
         return self._voltage.copy()
 
     def motor_torques(self) -> np.ndarray:
         return self.data.actuator_force[self._actuator].copy()
 
     def motor_saturated(self) -> np.ndarray:
+        """Whether the voltage hit the battery clamp in the last control step. With the
+        physics loop MuJoCo keeps no record of the steps inside it: the clamp counts as hit
+        if the controller's demand was beyond it at the start (after the new command) or is
+        at or beyond it at the end of the step."""
+        self._physics_readout()
         return self._saturated.copy()
+
+    def _physics_readout(self) -> None:
+        if self._readout_current:
+            return
+        d = self.data
+        omega = d.qvel[self._wheel_dof]
+        # the setpoint one step ahead, as MuJoCo applies it (actearly), the command held on
+        lead = d.act[self._slew_act] - d.qpos[self._wheel_qpos]
+        lead += self._reference * self._dt
+        tau = self._kp_t * lead
+        tau += self._kd_t * (self._reference - omega)
+        raw = self._r_over_k * tau
+        raw += self._motor_k * omega
+        self._voltage = np.clip(raw, -self._battery, self._battery)
+        self._saturated |= np.abs(raw) >= self._battery
+        self._readout_current = True
 
     def slip_ratios(self) -> np.ndarray:
         v, omega = self.body_velocities().T

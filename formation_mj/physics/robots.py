@@ -58,7 +58,7 @@ class MotorSpec:
 
 @dataclass(frozen=True)
 class SpeedLoopGains:
-    """Discrete wheel-speed PID of seed 001 (3.10): G_C(s) = K_P + K_I/s + K_D·N·s/(s + N),
+    """Wheel-speed PID of seed 001 (3.10): G_C(s) = K_P + K_I/s + K_D·N·s/(s + N),
     acting on the wheel-speed error [rad/s] and giving volts, plus a back-EMF feed-forward
     K·ω_ref. K_P [V·s/rad], K_I [V/rad], K_D [V·s²/rad], N [1/s]."""
 
@@ -66,6 +66,28 @@ class SpeedLoopGains:
     ki: float
     kd: float = 0.0
     derivative_filter: float = 50.0
+
+    def physics_gains(self, motor: "MotorSpec", torque_scale: float = 1.0) -> tuple[float, float]:
+        """The same PI as MuJoCo dcmotor controller gains ``(kp_t, kd_t)`` for
+        ``Conditions.speed_loop = "physics"``.
+
+        MuJoCo's controller (input "pos vel") commands the torque
+        τ = kp_t (θ_ref − θ) + kd_t (ω_ref − ω) and drives the voltage v = (R/K) τ + K ω,
+        clamped at the battery. With θ_ref = ∫ω_ref dt (the slewed position setpoint, see
+        formation_mj.physics.mujoco_backend), θ_ref − θ = ∫e dt is the integral of the
+        wheel-speed error e = ω_ref − ω. Seed 001 (3.10) with its back-EMF feed-forward gives
+        u = K ω_ref + K_P e + K_I ∫e = K ω + (K + K_P) e + K_I ∫e, so the two voltage laws are
+        the same when
+
+            kd_t = (K/R)(K + K_P)  [N·m·s/rad],   kp_t = (K/R) K_I  [N·m/rad],
+
+        with K [V·s/rad] and R [Ω] the motor's (R divided by ``torque_scale``, as the
+        scene writes it): the continuous-time limit of the discrete loop with the same
+        voltage-space gains. The filtered derivative term (K_D, N) has no counterpart
+        (all robots here have K_D = 0); MuJoCo's own integral of the angle error is unused."""
+        k = motor.motor_constant
+        k_over_r = k / (motor.resistance / torque_scale)
+        return k_over_r * self.ki, k_over_r * (k + self.kp)
 
 
 @dataclass(frozen=True)

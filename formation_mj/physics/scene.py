@@ -3,7 +3,8 @@
 Robot ``i`` is attached with the prefix ``robot_i/`` (``robot_0/left_wheel_motor`` …), the
 payload is ``payload/box``, obstacles are ``obstacle_k``. Physical conditions are written into
 the spec before compiling: floor, castor and payload friction, payload mass, the motors'
-DC-motor parameters (voltage and torque scale) and the solver settings.
+DC-motor parameters (voltage and torque scale), their wheel-speed controller when
+``Conditions.speed_loop`` is "physics", and the solver settings.
 """
 
 from __future__ import annotations
@@ -27,6 +28,10 @@ PAYLOAD_XML = ASSETS_DIR / "payloads" / "box.xml"
 PAYLOAD_DROP_GAP = 0.0005
 PAYLOAD_PREFIX = "payload/"
 PAYLOAD_BODY = "payload/box"
+# dcmotor input signature with the speed loop in the physics: position and velocity
+# setpoints of the on-board controller, and the raw terminal voltage (mjtCtrlInput flags).
+PHYSICS_LOOP_INPUTS = int(mujoco.mjtCtrlInput.mjINPUT_POS | mujoco.mjtCtrlInput.mjINPUT_VEL
+                          | mujoco.mjtCtrlInput.mjINPUT_VOLTAGE)
 
 
 def robot_prefix(i: int) -> str:
@@ -66,14 +71,29 @@ def _robot_spec(placement: RobotPlacement, conditions: Conditions) -> mujoco.MjS
     child = mujoco.MjSpec.from_file(str(robot.xml_path))
     motor = robot.motor
     battery = motor.voltage * conditions.voltage_scale
+    nominal = [motor.voltage, motor.stall_torque * conditions.torque_scale, motor.no_load_speed]
     for actuator in child.actuators:
         # nominal = (V_nom, τ_stall·scale, ω_0): K = V_nom/ω_0 unchanged, R = K·V_nom/τ_stall
-        # divided by the torque scale. The battery clamps the terminal voltage (ctrlrange).
-        actuator.set_to_dcmotor(motorconst=[0.0, 0.0], resistance=0.0,
-                                nominal=[motor.voltage, motor.stall_torque * conditions.torque_scale,
-                                         motor.no_load_speed])
-        actuator.ctrlrange = [-battery, battery]
-        actuator.ctrllimited = True
+        # divided by the torque scale.
+        if conditions.speed_loop == "physics":
+            # The wheel-speed PI inside the actuator: controls (θ_ref, ω_ref, u) = inputs
+            # "pos vel voltage"; controller = (kp_t, ki = 0, kd_t, slewmax, Imax = 0, Vmax =
+            # battery). The slew limit gives the position setpoint its own activation (the
+            # ramp θ_ref = ∫ω_ref dt, rate written per control step by the backend; the 1 rad/s
+            # here only makes MuJoCo allocate it). The battery clamps the controller's drive
+            # voltage (Vmax); the raw voltage input, added after that clamp, is clipped by
+            # the backend. See formation_mj.physics.mujoco_backend.
+            kp_t, kd_t = robot.speed_loop.physics_gains(motor, conditions.torque_scale)
+            actuator.set_to_dcmotor(motorconst=[0.0, 0.0], resistance=0.0, nominal=nominal,
+                                    controller=[kp_t, 0.0, kd_t, 1.0, 0.0, battery],
+                                    ctrlspec=PHYSICS_LOOP_INPUTS)
+            actuator.ctrllimited = False  # one range would bind all three inputs
+            actuator.ctrlrange = [0.0, 0.0]
+        else:
+            # The discrete loop drives the terminal voltage; the battery clamps it (ctrlrange).
+            actuator.set_to_dcmotor(motorconst=[0.0, 0.0], resistance=0.0, nominal=nominal)
+            actuator.ctrlrange = [-battery, battery]
+            actuator.ctrllimited = True
     for joint in child.joints:
         if joint.type == mujoco.mjtJoint.mjJNT_HINGE:
             joint.armature = motor.armature
