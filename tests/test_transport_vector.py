@@ -184,3 +184,24 @@ def test_same_seed_same_numbers_across_processes():
     digests = {subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
                               check=True).stdout.strip() for _ in range(2)}
     assert len(digests) == 1 and len(digests.pop()) == 64
+
+
+@pytest.mark.slow
+def test_the_contact_gate_never_hides_a_contact():
+    """Robots driven into each other at random: the batch's gated contacts equal MuJoCo's
+    contact list read every step, and some steps do have contacts."""
+    from formation_mj.physics.simulator import Simulator
+
+    venv = transport_v0.vector_env(num_envs=4, threads=2, formation_radius=0.15, max_cycles=10**6,
+                                   w_collision=0.0)
+    venv.reset(seed=1)
+    rng = np.random.default_rng(4)
+    touching_steps = 0
+    for _ in range(60):
+        venv.batch.step(rng.uniform(-0.3, 0.3, (4, 5, 2)) * [1.0, 10.0])
+        gated = venv.batch.robot_contacts()
+        full = np.stack([Simulator.robot_contacts(sim) for sim in venv.batch.sims])
+        assert np.array_equal(gated, full)
+        touching_steps += int(full.any())
+    assert touching_steps > 0
+    venv.close()

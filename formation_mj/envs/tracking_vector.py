@@ -75,14 +75,20 @@ def _make_batch(backend: str, placements: Sequence[RobotPlacement], control_dt: 
     """The physics of the copies: one copy per entry of ``conditions_list`` (its starting
     conditions), each built as `TrackingEnv` builds its simulator. ``kinematic`` runs on the
     numpy `BatchedKinematicSimulator` (bit-identical to one `KinematicSimulator` per copy);
-    ``mujoco`` on a `SimulatorBatch` of MuJoCo simulators stepped one after another
-    (``threads`` is for a threaded MuJoCo batch; this one has none)."""
+    ``mujoco`` on a `ThreadedMujocoBatch` (physics in ``threads`` C threads) under the
+    in-physics wheel-speed loop, on a `SimulatorBatch` (one copy after another) under the
+    discrete one."""
     if backend == "kinematic":
         from formation_mj.physics.batched_kinematic import BatchedKinematicSimulator
 
         return BatchedKinematicSimulator(placements, control_dt, len(conditions_list),
                                          conditions=list(conditions_list))
-    return SimulatorBatch([make_simulator(backend, placements, control_dt, c) for c in conditions_list])
+    sims = [make_simulator(backend, placements, control_dt, c) for c in conditions_list]
+    if all(sim.single_call for sim in sims):
+        from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
+
+        return ThreadedMujocoBatch(sims, threads=threads)
+    return SimulatorBatch(sims)
 
 
 def _put(infos: dict, key: str, values: Any, mask: np.ndarray) -> None:

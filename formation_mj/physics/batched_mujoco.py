@@ -32,13 +32,7 @@ import numpy as np
 from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
-from formation_mj.physics.mujoco_backend import MujocoSimulator
-
-# A contact between robots i and j needs their body discs to overlap once tilt is allowed
-# for: a robot tilted by φ reaches up to top_plate_height·sin φ further out. Copies where no
-# pair is that close skip reading MuJoCo's contact list (the usual case).
-_CONTACT_MARGIN = 1e-3  # [m]
-
+from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_start, robots_may_touch
 
 class ThreadedMujocoBatch(SimulatorBatch):
     """B `MujocoSimulator` copies whose physics runs in ``threads`` C threads.
@@ -61,15 +55,16 @@ class ThreadedMujocoBatch(SimulatorBatch):
         first = self.sims[0]
         self.nstep = first.physics_steps_per_control
         self._pool = None
+        # (qpos [B, nq], qvel [B, nv]) of every copy, stacked once after a step for all the
+        # readers; a copy's data written directly (not through step/reset) is seen at the
+        # next step
+        self._state = None
+        self._constants = None  # (the copies' conditions, their gains and monitor intervals)
         # every copy has the same model structure: one set of indices serves all
         self._pos_idx, self._quat_idx = first._pos_idx, first._quat_idx
         self._linvel_idx, self._yawrate_idx = first._linvel_idx, first._yawrate_idx
         self._wheel_dof = first._wheel_dof
         self._payload_qpos = first._payload_qpos
-        reach = np.array([r.body_radius for r in self.robots])
-        self._pair_reach = reach[:, None] + reach[None, :] + _CONTACT_MARGIN
-        self._height = np.array([r.top_plate_height for r in self.robots])
-        self._upper = np.triu(np.ones((self.n_robots, self.n_robots), dtype=bool), k=1)
 
     # --- copying: the thread pool is not copied, the copy makes its own ----------------
     def __getstate__(self) -> dict:
@@ -90,10 +85,10 @@ class ThreadedMujocoBatch(SimulatorBatch):
 
     def step(self, commands, mode="unicycle", active=None):
         commands = check_commands(commands, self.n_envs, self.n_robots)
-        chosen = range(self.n_envs) if active is None else np.flatnonzero(active)
+        chosen = np.arange(self.n_envs) if active is None else np.flatnonzero(active)
         moving = [self.sims[b] for b in chosen]
-        for sim, b in zip(moving, chosen):
-            sim.begin_step(commands[b], mode)
+        self._state = None  # read the copies afresh: nothing may have written them since
+        self._begin(moving, chosen, commands[chosen], mode)
         if self.threads == 1 or len(moving) < 2:
             self._step_share(moving)
         else:
@@ -101,18 +96,99 @@ class ThreadedMujocoBatch(SimulatorBatch):
                 self._pool = ThreadPoolExecutor(max_workers=self.threads, thread_name_prefix="mj_step")
             shares = [share for share in np.array_split(np.arange(len(moving)), self.threads) if share.size]
             list(self._pool.map(self._step_share, [[moving[k] for k in share] for share in shares]))
+        self._state = None
         diverged: list[SimulationDiverged | None] = [None] * self.n_envs
-        for sim, b in zip(moving, chosen):
+        for sim in moving:
             sim.count_physics_steps(self.nstep)
+        for k in self._suspects(moving, chosen):
             try:
-                sim.end_step()
+                moving[k].end_step()
             except SimulationDiverged as err:
-                diverged[b] = err
+                diverged[chosen[k]] = err
         return diverged
+
+    def _begin(self, moving: Sequence[MujocoSimulator], chosen: np.ndarray, commands: np.ndarray,
+               mode: str) -> None:
+        """``begin_step`` of every moving copy. Wheel-speed commands on copies whose
+        controller is in speed mode take the batched path: the wheel references and
+        `ramp_start` computed once over [k, N, 2] (the same operations as each copy's own
+        ``begin_step``, so the same bits), then each copy's ctrl written."""
+        if mode not in ("unicycle", "wheels") or any(sim._gains_for_voltage for sim in moving) or not moving:
+            for sim, command in zip(moving, commands):
+                sim.begin_step(command, mode)
+            return
+        first = moving[0]
+        reference = self._references(first, commands, mode)
+        qpos, qvel = self._gathered()
+        setpoint = np.stack([sim.data.act for sim in moving])[:, first._slew_act]
+        gains, _ = self._per_copy_constants()
+        start, clamped, beyond = ramp_start(reference, qpos[chosen][:, first._wheel_qpos],
+                                            qvel[chosen][:, first._wheel_dof], setpoint, first._dt,
+                                            *(g[chosen] for g in gains))
+        for k, sim in enumerate(moving):
+            sim._start_step(mode)
+            sim._write_ramp(reference[k], start[k], bool(clamped[k]), beyond[k])
+
+    def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every copy's qpos and qvel, stacked once per change of state."""
+        if self._state is None:
+            self._state = (np.stack([sim.data.qpos for sim in self.sims]),
+                           np.stack([sim.data.qvel for sim in self.sims]))
+        return self._state
+
+    def _per_copy_constants(self):
+        """The copies' controller gains (`ramp_start`'s, stacked [B, N, 2]) and monitor
+        intervals (centres, inverse half-widths [B, W]); rebuilt when any copy's conditions
+        object changed."""
+        conditions = [sim.conditions for sim in self.sims]
+        cached = self._constants
+        if cached is None or any(a is not b for a, b in zip(cached[0], conditions)):
+            gains = [np.stack([getattr(sim, name) for sim in self.sims])
+                     for name in ("_kp_t", "_kd_t", "_motor_k", "_r_over_k", "_k_over_r", "_battery")]
+            intervals = [sim.monitor.watched_intervals() for sim in self.sims]
+            monitor = (np.stack([row[2] for row in intervals]), np.stack([row[3] for row in intervals]))
+            self._constants = cached = (conditions, gains, monitor)
+        return cached[1], cached[2]
+
+    @staticmethod
+    def _references(first: MujocoSimulator, commands: np.ndarray, mode: str) -> np.ndarray:
+        """`MujocoSimulator.wheel_references` of commands [k, N, 2], vectorised."""
+        if mode == "unicycle":
+            reference = commands[..., 1:2] * first._turn_gain
+            reference += commands[..., 0:1] * first._inv_radius
+        else:
+            reference = commands.copy()
+        np.minimum(reference, first._wheel_limit, out=reference)
+        np.maximum(reference, -first._wheel_limit, out=reference)
+        return reference
+
+    def _suspects(self, moving: Sequence[MujocoSimulator], chosen: np.ndarray) -> np.ndarray:
+        """Indices (into ``moving``) of the copies whose ``end_step`` could raise: MuJoCo
+        warned, or the plausibility monitor's pre-test (`StateMonitor.check`) fires. The
+        pre-test runs over all copies at once; only these copies run their ``end_step``."""
+        if not moving:
+            return np.zeros(0, dtype=int)
+        warned = np.stack([sim._warnings for sim in moving]).any(axis=1)
+        q_index, v_index, _, _ = moving[0].monitor.watched_intervals()
+        _, (centre, inv_half) = self._per_copy_constants()
+        qpos, qvel = self._gathered()
+        watched = np.concatenate((qpos[chosen][:, q_index], qvel[chosen][:, v_index]), axis=1)
+        watched -= centre[chosen]
+        watched *= inv_half[chosen]
+        plausible = np.abs(watched).max(axis=1) <= 1.0  # False for NaN too
+        return np.flatnonzero(warned | ~plausible)
 
     # --- readers, across the batch ----------------------------------------------------
     def _qpos(self) -> np.ndarray:
-        return np.stack([sim.data.qpos for sim in self.sims])
+        return self._gathered()[0]
+
+    def reset(self, env_ids, poses):
+        super().reset(env_ids, poses)
+        self._state = None
+
+    def apply_conditions(self, env_id, conditions):
+        super().apply_conditions(env_id, conditions)
+        self._state = None  # (mj_setConst may move nothing, but the cache is cheap to rebuild)
 
     def robot_poses(self):
         qpos = self._qpos()
@@ -122,8 +198,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         return poses
 
     def body_velocities(self):
-        qpos = self._qpos()
-        qvel = np.stack([sim.data.qvel for sim in self.sims])
+        qpos, qvel = self._gathered()
         yaw = yaw_from_quat(qpos[:, self._quat_idx])
         lin = qvel[:, self._linvel_idx]
         out = np.empty((self.n_envs, self.n_robots, 2))
@@ -132,7 +207,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         return out
 
     def wheel_speeds(self):
-        return np.stack([sim.data.qvel[self._wheel_dof] for sim in self.sims])
+        return self._gathered()[1][:, self._wheel_dof]
 
     def robot_tilts(self):
         quat = self._qpos()[:, self._quat_idx]
@@ -140,18 +215,12 @@ class ThreadedMujocoBatch(SimulatorBatch):
         return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
 
     def robot_contacts(self):
-        """[B, N]: as `MujocoSimulator.robot_contacts`, read only where two robots are close
-        enough to touch."""
+        """[B, N]: as `MujocoSimulator.robot_contacts`, MuJoCo's contact list read only in the
+        copies where two robots are close enough to touch (`robots_may_touch`)."""
         qpos = self._qpos()
-        xy = qpos[:, self._pos_idx[:, :2]]
-        gap = xy[:, :, None, :] - xy[:, None, :, :]
-        distance = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
-        quat = qpos[:, self._quat_idx]
-        sin_tilt = 2.0 * np.sqrt(np.clip((quat[..., 1] ** 2 + quat[..., 2] ** 2)
-                                         * (1.0 - quat[..., 1] ** 2 - quat[..., 2] ** 2), 0.0, None))
-        lean = self._height * sin_tilt  # [B, N] how far the top reaches out
-        reach = self._pair_reach + lean[:, :, None] + lean[:, None, :]
-        close = ((distance < reach) & self._upper).any(axis=(1, 2))
+        first = self.sims[0]
+        close = robots_may_touch(qpos[:, self._pos_idx[:, :2]], qpos[:, self._quat_idx],
+                                 first._touch_reach, first._touch_height)
         touching = np.zeros((self.n_envs, self.n_robots), dtype=bool)
         for b in np.flatnonzero(close):
             touching[b] = self.sims[b].robot_contacts()
@@ -161,7 +230,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         if self._payload_qpos is None:
             return None
         a = self._payload_qpos
-        return np.stack([sim.data.qpos[a:a + 7] for sim in self.sims])
+        return self._gathered()[0][:, a:a + 7].copy()
 
     def payload_tilts(self):
         pose = self.payload_poses()

@@ -163,6 +163,11 @@ class StateMonitor:
         self._centre = (high + low) / 2.0
         self._inv_half = 2.0 / (high - low)
 
+    def watched_intervals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(qpos indices, qvel indices, centres, inverse half-widths) of the watched values,
+        for a batch stepper that runs `check`'s pre-test over many worlds at once."""
+        return self._q_index, self._v_index, self._centre, self._inv_half
+
     def check(self, qpos: np.ndarray, qvel: np.ndarray) -> str | None:
         """None if the state is plausible, else why not (naming the robot, the quantity, its
         value and the bound)."""

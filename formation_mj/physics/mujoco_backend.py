@@ -132,6 +132,64 @@ _HOLD_SLEW = 1e-12
 _SLEW_MARGIN = 1.0 + 1e-9
 
 
+def ramp_start(reference, theta, omega, setpoint, dt, kp_t, kd_t, motor_k, r_over_k, k_over_r, battery):
+    """Anti-windup of the physics loop for wheels ``[..., N, 2]`` (one world or a batch):
+    where the controller would demand a voltage beyond the battery, the position setpoint
+    is pulled back so that the demand sits at the clamp ±V (never through zero lead).
+
+    ``reference`` ω_ref and ``omega`` ω [rad/s], ``theta`` θ and ``setpoint`` θ_ref [rad],
+    ``dt`` the physics step [s]; ``kp_t`` [N·m/rad] and ``kd_t`` [N·m·s/rad] the controller's
+    gains on θ_ref − θ and ω_ref − ω; K ``motor_k`` [V·s/rad], ``r_over_k`` R/K, ``k_over_r``
+    K/R, ``battery`` V [V]. MuJoCo evaluates the force with the activation a step ahead
+    (actearly), so the first physics step sees θ_ref + ω_ref·dt. The demanded torque is
+    τ = kp_t (θ_ref − θ) + kd_t (ω_ref − ω) and the drive voltage (R/K) τ + K ω.
+
+    Returns the setpoint to start the ramp from (rewritten for every wheel of a world where
+    any wheel is beyond the clamp), whether each world was rewritten (``[...]``) and which
+    wheels were beyond (``[..., N, 2]``)."""
+    advance = reference * dt
+    lead = setpoint - theta
+    lead += advance
+    p_term = reference - omega
+    p_term *= kd_t
+    demand = kp_t * lead
+    demand += p_term  # τ the controller asks for [N·m]
+    back_emf = motor_k * omega
+    drive = r_over_k * demand
+    drive += back_emf  # the voltage it would drive, unclamped [V]
+    beyond = np.abs(drive) > battery
+    clamped = beyond.any(axis=(-2, -1))
+    if clamped.any():
+        # the lead that puts the demand at the clamp ±V, τ = (K/R)(±V − K ω)
+        tau_high = k_over_r * (battery - back_emf)
+        tau_low = k_over_r * (-battery - back_emf)
+        high = np.maximum((tau_high - p_term) / kp_t, 0.0)
+        low = np.minimum((tau_low - p_term) / kp_t, 0.0)
+        rewritten = theta + np.clip(lead, low, high) - advance
+        setpoint = np.where(clamped[..., None, None], rewritten, setpoint)
+    return setpoint, clamped, beyond
+
+
+NO_COLLISIONS = Collisions((), ())
+# A contact between robots i and j needs their body discs to overlap once tilt is allowed
+# for: a robot tilted by φ reaches up to top_plate_height·sin φ further out.
+TOUCH_MARGIN = 1e-3  # [m]
+
+
+def robots_may_touch(xy: np.ndarray, quat: np.ndarray, reach: np.ndarray, height: np.ndarray) -> np.ndarray:
+    """Whether any two robots are close enough to touch, for poses of shape [..., N]:
+    positions ``xy`` [..., N, 2], orientations ``quat`` [..., N, 4] (w, x, y, z), ``reach``
+    [N, N] the sum of the two body radii plus `TOUCH_MARGIN` (inf on and below the
+    diagonal), ``height`` [N] each robot's top-plate height [m]. False guarantees no
+    robot-robot contact (every collision geom lies inside the robot's body radius and below
+    its top plate); True only means MuJoCo's contacts must be read."""
+    gap = xy[..., :, None, :] - xy[..., None, :, :]
+    distance = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
+    tilt2 = quat[..., 1] ** 2 + quat[..., 2] ** 2  # sin²(φ/2)
+    lean = height * (2.0 * np.sqrt(np.clip(tilt2 * (1.0 - tilt2), 0.0, None)))  # h·sin φ
+    return (distance < reach + lean[..., :, None] + lean[..., None, :]).any(axis=(-2, -1))
+
+
 class MujocoSimulator(Simulator):
     """Contact-physics backend. See `formation_mj.physics.simulator.Simulator` for the interface.
 
@@ -226,7 +284,13 @@ class MujocoSimulator(Simulator):
         self._quat_idx = self._qpos_adr[:, None] + np.arange(3, 7)
         self._linvel_idx = self._dof_adr[:, None] + np.arange(3)
         self._yawrate_idx = self._dof_adr + 5  # free-joint angular velocity is in the body frame
+        body = np.array([r.body_radius for r in self.robots])
+        self._touch_reach = np.where(np.triu(np.ones((n, n), dtype=bool), k=1),
+                                     body[:, None] + body[None, :] + TOUCH_MARGIN, -np.inf)
+        self._touch_height = np.array([r.top_plate_height for r in self.robots])
         self._radius = np.array([r.wheel_radius for r in self.robots])
+        self._signed_half_track = (np.array([r.wheel_separation / 2 for r in self.robots])[:, None]
+                                   * np.array([-1.0, 1.0]))
         self._half_track = np.array([r.wheel_separation / 2 for r in self.robots])
         self._wheel_limit = self._per_wheel([r.wheel_speed_limit for r in self.robots])
         self._inv_radius = 1.0 / self._radius[:, None]
@@ -490,40 +554,29 @@ class MujocoSimulator(Simulator):
         """Physics loop, wheel-speed setpoints ``reference`` [N, 2] (rad/s): ramp the position
         setpoint from θ_ref(t0) to θ_ref(t0) + ω_ref·control_dt at the slew limit |ω_ref|, with
         the velocity setpoint ω_ref. Anti-windup first (see the module docstring)."""
-        act, ctrl = self._act, self._ctrl_all
-        theta = self._qpos[self._wheel_qpos]
         if self._gains_for_voltage:  # back from voltage commands: the lead as it was left
             self._gains_for_voltage = False
             self._write_gains()
-            act[self._slew_act] = theta + self._held_lead
-            ctrl[self._ctrl + 2] = 0.0
-        omega = self._qvel[self._wheel_dof]
-        setpoint = act[self._slew_act]
-        # MuJoCo evaluates the force with the activation a step ahead (actearly): the
-        # setpoint the first physics step sees is θ_ref(t0) + ω_ref·dt
-        advance = reference * self._dt
-        lead = setpoint - theta
-        lead += advance
-        p_term = reference - omega
-        p_term *= self._kd_t
-        demand = self._kp_t * lead
-        demand += p_term  # τ the controller asks for [N·m]
-        back_emf = self._motor_k * omega
-        drive = self._r_over_k * demand
-        drive += back_emf  # the voltage it would drive, unclamped [V]
-        beyond = np.abs(drive) > self._battery
-        if beyond.any():
-            # the lead that puts the demand at the clamp ±V, τ = (K/R)(±V − K ω), never
-            # through zero
-            tau_high = self._k_over_r * (self._battery - back_emf)
-            tau_low = self._k_over_r * (-self._battery - back_emf)
-            high = np.maximum((tau_high - p_term) / self._kp_t, 0.0)
-            low = np.minimum((tau_low - p_term) / self._kp_t, 0.0)
-            setpoint = theta + np.clip(lead, low, high) - advance
-            act[self._slew_act] = setpoint
+            self._act[self._slew_act] = self._qpos[self._wheel_qpos] + self._held_lead
+            self._ctrl_all[self._ctrl + 2] = 0.0
+        start, clamped, beyond = ramp_start(reference, *self._ramp_inputs())
+        self._write_ramp(reference, start, bool(clamped), beyond)
+
+    def _ramp_inputs(self) -> tuple[np.ndarray, ...]:
+        """The state and gains `ramp_start` takes after the reference, in its order (a batch
+        stepper stacks them over its copies)."""
+        return (self._qpos[self._wheel_qpos], self._qvel[self._wheel_dof], self._act[self._slew_act],
+                self._dt, self._kp_t, self._kd_t, self._motor_k, self._r_over_k, self._k_over_r,
+                self._battery)
+
+    def _write_ramp(self, reference: np.ndarray, start: np.ndarray, clamped: bool, beyond: np.ndarray) -> None:
+        """Write `ramp_start`'s result: the activation (where a demand was beyond the clamp),
+        the end of the ramp and the speed setpoint into ctrl, the slew limits."""
+        if clamped:
+            self._act[self._slew_act] = start
             self._saturated |= beyond
-        setpoint += reference * self.control_dt
-        ctrl[self._ctrl] = setpoint
+        ctrl = self._ctrl_all
+        ctrl[self._ctrl] = start + reference * self.control_dt
         ctrl[self._ctrl + 1] = reference
         slew = np.abs(reference).ravel()
         slew *= _SLEW_MARGIN
@@ -628,9 +681,11 @@ class MujocoSimulator(Simulator):
         self._readout_current = True
 
     def slip_ratios(self) -> np.ndarray:
-        v, omega = self.body_velocities().T
-        ground = np.stack([v - omega * self._half_track, v + omega * self._half_track], axis=1)
-        wheel = self.wheel_speeds() * self._radius[:, None]
+        velocity = self.body_velocities()
+        ground = velocity[:, 1:2] * self._signed_half_track  # wheel centres' forward speed
+        ground += velocity[:, 0:1]
+        wheel = self.data.qvel[self._wheel_dof]
+        wheel *= self._radius[:, None]
         scale = np.maximum(np.abs(wheel), np.abs(ground))
         moving = scale > SLIP_SPEED_FLOOR
         return np.where(moving, (wheel - ground) / np.where(moving, scale, 1.0), 0.0)
@@ -647,13 +702,24 @@ class MujocoSimulator(Simulator):
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
         return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
 
+    def robot_contacts(self) -> np.ndarray:
+        """[N] bool, as `Simulator.robot_contacts`; MuJoCo's contact list is read only when
+        two robots are close enough to touch (`robots_may_touch`), which they rarely are."""
+        qpos = self.data.qpos
+        if not robots_may_touch(qpos[self._pos_idx[:, :2]], qpos[self._quat_idx], self._touch_reach,
+                                self._touch_height):
+            return np.zeros(self.n_robots, dtype=bool)
+        return super().robot_contacts()
+
     def collisions(self) -> Collisions:
         """From the contacts of the last physics step: any geom of robot i against any geom
         of robot j or of obstacle k (the floor and the payload are not collisions)."""
         geoms = self.data.contact.geom[:self.data.ncon]
         robot = self._geom_robot[geoms]
-        obstacle = self._geom_obstacle[geoms]
         between = (robot[:, 0] >= 0) & (robot[:, 1] >= 0) & (robot[:, 0] != robot[:, 1])
+        if not self.obstacles and not between.any():
+            return NO_COLLISIONS
+        obstacle = self._geom_obstacle[geoms]
         robot_pairs = {tuple(sorted(pair)) for pair in robot[between].tolist()}
         # a robot geom against an obstacle geom, in either order
         hits = np.concatenate([np.column_stack([robot[:, 0], obstacle[:, 1]]),
