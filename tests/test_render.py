@@ -1,9 +1,12 @@
-"""Off-screen rendering through EGL/OSMesa: a short transport run writes a real mp4; the
-video file appears only when finished, and its ffmpeg child is gone after it."""
+"""Off-screen rendering through EGL/OSMesa, real frames and real ffmpeg (no mocks): a short
+transport run writes a real mp4 and the same physics as without a video; the pipelined
+writer gives the serial path's frames; the video file appears only when finished, and its
+ffmpeg child and writer thread are gone after it, whichever way it ends."""
 
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,7 +14,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from formation_mj.physics.render import FrameRenderer, VideoWriter
+from formation_mj.physics.render import ENCODER_THREAD, FrameRenderer, VideoWriter, frames_due
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
 
@@ -29,6 +32,13 @@ def test_short_run_writes_a_readable_video(tmp_path):
     assert frames.shape[0] == result.frames == 61
     assert all(frame.std() > 10 for frame in frames)  # not blank: floor, robots and box
     assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 0.5  # the scene moved
+    assert frames_due(scenario.n_steps, scenario.control_dt, 30) == 61
+    # rendering reads the simulation and changes nothing in it: the same run without a
+    # video gives the same records, bit for bit
+    plain = run(scenario, out_dir=None, video=False, progress=False, verbose=False)
+    assert result.records.keys() == plain.records.keys()
+    for name, values in plain.records.items():
+        assert np.array_equal(result.records[name], values, equal_nan=True), name
 
 
 def test_kinematic_run_renders_in_the_same_scene():
@@ -73,7 +83,9 @@ def test_video_appears_only_when_finished_and_ffmpeg_is_gone(tmp_path, live_chil
         assert not path.exists()  # still being written, under another name
         assert _ffmpeg(live_children)  # the encoder runs
     assert not _ffmpeg(live_children) and not writer.partial.exists()
+    assert not _encoder_threads()
     assert iio.imread(path).shape == (11, 128, 160, 3)
+    assert frames_due(100, 0.01, 10) == 11
 
 
 def test_a_discarded_or_empty_video_leaves_nothing(tmp_path, live_children):
@@ -84,3 +96,87 @@ def test_a_discarded_or_empty_video_leaves_nothing(tmp_path, live_children):
             raise RuntimeError("the run failed")
     assert VideoWriter(sim, tmp_path / "b.mp4", width=160, height=128).close() == 0
     assert list(tmp_path.iterdir()) == [] and not _ffmpeg(live_children)
+
+
+def _encoder_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == ENCODER_THREAD]
+
+
+def _film(path, pipelined: bool, frames: int = 30) -> int:
+    """``frames`` frames of a kinematic robot driving a curve, at 320x240."""
+    sim = _kinematic_sim()
+    with VideoWriter(sim, path, fps=10, width=320, height=240, pipelined=pipelined) as writer:
+        while writer.frames < frames:
+            sim.step(np.array([[0.3, 1.0]]))
+            writer.capture()
+    return writer.frames
+
+
+def test_pipelined_frames_are_the_serial_paths(tmp_path, live_children):
+    """Same states, same settings: the writer thread (``pipelined=True``) changes only when
+    a frame is piped to ffmpeg, not what is piped, and x264 is deterministic (its frame threads are built to
+    give the single-threaded result), so the decoded videos are identical, pixel for
+    pixel — no tolerance needed."""
+    assert _film(tmp_path / "serial.mp4", pipelined=False) == 30
+    assert _film(tmp_path / "pipelined.mp4", pipelined=True) == 30
+    serial = iio.imread(tmp_path / "serial.mp4")
+    pipelined = iio.imread(tmp_path / "pipelined.mp4")
+    assert serial.shape == pipelined.shape == (30, 240, 320, 3)
+    assert np.array_equal(serial, pipelined)
+    assert np.abs(serial[-1].astype(int) - serial[0].astype(int)).max() > 50  # it moved
+    assert not _encoder_threads() and not _ffmpeg(live_children)
+
+
+def test_encoded_frames_stay_close_to_the_rendered_ones(tmp_path):
+    """The chosen x264 settings keep the picture: each decoded frame within a few grey
+    levels of what was rendered (mean absolute difference; yuv420p halves the colour
+    resolution, so edges differ most)."""
+    sim = _kinematic_sim()
+    renderer = FrameRenderer(sim, 320, 240)
+    rendered = []
+    with VideoWriter(sim, tmp_path / "v.mp4", fps=10, width=320, height=240) as writer:
+        while writer.frames < 10:
+            sim.step(np.array([[0.3, 1.0]]))
+            if writer.capture():
+                rendered.append(renderer.render())
+    renderer.close()
+    decoded = iio.imread(tmp_path / "v.mp4")
+    for got, want in zip(decoded, rendered):
+        assert np.abs(got.astype(int) - want.astype(int)).mean() < 3.0
+
+
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_an_interrupted_writer_leaves_no_thread_no_ffmpeg_no_file(tmp_path, live_children,
+                                                                 pipelined):
+    sim = _kinematic_sim()
+    with pytest.raises(KeyboardInterrupt):
+        with VideoWriter(sim, tmp_path / "v.mp4", fps=10, width=160, height=128,
+                         pipelined=pipelined) as writer:
+            for _ in range(50):
+                sim.step(np.array([[0.3, 1.0]]))
+                writer.capture()
+            assert _ffmpeg(live_children)  # the encoder was running
+            assert bool(_encoder_threads()) == pipelined  # and the writer thread
+            raise KeyboardInterrupt
+    assert not _encoder_threads() and not _ffmpeg(live_children)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("pipelined", [True, False])
+def test_an_encoder_that_dies_is_an_error_and_cleans_up(tmp_path, live_children, pipelined):
+    """ffmpeg killed mid-video: the broken pipe reaches the caller (from the writer thread:
+    no hang on its full queue), and the writer still leaves nothing behind."""
+    import signal
+
+    sim = _kinematic_sim()
+    with pytest.raises(OSError):
+        with VideoWriter(sim, tmp_path / "v.mp4", fps=100, width=160, height=128,
+                         pipelined=pipelined) as writer:
+            sim.step(np.array([[0.3, 1.0]]))
+            writer.capture()
+            os.kill(_ffmpeg(live_children)[0], signal.SIGKILL)
+            for _ in range(1000):
+                sim.step(np.array([[0.3, 1.0]]))
+                writer.capture()
+    assert not _encoder_threads() and not _ffmpeg(live_children)
+    assert list(tmp_path.iterdir()) == []

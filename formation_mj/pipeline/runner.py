@@ -82,6 +82,8 @@ from formation_mj.pipeline.scenario import Scenario, load_scenario
 VIDEO_FPS = 30
 VIDEO_SIZE = (640, 480)
 PROGRESS_MIN_STEPS = 2000  # runs shorter than this show no progress bar
+# with a video the bar counts frames (rendering is most of such a run's time) from this many
+PROGRESS_MIN_FRAMES = 150
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # The records are kept in memory (the metrics look back over the whole run and the .npz is
 # written whole); a run whose records would need more than this fraction of the memory
@@ -323,9 +325,10 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
             sim.step(cmd.copy(), "unicycle")
             perception.sense()
             rec.put_all(read_motors(sim))
-            if writer is not None:
-                writer.capture()
-            if bar is not None and k % 100 == 99:
+            if writer is not None and writer.capture() and bar is not None \
+                    and bar.unit == "frame":
+                bar.update(1)
+            if bar is not None and bar.unit == "step" and k % 100 == 99:
                 bar.update(100)
         else:
             k = scenario.n_steps
@@ -513,10 +516,13 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
         # first: a folder that cannot be written is bad input, refused before any output
         staging = folder.open() if folder is not None else None
         try:
+            video_text = _video_text(setup) if video else None
             if verbose:
                 _print_header(setup, stream)
+                if video_text:
+                    print(video_text, file=stream, flush=True)
             rec, contacts = Recorder(), CollisionLog()
-            with _progress_bar(setup.scenario, progress) as bar, \
+            with _progress_bar(setup.scenario, progress, video_text) as bar, \
                     _video(setup.sim, staging, video) as writer:
                 outcome = _loop(setup, rec, contacts, writer, stop, bar)
             result = _finish(setup, rec, contacts, outcome,
@@ -531,16 +537,38 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
     return result
 
 
+def _frames_due(scenario: Scenario) -> int:
+    from formation_mj.physics.render import frames_due
+
+    return frames_due(scenario.n_steps, scenario.control_dt, VIDEO_FPS)
+
+
+def _video_text(setup: _Setup) -> str:
+    """What the run renders, e.g. ``rendering 1801 frames → runs/demo/video.mp4``: the
+    video's final place (the writer's file is in the staging folder until the end)."""
+    shown = setup.folder.shown.rstrip("/") if setup.folder is not None else "."
+    return f"rendering {_frames_due(setup.scenario)} frames → {shown}/video.mp4"
+
+
 @contextmanager
-def _progress_bar(scenario: Scenario, progress: bool):
-    """A tqdm bar on a terminal for runs of `PROGRESS_MIN_STEPS` or more, else None."""
-    if not (progress and scenario.n_steps >= PROGRESS_MIN_STEPS and sys.stderr.isatty()):
+def _progress_bar(scenario: Scenario, progress: bool, video_text: str | None = None):
+    """A tqdm bar on a terminal, else None: with a video (``video_text`` says what it
+    renders) one that counts frames, at its frames/s, for `PROGRESS_MIN_FRAMES` frames or
+    more; without, one that counts steps for runs of `PROGRESS_MIN_STEPS` or more."""
+    if not (progress and sys.stderr.isatty()):
+        yield None
+        return
+    if video_text is not None and _frames_due(scenario) >= PROGRESS_MIN_FRAMES:
+        total, unit, desc = _frames_due(scenario), "frame", video_text
+    elif scenario.n_steps >= PROGRESS_MIN_STEPS:
+        total, unit, desc = scenario.n_steps, "step", scenario.name
+    else:
         yield None
         return
     from tqdm import tqdm
 
-    with tqdm(total=scenario.n_steps, unit="step", desc=scenario.name, file=sys.stderr,
-              mininterval=0.5, leave=False) as bar:
+    with tqdm(total=total, unit=unit, desc=desc, file=sys.stderr, mininterval=0.5,
+              leave=False) as bar:
         yield bar
 
 
