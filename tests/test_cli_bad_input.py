@@ -90,15 +90,24 @@ def test_default_out_dir_not_created(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
-def test_control_dt_not_a_multiple_of_speed_loop_on_mujoco(tmp_path):
-    """On the mujoco backend control_dt must be a whole multiple of the 100 Hz speed loop."""
+@pytest.mark.parametrize("control_dt, speed_loop, period", [
+    ("0.0125", None, "the physics timestep 0.005 s"),  # the loop runs every physics step
+    ("0.015", "discrete", "the wheel-speed loop period 0.01 s"),  # 100 Hz in Python
+])
+def test_control_dt_not_a_multiple_of_the_loop_on_mujoco(tmp_path, control_dt, speed_loop, period):
+    """On the mujoco backend control_dt must be a whole multiple of the physics step (the
+    wheel-speed loop in the physics) or of the discrete loop's period."""
     path = tmp_path / "dt.toml"
-    path.write_text(_edit("control_dt = 0.01", "control_dt = 0.015"))
+    text = _edit("control_dt = 0.01", f"control_dt = {control_dt}")
+    if speed_loop:
+        text = text.replace("[conditions]", f'[conditions]\nspeed_loop = "{speed_loop}"') if "[conditions]" in text \
+            else text + f'\n[conditions]\nspeed_loop = "{speed_loop}"\n'
+    path.write_text(text)
     out = tmp_path / "out"
     proc = _cli("run", str(path), "--backend", "mujoco", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2
     line, = proc.stderr.strip().splitlines()
-    assert line.startswith(f"error: {path}: control_dt: 0.015 s must be a whole multiple")
+    assert line.startswith(f"error: {path}: control_dt: {control_dt} s must be a whole multiple of {period}")
     assert not out.exists()
 
 

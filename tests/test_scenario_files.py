@@ -136,8 +136,11 @@ def _base() -> dict:
      "formation.angles"),
     (lambda d: d["reference"].update(period=0.0), "reference.period"),
     (lambda d: d["controller"].update(eta_v=-1.0), "controller.eta_v"),
-    # on mujoco: control_dt must be a multiple of the 100 Hz loop; robots must not overlap
-    (lambda d: d.update(backend="mujoco", control_dt=0.005), "control_dt"),
+    # on mujoco: control_dt must be a multiple of the physics step (the wheel-speed loop in
+    # the physics) or of the 100 Hz loop (speed_loop = "discrete"); robots must not overlap
+    (lambda d: d.update(backend="mujoco", control_dt=0.0125), "control_dt"),
+    (lambda d: d.update(backend="mujoco", control_dt=0.005, conditions={"speed_loop": "discrete"}),
+     "control_dt"),
     (lambda d: (d.update(backend="mujoco"), d["robots"][1].update(pose=[0.05, 0.0, 0.0])),
      "robots[1].pose"),
 ])
@@ -155,8 +158,8 @@ def test_invalid_values_name_their_field(change, field):
 def test_check_backend_for_an_override():
     """A kinematic scenario run with --backend mujoco is checked for the mujoco rules."""
     data = _base()
-    data["control_dt"] = 0.015
+    data["control_dt"] = 0.0125
     s = scenario_from_dict(data, source="k.toml")  # fine on kinematic
     s.check_backend("kinematic")
-    with pytest.raises(ConfigError, match=r"^k.toml: control_dt: 0.015 s must be a whole"):
+    with pytest.raises(ConfigError, match=r"^k.toml: control_dt: 0.0125 s must be a whole"):
         s.check_backend("mujoco")

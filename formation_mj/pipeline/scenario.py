@@ -352,10 +352,15 @@ def _check_backend(backend: str, control_dt: float, conditions: Conditions,
     check_choice("backend", backend, BACKENDS)
     if backend != "mujoco":
         return
-    whole_multiple("control_dt", control_dt, conditions.speed_loop_period,
-                   "the wheel-speed loop period",
-                   context=f"(conditions.speed_loop_rate = {conditions.speed_loop_rate:g} Hz) on the "
-                           "mujoco backend")
+    if conditions.speed_loop == "physics":  # the loop runs every physics step
+        whole_multiple("control_dt", control_dt, conditions.physics_timestep, "the physics timestep",
+                       context=f"(conditions.physics_timestep = {conditions.physics_timestep:g} s) on "
+                               "the mujoco backend")
+    else:
+        whole_multiple("control_dt", control_dt, conditions.speed_loop_period,
+                       "the wheel-speed loop period",
+                       context=f"(conditions.speed_loop_rate = {conditions.speed_loop_rate:g} Hz, "
+                               "speed_loop = 'discrete') on the mujoco backend")
     pairs = _overlapping_pairs(placements)
     if pairs:
         j, i, gap, need = pairs[0]
