@@ -32,7 +32,7 @@ import numpy as np
 from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
-from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_start, robots_may_touch
+from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_end, ramp_start, robots_may_touch
 
 class ThreadedMujocoBatch(SimulatorBatch):
     """B `MujocoSimulator` copies whose physics runs in ``threads`` C threads.
@@ -125,9 +125,10 @@ class ThreadedMujocoBatch(SimulatorBatch):
         start, clamped, beyond = ramp_start(reference, qpos[chosen][:, first._wheel_qpos],
                                             qvel[chosen][:, first._wheel_dof], setpoint, first._dt,
                                             *(g[chosen] for g in gains))
+        end, slew = ramp_end(reference, start, first.control_dt)
         for k, sim in enumerate(moving):
             sim._start_step(mode)
-            sim._write_ramp(reference[k], start[k], bool(clamped[k]), beyond[k])
+            sim._write_ramp(reference[k], start[k], bool(clamped[k]), beyond[k], end[k], slew[k])
 
     def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
         """Every copy's qpos and qvel, stacked once per change of state."""

@@ -170,6 +170,16 @@ def ramp_start(reference, theta, omega, setpoint, dt, kp_t, kd_t, motor_k, r_ove
     return setpoint, clamped, beyond
 
 
+def ramp_end(reference, start, control_dt):
+    """Where the position setpoint's ramp ends after ``control_dt`` [s], θ_ref + ω_ref·τ
+    [rad], and its slew limit |ω_ref| (with a margin, and a floor for ω_ref = 0) [rad/s],
+    for wheels ``[..., N, 2]``."""
+    slew = np.abs(reference)
+    slew *= _SLEW_MARGIN
+    slew += _HOLD_SLEW
+    return start + reference * control_dt, slew
+
+
 NO_COLLISIONS = Collisions((), ())
 # A contact between robots i and j needs their body discs to overlap once tilt is allowed
 # for: a robot tilted by φ reaches up to top_plate_height·sin φ further out.
@@ -569,19 +579,21 @@ class MujocoSimulator(Simulator):
                 self._dt, self._kp_t, self._kd_t, self._motor_k, self._r_over_k, self._k_over_r,
                 self._battery)
 
-    def _write_ramp(self, reference: np.ndarray, start: np.ndarray, clamped: bool, beyond: np.ndarray) -> None:
+    def _write_ramp(self, reference: np.ndarray, start: np.ndarray, clamped: bool, beyond: np.ndarray,
+                    end: np.ndarray | None = None, slew: np.ndarray | None = None) -> None:
         """Write `ramp_start`'s result: the activation (where a demand was beyond the clamp),
-        the end of the ramp and the speed setpoint into ctrl, the slew limits."""
+        the ramp's ``end`` θ_ref + ω_ref·control_dt and the speed setpoint into ctrl, the
+        ``slew`` limits (a batch stepper passes ``end`` and ``slew`` computed for all its
+        copies at once, by `ramp_end`)."""
         if clamped:
             self._act[self._slew_act] = start
             self._saturated |= beyond
+        if end is None:
+            end, slew = ramp_end(reference, start, self.control_dt)
         ctrl = self._ctrl_all
-        ctrl[self._ctrl] = start + reference * self.control_dt
+        ctrl[self._ctrl] = end
         ctrl[self._ctrl + 1] = reference
-        slew = np.abs(reference).ravel()
-        slew *= _SLEW_MARGIN
-        slew += _HOLD_SLEW
-        self._dynprm[self._slew_prm] = slew
+        self._dynprm[self._slew_prm] = slew.reshape(-1)
         self._reference = reference
         self._readout_current = False
 
