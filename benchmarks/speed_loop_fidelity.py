@@ -40,7 +40,7 @@ from formation_mj.pipeline import runner
 from formation_mj.pipeline.scenario import load_scenario
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from physics_speed import transport_loop  # noqa: E402  (the interleaved timing)
+from physics_speed import slippery_slip, transport_loop  # noqa: E402  (the same probes and timing)
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "envs" / "transport_pentagon.toml"
@@ -48,10 +48,13 @@ BURGER = ROBOTS["burger"]
 LOOPS = ("physics", "discrete")
 
 
-def lifted_wheel_step(robot, conditions: Conditions, seconds: float = 1.0, control_dt: float = 0.01):
-    """Times [s], left-wheel speeds [rad/s] and the target of a step to half the wheel's top
-    speed, the chassis held 0.5 m above the floor (put back every control step)."""
-    target = 0.5 * min(robot.wheel_speed_limit, robot.motor.no_load_speed)
+def lifted_wheel_step(robot, conditions: Conditions, seconds: float = 1.0, control_dt: float = 0.01,
+                      target: float | None = None):
+    """Times [s], left-wheel speeds [rad/s] and the target of a wheel-speed step (by default
+    to half the wheel's top speed), the chassis held 0.5 m above the floor (put back every
+    control step): the wheels spin free. tests/test_speed_loop.py asserts on it too."""
+    if target is None:
+        target = 0.5 * min(robot.wheel_speed_limit, robot.motor.no_load_speed)
     sim = MujocoSimulator([RobotPlacement(robot)], control_dt, conditions)
     q, v = sim._qpos_adr[0], sim._dof_adr[0]
     held = sim.data.qpos[q:q + 7].copy()
@@ -87,15 +90,6 @@ def straight_line_speed(conditions: Conditions) -> float:
         if k >= 200:
             speeds.append(sim.body_velocities()[0, 0])
     return float(np.mean(speeds))
-
-
-def slippery_slip(conditions: Conditions) -> float:
-    sim = MujocoSimulator([RobotPlacement(BURGER)], 0.01, conditions.replace(floor_friction=0.05))
-    slips = []
-    for _ in range(100):
-        sim.step(np.array([[0.15, 0.0]]))
-        slips.append(sim.slip_ratios()[0].mean())
-    return float(np.mean(slips))
 
 
 def demo_figures(loop: str, seconds: float) -> dict[str, float]:

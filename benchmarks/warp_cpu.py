@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import time
 
 import mujoco
@@ -268,7 +269,10 @@ def main() -> None:
     print(f"CPU MuJoCo {mujoco.__version__}: {args.worlds} worlds x {args.steps} steps, "
           f"{1e6 * cpu_s / (args.worlds * args.steps):.1f} us per world-step (one thread); "
           f"max ncon {ncon}, max nefc {nefc}; bodies moved up to {moved:.3f} m")
-    if not args.skip_warp:
+    if not args.skip_warp and importlib.util.find_spec("mujoco_warp") is None:
+        print("mujoco_warp not importable: the Warp rows are skipped (pip install mujoco-warp "
+              "into a virtualenv to run them; docs/scaling.md)")
+    elif not args.skip_warp:
         import mujoco_warp
         import warp
         nconmax, njmax = 2 * ncon, 2 * nefc
@@ -278,7 +282,9 @@ def main() -> None:
               f"{1e6 * rest / (args.worlds * (args.steps - 1)):.1f} us per world-step; "
               f"used {used}; max position difference vs CPU MuJoCo "
               f"{position_error(model, qpos, ref):.2e} m")
-    if args.mjx:
+    if args.mjx and importlib.util.find_spec("mujoco.mjx") is None:
+        print("mujoco.mjx not importable: the MJX rows are skipped (pip install mujoco-mjx jax)")
+    elif args.mjx:
         import jax
         mm = mjx_compatible()
         mstart = settled_data(mm)

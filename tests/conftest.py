@@ -45,3 +45,20 @@ def live_children():
     """``live_children(pid)``: (pid, name) of the live child processes of ``pid`` (to check
     that no encoder outlives a run)."""
     return _live_children
+
+
+def load_benchmark(name: str):
+    """The script ``benchmarks/<name>.py`` as a module, for tests that assert on the very
+    probe a benchmark prints (so a table and its test bound cannot measure different things)."""
+    import importlib.util
+    import sys
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    module_name = f"benchmark_{name}"
+    if module_name not in sys.modules:
+        sys.path.insert(0, str(path.parent))  # a benchmark may import its sibling scripts
+        spec = importlib.util.spec_from_file_location(module_name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[module_name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[module_name]

@@ -20,24 +20,18 @@ from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.world import RobotPlacement
 
+from conftest import load_benchmark
+
 BURGER = ROBOTS["burger"]
 
 
 def lifted_wheel_step(robot, conditions: Conditions, target: float, seconds: float = 1.0,
                       control_dt: float = 0.01):
-    """Times [s] and left-wheel speeds [rad/s] of a wheel-speed step to ``target`` with the
-    chassis held 0.5 m above the floor (put back every control step): the wheels spin free."""
-    sim = MujocoSimulator([RobotPlacement(robot)], control_dt, conditions)
-    q, v = sim._qpos_adr[0], sim._dof_adr[0]
-    held = sim.data.qpos[q:q + 7].copy()
-    held[2] = 0.5
-    times, speeds = [0.0], [0.0]
-    for _ in range(int(round(seconds / control_dt))):
-        sim.data.qpos[q:q + 7], sim.data.qvel[v:v + 6] = held, 0.0
-        sim.step(np.full((1, 2), target), "wheels")
-        times.append(sim.time)
-        speeds.append(sim.wheel_speeds()[0, 0])
-    return np.array(times), np.array(speeds)
+    """Times [s] and left-wheel speeds [rad/s] of a wheel-speed step to ``target``, the chassis
+    held up (benchmarks/speed_loop_fidelity.py's probe, so the table and the bounds agree)."""
+    t, w, _ = load_benchmark("speed_loop_fidelity").lifted_wheel_step(robot, conditions, seconds, control_dt,
+                                                                    target)
+    return t, w
 
 
 def step_target(robot) -> float:

@@ -25,9 +25,6 @@ comparison cannot pass on a scene that stands still.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,6 +32,8 @@ import pytest
 pytest.importorskip("mujoco_warp")
 
 from formation_mj.physics.conditions import Conditions  # noqa: E402
+
+from conftest import load_benchmark  # noqa: E402
 
 # [m] (median over worlds, max), see the module docstring
 BOUNDS = {"discrete": (1e-5, 1e-4), "physics": (None, 1e-3), None: (None, 1e-3)}
@@ -44,19 +43,10 @@ SPEED_LOOPS = (["physics", "discrete"] if "speed_loop" in {f.name for f in datac
                else [None])
 
 
-def _bench():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "warp_cpu.py"
-    spec = importlib.util.spec_from_file_location("warp_cpu_bench", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("speed_loop", SPEED_LOOPS)
 def test_warp_cpu_matches_cpu_mujoco(speed_loop):
-    bench = _bench()
+    bench = load_benchmark("warp_cpu")
     model = bench.transport_model(speed_loop)
     start = bench.settled_data(model)
     cmd = bench.make_command(model, start, NWORLD, NSTEP)
