@@ -12,7 +12,9 @@ the rounds: on a shared machine other processes only ever slow a round down):
     it, env steps/s against VMAS ``transport`` (4 holonomic agents) with one env, its
     actions pre-drawn (target ≥ 1.5×), and the same at ``physics_timestep`` 10 ms.
 (2) batched env (``vector_env(num_envs=32)``): per copy-step time over the raw ``mj_step``
-    time it contains (threads=1; target ≤ 1.05×), and 2 threads over 1 (target ≥ 1.8×).
+    time it contains (threads=1; target ≤ 1.05×), and 2 threads over 1 (target ≥ 1.8×): one
+    env per protocol whose rounds alternate 1 and 2 threads (``env.batch.threads``), so the
+    two settings step the same copies from the same memory.
 
 Actions: ``random`` (uniform in [-1, 1]², the robots scatter, episodes end every ~70 steps
 and auto-reset inside the timed steps) and ``tracking`` (a proportional law on each
@@ -149,6 +151,61 @@ class VmasRound:
         return time.perf_counter() - start, 0.0
 
 
+def physics_mechanisms(repeats: int) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mujoco import rollout
+
+    env = transport_v0.vector_env(num_envs=32)
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape))
+    sims = env.batch.sims
+    models, datas = [s.model for s in sims], [s.data for s in sims]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(models[0], spec)
+    state = np.empty((32, nstate))
+    out = np.empty((32, 20, nstate))
+    ctrl = np.stack([d.ctrl for d in datas])[:, None, :]
+    pool = ThreadPoolExecutor(2)
+
+    def threaded(n):
+        def share(chunk):
+            for k in chunk:
+                mujoco.mj_step(models[k], datas[k], 20)
+        if n == 1:
+            share(range(32))
+        else:
+            list(pool.map(share, [range(0, 16), range(16, 32)]))
+
+    runners = {n: rollout.Rollout(nthread=n) for n in (1, 2)}
+    scratch = {n: [mujoco.MjData(models[0]) for _ in range(n)] for n in (1, 2)}
+
+    def rolled(n):
+        for k in range(32):
+            mujoco.mj_getState(models[k], datas[k], state[k], spec)
+        warm = np.stack([d.qacc_warmstart for d in datas])
+        runners[n].rollout(models, scratch[n], state, ctrl, nstep=20, initial_warmstart=warm, state=out)
+        for k in range(32):
+            mujoco.mj_setState(models[k], datas[k], out[k, -1], spec)
+
+    cases = {("threads", 1): lambda: threaded(1), ("threads", 2): lambda: threaded(2),
+             ("rollout", 1): lambda: rolled(1), ("rollout", 2): lambda: rolled(2)}
+    times = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, run in cases.items():
+            start = time.perf_counter()
+            for _ in range(5):
+                run()
+            times[name].append((time.perf_counter() - start) / 5)
+    for (kind, n), t in times.items():
+        print(f"    {kind:8s} {n} thread{'s' if n > 1 else ' '}: {min(t) * 1e3:6.1f} ms per batch step "
+              f"({min(times[('threads', 1)]) / min(t):.2f}× threads, 1 thread)")
+    for r in runners.values():
+        r.close()
+    pool.shutdown()
+    env.close()
+
+
 def best(rounds, steps: int, repeats: int) -> dict:
     """Interleaved rounds of every entry of ``rounds``; the best seconds per step of each."""
     per_step = {name: [] for name in rounds}
@@ -203,20 +260,27 @@ def main() -> None:
         print(line)
 
     print("\n(2) batched env, 32 copies: per copy-step time over the raw mj_step it contains; threads")
-    rounds = {}
+    print("    (one env per protocol, its rounds alternating 1 and 2 threads: the same copies, the same")
+    print("    memory, no other batch competing for the caches)")
     for protocol in ("random", "tracking"):
-        rounds[(protocol, 1)] = VectorRound(protocol, 32, 1)
-        rounds[(protocol, 2)] = VectorRound(protocol, 32, 2)
-    results = best(rounds, max(steps // 4, 10), repeats)
-    for protocol in ("random", "tracking"):
-        step1, phys1 = results[(protocol, 1)]
-        step2, _ = results[(protocol, 2)]
-        print(f"    {protocol:8s} 1 thread : {32 / step1:6.0f} copy-steps/s, per copy-step {step1 / 32 * 1e6:6.0f} us, "
-              f"mj_step {phys1 / 32 * 1e6:6.0f} us, ratio {step1 / phys1:.3f}× ({verdict(step1 / phys1, 1.05, False)})")
-        print(f"    {protocol:8s} 2 threads: {32 / step2:6.0f} copy-steps/s, {step1 / step2:.2f}× one thread "
-              f"({verdict(step1 / step2, 1.8, True)})")
-    for r in rounds.values():
+        r = VectorRound(protocol, 32, 1)
+        rounds = {1: [], 2: []}
+        for _ in range(repeats):
+            for threads in (1, 2):
+                r.env.batch.threads = threads
+                seconds, phys = r.run(max(steps // 4, 10))
+                rounds[threads].append((seconds, phys))
+        step1, phys1 = min(rounds[1])
+        step2 = min(rounds[2])[0]
+        print(f"    {protocol:8s} 1 thread : {32 * max(steps // 4, 10) / step1:6.0f} copy-steps/s, ratio to mj_step "
+              f"{step1 / phys1:.3f}× ({verdict(step1 / phys1, 1.05, False)})")
+        print(f"    {protocol:8s} 2 threads: {step1 / step2:.2f}× one thread ({verdict(step1 / step2, 1.8, True)})")
         r.env.close()
+    print("\n(3) the copies' physics alone, 32 copies x one 0.1 s control step (20 mj_steps): Python")
+    print("    threads calling mj_step on each copy's own MjData (what ThreadedMujocoBatch does) against")
+    print("    mujoco.rollout with its persistent pool (state and warm start copied in, the last state")
+    print("    copied back into each copy's MjData), interleaved rounds")
+    physics_mechanisms(repeats)
     print(f"\nload average {os.getloadavg()[0]:.2f} at end")
 
 

@@ -10,10 +10,11 @@ every copy's ``qpos``/``qvel`` once and compute poses, velocities and tilts with
 across the batch, by the same formulas as `MujocoSimulator`'s readers, so copy b equals a
 single simulator stepped with the same commands bit for bit.
 
-Why threads over ``mujoco.rollout``: rollout copies the full state in and out of its
-thread-local data on every call and records the state of every physics step; here each
-copy keeps its own ``MjData`` between control steps and nothing is copied
-(benchmarks/env_speed.py measures both).
+Why threads over ``mujoco.rollout``: rollout copies the full state (and the solver's warm
+start) in and out of its thread-local data on every call and records the state of every
+physics step; here each copy keeps its own ``MjData`` between control steps and nothing is
+copied. Measured (benchmarks/vector_env_speed.py (3), 32 copies × 20 physics steps): the
+same time with one thread, and 2.02× against rollout's 1.89× with two.
 
 Only the in-physics wheel-speed loop (``Conditions.speed_loop = "physics"``, one
 ``mj_step`` call per control step) can be stepped this way; a batch of copies under the
@@ -59,6 +60,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         # readers; a copy's data written directly (not through step/reset) is seen at the
         # next step
         self._state = None
+        self._buffers = None  # (qpos, qvel) arrays the workers fill during a step
         self._constants = None  # (the copies' conditions, their gains and monitor intervals)
         # every copy has the same model structure: one set of indices serves all
         self._pos_idx, self._quat_idx = first._pos_idx, first._quat_idx
@@ -78,10 +80,17 @@ class ThreadedMujocoBatch(SimulatorBatch):
             self._pool = None
 
     # --- stepping ---------------------------------------------------------------------
-    def _step_share(self, share: Sequence[MujocoSimulator]) -> None:
+    def _step_share(self, share: Sequence[tuple[int, MujocoSimulator]]) -> None:
+        """Step copies ``(b, sim)``; each copy's new qpos and qvel go into the batch's arrays
+        right after its step, while they are still in the cache (stacking them afterwards,
+        once the other copies' physics has run, read them cold)."""
         nstep = self.nstep
-        for sim in share:
-            mujoco.mj_step(sim.model, sim.data, nstep)
+        qpos, qvel = self._buffers
+        for b, sim in share:
+            data = sim.data
+            mujoco.mj_step(sim.model, data, nstep)
+            qpos[b] = data.qpos
+            qvel[b] = data.qvel
 
     def step(self, commands, mode="unicycle", active=None):
         commands = check_commands(commands, self.n_envs, self.n_robots)
@@ -89,14 +98,17 @@ class ThreadedMujocoBatch(SimulatorBatch):
         moving = [self.sims[b] for b in chosen]
         self._state = None  # read the copies afresh: nothing may have written them since
         self._begin(moving, chosen, commands[chosen], mode)
+        qpos, qvel = self._gathered()  # every copy as it is; the moving ones are overwritten
+        self._buffers = (qpos.copy(), qvel.copy())
+        work = list(zip(chosen.tolist(), moving))
         if self.threads == 1 or len(moving) < 2:
-            self._step_share(moving)
+            self._step_share(work)
         else:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(max_workers=self.threads, thread_name_prefix="mj_step")
-            shares = [share for share in np.array_split(np.arange(len(moving)), self.threads) if share.size]
-            list(self._pool.map(self._step_share, [[moving[k] for k in share] for share in shares]))
-        self._state = None
+            shares = [share for share in np.array_split(np.arange(len(work)), self.threads) if share.size]
+            list(self._pool.map(self._step_share, [[work[k] for k in share] for share in shares]))
+        self._state, self._buffers = self._buffers, None
         diverged: list[SimulationDiverged | None] = [None] * self.n_envs
         for sim in moving:
             sim.count_physics_steps(self.nstep)
@@ -122,9 +134,11 @@ class ThreadedMujocoBatch(SimulatorBatch):
         qpos, qvel = self._gathered()
         setpoint = np.stack([sim.data.act for sim in moving])[:, first._slew_act]
         gains, _ = self._per_copy_constants()
-        start, clamped, beyond = ramp_start(reference, qpos[chosen][:, first._wheel_qpos],
-                                            qvel[chosen][:, first._wheel_dof], setpoint, first._dt,
-                                            *(g[chosen] for g in gains))
+        every = len(moving) == self.n_envs  # (then no copies of the stacked arrays are needed)
+        start, clamped, beyond = ramp_start(
+            reference, (qpos if every else qpos[chosen])[:, first._wheel_qpos],
+            (qvel if every else qvel[chosen])[:, first._wheel_dof], setpoint, first._dt,
+            *(g if every else g[chosen] for g in gains))
         end, slew = ramp_end(reference, start, first.control_dt)
         for k, sim in enumerate(moving):
             sim._start_step(mode)
@@ -173,9 +187,11 @@ class ThreadedMujocoBatch(SimulatorBatch):
         q_index, v_index, _, _ = moving[0].monitor.watched_intervals()
         _, (centre, inv_half) = self._per_copy_constants()
         qpos, qvel = self._gathered()
-        watched = np.concatenate((qpos[chosen][:, q_index], qvel[chosen][:, v_index]), axis=1)
-        watched -= centre[chosen]
-        watched *= inv_half[chosen]
+        if len(moving) < self.n_envs:
+            qpos, qvel, centre, inv_half = qpos[chosen], qvel[chosen], centre[chosen], inv_half[chosen]
+        watched = np.concatenate((qpos[:, q_index], qvel[:, v_index]), axis=1)
+        watched -= centre
+        watched *= inv_half
         plausible = np.abs(watched).max(axis=1) <= 1.0  # False for NaN too
         return np.flatnonzero(warned | ~plausible)
 

@@ -288,6 +288,8 @@ class MujocoSimulator(Simulator):
         # ctrl index of each motor's first input: the voltage (discrete loop) or the position
         # setpoint, then the velocity setpoint and the voltage (physics loop)
         self._ctrl = m.actuator_ctrladr[self._actuator]
+        # physics loop: a motor's controls are (position, speed, voltage) from its ctrladr on
+        self._ctrl_speed, self._ctrl_voltage = self._ctrl + 1, self._ctrl + 2
         self._slew_act = m.actuator_actadr[self._actuator]  # the slewed position setpoint (physics loop)
         self._motor_k = self._per_wheel([r.motor.motor_constant for r in self.robots])
         self._pos_idx = self._qpos_adr[:, None] + np.arange(3)
@@ -531,7 +533,7 @@ class MujocoSimulator(Simulator):
             self._saturated |= self._voltage != command
             if self.physics_loop:
                 self._begin_voltage()
-                ctrl[self._ctrl + 2] = self._voltage
+                ctrl[self._ctrl_voltage] = self._voltage
             else:
                 ctrl[self._ctrl] = self._voltage
         elif self.physics_loop:
@@ -556,7 +558,7 @@ class MujocoSimulator(Simulator):
             self._gains_for_voltage = True
             self._write_gains()
         d.ctrl[self._ctrl] = d.act[self._slew_act]
-        d.ctrl[self._ctrl + 1] = 0.0
+        d.ctrl[self._ctrl_speed] = 0.0
         self.model.actuator_dynprm[self._actuator, 7] = _HOLD_SLEW
         self._readout_current = True
 
@@ -568,7 +570,7 @@ class MujocoSimulator(Simulator):
             self._gains_for_voltage = False
             self._write_gains()
             self._act[self._slew_act] = self._qpos[self._wheel_qpos] + self._held_lead
-            self._ctrl_all[self._ctrl + 2] = 0.0
+            self._ctrl_all[self._ctrl_voltage] = 0.0
         start, clamped, beyond = ramp_start(reference, *self._ramp_inputs())
         self._write_ramp(reference, start, bool(clamped), beyond)
 
@@ -592,7 +594,7 @@ class MujocoSimulator(Simulator):
             end, slew = ramp_end(reference, start, self.control_dt)
         ctrl = self._ctrl_all
         ctrl[self._ctrl] = end
-        ctrl[self._ctrl + 1] = reference
+        ctrl[self._ctrl_speed] = reference
         self._dynprm[self._slew_prm] = slew.reshape(-1)
         self._reference = reference
         self._readout_current = False
