@@ -13,8 +13,9 @@ single simulator stepped with the same commands bit for bit.
 Why threads over ``mujoco.rollout``: rollout copies the full state (and the solver's warm
 start) in and out of its thread-local data on every call and records the state of every
 physics step; here each copy keeps its own ``MjData`` between control steps and nothing is
-copied. Measured (benchmarks/vector_env_speed.py (3), 32 copies × 20 physics steps): the
-same time with one thread, and 2.02× against rollout's 1.89× with two.
+copied. Measured (benchmarks/vector_env_speed.py (3), 32 copies × 20 physics steps, two
+runs): the same time with one thread (rollout 0.94–1.01× of this), and with two threads
+1.70–2.02× one against rollout's 1.77–1.89× — no better, with copies to keep in step.
 
 Only the in-physics wheel-speed loop (``Conditions.speed_loop = "physics"``, one
 ``mj_step`` call per control step) can be stepped this way; a batch of copies under the
