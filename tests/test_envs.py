@@ -254,3 +254,31 @@ def test_transport_takes_its_task_from_a_scenario_file():
     assert transport(scenario=str(path), n_robots=3).possible_agents == ["robot_0", "robot_1", "robot_2"]
     with pytest.raises(ConfigError, match="no such scenario file"):
         transport(scenario="envs/missing.toml")
+
+
+def test_carrying_the_box_to_the_end_beats_ending_early():
+    """Every step is worth >= 0 (the alive bonus pays for the capped shaping costs) and a
+    failure costs its weight: a policy that crashes loses against one that keeps going."""
+    from formation_mj.envs import transport_v0
+    from formation_mj.rl import evaluation, policies
+
+    env = transport_v0.parallel_env(backend="kinematic", max_cycles=60)
+    obs, _ = env.reset(seed=0)
+    assert env.params["w_alive"] == 1.0
+    controller = policies.make("s000_saturated_tracking", env)
+    held = evaluation.evaluate(controller, episodes=1, seed=0)
+    assert held["lengths"] == [60] and held["mean_return"] > 0.5 * 60  # measured 50.4
+    # two robots driven into each other: the episode ends on a collision
+    crash = transport_v0.parallel_env(backend="kinematic", max_cycles=60)
+    crash.reset(seed=0)
+    total, steps = 0.0, 0
+    while crash.agents:
+        actions = {a: np.array([1.0, 0.0]) if a in ("robot_0", "robot_1") else np.zeros(2) for a in crash.agents}
+        actions["robot_1"] = np.array([1.0, 1.0])
+        _, rewards, terms, truncs, infos = crash.step(actions)
+        total += rewards["robot_0"]
+        steps += 1
+        for value in (infos["robot_0"][f"reward_{name}"] for name in ("alive", "cap")):
+            assert value >= 0.0
+    assert steps < 60 and infos["robot_0"]["collision"]
+    assert total < held["mean_return"] - 10.0

@@ -14,8 +14,9 @@ from formation_mj.errors import ConfigError
 
 RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.3), "action_delay": (0, 2),
                              "floor_friction": (0.3, 1.0), "payload_mass": (1.0, 4.0)})
-INFO_ARRAYS = ("t", "payload_dropped", "collision", "flipped", "reward_formation", "reward_payload_slip",
-               "reward_tilt", "reward_control", "reward_collision", "reward_drop", "reward_diverged")
+INFO_ARRAYS = ("t", "payload_dropped", "collision", "flipped", "reward_alive", "reward_formation",
+               "reward_payload_slip", "reward_tilt", "reward_control", "reward_cap", "reward_collision",
+               "reward_drop", "reward_diverged")
 
 
 def _rows(d, agents):

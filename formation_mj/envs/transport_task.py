@@ -65,6 +65,9 @@ ARGUMENTS = [
     Argument("start_noise", (0.02, 0.05), "uniform start perturbation (position [m], heading [rad])",
              numbers_in(("position [m]", "heading [rad]"), 0.0, 1.0)),
     Argument("k_neighbors", 2, "nearest robots in each observation", integer_in(1, 15)),
+    Argument("w_alive", 1.0, "reward for every step of the episode; the shaping costs of a step are "
+             "capped at it, so a step is never worth less than 0 and ending an episode early never pays",
+             number_in(0.0, 1e6)),
     Argument("w_formation", 1.0, "weight of the mean place error [1/m]", number_in(0.0, 1e6)),
     Argument("w_payload_slip", 1.0, "weight of the box's speed relative to its carriers [s/m]", number_in(0.0, 1e6)),
     Argument("w_tilt", 1.0, "weight of the box's tilt [1/rad]", number_in(0.0, 1e6)),
@@ -107,10 +110,13 @@ def state_layout(n: int) -> ObservationLayout:
 
 
 REWARD_TERMS = [
+    ("alive", "+w_alive every step"),
     ("formation", "−w_formation · mean_i ‖place_i − p_i‖"),
     ("payload_slip", "−w_payload_slip · ‖Δ(box − carriers' centroid)‖ / control_dt"),
     ("tilt", "−w_tilt · box tilt"),
     ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
+    ("cap", "+ the amount by which formation + payload_slip + tilt + control cost more than "
+            "w_alive (usually 0): the step's shaping never goes below −w_alive"),
     ("collision", "−w_collision if any two robots touch"),
     ("drop", "−w_drop if the box dropped this step"),
     ("diverged", "−w_diverged if the physics diverged this step (formation and tilt are then "
@@ -251,7 +257,8 @@ class StepOutcome:
 
 def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start_height: np.ndarray | None,
           sound: np.ndarray, contacts: np.ndarray, tilts: np.ndarray, p: Mapping[str, Any]) -> StepOutcome:
-    """Reward parts and episode ends of B copies. ``actions`` [B, N, 2] after clipping;
+    """Reward parts (`REWARD_TERMS`: the alive bonus, the shaping costs capped at it, the
+    failure penalties) and episode ends of B copies. ``actions`` [B, N, 2] after clipping;
     ``sound`` [B]: the copy's physics did not diverge (a diverged copy's ``now`` is its last
     good snapshot and its contacts and tilts are not read); ``contacts`` [B, N] and ``tilts``
     [B, N] from the simulators; ``box_start_height`` [B] [m] or None without a box."""
@@ -266,11 +273,18 @@ def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start
         dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
     collided = sound & contacts.any(axis=1)
     flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
-    parts = {
+    alive = np.full(len(error), float(p["w_alive"]))
+    shaping = {
         "formation": -p["w_formation"] * error.mean(axis=1),
         "payload_slip": -p["w_payload_slip"] * slip,
         "tilt": -p["w_tilt"] * now.box[:, 4],
         "control": -p["w_control"] * np.mean(np.sum(actions ** 2, axis=2), axis=1),
+    }
+    cost = -sum(shaping.values())
+    parts = {
+        "alive": alive,
+        **shaping,
+        "cap": np.maximum(cost - alive, 0.0),  # the shaping cost beyond w_alive is given back
         "collision": -p["w_collision"] * collided,
         "drop": -p["w_drop"] * dropped,
         "diverged": -p["w_diverged"] * ~sound,

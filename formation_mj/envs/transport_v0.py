@@ -185,7 +185,13 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
     (per-robot fields repeat for every robot).
 
     **Reward**: one team reward, the same for every agent, the sum of the parts reported as
-    ``infos[agent]["reward_<part>"]``:
+    ``infos[agent]["reward_<part>"]``. Every step pays ``w_alive`` and its shaping costs
+    (formation, payload slip, tilt, control) are capped at ``w_alive``, so a step is never
+    worth less than 0; a failure (drop, collision, flip, divergence) costs its weight on the
+    step it happens and ends a sum that could only have grown. Carrying the box to the time
+    limit is therefore the best return a policy can get. (With costs alone, ending early
+    paid: the seed 000 controller scored about −54 over a full 300-step episode, a crash at
+    step 25 about −20, and PPO learnt to crash.)
 
 {table(["part", "value"], REWARD_TERMS)}
 
