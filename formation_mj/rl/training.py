@@ -10,6 +10,7 @@ checkpoints, resume, TensorBoard logs, a progress bar, seeds and a learning-curv
 
 from __future__ import annotations
 
+import collections
 import csv
 import functools
 import json
@@ -103,13 +104,15 @@ class LearningCurveCallback(BaseCallback):
 
 class TqdmCallback(BaseCallback):
     """A tqdm bar over the timesteps of this learn() call (SB3's own progress bar needs
-    ``rich`` too; this one needs tqdm only)."""
+    ``rich`` too; this one needs tqdm only), showing the mean return and length of the last
+    100 episodes (from the ``episode`` infos of Monitor / VecMonitor) as it learns."""
 
     def __init__(self, total: int, initial: int = 0):
         super().__init__()
         self.total = total
         self.initial = initial
         self.bar = None
+        self._episodes: collections.deque = collections.deque(maxlen=100)
 
     def _on_training_start(self) -> None:
         from tqdm import tqdm
@@ -119,7 +122,15 @@ class TqdmCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)
+        for info in self.locals.get("infos", []):
+            if "episode" in info:
+                self._episodes.append((float(info["episode"]["r"]), int(info["episode"]["l"])))
         return True
+
+    def _on_rollout_end(self) -> None:
+        if self._episodes:
+            returns, lengths = zip(*self._episodes)
+            self.bar.set_postfix(ret=f"{np.mean(returns):.4g}", len=f"{np.mean(lengths):.0f}")
 
     def _on_training_end(self) -> None:
         if self.bar is not None:
