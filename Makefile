@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --upgrade pip
 	$(VPY) -m pip install $(TORCH_LINKS) $(TORCH)
-	$(VPY) -m pip install -e '.[dev,rl]'
+	$(VPY) -m pip install -e '.[dev,rl,ray]'
 	touch $(STAMP)
 
 demo: .venv

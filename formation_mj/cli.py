@@ -9,6 +9,11 @@
                        [--workers W] [--threads T] [--resume] [--backend ...] [--preset ...]
                        [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
+                          [--out FILE]
+    formation-mj compare --task {transport,tracking} --policies P1,P2 [--grid FIELD=V1,V2 ...]
+                         [--grid-file FILE] [--episodes K] [--seed S] [--max-steps N]
+                         [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
+                         [--backend ...] [--preset ...] [--n-robots N] [--no-progress]
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
 (default ``runs/<scenario name>/``). DIR must be new or empty, or hold an earlier run that
@@ -17,6 +22,10 @@ never mixes two runs' files (`formation_mj.pipeline.output`). ``demo`` runs
 ``envs/transport_pentagon.toml`` on the MuJoCo backend with video (default ``runs/demo/``).
 ``run --backend both`` runs the scenario on both backends into DIR/kinematic/ and
 DIR/mujoco/ and writes DIR/comparison.json with their metrics side by side (also printed).
+``evaluate`` writes its JSON result to ``<run>/evaluation_<preset>_<seed>.json`` (or
+``--out FILE``) and prints a short summary table. ``compare`` runs policies over a grid of
+conditions into DIR (default ``runs/compare_<task>/``; `formation_mj.rl.compare`), resuming
+an interrupted comparison; bad input exits 2 before anything is written.
 ``list`` prints the robot types, controllers, condition presets and shipped scenarios, one
 line each. ``check`` prints the controller's feasibility report without running (exit
 status 1 if a condition fails).
@@ -90,6 +99,7 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("scenario",
                        help="scenario TOML file, or the name of a shipped one (formation-mj list)")
     _add_training_parsers(sub)
+    _add_compare_parser(sub)
     return parser
 
 
@@ -254,6 +264,8 @@ def _add_training_parsers(sub) -> None:
                           help="condition preset (default: the training run's)")
     evaluate.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
                           help="simulator backend (default: the training run's)")
+    evaluate.add_argument("--out", metavar="FILE", default=None,
+                          help="JSON result file (default: <run>/evaluation_<preset>_<seed>.json)")
 
 
 def _env_overrides(args) -> dict:
@@ -287,6 +299,20 @@ def _train(args) -> int:
     return 0
 
 
+def _evaluation_file(args, result: dict) -> Path:
+    """Where ``evaluate`` writes: --out, or the model's run folder (the folder of
+    train_config.json; checkpoints lie one below it)."""
+    if args.out is not None:
+        return Path(args.out)
+    model = Path(result["model"])
+    run_dir = model.parent
+    if not (run_dir / "train_config.json").exists() and (run_dir.parent / "train_config.json").exists():
+        run_dir = run_dir.parent
+    preset = result.get("env_kwargs", {}).get("preset", "nominal")
+    backend = f"_{args.backend}" if args.backend else ""
+    return run_dir / f"evaluation_{preset}{backend}_{args.seed}.json"
+
+
 def _evaluate(args) -> int:
     import json
 
@@ -294,10 +320,97 @@ def _evaluate(args) -> int:
 
     if args.episodes < 1:
         raise ConfigError("--episodes", f"{args.episodes} must be >= 1")
+    if args.out is not None and Path(args.out).is_dir():
+        raise ConfigError("--out", f"{args.out} is a folder; give a file name")
     result = evaluate_sb3(args.model, episodes=args.episodes, seed=args.seed,
                           env_overrides=_env_overrides(args))
-    print(json.dumps(result, indent=2,
-                     default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    path = _evaluation_file(args, result)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2, default=lambda o: o.tolist()
+                                   if hasattr(o, "tolist") else str(o)) + "\n")
+    except OSError as err:
+        raise ConfigError("--out", f"{path}: cannot write ({err.strerror})") from None
+    rows = [("episodes", result["episodes"]), ("mean return", result["mean_return"]),
+            ("std return", result["std_return"]), ("mean length", result["mean_length"]),
+            ("mean rms error [m]", result["mean_rms_error"]),
+            ("worst max error [m]", result["worst_max_error"]),
+            ("mean saturated fraction", result["mean_saturated_fraction"]),
+            ("mean settling time [s]", result["mean_settling_time"]),
+            ("terminated / truncated", f"{result['terminated']} / {result['truncated']}")]
+    if "payload_dropped" in result:
+        rows.append(("payload dropped", f"{result['payload_dropped']} of {result['episodes']}"))
+    print(f"{result['env']} {result.get('env_kwargs', {})}, seeds {args.seed}..."
+          f"{args.seed + args.episodes - 1}")
+    for name, value in rows:
+        text = "-" if value is None else f"{value:.4g}" if isinstance(value, float) else str(value)
+        print(f"  {name:26s} {text}")
+    print(f"wrote {path}")
+    return 0
+
+
+# --- compare (formation_mj.rl.compare) ---------------------------------------------------------
+def _add_compare_parser(sub) -> None:
+    compare = sub.add_parser("compare", help="compare policies over a grid of conditions")
+    compare.add_argument("--task", choices=("transport", "tracking"), required=True)
+    compare.add_argument("--policies", default="s000_saturated_tracking",
+                         help="comma-separated: controller names, shipped policy names, model "
+                              "files / run folders, or LABEL=PATH (default: "
+                              "s000_saturated_tracking)")
+    compare.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
+                         help="a grid axis (repeatable): a Conditions or channel field, preset, "
+                              "or randomize.FIELD=LOW:HIGH,...; default floor_friction="
+                              "1.0,0.3,0.1,0.05 x voltage_scale=1.0,0.7,0.5,0.35")
+    compare.add_argument("--grid-file", metavar="FILE", default=None,
+                         help="TOML file with a [grid] table of axes (--grid axes win)")
+    compare.add_argument("--episodes", type=int, default=10, help="episodes per cell")
+    compare.add_argument("--seed", type=int, default=0,
+                         help="episode j of every cell and policy is seeded SEED + j")
+    compare.add_argument("--max-steps", type=int, default=None,
+                         help="stop every episode after this many steps (quick looks)")
+    compare.add_argument("--out", metavar="DIR", default=None,
+                         help="output folder (default: runs/compare_<task>/); an interrupted "
+                              "comparison resumes there")
+    compare.add_argument("--baseline", default=None,
+                         help="policy the others are compared with (default: the first "
+                              "analytical controller)")
+    compare.add_argument("--workers", type=int, default=0,
+                         help="worker processes (0: in this process)")
+    compare.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
+                         help="run the tasks on Ray: 'auto' (a local Ray) or a cluster address")
+    compare.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
+    compare.add_argument("--preset", default=None, help="condition preset under the grid")
+    compare.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
+    compare.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
+    compare.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _compare(args) -> int:
+    from formation_mj.rl import compare
+
+    env_kwargs = _env_overrides(args)
+    if args.task == "tracking" and "n_robots" in env_kwargs:
+        raise ConfigError("--n-robots", "only the transport environment has several robots")
+    if args.workers < 0:
+        raise ConfigError("--workers", f"{args.workers} must be >= 0")
+    if args.ray is not None and args.workers:
+        raise ConfigError("--workers", "give either --workers or --ray")
+    axes = compare.load_grid_file(args.grid_file) if args.grid_file else []
+    given = compare.parse_grid_options(args.grid)
+    names = {name for name, _ in given}
+    axes = [a for a in axes if a[0] not in names] + given
+    grid = compare.make_grid(axes or None, where="--grid ")
+    policies = [p.strip() for p in args.policies.split(",")]
+    out = Path(args.out) if args.out is not None else Path("runs") / f"compare_{args.task}"
+    comparison = compare.prepare(args.task, policies, grid, out=out, episodes=args.episodes,
+                                 seed=args.seed, max_steps=args.max_steps, env_kwargs=env_kwargs,
+                                 baseline=args.baseline, resamples=args.resamples)
+    cells = len(comparison.cells)
+    print(f"compare {len(comparison.policies)} policies x {cells} cells x {args.episodes} "
+          f"episodes on {args.task} into {out}/ (baseline {comparison.baseline})")
+    result = comparison.run(workers=args.workers, ray=args.ray, progress=not args.no_progress)
+    print(f"computed {len(result.computed)} tasks, reused {len(result.reused)}; wrote "
+          f"{out}/episodes.csv, cells.csv, report.md, heatmaps/")
     return 0
 
 
@@ -312,6 +425,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         args.overwrite)
         if args.command in ("train", "evaluate"):
             return _train(args) if args.command == "train" else _evaluate(args)
+        if args.command == "compare":
+            return _compare(args)
         if args.command == "check":
             return _check(args.scenario)
         return _list()

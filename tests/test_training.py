@@ -363,7 +363,8 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
     assert (out / "model.zip").exists()
     capsys.readouterr()
     assert cli.main(["evaluate", str(out / "model.zip"), "--episodes", "2", "--seed", "0"]) == 0
-    result = json.loads(capsys.readouterr().out)
+    assert "mean return" in capsys.readouterr().out
+    result = json.loads((out / "evaluation_nominal_0.json").read_text())
     assert result["env"] == "tracking" and result["episodes"] == 2
     assert np.isfinite(result["mean_return"]) and result["env_kwargs"]["backend"] == "kinematic"
     # a fresh run into a folder that holds one is refused (it would mix two runs)
