@@ -10,6 +10,7 @@
                        [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
                           [--out FILE]
+    formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
     formation-mj compare --task {transport,tracking} --policies P1,P2 [--grid FIELD=V1,V2 ...]
                          [--grid-file FILE] [--episodes K] [--seed S] [--max-steps N]
                          [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
@@ -95,6 +96,10 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sub.add_parser("list", help="robot types, controllers, condition presets and scenarios")
+    gap = sub.add_parser("gap", add_help=False,
+                         help="every shipped scenario on both backends: the table of what the "
+                              "papers' unicycle hides (formation-mj gap --help)")
+    gap.add_argument("gap_args", nargs="*", help="the options of formation-mj gap --help")
     check = sub.add_parser("check", help="print a scenario's feasibility report without running")
     check.add_argument("scenario",
                        help="scenario TOML file, or the name of a shipped one (formation-mj list)")
@@ -415,7 +420,12 @@ def _compare(args) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(list(argv) if argv is not None else None)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["gap"]:  # its own parser, errors and exit statuses
+        from formation_mj.pipeline import gap
+
+        return gap.main(argv[1:])
+    args = _parser().parse_args(argv)
     try:
         if args.command == "run":
             return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress,
