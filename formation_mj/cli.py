@@ -2,7 +2,7 @@
 
     formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--overwrite]
                               [--video] [--no-progress]
-    formation-mj demo [--out DIR] [--overwrite]
+    formation-mj demo [--out DIR] [--overwrite] [--compare]
     formation-mj list
     formation-mj check SCENARIO
     formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
@@ -55,6 +55,10 @@ from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenarios
 
 DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
+# demo --compare: the seed 000 controller against the shipped randomized policy, side by
+# side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
+DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_randomized", seconds=20.0,
+                    preset="slippery", seed=0)
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
 EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
@@ -94,6 +98,9 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--overwrite", action="store_true",
                       help="replace an earlier run in DIR (whole)")
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    demo.add_argument("--compare", action="store_true",
+                      help="also render the seed 000 controller and the shipped randomized policy "
+                           "side by side on the slippery floor into DIR/compare.mp4")
 
     sub.add_parser("list", help="robot types, controllers, condition presets and scenarios")
     gap = sub.add_parser("gap", add_help=False,
@@ -124,6 +131,33 @@ def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
         return _run_both(scenario, folder, video, progress)
     result = run(scenario, backend=backend, out_dir=folder, video=video, progress=progress)
     return _exit_status(result, scenario)
+
+
+def _demo(args) -> int:
+    """The demo run; with ``--compare`` then the side-by-side video (its policy checked
+    first, so that a missing one is bad input before anything runs)."""
+    if args.compare:
+        from formation_mj.resources import shipped_policy_path
+
+        if shipped_policy_path(DEMO_COMPARE["right"]) is None:
+            raise ConfigError("--compare", f"the shipped policy {DEMO_COMPARE['right']!r} is missing "
+                                           "(baselines/train_shipped_policies.py trains it)")
+    status = _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress, args.overwrite)
+    if status != 0 or not args.compare:
+        return status
+    from formation_mj.rl.side_by_side import side_by_side_video
+
+    path = Path(args.out) / "compare.mp4"
+    print(f"side by side on the {DEMO_COMPARE['preset']} floor, seed {DEMO_COMPARE['seed']}: "
+          f"{DEMO_COMPARE['left']} | {DEMO_COMPARE['right']} -> {path}")
+    summary = side_by_side_video(DEMO_COMPARE["left"], DEMO_COMPARE["right"], path,
+                                 seconds=DEMO_COMPARE["seconds"], preset=DEMO_COMPARE["preset"],
+                                 seed=DEMO_COMPARE["seed"], progress=not args.no_progress)
+    for side in summary["sides"]:
+        print(f"  {side['label']}: last mean place error {side['mean_place_error']:.3f} m"
+              + (f", ended: {side['end']}" if side.get("end") else ""))
+    print(f"wrote {path} ({summary['frames']} frames)")
+    return 0
 
 
 def _exit_status(result, scenario, backend: str = "") -> int:
@@ -431,8 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress,
                         args.overwrite)
         if args.command == "demo":
-            return _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress,
-                        args.overwrite)
+            return _demo(args)
         if args.command in ("train", "evaluate"):
             return _train(args) if args.command == "train" else _evaluate(args)
         if args.command == "compare":

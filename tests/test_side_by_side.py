@@ -100,3 +100,13 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args
     ours = [line for line in capsys.readouterr().err.splitlines() if line.startswith("side_by_side")]
     assert len(ours) == 1 and expect in ours[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_demo_compare_needs_its_shipped_policy(tmp_path, monkeypatch, capsys):
+    """``formation-mj demo --compare`` checks its policy before running anything."""
+    from formation_mj import cli
+
+    monkeypatch.setitem(cli.DEMO_COMPARE, "right", "no_such_policy")
+    assert cli.main(["demo", "--out", str(tmp_path / "demo"), "--compare", "--no-progress"]) == 2
+    assert "no_such_policy" in capsys.readouterr().err
+    assert not (tmp_path / "demo").exists()
