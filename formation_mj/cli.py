@@ -7,7 +7,7 @@
     formation-mj check SCENARIO
     formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
                        [--workers W] [--threads T] [--resume] [--backend ...] [--preset ...]
-                       [--no-progress]
+                       [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
                           [--out FILE]
     formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
@@ -283,6 +283,12 @@ def _add_training_parsers(sub) -> None:
                        help="worker processes (0: copies run in this process)")
     train.add_argument("--threads", type=int, default=1,
                        help="transport, --workers 0: threads stepping the copies' physics")
+    train.add_argument("--seeds", default=None, metavar="S1,S2,...",
+                       help="one run per seed into OUT/seed_<s>/ (with --parallel or --ray: at once)")
+    train.add_argument("--parallel", type=int, default=0, metavar="N",
+                       help="--seeds on N local processes")
+    train.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
+                       help="--seeds as Ray tasks: a local Ray (no ADDRESS) or a cluster")
     train.add_argument("--resume", action="store_true",
                        help="continue from the latest checkpoint in --out")
     train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
@@ -330,11 +336,37 @@ def _train(args) -> int:
         if not isinstance(ppo_kwargs, dict):
             raise ConfigError("--ppo", "expected a JSON object of PPO keywords")
     out = Path(args.out) if args.out is not None else Path("runs") / f"ppo_{args.env}"
+    if args.seeds is not None or args.ray is not None or args.parallel:
+        return _train_seeds(args, out, env_kwargs, ppo_kwargs)
     model = train_ppo(args.env, args.timesteps, out, seed=args.seed, n_envs=args.n_envs,
                       n_workers=args.workers, threads=args.threads, env_kwargs=env_kwargs, resume=args.resume,
                       ppo_kwargs=ppo_kwargs, progress=not args.no_progress,
                       checkpoint_every=args.checkpoint_every, normalize=args.normalize)
     print(f"trained {model.num_timesteps} timesteps; model: {out / 'model.zip'}")
+    return 0
+
+
+def _train_seeds(args, out: Path, env_kwargs: dict, ppo_kwargs) -> int:
+    """``train --seeds 0,1,2 [--parallel N | --ray [ADDRESS]]``: one run per seed into
+    OUT/seed_<s>/ (`formation_mj.rl.training.train_seeds`)."""
+    from formation_mj.rl.training import train_seeds
+
+    if args.resume:
+        raise ConfigError("--resume", "resume one seed's run folder at a time (--out OUT/seed_<s>)")
+    if args.ray is not None and args.parallel:
+        raise ConfigError("--parallel", "use --parallel (local processes) or --ray, not both")
+    if args.parallel < 0:
+        raise ConfigError("--parallel", f"{args.parallel} must be >= 0")
+    text = args.seeds if args.seeds is not None else str(args.seed)
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ConfigError("--seeds", f"expected comma-separated integers, got {text!r}") from None
+    records = train_seeds(args.env, args.timesteps, out, seeds, ray=args.ray, parallel=args.parallel,
+                          n_envs=args.n_envs, n_workers=args.workers, threads=args.threads,
+                          env_kwargs=env_kwargs, ppo_kwargs=ppo_kwargs,
+                          checkpoint_every=args.checkpoint_every, normalize=args.normalize)
+    print(f"trained {len(records)} seeds into {out}/seed_<s>/; summary: {out / 'seeds.json'}")
     return 0
 
 

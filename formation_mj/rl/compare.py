@@ -54,7 +54,7 @@ import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -65,6 +65,7 @@ from formation_mj.resources import shipped_policy_path
 from formation_mj.rl import compare_report, stats
 from formation_mj.rl.compare_report import METRICS, atomic_write, metric_values
 from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
+from formation_mj.rl.tasks import run_tasks
 
 MANIFEST_FILE = "manifest.json"
 TASKS_DIR = "tasks"
@@ -585,13 +586,7 @@ class Comparison:
                 bar.update(1)
 
             if pending:
-                if ray is not None:
-                    _run_ray(pending, finish, ray, ray_init)
-                elif workers > 0:
-                    _run_processes(pending, finish, workers)
-                else:
-                    for spec in pending:
-                        finish(run_task(spec))
+                run_tasks(run_task, pending, finish, workers=workers, ray=ray, ray_init=ray_init)
         finally:
             bar.close()
             log.close()
@@ -641,48 +636,6 @@ def _progress(total: int, initial: int, enabled: bool):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, initial=initial, unit="task", desc="compare", dynamic_ncols=True)
-
-
-def _run_processes(pending: list[dict], finish: Callable[[dict], None], workers: int) -> None:
-    """Tasks on ``workers`` spawned processes; results written by this process as they
-    come back (so an interrupt keeps every finished task)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = [pool.submit(run_task, spec) for spec in pending]
-        for future in as_completed(futures):
-            finish(future.result())
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _run_ray(pending: list[dict], finish: Callable[[dict], None], address: str,
-             init: Mapping[str, Any] | None) -> None:
-    """Tasks as Ray remote functions: a local Ray (``address`` "auto"/"local"; one that is
-    already initialized is used as it is) or the cluster at ``address``. The package must
-    be importable on the cluster's workers."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("--ray", "ray is not installed (pip install 'formation_mj[ray]')") from None
-    started = False
-    if not ray.is_initialized():
-        kwargs = {"include_dashboard": False, "log_to_driver": False, **dict(init or {})}
-        if address not in ("auto", "local"):
-            kwargs["address"] = address
-        ray.init(**kwargs)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(run_task)
-        refs = [remote.remote(spec) for spec in pending]
-        while refs:
-            ready, refs = ray.wait(refs, num_returns=1)
-            finish(ray.get(ready[0]))
-    finally:
-        if started:
-            ray.shutdown()
 
 
 # --- statistics per cell -------------------------------------------------------------------

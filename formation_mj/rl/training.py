@@ -357,6 +357,52 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
 
 
 # --- loading and evaluation ----------------------------------------------------------------
+def _train_seed(spec: dict) -> dict:
+    """One seed of `train_seeds` (module level: worker processes and Ray pickle it)."""
+    import time
+
+    start = time.perf_counter()
+    model = train_ppo(spec["env_name"], spec["total_timesteps"], spec["out_dir"], seed=spec["seed"],
+                      progress=False, **spec["kwargs"])
+    curve = Path(spec["out_dir"]) / CURVE_FILE
+    rows = list(csv.DictReader(curve.open())) if curve.exists() else []
+    return {"seed": spec["seed"], "out_dir": str(spec["out_dir"]), "timesteps": int(model.num_timesteps),
+            "wall_s": round(time.perf_counter() - start, 2),
+            "final_mean_return": float(rows[-1]["mean_return"]) if rows else None,
+            "final_mean_length": float(rows[-1]["mean_length"]) if rows else None}
+
+
+def train_seeds(env_name: str, total_timesteps: int, out_dir: str | Path, seeds, *, ray: str | None = None,
+                parallel: int = 0, **kwargs: Any) -> list[dict]:
+    """`train_ppo` once per seed, into ``out_dir/seed_<s>/``, through the engine the
+    comparisons use (`formation_mj.rl.tasks.run_tasks`): one after the other in this process,
+    on ``parallel`` local processes, or as Ray tasks (``ray`` = "auto" or a cluster's
+    address; each task asks for ``threads`` CPUs). The seed alone decides a run, whichever
+    worker trains it. Writes ``out_dir/seeds.json`` (per seed: folder, timesteps, wall time,
+    the last learning-curve row) and returns its records, in seed order."""
+    from formation_mj.rl.tasks import run_tasks
+
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ConfigError("seeds", f"expected distinct seeds, got {seeds}")
+    out_dir = Path(out_dir)
+    specs = [{"env_name": env_name, "total_timesteps": total_timesteps, "seed": s,
+              "out_dir": str(out_dir / f"seed_{s}"), "kwargs": dict(kwargs)} for s in seeds]
+    results: dict[int, dict] = {}
+
+    def finish(result: dict) -> None:
+        results[result["seed"]] = result
+        print(f"seed {result['seed']}: {result['timesteps']} timesteps in {result['wall_s']:.0f} s, "
+              f"last mean return {result['final_mean_return']}", flush=True)
+
+    run_tasks(_train_seed, specs, finish, workers=parallel, ray=ray,
+              cpus_per_task=max(1, int(kwargs.get("threads", 1))))
+    records = [results[s] for s in seeds]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "seeds.json").write_text(json.dumps(records, indent=2) + "\n")
+    return records
+
+
 class NormalizedPolicy:
     """An SB3 model behind the VecNormalize observation statistics it was trained with; has
     the ``predict`` of an SB3 model."""
