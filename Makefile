@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: .venv
-	$(GL) $(VENV)/bin/formation-mj demo --overwrite
+	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
 test: .venv
 	$(GL) $(VPY) -m pytest -q

@@ -1,0 +1,63 @@
+"""The shipped trained policies load by name and do their task; their learning curves show
+the episode length growing to the time limit as the return improves."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from formation_mj.resources import POLICIES_DIR, shipped_policies, shipped_policy_path
+from formation_mj.rl import evaluation
+from formation_mj.rl.training import load_policy
+
+TRANSPORT = {  # name -> (preset, bound on the RMS place error over the last half [m])
+    "ppo_transport_nominal": ("nominal", 0.08),  # measured 0.023 (seed 000 controller: 0.186)
+    "ppo_transport_randomized": ("slippery", 0.4),  # measured 0.125 on ice; the controller: 0.81
+}
+
+
+def _curve(name):
+    with (POLICIES_DIR / name / "learning_curve.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return (np.array([float(r["timesteps"]) for r in rows]), np.array([float(r["mean_return"]) for r in rows]),
+            np.array([float(r["mean_length"]) for r in rows]))
+
+
+@pytest.mark.parametrize("name", sorted(TRANSPORT) + ["ppo_tracking"])
+def test_each_shipped_policy_has_its_files_and_a_curve_that_learnt_to_last(name):
+    assert name in shipped_policies()
+    folder = POLICIES_DIR / name
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["command"].startswith("python baselines/train_shipped_policies.py " + name)
+    assert (folder / "vecnormalize.pkl").is_file() and (folder / "train_config.json").is_file()
+    steps, returns, lengths = _curve(name)
+    assert steps[-1] >= manifest["config"]["total_timesteps"]
+    first, last = slice(0, 3), slice(-max(len(steps) // 10, 1), None)  # the first rollouts; the last tenth
+    if name in TRANSPORT:  # random actions crash within tens of steps: it learnt to last
+        assert lengths[first].mean() < 0.5 * 300 and lengths[last].mean() > 0.95 * 300
+    else:  # Tracking-v0's robot rarely strays 2 m in 400 steps, even at random
+        assert lengths[last].mean() > 0.95 * 400
+    assert returns[last].mean() > returns[first].mean() + 50.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(TRANSPORT))
+def test_shipped_transport_policies_carry_the_box(name):
+    preset, bound = TRANSPORT[name]
+    policy = load_policy(shipped_policy_path(name))
+    result = evaluation.evaluate(policy, "transport", episodes=1, seed=0, env_kwargs={"preset": preset})
+    episode = result["per_episode"][0]
+    assert result["lengths"] == [300] and episode["end"] == "truncated"
+    assert not episode["metrics"]["payload_dropped"]
+    assert result["mean_rms_error"] < bound
+
+
+@pytest.mark.slow
+def test_shipped_tracking_policy_tracks():
+    policy = load_policy(shipped_policy_path("ppo_tracking"))
+    result = evaluation.evaluate(policy, "tracking", episodes=1, seed=0)
+    assert result["lengths"] == [400] and result["terminated"] == 0
+    assert result["mean_rms_error"] < 0.01  # measured 0.0004 (the seed 000 controller: 0.117)
