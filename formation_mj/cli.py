@@ -264,6 +264,20 @@ def _list() -> int:
         except (OSError, tomllib.TOMLDecodeError):
             description = "(unreadable)"
         print(f"  {path.stem:30s} {description}")
+    import json
+
+    from formation_mj.resources import POLICIES_DIR, shipped_policies
+
+    print("shipped policies:")
+    for name in shipped_policies():
+        try:
+            config = json.loads((POLICIES_DIR / name / "manifest.json").read_text())["config"]
+            text = (f"{config['env_name']}, {config['total_timesteps']:,} timesteps"
+                    + (f", randomize {config['env_kwargs']['randomize']}"
+                       if config["env_kwargs"].get("randomize") else ""))
+        except (OSError, KeyError, ValueError):
+            text = ""
+        print(f"  {name:30s} {text}")
     return 0
 
 
