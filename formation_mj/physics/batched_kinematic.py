@@ -49,6 +49,7 @@ from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.batched import BatchedSimulator, check_commands
 from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.kinematic_backend import body_command
 from formation_mj.physics.monitor import arena_violation, check_in_arena
 from formation_mj.physics.simulator import COMMAND_MODES
 from formation_mj.physics.world import WORLD_HALF_SIZE, RobotPlacement
@@ -245,23 +246,8 @@ class BatchedKinematicSimulator(BatchedSimulator):
             check_choice("mode", mode, COMMAND_MODES)
         h = self.control_dt
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging copy is reported, not warned about
-            if mode == "unicycle":
-                v, omega = cmd[..., 0].copy(), cmd[..., 1].copy()  # copies: no aliasing of the caller's array
-                wheels = None
-            elif mode == "wheels":
-                wheels = cmd.copy()
-            elif mode == "voltage":
-                wheels = cmd / self._k[:, None]  # steady-state no-load: ω_wheel = u / K
-            if self.saturate:
-                if wheels is None:
-                    wheels = self._wheels_from_body(v, omega)
-                requested = wheels
-                wheels = np.clip(wheels, -self._limit[:, None], self._limit[:, None])
-                v, omega = self._body_from_wheels(wheels)
-            else:
-                if wheels is not None:
-                    v, omega = self._body_from_wheels(wheels)
-                requested = wheels
+            v, omega, requested = body_command(cmd, mode, self._k, self._limit, self.saturate,
+                                               self._wheels_from_body, self._body_from_wheels)
             if self._any_sticky:
                 stuck = self._wheels_from_body(v, omega)
                 stuck[np.abs(stuck) < self._dead_band[:, :, None]] = 0.0

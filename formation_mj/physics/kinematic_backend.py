@@ -68,6 +68,33 @@ def _rk4_unicycle_fast(x, y, theta, v, omega, h):
     return x_new, y_new, angles[2]
 
 
+def body_command(cmd: np.ndarray, mode: str, motor_k: np.ndarray, limit: np.ndarray, saturate: bool,
+                 to_wheels, to_body):
+    """The (v [m/s], ω [rad/s]) a command applies, for robots ``[..., N]`` (one world or a
+    batch): ``unicycle`` as given, ``wheels`` through seed 000 (1), ``voltage`` through the
+    no-load map ω_wheel = u / K (``motor_k`` K [V·s/rad], per robot). With ``saturate``
+    each wheel speed is clipped at ``limit`` [rad/s] first. Also returns the wheel speeds
+    requested before any clipping (None for an unclipped unicycle command: computed
+    lazily). ``to_wheels``/``to_body`` convert between (v, ω) and wheel speeds."""
+    wheels = None
+    if mode == "unicycle":
+        v, omega = cmd[..., 0].copy(), cmd[..., 1].copy()  # copies: no aliasing of the caller's array
+    elif mode == "wheels":
+        wheels = cmd.copy()
+    else:
+        wheels = cmd / motor_k[:, None]  # steady-state no-load: ω_wheel = u / K
+    if saturate:
+        if wheels is None:
+            wheels = to_wheels(v, omega)
+        requested = wheels
+        v, omega = to_body(np.clip(wheels, -limit[:, None], limit[:, None]))
+    else:
+        if wheels is not None:
+            v, omega = to_body(wheels)
+        requested = wheels
+    return v, omega, requested
+
+
 class KinematicSimulator(Simulator):
     """Ideal unicycle backend (seed 000 (1), RK4 with the command held over each step).
 
@@ -169,25 +196,10 @@ class KinematicSimulator(Simulator):
         cmd = np.array(command, dtype=float)  # a copy: the state must not alias the caller
         if cmd.shape != self._shape:
             raise ValueError(f"command must have shape {self._shape}, got {cmd.shape}")
-        if mode == "unicycle":
-            v, omega = cmd[:, 0], cmd[:, 1]
-            wheels = None
-        elif mode == "wheels":
-            wheels = cmd
-        elif mode == "voltage":
-            wheels = cmd / self._k[:, None]  # steady-state no-load: ω_wheel = u / K
-        else:
+        if mode not in COMMAND_MODES:
             check_choice("mode", mode, COMMAND_MODES)
-        if self.saturate:
-            if wheels is None:
-                wheels = self._wheels_from_body(v, omega)
-            requested = wheels
-            wheels = np.clip(wheels, -self._limit[:, None], self._limit[:, None])
-            v, omega = self._body_from_wheels(wheels)
-        else:
-            if wheels is not None:
-                v, omega = self._body_from_wheels(wheels)
-            requested = wheels
+        v, omega, requested = body_command(cmd, mode, self._k, self._limit, self.saturate,
+                                           self._wheels_from_body, self._body_from_wheels)
         flat = cmd.ravel()
         if not math.isfinite(np.dot(flat, flat)):  # NaN/inf anywhere makes the sum non-finite
             self._diverged(~np.isfinite(cmd).all(axis=1), "non-finite command", cmd, mode)

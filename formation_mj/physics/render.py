@@ -424,7 +424,21 @@ class _EncoderThread:
             raise self.error
 
 
-class Mp4Writer:
+class _CloseOrDiscard:
+    """As a context manager: ``close()`` (the video kept) when the block ends normally,
+    ``discard()`` (nothing left behind) when it raises."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()
+
+
+class Mp4Writer(_CloseOrDiscard):
     """Writes the frames it is given (``uint8 [height, width, 3]``, all of ``size`` = (width,
     height)) to an mp4 played at ``fps``: the encoder of `VideoWriter`, for callers that
     make their own frames (e.g. two renders side by side).
@@ -521,17 +535,9 @@ class Mp4Writer:
         finally:
             self.partial.unlink(missing_ok=True)
 
-    def __enter__(self) -> "Mp4Writer":
-        return self
-
-    def __exit__(self, exc_type, *exc) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.discard()
 
 
-class VideoWriter:
+class VideoWriter(_CloseOrDiscard):
     """Writes an mp4 of a run: call ``capture()`` after every control step; it grabs a frame
     whenever simulation time has reached the next frame time (``fps`` frames per simulated
     second), so the video plays in real time.
@@ -589,11 +595,3 @@ class VideoWriter:
         """Drop the queued frames, stop ffmpeg and remove the unfinished file."""
         self._finish(close=False)
 
-    def __enter__(self) -> "VideoWriter":
-        return self
-
-    def __exit__(self, exc_type, *exc) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.discard()
