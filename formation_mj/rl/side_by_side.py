@@ -233,7 +233,8 @@ def side_by_side_video(left_policy: str, right_policy: str, out_path: str | Path
 
         desc = f"side by side: {specs[0].label} | {specs[1].label}"
         with Mp4Writer(out_path, (2 * width, height), fps) as video, \
-                tqdm(total=n_frames, desc=desc, unit="frame", disable=not progress) as bar:
+                tqdm(total=n_frames, desc=desc, unit="frame", mininterval=0.5,
+                     disable=not (progress and sys.stderr.isatty())) as bar:  # a bar on a terminal only
             for j in range(n_frames):
                 due = int(math.floor(j / fps / dt + 1e-6))  # the last control step at or before j/fps
                 halves = []
