@@ -1,0 +1,437 @@
+"""Leader–follower chain with artificial-potential collision avoidance, seed 003 (1)-(22)
+(Kiełczewski, Kowalczyk, Krysiak; MTracker robots).
+
+A chain R0 → R1 → … → RN: R0 is a virtual leader (a unicycle whose inputs (v0, ω0) generate
+the reference, seed 003 §2), R1 is the physical leader tracking R0, and every robot R_i
+(index i−1 in the scenario's robot list) tracks its predecessor R_{i−1} at the displacement
+(d_x^{i−1,i}, d_y^{i−1,i}) [m], given in the GLOBAL frame, while avoiding all other robots.
+
+Errors, seed 003 (5)-(6) (x, y [m], θ [rad]; poses from the localization, every robot's)::
+
+    p_ix = x_{i−1} − x_i − d_x,   p_iy = y_{i−1} − y_i − d_y,   p_iθ = θ_{i−1} − θ_i      (5)
+    [e_ix, e_iy, e_iθ] = Rot(θ_i)ᵀ [p_ix, p_iy, p_iθ]                                        (6)
+
+with error dynamics (8) ė_ix = e_iy ω_i − v_i + v_{i−1} cos e_iθ, ė_iy = −e_ix ω_i +
+v_{i−1} sin e_iθ, ė_iθ = ω_{i−1} − ω_i (p_iθ is wrapped to (−π, π]).
+
+Artificial potential functions, seed 003 (2)-(3), l_ij = ‖p_j − p_i‖ [m], r̄ < R̄ [m]::
+
+    B_aij(l) = exp(−(l − r̄)/(R̄ − l))  for r̄ ≤ l < R̄,   0 otherwise                       (2)
+    V_aij(l) = B_aij / (1 − B_aij)                                                        (3)
+
+so dV/dl = −B (R̄ − r̄) / ((R̄ − l)² (1 − B)²) ≤ 0 and ∂V_aij/∂x_i = dV/dl · (x_i − x_j)/l_ij.
+Position correction variables (9), their robot-frame form (10)-(13) with the gradient
+transformed by (11)::
+
+    P_ix = p_ix − Σ_j ∂V_aij/∂x_i,   P_iy = p_iy − Σ_j ∂V_aij/∂y_i                           (9)
+    [∂V/∂e_ix; ∂V/∂e_iy] = [[−cos θ_i, −sin θ_i], [sin θ_i, −cos θ_i]] [∂V/∂x_i; ∂V/∂y_i]    (11)
+    E_ix = e_ix + Σ_j ∂V_aij/∂e_ix,   E_iy = e_iy + Σ_j ∂V_aij/∂e_iy                          (13)
+
+Control, seed 003 (14)-(15), gains k1 [1/s], k2 [rad/(m·s)], k3 [1/s] > 0::
+
+    v_i = v_{i−1} cos e_iθ + k1 E_ix
+    ω_i = ω_{i−1} + k2 sgn(v_{i−1}) E_iy + k3 e_iθ                                          (14)
+
+"for v_{i−1} replaced by zero ... keep the second term as k2 E_iy in order to avoid possible
+deadlock": whenever the v_{i−1} used is 0 (frozen, or a predecessor that reports exactly 0)
+the factor sgn(v_{i−1}) is 1.
+
+Assumption 2 (the freeze): while robot i is inside the avoidance region of any other robot
+(l_ij < R̄ for some j ≠ i — the paper's freeze threshold is R̄), its controller uses
+v_{i−1} = ω_{i−1} = 0 (seed 003 (18)) and its desired coordinates (x_{i−1} − d_x,
+y_{i−1} − d_y, θ_{i−1}) are held, refreshed every ``t_u`` [s] (counted from entering the
+region); on leaving the region they are live again at once.
+
+Assumption 4 (minimum speed): if |v_i| < v_t then v_i := S(v_i) v_t with S = −1 for v_i < 0,
++1 otherwise (16); Q_i = 1 at such a sample (20).
+
+Wheel limit (seed 003 §5.2, "the maximum angular velocity of the wheels was set to 16 rad/s"
+in the robots' software): after (14) and Assumption 4 the command is turned into wheel speeds
+ω_L,R = (v ∓ ω b/2)/r with the robot's r, b, each is clipped to ±``wheel_limit`` [rad/s] and
+(v, ω) recomputed. The recorded ``cmd`` is therefore after this software limit (the project's
+kinematic backend does not clip by default); ``info_wheel_demand`` is the largest |wheel speed|
+(14) asked for before it.
+
+Inputs: R1 runs the virtual leader R0 itself (pose and (v0, ω0) exact at t). A follower gets
+its predecessor's (v, ω) over the message channel (`Observation.known`, so seed 001's delay and
+loss apply; ``leaders_of(i)`` = its predecessor, a lost message holds its previous command);
+the project's channel carries measured velocities, which on the kinematic backend are the
+predecessor's previous command — the paper sends the commanded velocities. Positions of every
+robot come from the localization (``observation.poses``).
+
+Readings of the text extraction:
+
+- (2) prints exp((l − r̄)/(R̄ − l)), whose exponent → +∞ as l → R̄⁻: B would not lie in
+  ⟨0, 1⟩ as the text says, nor vanish at R̄, nor be 1 at r̄ (where (3) must be infinite, (4)).
+  The minus sign was lost: read exp(−(l − r̄)/(R̄ − l)), which has all three properties.
+- (2) gives B = 0 for l < r̄ (inside the robot body, a collision): kept as printed; the runs
+  check that no pair ever gets there.
+- (21) A_i = Σ_j ‖[∂V_aij/∂e_ix, ∂V_aij/∂e_iy]‖ = Σ_j |dV_aij/dl| ((11) is a rotation).
+- t_u is not given ("relatively large in comparison to the main control loop sample time"):
+  default 1 s = 10 periods at the paper's 10 Hz.
+- (5) for R1: d^{0,1} is its own pair ``d_x0``, ``d_y0`` (default 0: "R1 ... tracks the
+  reference trajectory"); Assumption 1 does not depend on it.
+
+Virtual leader (table ``leader``), R0's trajectory in closed form with θ0 = atan2(ẏ0, ẋ0),
+v0 = ‖ṗ0‖, ω0 = (ẋ0 ÿ0 − ẏ0 ẍ0)/v0²:
+
+- ``{kind = "ellipse", A, B, omega, center = [0, 0]}``: seed 003 (22), x0 = c_x + A cos ωt,
+  y0 = c_y + B sin ωt (EX2: A = B = 0.5 m, ω = 0.4 rad/s).
+- ``{kind = "polynomial", coefficients = [a1, …, a7], time_scale = T_s, x_start, x_speed}``:
+  seed 003 (19), y0 = Σ a_k (T_s t)^{7−k}; x0(t) was lost with Figure 6, read as the straight
+  x0 = x_start + x_speed·t [m] (see envs/s003_ex1_polynomial.toml).
+
+``info`` (per robot, as seed 003 Figs. 6-7 l-o): freeze (Assumption 2 active), assumption4
+(Q_i (20)), avoidance (A_i (21)), dmin (distance to the nearest other robot [m]; all pairwise
+distances follow from ``pose``), e_x, e_y [m], e_theta [rad] (6), E_x, E_y [m] (13),
+wheel_demand [rad/s]. ``target``: the live desired position (x_{i−1} − d_x, y_{i−1} − d_y).
+
+Table (``[controller]``)::
+
+    name = "s003_apf_chain"
+    k1 = 0.25        # 1/s
+    k2 = 1.0         # rad/(m s)
+    k3 = 1.0         # 1/s
+    d_x = 1.0        # m, d_x^{i-1,i} for i >= 2
+    d_y = 0.0        # m
+    r_bar = 0.2      # m
+    R_bar = 0.6      # m
+    v_t = 0.005      # m/s
+    t_u = 1.0        # s
+    wheel_limit = 16.0   # rad/s
+    avoidance = true     # false: no APF and no freeze (the plain chain (14))
+    leader = {kind = "ellipse", A = 0.5, B = 0.5, omega = 0.4}
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
+                                                   checked_poses)
+from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.errors import ConfigError
+from formation_mj.maths import wrap_angle
+from formation_mj.validation import check_choice, check_keys, check_number
+
+INFO_KEYS = ("freeze", "assumption4", "avoidance", "dmin", "e_x", "e_y", "e_theta", "E_x", "E_y",
+             "wheel_demand")
+
+
+# --- APF (2)-(3) -------------------------------------------------------------------------
+
+def apf_B(l: float, r_bar: float, R_bar: float) -> float:
+    """B_aij(l) of seed 003 (2) (with the lost minus sign, see the module docstring)."""
+    if l < r_bar or l >= R_bar:
+        return 0.0
+    return math.exp(-(l - r_bar) / (R_bar - l))
+
+
+def apf_V(l: float, r_bar: float, R_bar: float) -> float:
+    """V_aij(l) = B/(1 − B) of seed 003 (3); +inf at l = r̄."""
+    if l < r_bar or l >= R_bar:
+        return 0.0
+    u = (l - r_bar) / (R_bar - l)
+    one_minus = -math.expm1(-u)
+    return math.inf if one_minus == 0.0 else math.exp(-u) / one_minus
+
+
+def apf_dV_dl(l: float, r_bar: float, R_bar: float) -> float:
+    """dV_aij/dl [1/m] = −B (R̄ − r̄)/((R̄ − l)² (1 − B)²) ≤ 0 inside the avoidance region
+    r̄ ≤ l < R̄, 0 outside. Finite: l − r̄ is held at ≥ 1e-9 m."""
+    if l < r_bar or l >= R_bar:
+        return 0.0
+    u = max(l - r_bar, 1e-9) / (R_bar - l)
+    B = math.exp(-u)
+    one_minus = -math.expm1(-u)
+    return -B * (R_bar - r_bar) / ((R_bar - l) ** 2 * one_minus ** 2)
+
+
+def apf_gradient(i: int, xy: np.ndarray, r_bar: float, R_bar: float) -> tuple[float, float, float]:
+    """(Σ_j ∂V_aij/∂x_i, Σ_j ∂V_aij/∂y_i, A_i) for robot ``i`` among positions ``xy`` [N, 2];
+    A_i of seed 003 (21) = Σ_j |dV_aij/dl|."""
+    gx = gy = a = 0.0
+    xi, yi = float(xy[i, 0]), float(xy[i, 1])
+    for j in range(len(xy)):
+        if j == i:
+            continue
+        dx, dy = xi - float(xy[j, 0]), yi - float(xy[j, 1])
+        l = math.hypot(dx, dy)
+        g = apf_dV_dl(l, r_bar, R_bar)
+        if g != 0.0 and l > 0.0:
+            gx += g * dx / l
+            gy += g * dy / l
+            a += abs(g)
+    return gx, gy, a
+
+
+def chain_law(pred: Sequence[float], own: Sequence[float], d: Sequence[float],
+              v_pred: float, w_pred: float, grad: Sequence[float], k1: float, k2: float,
+              k3: float) -> tuple[float, float, dict]:
+    """(v_i, ω_i, terms) of seed 003 (5)-(6), (11)-(14): ``pred`` the desired predecessor pose
+    (x_{i−1}, y_{i−1}, θ_{i−1}), ``own`` (x_i, y_i, θ_i), ``d`` (d_x, d_y) [m], (v_{i−1},
+    ω_{i−1}) as used (0 when frozen), ``grad`` (Σ ∂V/∂x_i, Σ ∂V/∂y_i) [1/m] global."""
+    px = pred[0] - own[0] - d[0]
+    py = pred[1] - own[1] - d[1]
+    pth = wrap_angle(float(pred[2]) - float(own[2]))            # (5)
+    c, s = math.cos(own[2]), math.sin(own[2])
+    ex, ey = c * px + s * py, -s * px + c * py                  # (6)
+    gex = -c * grad[0] - s * grad[1]                            # (11)
+    gey = s * grad[0] - c * grad[1]
+    Ex, Ey = ex + gex, ey + gey                                 # (13)
+    sg = (1.0 if v_pred > 0 else -1.0) if v_pred != 0.0 else 1.0  # (15), deadlock rule
+    v = v_pred * math.cos(pth) + k1 * Ex                        # (14)
+    w = w_pred + k2 * sg * Ey + k3 * pth
+    return v, w, {"e_x": ex, "e_y": ey, "e_theta": pth, "E_x": Ex, "E_y": Ey}
+
+
+def minimum_speed(v: float, v_t: float) -> tuple[float, bool]:
+    """Seed 003 Assumption 4, (16), (20): (v̄_i, Q_i)."""
+    if abs(v) < v_t:
+        return (-v_t if v < 0 else v_t), True
+    return v, False
+
+
+def wheel_limited(v: float, w: float, r: float, b: float, limit: float) -> tuple[float, float, float]:
+    """(v, ω) after clipping each wheel speed (v ∓ ω b/2)/r to ±``limit`` [rad/s], and the
+    largest |wheel speed| asked for before the clip."""
+    wl, wr = (v - 0.5 * w * b) / r, (v + 0.5 * w * b) / r
+    demand = max(abs(wl), abs(wr))
+    if demand <= limit:
+        return v, w, demand
+    wl, wr = min(max(wl, -limit), limit), min(max(wr, -limit), limit)
+    return 0.5 * r * (wl + wr), r * (wr - wl) / b, demand
+
+
+# --- the virtual leader R0 --------------------------------------------------------------
+
+class VirtualLeader:
+    """R0 of seed 003: a closed-form trajectory (x0(t), y0(t)) [m] and the unicycle state that
+    runs it, θ0 = atan2(ẏ0, ẋ0), v0 = ‖ṗ0‖ [m/s], ω0 = (ẋ0 ÿ0 − ẏ0 ẍ0)/v0² [rad/s]."""
+
+    def __init__(self, kind: str, **p: Any):
+        self.kind = kind
+        self.p = dict(p)
+
+    def derivatives(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """(x, ẋ, ẍ, y, ẏ, ÿ) at ``t`` [s]."""
+        p = self.p
+        if self.kind == "ellipse":  # seed 003 (22)
+            A, B, w = p["A"], p["B"], p["omega"]
+            cx, cy = p["center"]
+            c, s = math.cos(w * t), math.sin(w * t)
+            return (cx + A * c, -A * w * s, -A * w * w * c, cy + B * s, B * w * c, -B * w * w * s)
+        # seed 003 (19): y0 = Σ a_k (T_s t)^(7−k); x0 = x_start + x_speed t (reading)
+        a, Ts = p["coefficients"], p["time_scale"]
+        poly = np.poly1d(a)
+        tau = Ts * t
+        y, yd, ydd = poly(tau), Ts * poly.deriv(1)(tau), Ts * Ts * poly.deriv(2)(tau)
+        return (p["x_start"] + p["x_speed"] * t, p["x_speed"], 0.0, float(y), float(yd),
+                float(ydd))
+
+    def state(self, t: float) -> tuple[float, float, float, float, float]:
+        """(x0, y0, θ0, v0, ω0) at ``t`` [s]."""
+        x, xd, xdd, y, yd, ydd = self.derivatives(t)
+        v2 = xd * xd + yd * yd
+        v = math.sqrt(v2)
+        w = (xd * ydd - yd * xdd) / v2 if v2 > 0 else 0.0
+        return x, y, math.atan2(yd, xd), v, w
+
+    def speed_sup(self, t_end: float = 60.0, samples: int = 2001) -> float:
+        """max v0 [m/s] over [0, t_end] (sampled)."""
+        return max(self.state(t)[3] for t in np.linspace(0.0, t_end, samples))
+
+
+LEADER_KINDS = ("ellipse", "polynomial")
+
+
+def make_virtual_leader(table: Any, field: str = "controller.leader") -> VirtualLeader:
+    """R0 from its table (strict keys, `ConfigError` naming the field)."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(field, f"expected a table, got {table!r}")
+    table = dict(table)
+    kind = check_choice(f"{field}.kind", table.get("kind"), LEADER_KINDS)
+    if kind == "ellipse":
+        check_keys(field, table, ("kind", "A", "B", "omega", "center"))
+        out = {k: check_number(f"{field}.{k}", table.get(k), 0.0, 1e3, low_inclusive=False)
+               for k in ("A", "B")}
+        out["omega"] = check_number(f"{field}.omega", table.get("omega"), -100.0, 100.0)
+        if out["omega"] == 0.0:
+            raise ConfigError(f"{field}.omega", "must not be 0 (R0 would not move)")
+        center = table.get("center", [0.0, 0.0])
+        if not isinstance(center, list) or len(center) != 2:
+            raise ConfigError(f"{field}.center", f"expected [x, y] [m], got {center!r}")
+        out["center"] = tuple(check_number(f"{field}.center[{k}]", c, -1e4, 1e4)
+                              for k, c in enumerate(center))
+        return VirtualLeader(kind, **out)
+    check_keys(field, table, ("kind", "coefficients", "time_scale", "x_start", "x_speed"))
+    coeffs = table.get("coefficients")
+    if not isinstance(coeffs, list) or not coeffs:
+        raise ConfigError(f"{field}.coefficients", f"expected a list of numbers, got {coeffs!r}")
+    coeffs = [check_number(f"{field}.coefficients[{k}]", c, -1e6, 1e6) for k, c in enumerate(coeffs)]
+    Ts = check_number(f"{field}.time_scale", table.get("time_scale", 1.0), 0.0, 1e3,
+                      low_inclusive=False)
+    x0 = check_number(f"{field}.x_start", table.get("x_start", 0.0), -1e4, 1e4)
+    vx = check_number(f"{field}.x_speed", table.get("x_speed"), 0.0, 100.0, low_inclusive=False)
+    return VirtualLeader(kind, coefficients=coeffs, time_scale=Ts, x_start=x0, x_speed=vx)
+
+
+# --- the controller ---------------------------------------------------------------------
+
+class APFChain(Controller):
+    """Seed 003 (14) with the APF (2)-(3), (9)-(13), Assumptions 2 and 4.
+
+    Args:
+        leader: the virtual leader R0 (`VirtualLeader`).
+        robots: the robots' specs (wheel radius r, separation b for the wheel limit).
+        avoidance: False drops the APF terms and the freeze (the plain chain (14)).
+        **params: the `PARAMS` by name.
+    """
+
+    name = "s003_apf_chain"
+    equations = "seed 003 (2)-(3), (5)-(6), (9)-(16), (20)-(21), Assumptions 2 and 4"
+    PARAMS = {
+        "k1": Param(0.25, "1/s", "gain on E_ix, seed 003 (14)", high=1e3),
+        "k2": Param(1.0, "rad/(m s)", "gain on E_iy, seed 003 (14)", high=1e3),
+        "k3": Param(1.0, "1/s", "gain on e_itheta, seed 003 (14)", high=1e3),
+        "d_x": Param(1.0, "m", "displacement d_x^{i-1,i} (i >= 2), global frame, seed 003 (5)",
+                     low=-1e3, high=1e3, low_inclusive=True),
+        "d_y": Param(0.0, "m", "displacement d_y^{i-1,i} (i >= 2), global frame, seed 003 (5)",
+                     low=-1e3, high=1e3, low_inclusive=True),
+        "d_x0": Param(0.0, "m", "displacement d_x^{0,1} of R1 from the virtual leader, seed 003 "
+                                "(5)", low=-1e3, high=1e3, low_inclusive=True),
+        "d_y0": Param(0.0, "m", "displacement d_y^{0,1}, seed 003 (5)", low=-1e3, high=1e3,
+                      low_inclusive=True),
+        "r_bar": Param(0.2, "m", "APF radius where V -> inf (robot size), seed 003 (2)", high=1e3),
+        "R_bar": Param(0.6, "m", "APF radius where V vanishes (avoidance region, freeze "
+                                 "threshold), seed 003 (2), Assumption 2; > r_bar", high=1e3),
+        "v_t": Param(0.005, "m/s", "minimum speed threshold, seed 003 Assumption 4 (16)", high=10.0),
+        "t_u": Param(1.0, "s", "refresh period of frozen desired coordinates, seed 003 "
+                               "Assumption 2", high=1e4),
+        "wheel_limit": Param(16.0, "rad/s", "software wheel-speed limit, seed 003 sec. 5.2"),
+    }
+    TABLE_KEYS = ("leader", "avoidance")
+
+    def __init__(self, leader: VirtualLeader, robots: Sequence = (), avoidance: bool = True,
+                 **params: float):
+        self.leader = leader
+        self.robots = list(robots)
+        self.avoidance = bool(avoidance)
+        self._set_params(params)
+        if not self.R_bar > self.r_bar:
+            raise ValueError(f"R_bar = {self.R_bar:g} m must exceed r_bar = {self.r_bar:g} m "
+                             "(seed 003 sec. 3)")
+        self._n: int | None = None
+        self._dt = 0.0
+
+    @classmethod
+    def build(cls, table, params, reference, formation, robots, field) -> "APFChain":
+        if not params["R_bar"] > params["r_bar"]:
+            raise ConfigError(f"{field}.R_bar", f"{params['R_bar']:g} m must exceed r_bar = "
+                                                f"{params['r_bar']:g} m (seed 003 sec. 3)")
+        if "leader" not in table:
+            raise ConfigError(f"{field}.leader", "missing required key (the virtual leader R0)")
+        leader = make_virtual_leader(table["leader"], f"{field}.leader")
+        avoidance = table.get("avoidance", True)
+        if not isinstance(avoidance, bool):
+            raise ConfigError(f"{field}.avoidance", f"expected true or false, got {avoidance!r}")
+        return cls(leader, robots, avoidance, **params)
+
+    # --- Controller interface --------------------------------------------------------
+    def leaders_of(self, i: int) -> tuple[int, ...]:
+        return (int(i) - 1,) if int(i) >= 1 else ()
+
+    def displacement(self, i: int) -> tuple[float, float]:
+        """(d_x^{i−1,i}, d_y^{i−1,i}) [m] of robot index ``i`` (0 = R1)."""
+        return (self.d_x0, self.d_y0) if i == 0 else (self.d_x, self.d_y)
+
+    def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
+        self._n = int(n_robots)
+        self._dt = float(dt)
+        self._frozen = [False] * self._n
+        self._held: list[tuple[float, float, float] | None] = [None] * self._n
+        self._refresh = [0.0] * self._n
+
+    def _geometry(self, i: int) -> tuple[float, float]:
+        if i < len(self.robots):
+            spec = self.robots[i]
+            return float(spec.wheel_radius), float(spec.wheel_separation)
+        return 0.025, 0.145  # MTracker, seed 003 sec. 5.1
+
+    def compute(self, observation: Observation) -> ControlOutput:
+        poses = checked_poses(observation, self._n)
+        n, t = self._n, float(observation.t)
+        cmd = np.zeros((n, 2))
+        target = np.zeros((n, 2))
+        info = {k: np.zeros(n) for k in INFO_KEYS}
+        xy = poses[:, :2]
+        r0 = self.leader.state(t)
+        for i in range(n):
+            if i == 0:
+                pred, (v_p, w_p) = r0[:3], r0[3:5]
+            else:
+                known = np.asarray(observation.known(i, i - 1), dtype=float)
+                pred, v_p, w_p = poses[i - 1], float(known[3]), float(known[4])
+            dx, dy = self.displacement(i)
+            target[i] = pred[0] - dx, pred[1] - dy
+            others = np.delete(xy, i, axis=0)
+            dmin = float(np.min(np.hypot(*(others - xy[i]).T))) if n > 1 else math.inf
+            info["dmin"][i] = dmin if n > 1 else 0.0
+            grad = (0.0, 0.0)
+            if self.avoidance:
+                gx, gy, a = apf_gradient(i, xy, self.r_bar, self.R_bar)
+                grad = (gx, gy)
+                info["avoidance"][i] = a
+                inside = dmin < self.R_bar  # Assumption 2: in another robot's region
+                live = (float(pred[0]), float(pred[1]), float(pred[2]))
+                if inside:
+                    if not self._frozen[i] or t - self._refresh[i] >= self.t_u - 1e-9:
+                        self._held[i], self._refresh[i] = live, t
+                    self._frozen[i] = True
+                    pred, v_p, w_p = self._held[i], 0.0, 0.0
+                else:
+                    self._frozen[i], self._held[i] = False, None
+                info["freeze"][i] = float(inside)
+            v, w, terms = chain_law(pred, poses[i], (dx, dy), v_p, w_p, grad, self.k1, self.k2,
+                                    self.k3)
+            for key, value in terms.items():
+                info[key][i] = value
+            v, fired = minimum_speed(v, self.v_t)
+            info["assumption4"][i] = float(fired)
+            r, b = self._geometry(i)
+            v, w, demand = wheel_limited(v, w, r, b, self.wheel_limit)
+            info["wheel_demand"][i] = demand
+            cmd[i] = v, w
+        return ControlOutput(cmd=cmd, target=target, info=info)
+
+    # --- theory ----------------------------------------------------------------------
+    def formation_offsets(self, n: int) -> np.ndarray:
+        """[n, 2] place of each robot relative to R0 at zero error: −Σ_{k≤i} d^{k−1,k}."""
+        d = np.array([self.displacement(i) for i in range(n)])
+        return -np.cumsum(d, axis=0)
+
+    def feasibility(self) -> FeasibilityReport:
+        """Assumption 1 (every pair outside R̄ at zero error), R̄ > r̄, k1, k2, k3 > 0, v_t > 0
+        and, once reset, t_u larger than the control period."""
+        conds = [Condition.check("R_bar > r_bar", "seed 003 sec. 3 R_bar", self.R_bar, ">",
+                                 self.r_bar, "m")]
+        for k in ("k1", "k2", "k3"):
+            conds.append(Condition.check(f"{k} > 0", f"seed 003 (14) {k}", getattr(self, k), ">",
+                                         0.0, self.PARAMS[k].unit))
+        conds.append(Condition.check("v_t > 0", "seed 003 Assumption 4", self.v_t, ">", 0.0, "m/s"))
+        n = self._n if self._n is not None else max(len(self.robots), 2)
+        off = self.formation_offsets(n)
+        gaps = [float(np.hypot(*(off[i] - off[j]))) for i in range(n) for j in range(i)]
+        conds.append(Condition.check(
+            "min pair distance at zero error > R_bar", "seed 003 Assumption 1", min(gaps), ">",
+            self.R_bar, f"m; {n} robots, d = ({self.d_x:g}, {self.d_y:g}) m"))
+        if self._n is not None and self._dt > 0:
+            conds.append(Condition.check("t_u > control period", "seed 003 Assumption 2 t_u",
+                                         self.t_u, ">", self._dt, "s; 'relatively large'"))
+        title = (f"seed 003 APF chain (k1 = {self.k1:g}, k2 = {self.k2:g}, k3 = {self.k3:g}, "
+                 f"r_bar = {self.r_bar:g} m, R_bar = {self.R_bar:g} m, v_t = {self.v_t:g} m/s, "
+                 f"t_u = {self.t_u:g} s, avoidance {'on' if self.avoidance else 'off'})")
+        return FeasibilityReport(title, conds)
