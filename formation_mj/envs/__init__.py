@@ -6,8 +6,10 @@
   (`formation_mj.envs.tracking_vector.TrackingVectorEnv`).
 - `formation_mj.envs.transport_v0`: N robots carry a box (PettingZoo ``parallel_env``,
   ``env``, ``raw_env``; ``pettingzoo.make("parallel", "formation_mj/Transport-v0")``).
+- `formation_mj.envs.follow_v0`: N followers keep a chain behind a leader robot (PettingZoo;
+  ``pettingzoo.make("parallel", "formation_mj/Follow-v0")``).
 
-Importing this package (or ``formation_mj``) registers both ids; it imports no simulator
+Importing this package (or ``formation_mj``) registers the ids; it imports no simulator
 until an env is made.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 TRACKING_ID = "formation_mj/Tracking-v0"
 TRANSPORT_ID = "formation_mj/Transport-v0"
+FOLLOW_ID = "formation_mj/Follow-v0"
 
 
 def register_envs() -> None:
@@ -33,6 +36,8 @@ def register_envs() -> None:
     for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
         if TRANSPORT_ID not in _get_registry(kind):
             register(kind, TRANSPORT_ID, entry_point=f"formation_mj.envs.transport_v0:{entry}")
+        if FOLLOW_ID not in _get_registry(kind):
+            register(kind, FOLLOW_ID, entry_point=f"formation_mj.envs.follow_v0:{entry}")
 
 
 register_envs()

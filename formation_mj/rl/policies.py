@@ -77,7 +77,7 @@ from formation_mj.maths import to_world_frame, wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
 __all__ = ["ControllerPolicy", "GAIN_RULES", "PENTAGON_BURGER_GAINS", "Policy", "SB3Policy",
-           "TaskView", "from_sb3", "make", "s000_default_gains"]
+           "TaskView", "from_sb3", "make", "make_follow", "s000_default_gains"]
 
 # envs/transport_pentagon.toml [controller]
 PENTAGON_BURGER_GAINS: dict[str, float] = {
@@ -308,6 +308,8 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
     """
     if name not in CONTROLLERS:
         raise ConfigError("policy.name", f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    if getattr(getattr(env, "unwrapped", env), "NAME", None) == "follow_v0":
+        return make_follow(name, env, **params)
     task = TaskView(env)
     rule = GAIN_RULES.get(name)
     if rule is None and not params:
@@ -319,6 +321,81 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
     controller = make_controller({"name": name, **gains}, task.reference, formation,
                                  [task.robot] * task.n, field=f"policy.{name}")
     return ControllerPolicy(env, controller, gains, source=source)
+
+
+# --- follow_v0: leader-follower controllers on the env's chain ------------------------
+FOLLOW_CONTROLLERS = ("s001_lpsi",)
+
+
+def follow_lpsi_pairs(l_d, psi_d, c: float) -> list[tuple[float, float]]:
+    """The env's chain places (axle centre at l, ψ from the predecessor's axle) in the
+    terms of seed 001 (4.12)-(4.13), which place the point P = p + c (cos φ, sin φ) ahead of
+    the follower's axle: with the follower's heading equal to its predecessor's (the steady
+    state on a straight path) P lies at l (cos ψ, sin ψ) + (c, 0) in the predecessor's
+    frame, so l' = ‖that‖ [m], ψ' = its angle [rad]."""
+    out = []
+    for l, psi in zip(l_d, psi_d):
+        x, y = l * np.cos(psi) + c, l * np.sin(psi)
+        out.append((float(np.hypot(x, y)), float(np.arctan2(y, x))))
+    return out
+
+
+class FollowControllerPolicy(Policy):
+    """A leader-follower controller acting for follow_v0's followers. It reads what
+    `ControllerPolicy` reads with ``source="state"`` — ``env.state()`` (every robot's pose
+    and (v, ω), the leader first), ``infos[agent]["t"]`` — plus the env's chain (``env.l_d``,
+    ``env.psi_d``) and ``env.params["control_dt"]``. The controller is built for N + 1
+    robots (robot 0 the leader, follower i on robot i + 1 behind robot i); its command for
+    the leader robot is discarded (the env drives the leader), the followers' rows are the
+    actions."""
+
+    uses = ("env.state() robot poses and velocities, infos[agent]['t'], env.l_d, env.psi_d, "
+            "env.params['control_dt']")
+
+    def __init__(self, env, controller: Controller, params: Mapping[str, Any]):
+        super().__init__(env)
+        self.controller = controller
+        self.params = dict(params)
+        self.feasibility = controller.feasibility()
+        self.last_output = None
+
+    def observe(self, observations, infos) -> Observation:
+        task = self.task
+        n, layout = task.n + 1, task.state_layout
+        state = np.asarray(task.base.state(), dtype=float)
+        poses4 = state[layout.slice("robot_poses")].reshape(n, 4)
+        poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
+        velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
+        return Observation(task.time(infos), poses, velocities)
+
+    def reset(self, observations, infos) -> None:
+        self.controller.reset(self.task.n + 1, self.task.dt, self.observe(observations, infos))
+        self.last_command = None
+        self.last_output = None
+
+    def act(self, observations, infos):
+        out = self.controller.compute(self.observe(observations, infos))
+        self.last_output = out
+        self.last_command = np.array(out.cmd, dtype=float).reshape(self.task.n + 1, 2)[1:]
+        return self.task.to_actions(self.last_command)
+
+
+def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
+    """``name`` (one of `FOLLOW_CONTROLLERS`) acting in a follow_v0 env: the controller's
+    pairs are the env's chain (`follow_lpsi_pairs`), its gains ``params`` over the
+    controller's defaults (``c`` = 0.1 m, α1 = α2 = 0.5 1/s)."""
+    if name not in FOLLOW_CONTROLLERS:
+        raise ConfigError("policy.name", f"{name!r} does not act in follow_v0 yet; allowed: "
+                                         f"{', '.join(FOLLOW_CONTROLLERS)}")
+    base = getattr(env, "unwrapped", env)
+    c = float(params.get("c", 0.1))
+    pairs = [{"follower": i + 1, "leader": i, "l_d": l, "psi_d": psi}
+             for i, (l, psi) in enumerate(follow_lpsi_pairs(base.l_d, base.psi_d, c))]
+    # the leader entry only satisfies the table: the env drives robot 0 itself
+    table = {"name": name, **params, "leader": {"kind": "line", "v": 0.1}, "pairs": pairs}
+    robots = [base.robot] * (len(base.possible_agents) + 1)
+    controller = make_controller(table, None, None, robots, field=f"policy.{name}")
+    return FollowControllerPolicy(env, controller, params)
 
 
 # --- stable-baselines3 -----------------------------------------------------------------

@@ -1,0 +1,503 @@
+"""``follow_v0``: N followers keep a chain formation behind a leader robot (PettingZoo).
+
+The leader–follower task of seed 001 as a multi-agent environment: robot 0 is the *leader*,
+driven by the environment along a reference (a `formation_mj.control.leaders` motion, or a
+randomized smooth path drawn per episode); the *followers* ``follower_0 … follower_{N-1}``
+(robots 1 … N) are the agents. The formation is a chain in seed 001's l–ψ terms (§4.2,
+(4.12)-(4.13)): follower i keeps the distance l_i [m] and the bearing ψ_i [rad] from its
+predecessor (follower i−1, the leader for follower 0), measured in the predecessor's frame.
+
+Module functions follow PettingZoo's conventions: `parallel_env` (native), `env` (AEC,
+order enforced), `raw_env` (AEC without the order wrapper); the env is registered as
+``formation_mj/Follow-v0`` (``pettingzoo.make("parallel", …)``). The class docstring's
+tables are generated from the specs the code uses.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import OrderEnforcingWrapper
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
+                                      Argument, CommandChannel, FormationEnvBase, ObservationField,
+                                      ObservationLayout, action_array, arguments_table, check_finite,
+                                      clip_unit, draw_episode, integer_in, number_in, numbers_in, table)
+from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.maths import wrap_angle
+from formation_mj.physics import make_simulator
+from formation_mj.physics.raycast import MAX_RANGE
+from formation_mj.physics.robots import get_robot
+from formation_mj.physics.world import RobotPlacement
+from formation_mj.validation import check_choice, check_number
+
+__all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "FollowEnv", "env", "leader_command",
+           "observation_layout", "parallel_env", "raw_env", "random_path", "state_layout"]
+
+NAME = "follow_v0"
+
+
+def _leader_table(field: str, value: Any) -> Any:
+    """``"random"`` or a `formation_mj.control.leaders` table (checked by ``make_leader``)."""
+    if value == "random":
+        return value
+    if not isinstance(value, Mapping):
+        raise ConfigError(field, f"expected 'random' or a leader table such as "
+                                 f"{{'kind': 'unicycle', 'v': 0.1, 'omega': 0.05}}, got {value!r}")
+    return make_leader(value, field, pose="optional")
+
+
+def _per_follower(low: float, high: float, low_inclusive: bool = True):
+    """A keyword check: one number for every follower, or a list with one per follower
+    (the length is checked against ``n_followers`` later)."""
+    def check(field: str, value: Any) -> tuple[float, ...]:
+        if isinstance(value, (list, tuple)):
+            if not value:
+                raise ConfigError(field, "expected a number or a non-empty list of numbers")
+            return tuple(check_number(f"{field}[{i}]", x, low, high, low_inclusive=low_inclusive)
+                         for i, x in enumerate(value))
+        return (check_number(field, value, low, high, low_inclusive=low_inclusive),)
+    return check
+
+
+ARGUMENTS = [
+    Argument("n_followers", 3, "number of followers N (agents follower_0 … follower_{N-1}; "
+             "robots 1 … N, robot 0 is the leader)", integer_in(1, 8)),
+    Argument("robot", "burger", "robot type of every robot (formation_mj.physics.robots.ROBOTS)",
+             lambda f, v: get_robot(v, f).name),
+    Argument("l_d", 0.4, "desired distance l_i [m] from follower i to its predecessor, seed 001 "
+             "(4.12); one number or one per follower", _per_follower(0.0, 5.0, False)),
+    Argument("psi_d", math.pi, "desired bearing ψ_i [rad] of follower i in its predecessor's frame "
+             "(π: straight behind), seed 001 (4.13); one number or one per follower",
+             _per_follower(-2 * math.pi, 2 * math.pi)),
+    Argument("leader", "random", "the leader's reference: 'random' (a smooth path drawn per episode, "
+             "see path_*) or a formation_mj.control.leaders table (unicycle, line, line_arc, "
+             "piecewise; optional pose)", _leader_table),
+    Argument("path_speed", (0.05, 0.12), "random path: v_r drawn per segment from [low, high] [m/s]",
+             numbers_in(("low [m/s]", "high [m/s]"), 0.0, 10.0)),
+    Argument("path_turn", 0.25, "random path: ω_r drawn per segment from [-path_turn, path_turn] [rad/s]",
+             number_in(0.0, 10.0)),
+    Argument("path_segment", (4.0, 12.0), "random path: segment durations drawn from [low, high] [s]",
+             numbers_in(("low [s]", "high [s]"), 0.0, 1e4, low_inclusive=False)),
+    Argument("leader_gains", (1.0, 4.0, 2.0), "(k_x [1/s], k_y [1/m²], k_θ [1/m]) of the leader's "
+             "tracking law (Kanayama et al. 1990)", numbers_in(("k_x", "k_y", "k_theta"), 0.0, 1e3)),
+    Argument("control_dt", 0.1, "seconds per env step (commands held, zero-order hold)",
+             number_in(0.0, 1.0, False)),
+    Argument("max_cycles", 300, "steps before truncation", integer_in(1, 10**7)),
+    Argument("backend", "mujoco", "'mujoco' (contact physics) or 'kinematic' (ideal unicycles)",
+             lambda f, v: check_choice(f, v, ("mujoco", "kinematic"))),
+    *CONDITION_ARGUMENTS,
+    Argument("start_lag", 0.05, "followers start this far behind their places [m]", number_in(0.0, 1.0)),
+    Argument("start_noise", (0.02, 0.05), "uniform start perturbation (position [m], heading [rad])",
+             numbers_in(("position [m]", "heading [rad]"), 0.0, 1.0)),
+    Argument("k_neighbors", 2, "nearest other robots in each observation", integer_in(1, 8)),
+    Argument("sensing_range", 1.0, "robots farther than this [m] are not seen as neighbours",
+             number_in(0.0, 10.0, False)),
+    Argument("w_alive", 1.0, "reward for every step; the shaping costs of a step are capped at it, "
+             "so a step is never worth less than 0 and ending early never pays", number_in(0.0, 1e6)),
+    Argument("w_formation", 1.0, "weight of the mean place error [1/m]", number_in(0.0, 1e6)),
+    Argument("w_heading", 0.1, "weight of the mean heading difference to the predecessor [1/rad]",
+             number_in(0.0, 1e6)),
+    Argument("w_control", 0.01, "weight of the mean squared action", number_in(0.0, 1e6)),
+    Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
+    W_DIVERGED,
+    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
+    RENDER_MODE,
+]
+
+
+def observation_layout(k: int, sensing_range: float = 1.0) -> ObservationLayout:
+    """Per-follower observation, in the follower's own frame (x forward, y left): what a
+    real follower measures (range and bearing to its predecessor, relative heading, the
+    predecessor's velocities as received over the channel, own odometry, neighbours within
+    sensing range, its three range sensors)."""
+    s = float(sensing_range)
+    return ObservationLayout([
+        ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the leader for follower_0)"),
+        ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "bearing of the predecessor in the own frame"),
+        ObservationField("leader_heading", 1, -np.pi, np.pi, "rad", "predecessor's heading minus own heading"),
+        ObservationField("leader_v", 1, -1.0, 1.0, "m/s", "predecessor's forward speed, as received over the channel"),
+        ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s", "predecessor's yaw rate, as received over the channel"),
+        ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (l_i, ψ_i from the predecessor) minus own position"),
+        ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
+        ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
+        ObservationField("neighbours", 2 * k, -s, s, "m",
+                         f"positions of the {k} nearest other robots, nearest first; (0, 0) beyond sensing_range"),
+        ObservationField("neighbour_seen", k, 0.0, 1.0, "-", "1 where that neighbour is within sensing_range"),
+        ObservationField("ranges", 3, 0.0, MAX_RANGE, "m", "range sensors (front, left, right)"),
+    ])
+
+
+def state_layout(n_robots: int) -> ObservationLayout:
+    """Global state (world frame) for centralized critics and controllers; robot 0 is the leader."""
+    n = n_robots
+    return ObservationLayout([
+        ObservationField("robot_poses", 4 * n, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of every robot (leader first)"),
+        ObservationField("robot_velocities", 2 * n, -10.0, 10.0, "m/s, rad/s", "v, ω of every robot"),
+        ObservationField("places", 2 * (n - 1), -1e3, 1e3, "m", "every follower's desired place"),
+        ObservationField("reference", 4, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of the leader's reference"),
+        ObservationField("time", 1, 0.0, 1e7, "s", "time since reset"),
+    ])
+
+
+REWARD_TERMS = [
+    ("alive", "+w_alive every step"),
+    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i from the predecessor's pose, l_i, ψ_i)"),
+    ("heading", "−w_heading · mean_i |wrap(θ_pred(i) − θ_i)|"),
+    ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
+    ("cap", "+ the amount by which formation + heading + control cost more than w_alive "
+            "(usually 0): the step's shaping never goes below −w_alive"),
+    ("collision", "−w_collision if any two robots (leader included) touch"),
+    ("diverged", "−w_diverged if the physics diverged this step (shaping then from the last good state)"),
+]
+
+
+# --- the laws --------------------------------------------------------------------------------
+def random_path(rng: np.random.Generator, duration: float, speed, turn: float, segment) -> LeaderMotion:
+    """A smooth random reference: piecewise-constant (v_r, ω_r) with v_r ~ U(speed), ω_r ~
+    U(−turn, turn), durations ~ U(segment) [s], until ``duration`` [s] is covered (then the
+    last inputs hold). Driven through the unicycle (seed 001 (3.1)) the path's heading is
+    continuous and its curvature piecewise constant (lines and arcs joined tangentially)."""
+    segments, t = [], 0.0
+    while t < duration or not segments:
+        d = float(rng.uniform(*segment))
+        segments.append((d, float(rng.uniform(*speed)), float(rng.uniform(-turn, turn))))
+        t += d
+    return LeaderMotion(segments, after="hold", kind="random",
+                        params={"segments": [list(s) for s in segments]})
+
+
+def leader_command(pose, reference, v_r: float, w_r: float, gains) -> tuple[float, float]:
+    """The leader's tracking law (Kanayama, Kimura, Miyazaki, Noguchi 1990): with the error
+    of the reference pose q_r = (x_r, y_r, θ_r) in the leader's frame
+
+        e_x = cos θ (x_r − x) + sin θ (y_r − y),  e_y = −sin θ (x_r − x) + cos θ (y_r − y),
+        e_θ = wrap(θ_r − θ),
+
+    v = v_r cos e_θ + k_x e_x [m/s],  ω = ω_r + v_r (k_y e_y + k_θ sin e_θ) [rad/s].
+    It is locally asymptotically stable for v_r > 0 and k_x, k_y, k_θ > 0; the env clips the
+    result to the robot's limits (the leader is not an agent: its command bypasses the
+    follower's channel)."""
+    k_x, k_y, k_t = gains
+    dx, dy = reference[0] - pose[0], reference[1] - pose[1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    e_x, e_y = c * dx + s * dy, -s * dx + c * dy
+    e_t = float(wrap_angle(reference[2] - pose[2]))
+    return v_r * math.cos(e_t) + k_x * e_x, w_r + v_r * (k_y * e_y + k_t * math.sin(e_t))
+
+
+def chain_places(poses: np.ndarray, l_d: np.ndarray, psi_d: np.ndarray) -> np.ndarray:
+    """[N, 2] desired places of the followers (robots 1 … N): follower i at distance l_i and
+    bearing ψ_i in its predecessor's frame, p_pred + l_i (cos(θ_pred + ψ_i), sin(θ_pred + ψ_i))
+    (seed 001 (4.12)-(4.13) with the offset c = 0)."""
+    pred = poses[:-1]
+    angle = pred[:, 2] + psi_d
+    return pred[:, :2] + l_d[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+
+
+class FollowEnv(FormationEnvBase, ParallelEnv):
+    metadata = {"name": NAME, "render_modes": RENDER_MODES, "render_fps": 10,
+                "is_parallelizable": True}
+    NAME = NAME
+    ARGUMENTS = ARGUMENTS
+
+    def __init__(self, **kwargs: Any):
+        p = self._configure(kwargs)
+        n = p["n_followers"]
+        for key in ("l_d", "psi_d"):
+            if len(p[key]) not in (1, n):
+                raise ConfigError(f"{NAME}.{key}", f"expected one number or {n} (one per follower), "
+                                                   f"got {len(p[key])}")
+        self.l_d = np.broadcast_to(np.asarray(p["l_d"], float), (n,)).copy()
+        self.psi_d = np.broadcast_to(np.asarray(p["psi_d"], float), (n,)).copy()
+        if p["path_speed"][0] > p["path_speed"][1] or p["path_segment"][0] > p["path_segment"][1]:
+            raise ConfigError(f"{NAME}.path_speed", "low must not exceed high (path_speed, path_segment)")
+        self.robot = get_robot(p["robot"])
+        self.limits = np.array([self.robot.v_max, self.robot.omega_max])
+        self.sampler = self._condition_sampler()
+        self.possible_agents = [f"follower_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self.k = min(p["k_neighbors"], n)
+        self.observation_layout = observation_layout(self.k, p["sensing_range"])
+        self.state_layout = state_layout(n + 1)
+        self._observation_space = self.observation_layout.space()
+        self._action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.state_space = self.state_layout.space()
+        fixed = p["leader"] if p["leader"] != "random" else None
+        self.leader_pose0 = np.array(fixed.pose0 if fixed is not None and fixed.pose0 else (0.0, 0.0, 0.0))
+        self.motion: LeaderMotion = fixed.motion if fixed is not None else random_path(
+            np.random.default_rng(0), p["max_cycles"] * p["control_dt"], p["path_speed"],
+            p["path_turn"], p["path_segment"])
+        self.episode = self.sampler.fixed()
+        placements = [RobotPlacement(self.robot, x, y, th) for x, y, th in self._start_poses(None)]
+        self.sim = make_simulator(p["backend"], placements, p["control_dt"], self.episode.physics,
+                                  range_sensors=True)
+        self.np_random = np.random.default_rng()
+
+    # --- PettingZoo API ------------------------------------------------------------------
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._observation_space
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._action_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.np_random = np.random.default_rng(seed)
+        rng = self.np_random
+        p = self.params
+        self.episode = episode = draw_episode(self.sampler, self.sim, rng)
+        if p["leader"] == "random":
+            self.motion = random_path(rng, p["max_cycles"] * p["control_dt"], p["path_speed"],
+                                      p["path_turn"], p["path_segment"])
+        poses = self._start_poses(rng)
+        self._start_episode(episode, poses, rng)
+        n = len(self.possible_agents)
+        self.channel = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
+        self.broadcast = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
+        self.received = np.zeros((n, 2))  # predecessors' (v, ω) as the followers last received them
+        self.agents = list(self.possible_agents)
+        self._read()
+        self._last_observations = self._observations()
+        infos = {a: {"t": 0.0, "conditions": episode} for a in self.agents}
+        self._render_human()
+        return self._copy(self._last_observations), infos
+
+    def step(self, actions: Mapping[str, Any]):
+        self._require_reset("step")
+        if not self.agents:
+            raise RuntimeError(f"{NAME}: step() after the episode ended; call reset()")
+        raw = self._action_rows(actions)
+        check_finite(raw, NAME)
+        clipped, n_clipped = clip_unit(raw)
+        executed, lost = self.channel.send(clipped * self.limits)
+        leader = np.clip(self._leader_command(), -self.limits, self.limits)
+        try:
+            self.sim.step(np.vstack([leader[None], executed]), "unicycle")
+        except SimulationDiverged as err:
+            self.diverged = err
+        self.steps += 1
+        self.t = self.steps * self.params["control_dt"]
+        sound = self.diverged is None
+        collided = flipped = False
+        if sound:
+            self._read()
+            self.received, _ = self.broadcast.send(self.velocities[:-1])
+            self._last_observations = self._observations()
+            collided = bool(self.sim.robot_contacts().any())
+            flipped = bool((self.sim.robot_tilts() > self.params["flip_angle"]).any())
+        parts, error = self._score(clipped, sound, collided)
+        reward = float(sum(parts.values()))
+        terminated = collided or flipped or not sound
+        truncated = (not terminated) and self.steps >= self.params["max_cycles"]
+        divergence = self.divergence_info()
+        infos = {}
+        for i, agent in enumerate(self.possible_agents):
+            infos[agent] = {"t": self.t, "place_error": float(error[i]),
+                            "range_error": float(self.ranges[i] - self.l_d[i]),
+                            "action_clipped": int(n_clipped[i]), "packet_lost": bool(lost[i]),
+                            "collision": collided, "flipped": flipped, **divergence,
+                            **{f"reward_{name}": value for name, value in parts.items()}}
+        rewards = {a: reward for a in self.possible_agents}
+        terminations = {a: terminated for a in self.possible_agents}
+        truncations = {a: truncated for a in self.possible_agents}
+        if terminated or truncated:
+            self.agents = []
+        self._render_human()
+        return self._copy(self._last_observations), rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        self._require_reset("state")
+        layout, poses = self.state_layout, self.poses
+        state = np.empty(layout.size)
+        state[layout.slice("robot_poses")] = np.column_stack(
+            [poses[:, :2], np.cos(poses[:, 2]), np.sin(poses[:, 2])]).ravel()
+        state[layout.slice("robot_velocities")] = self.velocities.ravel()
+        state[layout.slice("places")] = self.places.ravel()
+        ref = self.leader_pose(self.t)
+        state[layout.slice("reference")] = ref[0], ref[1], math.cos(ref[2]), math.sin(ref[2])
+        state[layout.index("time")] = self.t
+        return np.clip(state, layout.low, layout.high).astype(np.float32)
+
+    @property
+    def reference(self) -> LeaderMotion:
+        """The leader's reference inputs (v_r(t), ω_r(t)) of this episode; its pose is
+        `leader_pose`."""
+        return self.motion
+
+    # --- internals ---------------------------------------------------------------------
+    def leader_pose(self, t: float) -> np.ndarray:
+        """The leader's reference pose (x_r, y_r, θ_r) at ``t`` [s]: the motion integrated
+        exactly from the leader's start pose (`formation_mj.control.leaders.LeaderMotion.pose`)."""
+        return self.motion.pose(t, self.leader_pose0)
+
+    def _leader_command(self) -> np.ndarray:
+        v_r, w_r = self.motion.command(self.t)
+        return np.array(leader_command(self.poses[0], self.leader_pose(self.t), v_r, w_r,
+                                       self.params["leader_gains"]))
+
+    def _start_poses(self, rng: np.random.Generator | None) -> np.ndarray:
+        """[N+1, 3]: the leader on its reference at t = 0, each follower on its chain place
+        behind the (already placed) predecessor, ``start_lag`` [m] further back along the
+        predecessor's heading and perturbed by ``start_noise`` from ``rng`` (none without)."""
+        n = len(self.possible_agents)
+        poses = np.empty((n + 1, 3))
+        poses[0] = self.leader_pose0
+        pos_noise, yaw_noise = self.params["start_noise"]
+        for i in range(n):
+            pred = poses[i]
+            angle = pred[2] + self.psi_d[i]
+            lag = self.params["start_lag"]
+            place = pred[:2] + self.l_d[i] * np.array([math.cos(angle), math.sin(angle)])
+            place -= lag * np.array([math.cos(pred[2]), math.sin(pred[2])])
+            heading = pred[2]
+            if rng is not None:
+                place = place + rng.uniform(-pos_noise, pos_noise, 2)
+                heading = heading + rng.uniform(-yaw_noise, yaw_noise)
+            poses[i + 1] = place[0], place[1], heading
+        return poses
+
+    def _read(self) -> None:
+        """Read the simulator once: poses, velocities, chain places, range readings."""
+        self.poses = self.sim.robot_poses().copy()
+        self.velocities = self.sim.body_velocities().copy()
+        self.places = chain_places(self.poses, self.l_d, self.psi_d)
+        rel = self.poses[:-1, :2] - self.poses[1:, :2]
+        self.ranges = np.hypot(rel[:, 0], rel[:, 1])
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        layout, k, s = self.observation_layout, self.k, self.params["sensing_range"]
+        poses, n = self.poses, len(self.possible_agents)
+        xy, theta = poses[:, :2], poses[:, 2]
+        obs = np.empty((n, layout.size))
+        for i in range(n):
+            me, pred = i + 1, i
+            c, sn = math.cos(theta[me]), math.sin(theta[me])
+            rot = np.array([[c, sn], [-sn, c]])  # world → own frame
+            to_pred = rot @ (xy[pred] - xy[me])
+            obs[i, layout.index("leader_range")] = self.ranges[i]
+            obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
+            obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
+            obs[i, layout.index("leader_v")] = self.received[i, 0]
+            obs[i, layout.index("leader_omega")] = self.received[i, 1]
+            obs[i, layout.slice("place_error")] = rot @ (self.places[i] - xy[me])
+            obs[i, layout.index("v")] = self.velocities[me, 0]
+            obs[i, layout.index("omega")] = self.velocities[me, 1]
+            others = np.delete(np.arange(n + 1), me)
+            offsets = (xy[others] - xy[me]) @ rot.T
+            dist = np.hypot(offsets[:, 0], offsets[:, 1])
+            order = np.argsort(dist, kind="stable")[:k]
+            seen = dist[order] <= s
+            obs[i, layout.slice("neighbours")] = np.where(seen[:, None], offsets[order], 0.0).ravel()
+            obs[i, layout.slice("neighbour_seen")] = seen
+        obs[:, layout.slice("ranges")] = self.sim.range_readings()[1:]
+        noise = self.episode.sensor_noise
+        if noise > 0:
+            obs += self.np_random.normal(0.0, noise, obs.shape)
+        obs = np.clip(obs, layout.low, layout.high).astype(np.float32)
+        return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
+
+    def _score(self, clipped: np.ndarray, sound: bool, collided: bool) -> tuple[dict[str, float], np.ndarray]:
+        p = self.params
+        gap = self.places - self.poses[1:, :2]
+        error = np.hypot(gap[:, 0], gap[:, 1])
+        heading = np.abs(wrap_angle(self.poses[:-1, 2] - self.poses[1:, 2]))
+        shaping = {"formation": -p["w_formation"] * float(error.mean()),
+                   "heading": -p["w_heading"] * float(heading.mean()),
+                   "control": -p["w_control"] * float(np.mean(np.sum(clipped ** 2, axis=1)))}
+        cost = -sum(shaping.values())
+        alive = float(p["w_alive"])
+        parts = {"alive": alive, **shaping, "cap": max(cost - alive, 0.0),
+                 "collision": -p["w_collision"] * float(collided),
+                 "diverged": -p["w_diverged"] * float(not sound)}
+        return parts, error
+
+    def _action_rows(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """[N, 2] actions in ``possible_agents`` order; unknown, missing or malformed ones
+        raise ``ValueError``."""
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"{NAME}: actions must be a dict agent -> action, got {type(actions).__name__}")
+        unknown = [a for a in actions if a not in self.agents]
+        if unknown:
+            raise ValueError(f"{NAME}: action for unknown agent {', '.join(map(repr, unknown))}; "
+                             f"agents: {', '.join(self.agents)}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"{NAME}: no action for {', '.join(missing)}")
+        return np.stack([action_array(actions[a], f"{NAME}: action of {a}") for a in self.possible_agents])
+
+    @staticmethod
+    def _copy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {agent: obs.copy() for agent, obs in observations.items()}
+
+
+FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a leader robot.
+
+    **Robots**: robot 0 is the leader, robots 1 … N the followers (agents ``follower_0`` …
+    ``follower_{{N-1}}``), all of type ``robot``. The leader follows its reference q_r(t) —
+    the ``leader`` table's `formation_mj.control.leaders` motion from its ``pose`` (default
+    (0, 0, 0)), or with ``leader="random"`` a smooth random path drawn from the seed at
+    every reset (`random_path`) — under the env's own tracking law (Kanayama et al. 1990,
+    `leader_command`): v = v_r cos e_θ + k_x e_x, ω = ω_r + v_r (k_y e_y + k_θ sin e_θ),
+    clipped to the robot's limits, not through the channel. ``env.leader_pose(t)`` is q_r(t).
+
+    **Formation** (seed 001's l–ψ family, (4.12)-(4.13) with c = 0, as a chain): follower i's
+    place is p_j + l_i (cos(θ_j + ψ_i), sin(θ_j + ψ_i)) with j its predecessor (follower i−1,
+    the leader for follower 0) at its *actual* pose. Default l = 0.4 m, ψ = π: a column.
+
+    **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
+    limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,
+    ``packet_loss``). Values outside [-1, 1] are clipped and counted in
+    ``infos[agent]["action_clipped"]``; ``ValueError`` for NaN or infinite values, anything
+    but two real numbers, an action for an unknown agent, a missing one.
+
+    **Observation** (per agent, float32, own frame; clipped to the ranges; plus Gaussian
+    noise of std ``sensor_noise`` when set). The predecessor's (v, ω) reach the follower over
+    a channel with the same delay and loss as the commands:
+
+{observation_layout(2).table()}
+
+    (with ``k_neighbors`` = 2, ``sensing_range`` = 1 m). ``state()`` (world frame):
+
+{state_layout(2).table()}
+
+    (per-robot fields repeat for every robot).
+
+    **Reward**: one team reward, the sum of the parts reported as ``infos[agent]["reward_<part>"]``;
+    the shaping costs are capped at ``w_alive``, so a step is never worth less than 0 and
+    failing early never pays (as in ``transport_v0``):
+
+{table(["part", "value"], REWARD_TERMS)}
+
+    **Episode end**: all agents *terminate* together when two robots touch (the leader
+    included), a robot tilts more than ``flip_angle``, or the physics diverged
+    (``infos[agent]["diverged"]``); they are *truncated* after ``max_cycles`` steps (never a
+    termination). ``infos[agent]`` also carries ``t`` [s], ``place_error`` [m],
+    ``range_error`` = l − l_d [m], ``packet_lost``, ``collision``, ``flipped``; after reset
+    the episode's ``conditions``.
+
+    **Arguments** (keywords; an unknown one raises ``ConfigError``):
+
+{arguments_table(ARGUMENTS)}
+    """
+
+
+def parallel_env(**kwargs: Any) -> FollowEnv:
+    """The native parallel environment."""
+    return FollowEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any):
+    """AEC form without the order-enforcing wrapper."""
+    return parallel_to_aec_wrapper(parallel_env(**kwargs))
+
+
+def env(**kwargs: Any):
+    """AEC form, order enforced (PettingZoo's usual ``env()``)."""
+    return OrderEnforcingWrapper(raw_env(**kwargs))
