@@ -4,7 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from formation_mj.errors import SimulationDiverged
+from formation_mj.physics.kinematic_backend import KinematicSimulator
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -62,3 +66,18 @@ def load_benchmark(name: str):
         sys.modules[module_name] = module
         spec.loader.exec_module(module)
     return sys.modules[module_name]
+
+
+class DivergesAt(KinematicSimulator):
+    """A kinematic simulator whose physics 'blows up' at control step ``at``: its state turns
+    to NaN and it raises `SimulationDiverged`, as a MuJoCo blow-up would."""
+
+    def __init__(self, *args, at: int, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.at = at
+
+    def step(self, command, mode="unicycle"):
+        if self.steps == self.at:
+            self._x = self._x * np.nan  # the state is garbage now...
+            raise SimulationDiverged(self.at, self.at * self.control_dt, "NaN in qacc (test)")
+        super().step(command, mode)

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from formation_mj.control.controllers.base import ControlOutput, Controller, Observation
-from formation_mj.errors import SimulationDiverged
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
+
+from conftest import DivergesAt
 
 REPO = Path(__file__).resolve().parent.parent
 ENVS = REPO / "envs"
@@ -163,20 +164,6 @@ def test_cmd_recorded_before_saturation(tmp_path):
     assert m["robots"][0]["max_abs_cmd_v"] == pytest.approx(2 * spec.v_max)
     with np.load(tmp_path / "trajectory.npz") as z:
         np.testing.assert_allclose(z["cmd"][:, 0, 0], 2 * spec.v_max)
-
-
-class DivergesAt(KinematicSimulator):
-    """A kinematic simulator whose physics 'blows up' at a given control step."""
-
-    def __init__(self, *args, at: int, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.at = at
-
-    def step(self, command, mode="unicycle"):
-        if self.steps == self.at:
-            self._x = self._x * np.nan  # the state is garbage now...
-            raise SimulationDiverged(self.at, self.at * self.control_dt, "NaN in qacc (test)")
-        super().step(command, mode)
 
 
 def test_divergence_reported_not_written_as_nan(tmp_path):

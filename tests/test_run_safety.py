@@ -20,7 +20,7 @@ import pytest
 
 from formation_mj.control.controllers.base import ControlOutput, Controller
 from formation_mj.control.sensing import EncoderSpec
-from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.errors import ConfigError
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.world import Collisions, Obstacle, RobotPlacement
@@ -28,6 +28,8 @@ from formation_mj.pipeline.plots import xy_figure
 from formation_mj.pipeline.recorder import CHUNK_ROWS, CollisionLog, Recorder
 from formation_mj.pipeline.runner import _significant, record_bytes, run
 from formation_mj.pipeline.scenario import load_scenario
+
+from conftest import DivergesAt
 
 REPO = Path(__file__).resolve().parent.parent
 ENVS = REPO / "envs"
@@ -90,17 +92,6 @@ def test_overwrite_replaces_the_earlier_run_whole(tmp_path):
                                "plots/errors.png", "plots/velocities.png"}
     assert json.loads((out / "metrics.json").read_text())["n_steps"] == 200
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no staging left
-
-
-class DivergesAt(KinematicSimulator):
-    def __init__(self, *args, at: int, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.at = at
-
-    def step(self, command, mode="unicycle"):
-        if self.steps == self.at:
-            raise SimulationDiverged(self.at, self.at * self.control_dt, "NaN in qacc (test)")
-        super().step(command, mode)
 
 
 def test_a_divergence_at_step_0_leaves_no_trajectory_of_the_earlier_run(tmp_path):

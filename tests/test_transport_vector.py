@@ -82,7 +82,6 @@ def test_two_threads_give_the_same_numbers_as_one():
 
 
 def test_kinematic_copies_equal_parallel_envs_bit_for_bit():
-    pytest.importorskip("formation_mj.physics.batched_kinematic")
     ends = assert_copies_equal_singles(dict(backend="kinematic", max_cycles=10, **RANDOMIZED), steps=25)
     assert ends >= 6
 
