@@ -4,6 +4,7 @@
     python baselines/train_shipped_policies.py ppo_transport_nominal
     python baselines/train_shipped_policies.py ppo_transport_randomized
     python baselines/train_shipped_policies.py ppo_tracking
+    python baselines/train_shipped_policies.py ppo_follow_randomized
     python baselines/train_shipped_policies.py ppo_transport_nominal --timesteps 20000 --dest /tmp/p
 
 Each run trains PPO (`formation_mj.rl.training.train_ppo`, the batched transport env with
@@ -15,7 +16,9 @@ and copies what a user needs into ``--dest`` (default ``assets/policies/<name>/`
 - ``ppo_transport_nominal``: transport_v0 (5 Burgers, mujoco) on nominal conditions;
 - ``ppo_transport_randomized``: the same with floor friction μ drawn from [0.05, 1] and the
   battery from [35 %, 100 %] every episode (the compare grid's ranges);
-- ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal.
+- ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal;
+- ``ppo_follow_randomized``: follow_v0 (three Burgers following a leader Burger on a random
+  smooth path in seed 001's l–ψ column, mujoco), μ and the battery drawn as for transport.
 """
 
 from __future__ import annotations
@@ -42,6 +45,10 @@ POLICIES = {
                                      env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
                                                                "voltage_scale": [0.35, 1.0]}},
                                      ppo_kwargs=PPO),
+    "ppo_follow_randomized": dict(env_name="follow", n_envs=8, n_workers=0, total_timesteps=1_200_000,
+                                  env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
+                                                            "voltage_scale": [0.35, 1.0]}},
+                                  ppo_kwargs={"n_steps": 128, "batch_size": 256}),
     "ppo_tracking": dict(env_name="tracking", n_envs=8, threads=1, total_timesteps=600_000, env_kwargs={},
                          ppo_kwargs={"n_steps": 256, "batch_size": 256}),
 }

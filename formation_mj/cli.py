@@ -284,9 +284,10 @@ def _list() -> int:
 # --- train / evaluate (formation_mj.rl.training) -----------------------------------------------
 def _add_training_parsers(sub) -> None:
     train = sub.add_parser("train", help="train PPO (stable-baselines3) on an environment")
-    train.add_argument("env", choices=("transport", "tracking"),
+    train.add_argument("env", choices=("transport", "tracking", "follow"),
                        help="transport: transport_v0 (PettingZoo, parameter sharing); "
-                            "tracking: formation_mj/Tracking-v0 (Gymnasium)")
+                            "tracking: formation_mj/Tracking-v0 (Gymnasium); follow: follow_v0 "
+                            "(PettingZoo, the followers sharing one policy)")
     train.add_argument("--timesteps", type=int, default=200_000,
                        help="total timesteps of the run (with --resume: continue up to this)")
     train.add_argument("--out", metavar="DIR", default=None,
@@ -308,6 +309,9 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
     train.add_argument("--preset", default=None, help="condition preset (default: nominal)")
     train.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
+    train.add_argument("--controller", default=None, metavar="NAME",
+                       help="follow: set the task up in this controller's terms "
+                            "(follow_v0.CONTROLLER_SETUPS)")
     train.add_argument("--normalize", action="store_true", help="VecNormalize observations "
                                                                 "and rewards")
     train.add_argument("--checkpoint-every", type=int, default=50_000, metavar="N")
@@ -327,18 +331,24 @@ def _add_training_parsers(sub) -> None:
                           help="JSON result file (default: <run>/evaluation_<preset>_<seed>.json)")
 
 
-def _env_overrides(args) -> dict:
+def _env_overrides(args, task: str | None = None) -> dict:
+    """The environment keywords the options give; ``--n-robots`` only for transport,
+    ``--controller`` only for follow (`ConfigError` otherwise)."""
     keys = {"backend": args.backend, "preset": args.preset,
-            "n_robots": getattr(args, "n_robots", None)}
-    return {k: v for k, v in keys.items() if v is not None}
+            "n_robots": getattr(args, "n_robots", None),
+            "controller": getattr(args, "controller", None)}
+    out = {k: v for k, v in keys.items() if v is not None}
+    if task is not None and task != "transport" and "n_robots" in out:
+        raise ConfigError("--n-robots", "only the transport environment has --n-robots")
+    if task is not None and task != "follow" and "controller" in out:
+        raise ConfigError("--controller", "only the follow environment is set up by a controller")
+    return out
 
 
 def _train(args) -> int:
     from formation_mj.rl.training import train_ppo
 
-    env_kwargs = _env_overrides(args)
-    if args.env == "tracking" and "n_robots" in env_kwargs:
-        raise ConfigError("--n-robots", "only the transport environment has several robots")
+    env_kwargs = _env_overrides(args, args.env)
     ppo_kwargs = None
     if args.ppo is not None:
         import json
@@ -437,7 +447,7 @@ def _evaluate(args) -> int:
 # --- compare (formation_mj.rl.compare) ---------------------------------------------------------
 def _add_compare_parser(sub) -> None:
     compare = sub.add_parser("compare", help="compare policies over a grid of conditions")
-    compare.add_argument("--task", choices=("transport", "tracking"), required=True)
+    compare.add_argument("--task", choices=("transport", "tracking", "follow"), required=True)
     compare.add_argument("--policies", default="s000_saturated_tracking",
                          help="comma-separated: controller names, shipped policy names, model "
                               "files / run folders, or LABEL=PATH (default: "
@@ -466,6 +476,10 @@ def _add_compare_parser(sub) -> None:
     compare.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
     compare.add_argument("--preset", default=None, help="condition preset under the grid")
     compare.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
+    compare.add_argument("--controller", default=None, metavar="NAME",
+                         help="follow: set the task up in this controller's terms "
+                              "(follow_v0.CONTROLLER_SETUPS: s001_lpsi, s001_ll, s002_consolini, "
+                              "s003_apf_chain)")
     compare.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -473,9 +487,7 @@ def _add_compare_parser(sub) -> None:
 def _compare(args) -> int:
     from formation_mj.rl import compare
 
-    env_kwargs = _env_overrides(args)
-    if args.task == "tracking" and "n_robots" in env_kwargs:
-        raise ConfigError("--n-robots", "only the transport environment has several robots")
+    env_kwargs = _env_overrides(args, args.task)
     if args.workers < 0:
         raise ConfigError("--workers", f"{args.workers} must be >= 0")
     if args.ray is not None and args.workers:

@@ -272,8 +272,10 @@ def test_s001_lpsi_keeps_the_chain_far_better_than_random_actions(backend):
         assert rand_error > 5 * error and rand_ret < ret - 150  # random: ≈ 0.69 m, ≈ 54
 
 
-def test_controllers_that_do_not_act_in_follow_yet_are_refused():
+def test_controllers_of_another_family_or_task_are_refused():
     from formation_mj.rl import policies
 
-    with pytest.raises(ConfigError, match="policy.name.*'s001_ll' does not act in follow_v0 yet"):
+    with pytest.raises(ConfigError, match="s001_ll keeps the 'll' formation family, the env's is 'lpsi'"):
         policies.make("s001_ll", follow())
+    with pytest.raises(ConfigError, match="'s000_saturated_tracking' does not act in follow_v0"):
+        policies.make("s000_saturated_tracking", follow())

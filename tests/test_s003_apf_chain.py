@@ -38,15 +38,25 @@ def _toml(name: str) -> dict:
 _CACHE: dict = {}
 
 
-def _records(name: str, **controller):
-    key = (name, tuple(sorted(controller.items())))
+def _records(name: str, backend: str = "kinematic", effects: dict | None = None, seed: int = 0,
+             **controller):
+    key = (name, backend, repr(effects), seed, tuple(sorted(controller.items())))
     if key not in _CACHE:
         data = copy.deepcopy(_toml(name))
         data["controller"].update(controller)
-        result = run(scenario_from_dict(data), progress=False, verbose=False)
-        assert result.ok
+        data["seed"] = seed
+        if effects is not None:
+            data["effects"] = effects
+        result = run(scenario_from_dict(data), backend=backend, progress=False, verbose=False)
+        assert result.ok and not result.metrics["collisions"]
         _CACHE[key] = result.records
     return _CACHE[key]
+
+
+def _commanded_wheels(rec) -> np.ndarray:
+    """[T, N, 2] |wheel speeds| [rad/s] the commands ask for (MTracker r = 25 mm, b = 145 mm)."""
+    v, w = rec["cmd"][..., 0], rec["cmd"][..., 1]
+    return np.abs(np.stack([v - w * 0.145 / 2, v + w * 0.145 / 2], axis=-1)) / 0.025
 
 
 def _pair_distances(rec) -> np.ndarray:
@@ -273,3 +283,80 @@ def test_crossing_collides_without_the_apf_only(backend):
     rec, hits = _collisions("s003_crossing", backend, avoidance=False)
     assert hits and hits[0]["robots"] == [0, 1]
     assert _pair_distances(rec).min() < R_SMALL
+
+
+# --- the same experiments on contact physics -------------------------------------------------
+
+def test_ex2_on_mujoco_keeps_the_paper_claims():
+    """EX2 on four MuJoCo MTrackers: still no freeze, no Assumption 4, no avoidance, every pair
+    beyond R_bar (measured 0.896 m), transient over in 7.5-10.7 s, errors close to zero, the
+    commanded wheels at the 16 rad/s limit in the transient. The measured wheel speeds
+    overshoot the limit (17.2 rad/s): the motors' speed loop, which the ideal twin lacks."""
+    rec = _records("s003_ex2_circle", "mujoco")
+    t = rec["t"]
+    for key in ("info_freeze", "info_assumption4", "info_avoidance"):
+        assert np.all(rec[key] == 0.0), key
+    assert _pair_distances(rec).min() > R_BIG + 0.25
+    err = _error(rec)
+    ends = [t[np.nonzero(err[:, i] > 0.15)[0][-1] + 1] for i in range(4)]
+    assert all(6.0 < e < 13.0 for e in ends), ends
+    assert err[t > 30.0].max() < 0.01                          # measured 5.4 mm
+    commanded = _commanded_wheels(rec)
+    assert commanded[t < 5.0].max() == pytest.approx(LIMIT, abs=1e-6)
+    measured = np.abs(rec["wheel_speed"])
+    assert LIMIT - 1.0 < measured[t < 5.0].max() < LIMIT * 1.15
+    assert measured[t > 15.0].max() < LIMIT - 4
+
+
+def test_ex1_on_mujoco_keeps_the_paper_claims():
+    """EX1 on MuJoCo: the freeze in the transient (measured 2.0-6.7 s), Assumption 4 briefly (3
+    bursts, 7 steps), no pair closer than 0.5 m (0.542 m), nothing touches, errors below
+    3 cm after 22 s (1.5 cm), the commanded wheels at their limit."""
+    rec = _records("s003_ex1_polynomial", "mujoco")
+    t = rec["t"]
+    dist = _pair_distances(rec)
+    assert dist[0].min() > R_BIG and 0.5 < dist.min() < R_BIG
+    freeze = rec["info_freeze"].max(axis=1) > 0
+    assert freeze.any() and t[freeze].max() < 10.0
+    q = rec["info_assumption4"].max(axis=1) > 0
+    assert 1 <= _episodes(q) <= 5 and q.sum() * 0.1 <= 1.0
+    near = rec["info_dmin"] < R_BIG
+    assert np.array_equal(rec["info_freeze"] > 0, near)
+    assert _error(rec)[t > 22.0].max() < 0.03
+    assert _commanded_wheels(rec).max() == pytest.approx(LIMIT, abs=1e-6)
+    assert rec["info_wheel_demand"].max() > LIMIT
+
+
+# --- the seed 001 channel on the chain ----------------------------------------------------------
+
+@pytest.mark.parametrize("effects, late_rms", [
+    ({"channel": {"delay": 0.3}}, 0.003),       # measured 1.2 mm
+    ({"channel": {"delay": 1.0}}, 0.005),       # 2.2 mm
+    ({"channel": {"loss": 0.6}}, 0.003),        # 0.8 mm
+    ({"channel": {"delay": 0.3, "loss": 0.3}}, 0.003),
+])
+def test_ex2_tolerates_late_and_lost_velocities(effects, late_rms):
+    """Each robot takes its predecessor's position from the localization and only (v, ω)
+    from messages (seed 003 sec. 5.1), so a delayed or lost message costs only stale
+    feed-forward (a lost one holds the follower's previous command, seed 001 sec. 4.2.2):
+    EX2 still converges (ideal: late RMS 0.9 mm) and no pair enters R_bar."""
+    ideal = _records("s003_ex2_circle")
+    rec = _records("s003_ex2_circle", effects=effects)
+    t = rec["t"]
+    err = _error(rec)[t > 30.0]
+    assert np.sqrt(np.mean(err ** 2)) < late_rms
+    assert not np.array_equal(rec["cmd"], ideal["cmd"])         # the channel acted
+    assert _pair_distances(rec).min() > R_BIG
+
+
+def test_ex2_breaks_when_nine_messages_in_ten_are_lost():
+    """At 90 % loss the followers hold stale commands for seconds: seed 0 ends 0.75 m off its
+    place (late RMS 0.26 m), seed 1 lets a pair into R_bar (0.263 m) and freezes."""
+    worst = []
+    for seed in (0, 1):
+        rec = _records("s003_ex2_circle", effects={"channel": {"loss": 0.9}}, seed=seed)
+        err = _error(rec)[rec["t"] > 30.0]
+        worst.append((float(np.sqrt(np.mean(err ** 2))), float(_pair_distances(rec).min()),
+                      bool((rec["info_freeze"] > 0).any())))
+    assert worst[0][0] > 0.1                                     # measured 0.263 m
+    assert worst[1][1] < R_BIG and worst[1][2]                    # measured 0.263 m, frozen

@@ -3,9 +3,13 @@
 The leader–follower task of seed 001 as a multi-agent environment: robot 0 is the *leader*,
 driven by the environment along a reference (a `formation_mj.control.leaders` motion, or a
 randomized smooth path drawn per episode); the *followers* ``follower_0 … follower_{N-1}``
-(robots 1 … N) are the agents. The formation is a chain in seed 001's l–ψ terms (§4.2,
-(4.12)-(4.13)): follower i keeps the distance l_i [m] and the bearing ψ_i [rad] from its
-predecessor (follower i−1, the leader for follower 0), measured in the predecessor's frame.
+(robots 1 … N) are the agents. The formation is given in the terms of a leader–follower
+controller family (`formation_mj.envs.follow_formations`): by default seed 001's l–ψ chain
+(§4.2, (4.12)-(4.13)), follower i keeping the distance l_i [m] and the bearing ψ_i [rad] from
+its predecessor (follower i−1, the leader for follower 0) in the predecessor's frame; or
+seed 001's l–l, seed 002's (d, φ) or seed 003's global offsets. ``controller=NAME`` sets the
+whole task up in one controller's terms (`CONTROLLER_SETUPS`: its family, formation
+parameters, robots, leader and control step).
 
 Module functions follow PettingZoo's conventions: `parallel_env` (native), `env` (AEC,
 order enforced), `raw_env` (AEC without the order wrapper); the env is registered as
@@ -25,6 +29,7 @@ from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.envs.follow_formations import FAMILIES, FollowFormation
 from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
                                       Argument, CommandChannel, FormationEnvBase, ObservationField,
                                       ObservationLayout, action_array, arguments_table, check_finite,
@@ -37,8 +42,9 @@ from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import RobotPlacement
 from formation_mj.validation import check_choice, check_number
 
-__all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "FollowEnv", "env", "leader_command",
-           "observation_layout", "parallel_env", "raw_env", "random_path", "state_layout"]
+__all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
+           "leader_command", "observation_layout", "parallel_env", "raw_env", "random_path",
+           "state_layout"]
 
 NAME = "follow_v0"
 
@@ -66,7 +72,57 @@ def _per_follower(low: float, high: float, low_inclusive: bool = True):
     return check
 
 
+def _robot_indices(field: str, value: Any) -> tuple[int, ...] | None:
+    """``None`` or a list of robot indices (checked against the followers later)."""
+    if value is None:
+        return None
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ConfigError(field, f"expected None or a list of robot indices, got {value!r}")
+    out = []
+    for i, x in enumerate(value):
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+            raise ConfigError(f"{field}[{i}]", f"expected a robot index, got {x!r}")
+        out.append(int(x))
+    return tuple(out)
+
+
+_BELOW_HALF_PI = math.pi / 2 - 1e-9
+
+# controller name -> the keywords that set follow_v0 up in that controller's own terms
+CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
+    # seed 001 (4.15): two followers on the leader at l = 0.3 m, ψ = 210° and 150° (here axle
+    # to axle; the policy moves them to the controller's offset point), leader on a circle
+    "s001_lpsi": {"family": "lpsi", "robot": "burger", "n_followers": 2, "follows": [0, 0],
+                  "l_d": 0.3, "psi_d": [math.radians(210.0), math.radians(150.0)],
+                  "leader": {"kind": "unicycle", "v": 0.1, "omega": 0.1}},
+    # seed 001 (4.19): the second leader 0.4 m to the right of the first, on a parallel line;
+    # the follower at l13 = 0.3 m, l23 = 0.4 m from them
+    "s001_ll": {"family": "ll", "robot": "burger", "n_followers": 2, "l_d": 0.4,
+                "psi_d": -math.pi / 2, "l13_d": 0.3, "l23_d": 0.4,
+                "leader": {"kind": "line", "v": 0.1}},
+    # seed 002 Sect. 5 scaled to the s000_small robot (lengths × 0.4, speeds × 0.125, so time
+    # × 3.2): d = 0.4 m, φ = −π/3, the leader on a circle of 1.5 m at 0.1875 m/s
+    "s002_consolini": {"family": "dphi", "robot": "s000_small", "n_followers": 1, "d_d": 0.4,
+                       "phi_d": -math.pi / 3, "control_dt": 0.05, "max_cycles": 1200,
+                       "leader": {"kind": "unicycle", "v": 0.1875, "omega": 0.125,
+                                  "pose": [2.0, 0.8, math.pi / 2]}},
+    # seed 003 EX2: four MTrackers, the env's leader robot is R1 on R0's circle (A = B = 0.5 m,
+    # ω = 0.4 rad/s), the followers R2-R4 1 m apart in x (global frame), 10 Hz
+    "s003_apf_chain": {"family": "offset", "robot": "mtracker", "n_followers": 3, "d_x": 1.0,
+                       "d_y": 0.0, "control_dt": 0.1, "max_cycles": 400,
+                       "leader": {"kind": "unicycle", "v": 0.2, "omega": 0.4,
+                                  "pose": [0.5, 0.0, math.pi / 2]}},
+}
+
+
+def _controller_setup(field: str, value: Any) -> str | None:
+    return None if value is None else check_choice(field, value, tuple(CONTROLLER_SETUPS))
+
+
 ARGUMENTS = [
+    Argument("controller", None, "set the task up in a leader–follower controller's own terms: "
+             "one of CONTROLLER_SETUPS (its family, formation, robots, leader, control step); "
+             "the other keywords override its settings", _controller_setup),
     Argument("n_followers", 3, "number of followers N (agents follower_0 … follower_{N-1}; "
              "robots 1 … N, robot 0 is the leader)", integer_in(1, 8)),
     Argument("robot", "burger", "robot type of every robot (formation_mj.physics.robots.ROBOTS)",
@@ -76,6 +132,26 @@ ARGUMENTS = [
     Argument("psi_d", math.pi, "desired bearing ψ_i [rad] of follower i in its predecessor's frame "
              "(π: straight behind), seed 001 (4.13); one number or one per follower",
              _per_follower(-2 * math.pi, 2 * math.pi)),
+    Argument("family", "lpsi", "formation family (formation_mj.envs.follow_formations): 'lpsi' "
+             "(seed 001 l–ψ), 'll' (seed 001 l–l), 'dphi' (seed 002 (d, φ)), 'offset' (seed 003 "
+             "global displacement)", lambda f, v: check_choice(f, v, FAMILIES)),
+    Argument("follows", None, "the robot each follower follows (its first leader), one index per "
+             "follower, each below the follower's own robot index (follower i is robot i + 1); "
+             "None: the chain 0, 1, …, N−1 (ll and offset always use the chain)", _robot_indices),
+    Argument("d_d", 0.4, "dphi: distance d_i [m] at which follower i sees the robot it follows, "
+             "seed 002 (2); one number or one per follower", _per_follower(0.0, 5.0, False)),
+    Argument("phi_d", 0.0, "dphi: angle φ_i [rad] of that robot in the follower's OWN frame, "
+             "|φ_i| < π/2, seed 002 (2); one number or one per follower",
+             _per_follower(-_BELOW_HALF_PI, _BELOW_HALF_PI)),
+    Argument("d_x", 0.4, "offset: displacement d_x [m] of follower i behind the robot it follows, "
+             "GLOBAL frame, seed 003 (5); one number or one per follower", _per_follower(-5.0, 5.0)),
+    Argument("d_y", 0.0, "offset: displacement d_y [m], global frame, seed 003 (5)",
+             _per_follower(-5.0, 5.0)),
+    Argument("l13_d", 0.3, "ll: distance [m] of follower k ≥ 1 from robot k − 1, its first leader, "
+             "seed 001 (4.17); one number or one per follower after the first",
+             _per_follower(0.0, 5.0, False)),
+    Argument("l23_d", 0.4, "ll: distance [m] of follower k ≥ 1 from robot k, its second leader; "
+             "one number or one per follower after the first", _per_follower(0.0, 5.0, False)),
     Argument("leader", "random", "the leader's reference: 'random' (a smooth path drawn per episode, "
              "see path_*) or a formation_mj.control.leaders table (unicycle, line, line_arc, "
              "piecewise; optional pose)", _leader_table),
@@ -112,19 +188,25 @@ ARGUMENTS = [
 ]
 
 
-def observation_layout(k: int, sensing_range: float = 1.0) -> ObservationLayout:
+def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool = False) -> ObservationLayout:
     """Per-follower observation, in the follower's own frame (x forward, y left): what a
-    real follower measures (range and bearing to its predecessor, relative heading, the
-    predecessor's velocities as received over the channel, own odometry, neighbours within
-    sensing range, its three range sensors)."""
+    real follower measures (range and bearing to the robot it follows — its predecessor —,
+    relative heading, the predecessor's velocities as received over the channel, own
+    odometry, neighbours within sensing range, its three range sensors); with
+    ``second_leader`` (the ll family) also range and bearing to its second leader."""
     s = float(sensing_range)
+    second = [
+        ObservationField("leader2_range", 1, 0.0, 5.0, "m", "ll: distance to the other leader, robot k − 1 (0 for follower_0, which has none)"),
+        ObservationField("leader2_bearing", 1, -np.pi, np.pi, "rad", "ll: bearing of the other leader in the own frame"),
+    ] if second_leader else []
     return ObservationLayout([
-        ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the leader for follower_0)"),
+        ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the robot it follows)"),
         ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "bearing of the predecessor in the own frame"),
+        *second,
         ObservationField("leader_heading", 1, -np.pi, np.pi, "rad", "predecessor's heading minus own heading"),
         ObservationField("leader_v", 1, -1.0, 1.0, "m/s", "predecessor's forward speed, as received over the channel"),
         ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s", "predecessor's yaw rate, as received over the channel"),
-        ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (l_i, ψ_i from the predecessor) minus own position"),
+        ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (the family's, from the predecessor) minus own position"),
         ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
         ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
         ObservationField("neighbours", 2 * k, -s, s, "m",
@@ -148,7 +230,7 @@ def state_layout(n_robots: int) -> ObservationLayout:
 
 REWARD_TERMS = [
     ("alive", "+w_alive every step"),
-    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i from the predecessor's pose, l_i, ψ_i)"),
+    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i: the family's place from the actual poses)"),
     ("heading", "−w_heading · mean_i |wrap(θ_pred(i) − θ_i)|"),
     ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
     ("cap", "+ the amount by which formation + heading + control cost more than w_alive "
@@ -192,15 +274,6 @@ def leader_command(pose, reference, v_r: float, w_r: float, gains) -> tuple[floa
     return v_r * math.cos(e_t) + k_x * e_x, w_r + v_r * (k_y * e_y + k_t * math.sin(e_t))
 
 
-def chain_places(poses: np.ndarray, l_d: np.ndarray, psi_d: np.ndarray) -> np.ndarray:
-    """[N, 2] desired places of the followers (robots 1 … N): follower i at distance l_i and
-    bearing ψ_i in its predecessor's frame, p_pred + l_i (cos(θ_pred + ψ_i), sin(θ_pred + ψ_i))
-    (seed 001 (4.12)-(4.13) with the offset c = 0)."""
-    pred = poses[:-1]
-    angle = pred[:, 2] + psi_d
-    return pred[:, :2] + l_d[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
-
-
 class FollowEnv(FormationEnvBase, ParallelEnv):
     metadata = {"name": NAME, "render_modes": RENDER_MODES, "render_fps": 10,
                 "is_parallelizable": True}
@@ -208,23 +281,29 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
     ARGUMENTS = ARGUMENTS
 
     def __init__(self, **kwargs: Any):
+        setup = kwargs.get("controller")
+        if isinstance(setup, str) and setup in CONTROLLER_SETUPS:
+            kwargs = {**CONTROLLER_SETUPS[setup], **kwargs}
         p = self._configure(kwargs)
         n = p["n_followers"]
-        for key in ("l_d", "psi_d"):
-            if len(p[key]) not in (1, n):
-                raise ConfigError(f"{NAME}.{key}", f"expected one number or {n} (one per follower), "
-                                                   f"got {len(p[key])}")
-        self.l_d = np.broadcast_to(np.asarray(p["l_d"], float), (n,)).copy()
-        self.psi_d = np.broadcast_to(np.asarray(p["psi_d"], float), (n,)).copy()
         if p["path_speed"][0] > p["path_speed"][1] or p["path_segment"][0] > p["path_segment"][1]:
             raise ConfigError(f"{NAME}.path_speed", "low must not exceed high (path_speed, path_segment)")
         self.robot = get_robot(p["robot"])
+        self.formation = self._formation(p)
+        self.formation.check(self.robot.body_radius, f"{NAME}.{p['family']}")
+        self.l_d = np.array(self.formation.first)  # the family's first parameter per follower
+        self.psi_d = np.array(self.formation.second)  # and its second (ψ for lpsi)
+        self.follows = np.array(self.formation.follows)
+        nominal = self.formation.nominal((0.0, 0.0, 0.0))
+        gap = nominal[1:, :2] - nominal[self.follows, :2]
+        self.range_d = np.hypot(gap[:, 0], gap[:, 1])  # distance to the followed robot at zero error
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         self.sampler = self._condition_sampler()
         self.possible_agents = [f"follower_{i}" for i in range(n)]
         self.agents: list[str] = []
         self.k = min(p["k_neighbors"], n)
-        self.observation_layout = observation_layout(self.k, p["sensing_range"])
+        self.observation_layout = observation_layout(self.k, p["sensing_range"],
+                                                     second_leader=p["family"] == "ll")
         self.state_layout = state_layout(n + 1)
         self._observation_space = self.observation_layout.space()
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -288,7 +367,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         collided = flipped = False
         if sound:
             self._read()
-            self.received, _ = self.broadcast.send(self.velocities[:-1])
+            self.received, _ = self.broadcast.send(self.velocities[self.follows])
             self._last_observations = self._observations()
             collided = bool(self.sim.robot_contacts().any())
             flipped = bool((self.sim.robot_tilts() > self.params["flip_angle"]).any())
@@ -300,7 +379,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         infos = {}
         for i, agent in enumerate(self.possible_agents):
             infos[agent] = {"t": self.t, "place_error": float(error[i]),
-                            "range_error": float(self.ranges[i] - self.l_d[i]),
+                            "range_error": float(self.ranges[i] - self.range_d[i]),
                             "action_clipped": int(n_clipped[i]), "packet_lost": bool(lost[i]),
                             "collision": collided, "flipped": flipped, **divergence,
                             **{f"reward_{name}": value for name, value in parts.items()}}
@@ -332,6 +411,47 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         return self.motion
 
     # --- internals ---------------------------------------------------------------------
+    @staticmethod
+    def _formation(p: Mapping[str, Any]) -> FollowFormation:
+        """The keywords' formation, each per-follower list checked for its length."""
+        n, family = p["n_followers"], p["family"]
+
+        def per_follower(key: str, count: int) -> np.ndarray:
+            if len(p[key]) not in (1, count):
+                raise ConfigError(f"{NAME}.{key}", f"expected one number or {count} (one per "
+                                                   f"follower{' after the first' if count < n else ''}), "
+                                                   f"got {len(p[key])}")
+            return np.broadcast_to(np.asarray(p[key], float), (count,))
+
+        follows = tuple(range(n)) if p["follows"] is None else p["follows"]
+        if p["follows"] is not None and family in ("ll", "offset") and follows != tuple(range(n)):
+            raise ConfigError(f"{NAME}.follows", f"the {family} family keeps the chain "
+                                                 f"{list(range(n))}; got {list(follows)}")
+        if len(follows) != n:
+            raise ConfigError(f"{NAME}.follows", f"expected {n} robot indices (one per follower), "
+                                                 f"got {len(follows)}")
+        for i, j in enumerate(follows):
+            if not 0 <= j <= i:
+                raise ConfigError(f"{NAME}.follows[{i}]", f"follower_{i} is robot {i + 1}: it may "
+                                                          f"follow robots 0 … {i}, got {j}")
+        if family == "lpsi":
+            first, second = per_follower("l_d", n), per_follower("psi_d", n)
+        elif family == "dphi":
+            first, second = per_follower("d_d", n), per_follower("phi_d", n)
+        elif family == "offset":
+            first, second = per_follower("d_x", n), per_follower("d_y", n)
+            if np.any(np.hypot(first, second) == 0.0):
+                raise ConfigError(f"{NAME}.d_x", "a follower's displacement (d_x, d_y) must not be 0")
+        else:
+            if n < 2:
+                raise ConfigError(f"{NAME}.n_followers", "the ll family needs at least 2 followers "
+                                                         "(the second is the first with two leaders)")
+            head_l, head_psi = per_follower("l_d", n), per_follower("psi_d", n)
+            first = np.concatenate([head_l[:1], per_follower("l13_d", n - 1)])
+            second = np.concatenate([head_psi[:1], per_follower("l23_d", n - 1)])
+        return FollowFormation(family, tuple(int(j) for j in follows),
+                               tuple(float(x) for x in first), tuple(float(x) for x in second))
+
     def leader_pose(self, t: float) -> np.ndarray:
         """The leader's reference pose (x_r, y_r, θ_r) at ``t`` [s]: the motion integrated
         exactly from the leader's start pose (`formation_mj.control.leaders.LeaderMotion.pose`)."""
@@ -343,18 +463,18 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
                                        self.params["leader_gains"]))
 
     def _start_poses(self, rng: np.random.Generator | None) -> np.ndarray:
-        """[N+1, 3]: the leader on its reference at t = 0, each follower on its chain place
-        behind the (already placed) predecessor, ``start_lag`` [m] further back along the
-        predecessor's heading and perturbed by ``start_noise`` from ``rng`` (none without)."""
+        """[N+1, 3]: the leader on its reference at t = 0, each follower on its place (with the
+        heading of the robot it follows, already placed), ``start_lag`` [m] further back along
+        that heading and perturbed by ``start_noise`` from ``rng`` (none without)."""
         n = len(self.possible_agents)
         poses = np.empty((n + 1, 3))
         poses[0] = self.leader_pose0
         pos_noise, yaw_noise = self.params["start_noise"]
+        lag = self.params["start_lag"]
         for i in range(n):
-            pred = poses[i]
-            angle = pred[2] + self.psi_d[i]
-            lag = self.params["start_lag"]
-            place = pred[:2] + self.l_d[i] * np.array([math.cos(angle), math.sin(angle)])
+            pred = poses[self.follows[i]]
+            poses[i + 1, 2] = pred[2]  # the place of a dphi follower depends on its own heading
+            place = self.formation.place(i, poses)
             place -= lag * np.array([math.cos(pred[2]), math.sin(pred[2])])
             heading = pred[2]
             if rng is not None:
@@ -364,11 +484,11 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         return poses
 
     def _read(self) -> None:
-        """Read the simulator once: poses, velocities, chain places, range readings."""
+        """Read the simulator once: poses, velocities, places, ranges to the followed robots."""
         self.poses = self.sim.robot_poses().copy()
         self.velocities = self.sim.body_velocities().copy()
-        self.places = chain_places(self.poses, self.l_d, self.psi_d)
-        rel = self.poses[:-1, :2] - self.poses[1:, :2]
+        self.places = self.formation.places(self.poses)
+        rel = self.poses[self.follows, :2] - self.poses[1:, :2]
         self.ranges = np.hypot(rel[:, 0], rel[:, 1])
 
     def _observations(self) -> dict[str, np.ndarray]:
@@ -376,13 +496,19 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         poses, n = self.poses, len(self.possible_agents)
         xy, theta = poses[:, :2], poses[:, 2]
         obs = np.empty((n, layout.size))
+        second = self.formation.family == "ll"
         for i in range(n):
-            me, pred = i + 1, i
+            me, pred = i + 1, self.follows[i]
             c, sn = math.cos(theta[me]), math.sin(theta[me])
             rot = np.array([[c, sn], [-sn, c]])  # world → own frame
             to_pred = rot @ (xy[pred] - xy[me])
             obs[i, layout.index("leader_range")] = self.ranges[i]
             obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
+            if second:
+                other = self.formation.second_leader(i)
+                to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)
+                obs[i, layout.index("leader2_range")] = math.hypot(*to_second)
+                obs[i, layout.index("leader2_bearing")] = math.atan2(to_second[1], to_second[0])
             obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
             obs[i, layout.index("leader_v")] = self.received[i, 0]
             obs[i, layout.index("leader_omega")] = self.received[i, 1]
@@ -407,7 +533,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         p = self.params
         gap = self.places - self.poses[1:, :2]
         error = np.hypot(gap[:, 0], gap[:, 1])
-        heading = np.abs(wrap_angle(self.poses[:-1, 2] - self.poses[1:, 2]))
+        heading = np.abs(wrap_angle(self.poses[self.follows, 2] - self.poses[1:, 2]))
         shaping = {"formation": -p["w_formation"] * float(error.mean()),
                    "heading": -p["w_heading"] * float(heading.mean()),
                    "control": -p["w_control"] * float(np.mean(np.sum(clipped ** 2, axis=1)))}
@@ -447,9 +573,21 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     `leader_command`): v = v_r cos e_θ + k_x e_x, ω = ω_r + v_r (k_y e_y + k_θ sin e_θ),
     clipped to the robot's limits, not through the channel. ``env.leader_pose(t)`` is q_r(t).
 
-    **Formation** (seed 001's l–ψ family, (4.12)-(4.13) with c = 0, as a chain): follower i's
-    place is p_j + l_i (cos(θ_j + ψ_i), sin(θ_j + ψ_i)) with j its predecessor (follower i−1,
-    the leader for follower 0) at its *actual* pose. Default l = 0.4 m, ψ = π: a column.
+    **Formation** (``family``, `formation_mj.envs.follow_formations`), from the *actual* poses,
+    j the robot follower i follows (``follows``; default its predecessor in the chain):
+
+    - ``lpsi`` (default; seed 001 (4.12)-(4.13) with c = 0): p_j + l_i (cos(θ_j + ψ_i),
+      sin(θ_j + ψ_i)), keywords ``l_d``, ``psi_d``. Default l = 0.4 m, ψ = π: a column.
+    - ``ll`` (seed 001 (4.16)-(4.18)): follower_0 as lpsi; follower k ≥ 1 at ``l13_d`` from
+      robot k − 1 and ``l23_d`` from robot k, behind them.
+    - ``dphi`` (seed 002 (2)): p_j − d_i (cos(θ_i + φ_i), sin(θ_i + φ_i)), ``d_d``, ``phi_d``
+      (the followed robot seen at d, φ in the follower's own frame).
+    - ``offset`` (seed 003 (5)): p_j − (d_x, d_y), ``d_x``, ``d_y`` in the global frame.
+
+    ``controller=NAME`` sets the task up in that controller's terms, `CONTROLLER_SETUPS`
+    (the other keywords override it):
+
+{table(["controller", "setup"], [(name, ", ".join(f"{k}={v!r}" for k, v in setup.items())) for name, setup in CONTROLLER_SETUPS.items()])}
 
     **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
     limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,
@@ -479,7 +617,7 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     included), a robot tilts more than ``flip_angle``, or the physics diverged
     (``infos[agent]["diverged"]``); they are *truncated* after ``max_cycles`` steps (never a
     termination). ``infos[agent]`` also carries ``t`` [s], ``place_error`` [m],
-    ``range_error`` = l − l_d [m], ``packet_lost``, ``collision``, ``flipped``; after reset
+    ``range_error`` [m] (distance to the followed robot minus its value at zero error), ``packet_lost``, ``collision``, ``flipped``; after reset
     the episode's ``conditions``.
 
     **Arguments** (keywords; an unknown one raises ``ConfigError``):

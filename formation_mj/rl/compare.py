@@ -464,7 +464,7 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
             # the simulator still holds the state after the last step (meaningless after a
             # divergence: then the last recorded speed stands in)
             final_speed = None if episode["diverged"] is not None else \
-                np.array(policy.task.base.sim.wheel_speeds(), dtype=float)
+                np.array(policy.task.base.sim.wheel_speeds(), dtype=float)[policy.task.agent_robots]
             row = {"policy": ref.label, "cell": spec["cell"], "episode": j, "seed": seed,
                    **spec["axes"]}
             row.update(episode_row(episode, policy.task.robot.motor, conditions.torque_scale,

@@ -43,13 +43,13 @@ from formation_mj.pipeline.metrics import compute_metrics, payload_metrics
 from formation_mj.pipeline.recorder import Recorder, read_motors, read_state
 from formation_mj.rl.policies import Policy, TaskView, from_sb3, make
 
-ENV_NAMES = ("transport", "tracking")
+ENV_NAMES = ("transport", "tracking", "follow")
 TRACKING_ID = "formation_mj/Tracking-v0"
 
 
 def make_env(env_name: str, **env_kwargs: Any):
     """``"transport"``: transport_v0's parallel env; ``"tracking"``: ``gymnasium.make`` of
-    Tracking-v0 (with its TimeLimit)."""
+    Tracking-v0 (with its TimeLimit); ``"follow"``: follow_v0's parallel env."""
     if env_name == "transport":
         from formation_mj.envs import transport_v0
 
@@ -58,6 +58,10 @@ def make_env(env_name: str, **env_kwargs: Any):
         import gymnasium  # the id is registered by importing formation_mj
 
         return gymnasium.make(TRACKING_ID, **env_kwargs)
+    if env_name == "follow":
+        from formation_mj.envs import follow_v0
+
+        return follow_v0.parallel_env(**env_kwargs)
     raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
 
 
@@ -96,15 +100,18 @@ def _resolve(policy, env, env_kwargs, policy_kwargs, deterministic):
     return built, bound, owned
 
 
-def _target(task: TaskView, t: float) -> np.ndarray:
-    """[N, 2] each robot's formation place at t (Tracking-v0: the reference point)."""
-    if task.multi_agent:
-        return task.formation.targets(task.leader_pose(t))
-    return np.asarray(task.reference.position(t), dtype=float).reshape(1, 2)
+def _agent_rows(values: Mapping[str, Any], task: TaskView, n_robots: int) -> dict[str, Any]:
+    """``values`` with every per-robot array ([n_robots, …]) cut to the agents' robots
+    (follow_v0's leader robot is the env's, not the policy's)."""
+    rows = task.agent_robots
+    if len(rows) == n_robots:
+        return dict(values)
+    return {k: (v[rows] if isinstance(v, np.ndarray) and v.ndim and len(v) == n_robots else v)
+            for k, v in values.items()}
 
 
 def _final_state(records: dict[str, np.ndarray], sim, t_final: float,
-                 diverged: bool) -> dict[str, np.ndarray]:
+                 diverged: bool, rows=slice(None)) -> dict[str, np.ndarray]:
     """The records plus the state after the last step (``final_*``). After a divergence the
     simulator's state means nothing: the final state is then the last one recorded."""
     if diverged:
@@ -115,7 +122,7 @@ def _final_state(records: dict[str, np.ndarray], sim, t_final: float,
             records["final_payload_tilt"] = np.array(records["payload_tilt"][-1])
         return records
     records["final_t"] = np.array(t_final)
-    records["final_pose"] = np.array(sim.robot_poses(), dtype=float)
+    records["final_pose"] = np.array(sim.robot_poses(), dtype=float)[rows]
     if "payload_pose" in records:
         records["final_payload_pose"] = np.array(sim.payload_pose(), dtype=float)
         records["final_payload_tilt"] = np.array(float(sim.payload_tilt()))
@@ -167,8 +174,8 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
         t = task.time(infos)
         rec.new_row()
         rec.put("t", t)
-        rec.put("target", _target(task, t))
-        rec.put_all(read_state(sim))
+        rec.put("target", task.targets(t))
+        rec.put_all(_agent_rows(read_state(sim), task, sim.n_robots))
         actions = policy.act(observations, infos)
         sent = _actions_array(task, actions)
         cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
@@ -182,7 +189,7 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
         rec.put("cmd", np.array(cmd, dtype=float))
         rec.put("action", sent)
         rec.put("reward", reward)
-        rec.put_all(read_motors(sim))
+        rec.put_all(_agent_rows(read_motors(sim), task, sim.n_robots))
         if writer is not None:
             writer.capture()
         total += reward
@@ -192,7 +199,8 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
     if writer is not None:
         writer.close()
     diverged = last_info.get("diverged")
-    records = _final_state(rec.finish(), sim, task.time(infos), diverged is not None)
+    records = _final_state(rec.finish(), sim, task.time(infos), diverged is not None,
+                           task.agent_robots)
     carriers = tuple(range(task.n)) if "payload_pose" in records else None
     metrics = _episode_metrics(records, carriers)
     if terminated:

@@ -76,8 +76,9 @@ from formation_mj.errors import ConfigError
 from formation_mj.maths import to_world_frame, wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
-__all__ = ["ControllerPolicy", "GAIN_RULES", "PENTAGON_BURGER_GAINS", "Policy", "SB3Policy",
-           "TaskView", "from_sb3", "make", "make_follow", "s000_default_gains"]
+__all__ = ["ControllerPolicy", "FOLLOW_CONTROLLERS", "FOLLOW_FAMILIES", "FollowControllerPolicy",
+           "GAIN_RULES", "PENTAGON_BURGER_GAINS", "Policy", "SB3Policy", "TaskView", "from_sb3",
+           "make", "make_follow", "s000_default_gains"]
 
 # envs/transport_pentagon.toml [controller]
 PENTAGON_BURGER_GAINS: dict[str, float] = {
@@ -139,14 +140,17 @@ class TaskView:
         for attr in ("reference", "robot", "limits", "params", "observation_layout"):
             if not hasattr(base, attr):
                 raise TypeError(f"{type(base).__name__} is not a formation_mj environment "
-                                f"(no {attr!r}); expected transport_v0's parallel_env or "
-                                f"formation_mj/Tracking-v0")
+                                f"(no {attr!r}); expected transport_v0's or follow_v0's "
+                                f"parallel_env or formation_mj/Tracking-v0")
         self.base = base
         self.multi_agent = hasattr(base, "possible_agents")
         if self.multi_agent and not hasattr(base, "state"):
             raise TypeError("a PettingZoo env needs state(); use the parallel form of transport_v0")
         self.agents: list[str] = list(base.possible_agents) if self.multi_agent else []
         self.n = len(self.agents) if self.multi_agent else 1
+        # the simulator's robots the agents drive (follow_v0: 1 … N, robot 0 is its leader)
+        self.follow = getattr(base, "NAME", None) == "follow_v0"
+        self.agent_robots = np.arange(1, self.n + 1) if self.follow else np.arange(self.n)
         self.reference = base.reference
         self.formation = getattr(base, "formation", None) if self.multi_agent else None
         self.robot: RobotSpec = base.robot
@@ -170,6 +174,16 @@ class TaskView:
     def leader_pose(self, t: float) -> np.ndarray:
         """The virtual leader's pose at ``t``, as transport_v0 defines it (part of the task)."""
         return self.base.leader_pose(t)
+
+    def targets(self, t: float) -> np.ndarray:
+        """[N, 2] each agent's formation place at ``t`` (the env's current step): transport's
+        place around the leader on the reference, follow_v0's place from the actual poses,
+        Tracking-v0's reference point."""
+        if self.follow:
+            return np.array(self.base.places, dtype=float)
+        if self.multi_agent:
+            return self.formation.targets(self.leader_pose(t))
+        return np.asarray(self.reference.position(t), dtype=float).reshape(1, 2)
 
     def to_actions(self, command: np.ndarray):
         """Command [N, 2] (v [m/s], ω [rad/s]) -> the env's actions, clipped to [-1, 1]."""
@@ -323,16 +337,20 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
     return ControllerPolicy(env, controller, gains, source=source)
 
 
-# --- follow_v0: leader-follower controllers on the env's chain ------------------------
-FOLLOW_CONTROLLERS = ("s001_lpsi",)
+# --- follow_v0: leader-follower controllers in the env's formation --------------------
+# controller -> the follow_v0 formation family it is written in
+FOLLOW_FAMILIES: dict[str, str] = {"s001_lpsi": "lpsi", "s001_ll": "ll",
+                                   "s002_consolini": "dphi", "s003_apf_chain": "offset"}
+FOLLOW_CONTROLLERS = tuple(FOLLOW_FAMILIES)
+_IDLE_LEADER = {"kind": "line", "v": 0.1}  # satisfies a table's leader key: the env drives robot 0
 
 
 def follow_lpsi_pairs(l_d, psi_d, c: float) -> list[tuple[float, float]]:
-    """The env's chain places (axle centre at l, ψ from the predecessor's axle) in the
-    terms of seed 001 (4.12)-(4.13), which place the point P = p + c (cos φ, sin φ) ahead of
-    the follower's axle: with the follower's heading equal to its predecessor's (the steady
-    state on a straight path) P lies at l (cos ψ, sin ψ) + (c, 0) in the predecessor's
-    frame, so l' = ‖that‖ [m], ψ' = its angle [rad]."""
+    """The env's l–ψ places (axle centre at l, ψ from the followed robot's axle) in the terms
+    of seed 001 (4.12)-(4.13), which place the point P = p + c (cos φ, sin φ) ahead of the
+    follower's axle: with the follower's heading equal to its leader's (the steady state on
+    a straight path) P lies at l (cos ψ, sin ψ) + (c, 0) in the leader's frame, so l' = ‖that‖
+    [m], ψ' = its angle [rad]."""
     out = []
     for l, psi in zip(l_d, psi_d):
         x, y = l * np.cos(psi) + c, l * np.sin(psi)
@@ -340,23 +358,58 @@ def follow_lpsi_pairs(l_d, psi_d, c: float) -> list[tuple[float, float]]:
     return out
 
 
-class FollowControllerPolicy(Policy):
-    """A leader-follower controller acting for follow_v0's followers. It reads what
-    `ControllerPolicy` reads with ``source="state"`` — ``env.state()`` (every robot's pose
-    and (v, ω), the leader first), ``infos[agent]["t"]`` — plus the env's chain (``env.l_d``,
-    ``env.psi_d``) and ``env.params["control_dt"]``. The controller is built for N + 1
-    robots (robot 0 the leader, follower i on robot i + 1 behind robot i); its command for
-    the leader robot is discarded (the env drives the leader), the followers' rows are the
-    actions."""
+def s002_follow_gains(base, d: float) -> dict[str, float]:
+    """Seed 002's bounds for a follow_v0 env, as Sect. 5 relates them to its set-up (v_0 = 1.5,
+    ω_0 = 0.4, d = 1: W_0 = 1, V_0 = 2, K_0⁻ = −1, K_0⁺ = 0.5, V_p = 4, K_p⁻ = −2, K_p⁺ = 3,
+    ε = 0.05, M = 1), in the env's own lengths and speeds:
 
-    uses = ("env.state() robot poses and velocities, infos[agent]['t'], env.l_d, env.psi_d, "
+        W_0 = 2/3 min v_0,  V_0 = 4/3 max v_0                         [m/s]  (18), (10)
+        K_0⁻ = min(κ_0, 0) − 1/d,  K_0⁺ = max κ_0 + 1/(4d)             [rad/m] (10)
+        V_p = the robot's v_max;  K_p⁻ = −2/d,  K_p⁺ = 3/d            (11)
+        ε = 0.05/d [rad/m],  M = V_p/(4d) [1/s]                        (24)-(26), (29)
+
+    with v_0, κ_0 = ω_0/v_0 over the leader's reference (a fixed motion's segments, or the
+    random path's ranges). Whether they meet Theorems 1-2 is the policy's ``feasibility``."""
+    p = base.params
+    if p["leader"] == "random":
+        v_lo, v_hi = p["path_speed"]
+        k_hi = p["path_turn"] / max(v_lo, 1e-6)
+        k_lo = -k_hi
+    else:
+        pieces = base.motion.constant_pieces()
+        speeds = [v for _, _, v, _ in pieces]
+        curv = [w / v for _, _, v, w in pieces if v > 0]
+        v_lo, v_hi = min(speeds), max(speeds)
+        k_lo, k_hi = (min(curv), max(curv)) if curv else (0.0, 0.0)
+    v_p = float(base.robot.v_max)
+    return {"W0": max(2.0 / 3.0 * v_lo, 1e-6), "V0": max(4.0 / 3.0 * v_hi, 1e-6),
+            "K0_minus": min(k_lo, 0.0) - 1.0 / d, "K0_plus": k_hi + 0.25 / d,
+            "V_p": v_p, "Kp_minus": -2.0 / d, "Kp_plus": 3.0 / d,
+            "epsilon": 0.05 / d, "M": v_p / (4.0 * d)}
+
+
+class FollowControllerPolicy(Policy):
+    """Leader-follower controllers acting for follow_v0's followers. They read what
+    `ControllerPolicy` reads with ``source="state"`` — ``env.state()`` (every robot's pose
+    and (v, ω), the leader first), ``infos[agent]["t"]`` — plus the env's formation
+    (``env.formation``) and ``env.params["control_dt"]``.
+
+    ``parts`` are (controller, robots, commands): each controller is built for the robots
+    ``robots`` (indices into the env's N + 1 robots, robot 0 the leader) and sees only
+    their rows; ``commands`` maps a follower robot to its row in that controller's output.
+    The rows of the robots a controller drives as leaders are discarded (the env drives
+    robot 0; a follower's row comes from the part that commands it)."""
+
+    uses = ("env.state() robot poses and velocities, infos[agent]['t'], env.formation, "
             "env.params['control_dt']")
 
-    def __init__(self, env, controller: Controller, params: Mapping[str, Any]):
+    def __init__(self, env, parts, params: Mapping[str, Any]):
         super().__init__(env)
-        self.controller = controller
+        self.parts = [(c, tuple(r), dict(m)) for c, r, m in parts]
+        self.controller = self.parts[0][0] if len(self.parts) == 1 else None
         self.params = dict(params)
-        self.feasibility = controller.feasibility()
+        reports = [c.feasibility() for c, _, _ in self.parts]
+        self.feasibility = reports[0] if len(reports) == 1 else reports
         self.last_output = None
 
     def observe(self, observations, infos) -> Observation:
@@ -368,34 +421,111 @@ class FollowControllerPolicy(Policy):
         velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
         return Observation(task.time(infos), poses, velocities)
 
+    @staticmethod
+    def _subset(observation: Observation, robots: tuple[int, ...]) -> Observation:
+        rows = list(robots)
+        return Observation(observation.t, observation.poses[rows], observation.velocities[rows])
+
     def reset(self, observations, infos) -> None:
-        self.controller.reset(self.task.n + 1, self.task.dt, self.observe(observations, infos))
+        full = self.observe(observations, infos)
+        for controller, robots, _ in self.parts:
+            controller.reset(len(robots), self.task.dt, self._subset(full, robots))
         self.last_command = None
         self.last_output = None
 
     def act(self, observations, infos):
-        out = self.controller.compute(self.observe(observations, infos))
-        self.last_output = out
-        self.last_command = np.array(out.cmd, dtype=float).reshape(self.task.n + 1, 2)[1:]
+        full = self.observe(observations, infos)
+        command = np.zeros((self.task.n + 1, 2))
+        outputs = []
+        for controller, robots, commands in self.parts:
+            out = controller.compute(self._subset(full, robots))
+            outputs.append(out)
+            for robot, row in commands.items():
+                command[robot] = np.asarray(out.cmd, dtype=float)[row]
+        self.last_output = outputs[0] if len(outputs) == 1 else outputs
+        self.last_command = command[1:]
         return self.task.to_actions(self.last_command)
 
 
+def _follow_parts(name: str, base, params: dict[str, Any]) -> list:
+    """The (controller, robots, commands) parts of `FollowControllerPolicy` for ``name``."""
+    formation = base.formation
+    n = formation.n + 1
+    everyone = tuple(range(n))
+    robots = [base.robot] * n
+    field = f"policy.{name}"
+    if name == "s001_lpsi":
+        c = float(params.get("c", 0.1))
+        pairs = [{"follower": i + 1, "leader": int(j), "l_d": l, "psi_d": psi}
+                 for i, (j, (l, psi)) in enumerate(zip(formation.follows, follow_lpsi_pairs(
+                     formation.first, formation.second, c)))]
+        table = {"name": name, **params, "leader": _IDLE_LEADER, "pairs": pairs}
+        return [(make_controller(table, None, None, robots, field=field), everyone,
+                 {i + 1: i + 1 for i in range(formation.n)})]
+    if name == "s001_ll":
+        c = float(params.get("c", 0.1))
+        (l0, psi0), = follow_lpsi_pairs(formation.first[:1], formation.second[:1], c)
+        head = {"name": "s001_lpsi", **params, "leader": _IDLE_LEADER,
+                "pairs": [{"follower": 1, "leader": 0, "l_d": l0, "psi_d": psi0}]}
+        parts = [(make_controller(head, None, None, robots, field=field), everyone, {1: 1})]
+        nominal = formation.nominal((0.0, 0.0, 0.0))  # heading 0: P = place + (c, 0)
+        for i in range(1, formation.n):
+            point = nominal[i + 1, :2] + (c, 0.0)
+            l13, l23 = (float(np.hypot(*(point - nominal[k, :2]))) for k in (i - 1, i))
+            table = {"name": name, **params, "leader": _IDLE_LEADER, "follower": i + 1,
+                     "leaders": [i - 1, i], "l_d": [l13, l23]}
+            parts.append((make_controller(table, None, None, robots, field=field), everyone,
+                          {i + 1: i + 1}))
+        return parts
+    if name == "s002_consolini":
+        parts = []
+        for i in range(formation.n):
+            d, phi = formation.first[i], formation.second[i]
+            gains = {**s002_follow_gains(base, d), **params, "d": d, "phi": phi}
+            table = {"name": name, **gains}
+            pair = (int(formation.follows[i]), i + 1)
+            controller = make_controller(table, None, None, [base.robot] * 2, field=field)
+            # the feasibility report checks the env's leader motion (this episode's path, for
+            # a random one); the leader's row is discarded
+            controller.leader = base.motion
+            parts.append((controller, pair, {i + 1: 1}))
+        return parts
+    # s003_apf_chain: one displacement for every follower (the paper's d^{i−1,i})
+    d_x, d_y = set(formation.first), set(formation.second)
+    if len(d_x) != 1 or len(d_y) != 1:
+        raise ConfigError(field, f"seed 003 keeps one displacement (d_x, d_y) for every follower; "
+                                 f"the env has d_x {list(formation.first)}, d_y {list(formation.second)}")
+    table = {"name": name, **params, "d_x": d_x.pop(), "d_y": d_y.pop(),
+             # R0 only drives row 0, the env's leader robot, whose row is discarded
+             "leader": {"kind": "ellipse", "A": 1.0, "B": 1.0, "omega": 1.0}}
+    return [(make_controller(table, None, None, robots, field=field), everyone,
+             {i + 1: i + 1 for i in range(formation.n)})]
+
+
 def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
-    """``name`` (one of `FOLLOW_CONTROLLERS`) acting in a follow_v0 env: the controller's
-    pairs are the env's chain (`follow_lpsi_pairs`), its gains ``params`` over the
-    controller's defaults (``c`` = 0.1 m, α1 = α2 = 0.5 1/s)."""
-    if name not in FOLLOW_CONTROLLERS:
-        raise ConfigError("policy.name", f"{name!r} does not act in follow_v0 yet; allowed: "
+    """``name`` (one of `FOLLOW_CONTROLLERS`) acting in a follow_v0 env whose formation is in
+    that controller's family (`FOLLOW_FAMILIES`; ``follow_v0.parallel_env(controller=name)``
+    sets one up). ``params`` override the controller's defaults:
+
+    - ``s001_lpsi``: one l–ψ controller for every follower, its pairs the env's places moved
+      to the offset point (`follow_lpsi_pairs`; c = 0.1 m, α1 = α2 = 0.5 1/s by default).
+    - ``s001_ll``: follower_0 by l–ψ on the leader (it has one robot ahead), follower k ≥ 1
+      by an l–l controller on robots k − 1 and k, its lengths those of the env's nominal
+      formation measured from the offset point (c = 0.1 m, α1 = α2 = 1 1/s).
+    - ``s002_consolini``: one (d, φ) controller per follower and the robot it follows
+      (Theorem 2's stabilizer), its bounds `s002_follow_gains`.
+    - ``s003_apf_chain``: one APF chain over every robot with the env's displacement.
+    """
+    if name not in FOLLOW_FAMILIES:
+        raise ConfigError("policy.name", f"{name!r} does not act in follow_v0; allowed: "
                                          f"{', '.join(FOLLOW_CONTROLLERS)}")
     base = getattr(env, "unwrapped", env)
-    c = float(params.get("c", 0.1))
-    pairs = [{"follower": i + 1, "leader": i, "l_d": l, "psi_d": psi}
-             for i, (l, psi) in enumerate(follow_lpsi_pairs(base.l_d, base.psi_d, c))]
-    # the leader entry only satisfies the table: the env drives robot 0 itself
-    table = {"name": name, **params, "leader": {"kind": "line", "v": 0.1}, "pairs": pairs}
-    robots = [base.robot] * (len(base.possible_agents) + 1)
-    controller = make_controller(table, None, None, robots, field=f"policy.{name}")
-    return FollowControllerPolicy(env, controller, params)
+    family = base.formation.family
+    if family != FOLLOW_FAMILIES[name]:
+        raise ConfigError("policy.name", f"{name} keeps the {FOLLOW_FAMILIES[name]!r} formation "
+                                         f"family, the env's is {family!r}; build the env with "
+                                         f"follow_v0.parallel_env(controller={name!r})")
+    return FollowControllerPolicy(env, _follow_parts(name, base, dict(params)), params)
 
 
 # --- stable-baselines3 -----------------------------------------------------------------

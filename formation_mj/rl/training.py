@@ -1,7 +1,8 @@
 """PPO training on the testbed's environments, and loading what it saved.
 
 `train_ppo` — PPO (``MlpPolicy``) on ``transport`` (`formation_mj.envs.transport_v0`
-through the parameter-sharing adapter `formation_mj.rl.vec_env.ParallelVecEnv`) or
+through the parameter-sharing adapter `formation_mj.rl.vec_env.ParallelVecEnv`), ``follow``
+(`formation_mj.envs.follow_v0`, the followers sharing one policy through the same adapter) or
 ``tracking`` (``formation_mj/Tracking-v0`` through SB3's own ``make_vec_env``), with
 checkpoints, resume, TensorBoard logs, a progress bar, seeds and a learning-curve CSV;
 `load_policy` reads back what it saved and `evaluate_sb3` evaluates it with
@@ -25,7 +26,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from formation_mj.errors import ConfigError
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
-ENV_NAMES = ("transport", "tracking")
+ENV_NAMES = ("transport", "tracking", "follow")
 TRACKING_ID = "formation_mj/Tracking-v0"
 CONFIG_FILE = "train_config.json"
 CURVE_FILE = "learning_curve.csv"
@@ -41,6 +42,13 @@ def make_transport_env(**env_kwargs):
     from formation_mj.envs import transport_v0
 
     return transport_v0.parallel_env(**env_kwargs)
+
+
+def make_follow_env(**env_kwargs):
+    """A new `formation_mj.envs.follow_v0` ParallelEnv."""
+    from formation_mj.envs import follow_v0
+
+    return follow_v0.parallel_env(**env_kwargs)
 
 
 def make_tracking_env(**env_kwargs):
@@ -204,6 +212,13 @@ def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: d
         venv = make_parallel_vec_env(functools.partial(make_transport_env, **env_kwargs),
                                      n_copies=n_envs, n_workers=n_workers, seed=seed)
         return VecMonitor(venv), venv.n_agents
+    if env_name == "follow":  # parameter sharing over the followers, copies in ParallelVecEnv
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        make_follow_env(**env_kwargs).close()
+        venv = make_parallel_vec_env(functools.partial(make_follow_env, **env_kwargs),
+                                     n_copies=n_envs, n_workers=n_workers, seed=seed)
+        return VecMonitor(venv), venv.n_agents
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -219,13 +234,13 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
               resume: bool = False, ppo_kwargs: Mapping[str, Any] | None = None,
               progress: bool = True, checkpoint_every: int = 50_000, normalize: bool = False,
               torch_threads: int | None = 1, verbose: int = 0, threads: int = 1):
-    """Train PPO (``MlpPolicy``, CPU) on ``transport`` or ``tracking`` and save it under
-    ``out_dir``.
+    """Train PPO (``MlpPolicy``, CPU) on ``transport``, ``follow`` or ``tracking`` and save it
+    under ``out_dir``.
 
     Args:
         env_name: ``"transport"`` (PettingZoo, parameter sharing through `ParallelVecEnv`;
-            SB3 timesteps are agent-steps, ``n_robots`` per environment step) or
-            ``"tracking"`` (Gymnasium ``formation_mj/Tracking-v0``, ``make_vec_env``).
+            SB3 timesteps are agent-steps, ``n_robots`` per environment step), ``"follow"``
+            (the same with ``n_followers`` agents) or ``"tracking"`` (Gymnasium ``formation_mj/Tracking-v0``, ``make_vec_env``).
         total_timesteps: the run's total (SB3) timesteps. With ``resume=True`` the run
             continues from its latest checkpoint up to this total (nothing is trained if the
             checkpoint already has it).
@@ -238,7 +253,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         n_envs: environment copies (transport: ``n_envs × n_robots`` slots).
         n_workers: 0 runs the copies in this process (transport: batched,
             `formation_mj.rl.vec_env.BatchedVecEnv` over ``transport_v0.vector_env``); ``W > 0``
-            uses worker processes (transport: ``W`` workers sharing the copies through
+            uses worker processes (transport, follow: ``W`` workers sharing the copies through
             `ParallelVecEnv`; tracking: SB3's SubprocVecEnv, one process per copy).
         threads: transport with ``n_workers=0``: C threads stepping the copies' physics.
         env_kwargs: keywords of the environment (``backend``, ``preset``, ``n_robots``,
@@ -267,7 +282,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
                              ("checkpoint_every", checkpoint_every, 1)):
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ConfigError(name, f"{value!r} must be an integer >= {low}")
-    if env_name == "transport" and n_workers > n_envs:
+    if env_name in ("transport", "follow") and n_workers > n_envs:
         raise ConfigError("n_workers", f"{n_workers} workers for {n_envs} environment copies; "
                                        f"use at most --n-envs")
     out_dir = Path(out_dir)
