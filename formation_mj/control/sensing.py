@@ -217,12 +217,14 @@ class Perception:
     ``sense()`` runs the low level once per control step (encoders → odometry);
     ``observation(t)`` builds the controller's `Observation` at a controller update: own
     measured poses and velocities (odometry or truth), the messages exchanged now
-    (``received``, ``fresh``) and, for controllers that need them, the range readings.
+    (``received``, ``fresh``) and, for controllers that need them, the range readings and
+    the ``camera``'s sample (`formation_mj.control.camera.Camera`, its own generator).
     """
 
     def __init__(self, effects: Effects, sim, control_dt: float, rng: np.random.Generator,
-                 needs_ranges: bool = False):
+                 needs_ranges: bool = False, camera=None):
         self.effects, self.sim, self.dt, self.needs_ranges = effects, sim, control_dt, needs_ranges
+        self.camera = camera
         self.odometry = Odometry(effects.encoders, sim.robots, rng) if effects.encoders else None
         self.channel = None
         if effects.channel_delay > 0 or effects.channel_loss > 0:
@@ -230,6 +232,8 @@ class Perception:
                                           effects.channel_loss, rng)
 
     def reset(self) -> None:
+        if self.camera is not None:
+            self.camera.reset()
         if self.odometry is not None:
             self.odometry.reset(self.sim.robot_poses(), self.sim.wheel_angles())
         if self.channel is not None:
@@ -266,6 +270,8 @@ class Perception:
             extras["fresh"] = self.channel.fresh.copy()
         if self.needs_ranges:
             extras["ranges"] = self.sim.range_readings()
+        if self.camera is not None:
+            extras["camera"] = self.camera.sample(t)
         return Observation(t, poses, velocities, extras)
 
     def lost(self, controller) -> np.ndarray:

@@ -5,8 +5,8 @@ composition, ray casting and rendering.
   `conditions`: the physical conditions of a run.
 - `simulator`: the `Simulator` interface; `mujoco_backend` (contact physics) and
   `kinematic_backend` (the papers' ideal unicycle) implement it; `make_simulator` picks one.
-- `scene` composes the MuJoCo model, `raycast` the kinematic range sensors, `render` frames
-  and videos, `monitor` the plausibility checks that catch a blown-up physics state.
+- `scene` composes the MuJoCo model, `raycast` the kinematic range sensors and camera
+  queries, `polygons` the polygonal obstacles' geometry, `render` frames and videos, `monitor` the plausibility checks that catch a blown-up physics state.
 """
 
 from __future__ import annotations

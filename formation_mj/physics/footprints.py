@@ -1,5 +1,5 @@
 """Planar footprints: robots as discs of their ``body_radius``, obstacles as rectangles
-(boxes, walls) or discs (cylinders), seen from above. What the kinematic backend, which has
+(boxes, walls), discs (cylinders) or polygons (polygons, convex or not), seen from above. What the kinematic backend, which has
 no contact model, counts as a collision, and what the scenario check uses to refuse robots
 placed inside an obstacle."""
 
@@ -10,6 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
+from formation_mj.physics.polygons import disc_polygon_gap
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.physics.world import Collisions, Obstacle
 
@@ -17,6 +18,8 @@ from formation_mj.physics.world import Collisions, Obstacle
 def disc_obstacle_gap(x: float, y: float, radius: float, obstacle: Obstacle) -> float:
     """Distance [m] between a disc (centre (x, y), ``radius``) and an obstacle's footprint;
     negative when they overlap (then only its sign is meaningful for rectangles)."""
+    if obstacle.kind == "polygon":
+        return disc_polygon_gap(x, y, radius, obstacle.outline())
     dx, dy = x - obstacle.x, y - obstacle.y
     if obstacle.kind == "cylinder":
         return math.hypot(dx, dy) - obstacle.size[0] - radius
@@ -36,7 +39,8 @@ class Footprints:
     A pair is reported only if its footprints overlap; when nothing overlaps (the usual
     case) no Python loop runs. Obstacles are checked against every robot's disc with
     `disc_obstacle_gap`'s geometry, vectorised: rectangles in their own frames, discs by
-    centre distance."""
+    centre distance. Polygons (rarely more than a few) are checked one by one, only against
+    the robots within their bounding circle."""
 
     def __init__(self, robots: Sequence[RobotSpec], obstacles: Sequence[Obstacle] = ()):
         self.radius = np.array([r.body_radius for r in robots], dtype=float)
@@ -44,7 +48,7 @@ class Footprints:
         # pairs i < j only: the lower triangle and the diagonal can never count
         self._touch_squared = np.where(np.triu(np.ones_like(touch, dtype=bool), k=1), touch ** 2, -1.0)
         self.obstacles = tuple(obstacles)
-        rects = [k for k, o in enumerate(self.obstacles) if o.kind != "cylinder"]
+        rects = [k for k, o in enumerate(self.obstacles) if o.kind in ("box", "wall")]
         discs = [k for k, o in enumerate(self.obstacles) if o.kind == "cylinder"]
         self._rect_index = np.array(rects, dtype=int)
         self._rect_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in rects]).reshape(-1, 2)
@@ -54,6 +58,14 @@ class Footprints:
         self._disc_index = np.array(discs, dtype=int)
         self._disc_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in discs]).reshape(-1, 2)
         self._disc_radius = np.array([self.obstacles[k].size[0] for k in discs])
+        # polygons: (index, outline [n, 2], centre of the vertices, radius of the circle about
+        # it holding them all) -- the circle rules out most robots in one vectorised test
+        self._polygons = []
+        for k, o in enumerate(self.obstacles):
+            if o.kind == "polygon":
+                outline = o.outline()
+                centre = outline.mean(axis=0)
+                self._polygons.append((k, outline, centre, float(np.max(np.hypot(*(outline - centre).T)))))
 
     def collisions(self, poses: np.ndarray) -> Collisions:
         """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap,
@@ -78,4 +90,9 @@ class Footprints:
             d = xy[:, None] - self._disc_centre[None]
             gap = np.hypot(d[..., 0], d[..., 1]) - self._disc_radius - self.radius[:, None]
             hits += [(int(r), int(self._disc_index[k])) for r, k in zip(*np.nonzero(gap < 0.0))]
+        for k, outline, centre, reach in self._polygons:
+            near = np.hypot(*(xy - centre).T) < reach + self.radius
+            for r in np.flatnonzero(near):
+                if disc_polygon_gap(xy[r, 0], xy[r, 1], self.radius[r], outline) < 0.0:
+                    hits.append((int(r), k))
         return Collisions(robot_pairs, tuple(sorted(hits)))

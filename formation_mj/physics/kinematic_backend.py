@@ -29,9 +29,11 @@ Command modes (see `formation_mj.physics.simulator.Simulator.step`):
 
 Like the papers' model it does NOT saturate by default: the applied command is exactly the
 one given. ``saturate=True`` clips each wheel speed to ``spec.wheel_speed_limit`` (then
-the body velocity is recomputed from the clipped wheel speeds). `Conditions`, payload and
-obstacles are accepted for interface compatibility and ignored (no contact, no slip, no
-payload: the payload readers return None). ``seed`` is unused; the model is deterministic.
+the body velocity is recomputed from the clipped wheel speeds). `Conditions` and payload
+are accepted for interface compatibility and ignored (no contact, no slip, no payload: the
+payload readers return None); obstacles do not stop the robots but are seen by the range
+sensors and the camera queries (`formation_mj.physics.raycast`) and overlaps with them are
+reported by `collisions` (`formation_mj.physics.footprints`). ``seed`` is unused; the model is deterministic.
 
 The ideal model has no physics to go implausible and needs no floor (the papers simulate
 it in the open plane), but a controller gone wrong or an unbounded command can still send
@@ -50,7 +52,8 @@ import numpy as np
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.monitor import arena_violation, check_in_arena
 from formation_mj.physics.simulator import COMMAND_MODES, Simulator
-from formation_mj.physics.world import WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import (WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement,
+                                        check_obstacles)
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import SimulationDiverged
 from formation_mj.validation import check_choice, check_number
@@ -102,7 +105,9 @@ class KinematicSimulator(Simulator):
         placements: robots and their initial poses.
         control_dt: τ [s], the length of one ``step``.
         conditions: accepted for interface compatibility; ignored by the ideal model.
-        payload, obstacles: accepted and ignored (no contact model).
+        payload: accepted and ignored (no contact model).
+        obstacles: static obstacles (validated): no contact model, but range readings, line
+            of sight, nearest obstacle and the collision report see them.
         seed: unused (deterministic model).
         saturate: clip each wheel speed to its ``spec.wheel_speed_limit`` [rad/s]
             (default False: the papers' unsaturated model).
@@ -120,6 +125,8 @@ class KinematicSimulator(Simulator):
         self.robots = [p.spec for p in self.placements]
         self.payload = payload
         self.obstacles = tuple(obstacles)
+        check_obstacles(self.obstacles)
+        self._shapes = None  # raycast.ObstacleShapes, built on first use
         self.seed = seed
         self.saturate = bool(saturate)
         self._initial = np.array([[p.x, p.y, p.theta] for p in placements], dtype=float)
@@ -279,3 +286,23 @@ class KinematicSimulator(Simulator):
         from formation_mj.physics.raycast import range_readings
 
         return range_readings(self.robot_poses(), self.robots, self.obstacles)
+
+    def _obstacle_shapes(self):
+        if self._shapes is None:
+            from formation_mj.physics.raycast import ObstacleShapes
+
+            self._shapes = ObstacleShapes(self.obstacles)
+        return self._shapes
+
+    def line_of_sight(self, i: int, j: int) -> bool:
+        """Exact: the segment between the two centres against every obstacle's footprint
+        (`formation_mj.physics.raycast.ObstacleShapes.line_of_sight`)."""
+        i, j = int(i), int(j)
+        return self._obstacle_shapes().line_of_sight((self._x[i], self._y[i]), (self._x[j], self._y[j]))
+
+    def nearest_obstacle(self, i: int, bearing_min: float, bearing_max: float,
+                         max_range: float) -> tuple[float, float]:
+        """Exact (`formation_mj.physics.raycast.ObstacleShapes.nearest`)."""
+        i = int(i)
+        return self._obstacle_shapes().nearest((self._x[i], self._y[i]), float(self._theta[i]),
+                                               float(bearing_min), float(bearing_max), float(max_range))

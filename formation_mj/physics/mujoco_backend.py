@@ -62,11 +62,19 @@ from formation_mj.maths import whole_multiple, yaw_from_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.physics.raycast import MAX_RANGE
-from formation_mj.physics.scene import RANGE_SITES, build_scene, robot_prefix
+from formation_mj.physics.scene import OBSTACLE_RAY_GROUPS, RANGE_SITES, build_scene, robot_prefix
 
 # Below this speed [m/s] both wheel and ground speed count as standing still (slip = 0).
 SLIP_SPEED_FLOOR = 1e-3
 WARNING_NAMES = [name for name in mujoco.mjtWarning.__members__ if name != "mjNWARNING"]
+# Angular spacing [rad] of the ray fan of `MujocoSimulator.nearest_obstacle`: 0.5°. The fan
+# finds the nearest point of the sampled bearings: on a flat face at distance d that is at
+# most d(1/cos(δ/2) − 1) ≈ 1e-5·d too far, near a corner at most about d·δ ≈ 0.009·d, and
+# the bearing is off by at most δ (tests/test_camera.py measures it against the exact
+# kinematic query). A 90° field of view is 181 rays.
+FAN_SPACING = math.radians(0.5)
+# The site whose height a robot's camera rays start from (the range sensors' height).
+CAMERA_SITE = "range_front"
 
 
 class WheelSpeedLoop:
@@ -317,10 +325,15 @@ class MujocoSimulator(Simulator):
         if self.scene.model.nsensor and self._range_sensors_in(m):
             self._range_adr = np.array([[m.sensor(f"{robot_prefix(i)}{site}").adr[0] for site in RANGE_SITES]
                                         for i in range(n)])
-        # geom id -> index of the obstacle it is, -1 for every other geom (collisions())
+        # geom id -> index of the obstacle it belongs to (a non-convex polygon has several
+        # geoms), -1 for every other geom (collisions())
         self._geom_obstacle = np.full(m.ngeom, -1, dtype=int)
-        for k in range(len(self.obstacles)):
-            self._geom_obstacle[m.geom(f"obstacle_{k}").id] = k
+        for k, names in enumerate(self.scene.obstacle_geoms):
+            for name in names:
+                self._geom_obstacle[m.geom(name).id] = k
+        # the site each robot's camera rays start from (its height), and ray buffers
+        self._camera_site = np.array([m.site(f"{robot_prefix(i)}{CAMERA_SITE}").id for i in range(n)])
+        self._ray_geom = np.zeros(1, dtype=np.int32)
         self._floor_geom = m.geom("floor").id
         self._castor_geoms = [g for g in range(m.ngeom) if m.geom(g).name.split("/")[-1].startswith("caster")
                               and (m.geom_contype[g] or m.geom_conaffinity[g])]
@@ -710,6 +723,51 @@ class MujocoSimulator(Simulator):
                                "(MujocoSimulator(..., range_sensors=True))")
         d = self.data.sensordata[self._range_adr]  # rangefinders report -1 when nothing is hit
         return np.where((d < 0) | (d > MAX_RANGE), MAX_RANGE, d)
+
+    def _camera_point(self, i: int) -> np.ndarray:
+        """Robot ``i``'s centre (x, y) at its sensor sites' height z [m], world frame."""
+        x, y = self.data.qpos[self._pos_idx[i, :2]]
+        return np.array([x, y, self.data.site_xpos[self._camera_site[i], 2]])
+
+    def line_of_sight(self, i: int, j: int) -> bool:
+        """One `mujoco.mj_ray` from robot ``i``'s centre at its sensor height, horizontally
+        towards robot ``j``'s centre, seeing obstacle geoms only (`OBSTACLE_RAY_GROUPS`):
+        True unless it hits one before reaching robot j. An obstacle lower than the sensor
+        height does not block."""
+        start = self._camera_point(int(i))
+        delta = self.data.qpos[self._pos_idx[int(j), :2]] - start[:2]
+        length = float(math.hypot(delta[0], delta[1]))
+        if length == 0.0:
+            return True
+        direction = np.array([delta[0] / length, delta[1] / length, 0.0])
+        hit = mujoco.mj_ray(self.model, self.data, start, direction, OBSTACLE_RAY_GROUPS, 1, -1,
+                            self._ray_geom)
+        return not 0.0 <= hit <= length
+
+    def nearest_obstacle(self, i: int, bearing_min: float, bearing_max: float,
+                         max_range: float) -> tuple[float, float]:
+        """A fan of horizontal rays from robot ``i``'s centre at its sensor height, from
+        ``bearing_min`` to ``bearing_max`` (both included) every `FAN_SPACING` or a little
+        less, cast in one `mujoco.mj_multiRay` against the obstacle geoms: the shortest hit
+        within ``max_range`` and its ray's bearing; (inf, nan) if no ray hits."""
+        i = int(i)
+        width = float(bearing_max) - float(bearing_min)
+        if not width >= 0.0:
+            raise ValueError(f"bearing_min {bearing_min} is above bearing_max {bearing_max}")
+        nray = max(1, int(math.ceil(width / FAN_SPACING - 1e-9)) + 1)
+        bearings = np.linspace(bearing_min, bearing_max, nray) if nray > 1 else np.array([bearing_min])
+        theta = float(yaw_from_quat(self.data.qpos[self._quat_idx[i]]))
+        vec = np.zeros((nray, 3))
+        vec[:, 0], vec[:, 1] = np.cos(theta + bearings), np.sin(theta + bearings)
+        geomid = np.empty(nray, dtype=np.int32)
+        dist = np.empty(nray)
+        mujoco.mj_multiRay(self.model, self.data, self._camera_point(i), vec.ravel(), OBSTACLE_RAY_GROUPS,
+                           1, -1, geomid, dist, None, nray, float(max_range))
+        hit = (dist >= 0.0) & (dist <= max_range)
+        if not hit.any():
+            return math.inf, math.nan
+        k = int(np.flatnonzero(hit)[np.argmin(dist[hit])])
+        return float(dist[k]), float(bearings[k])
 
     def robot_tilts(self) -> np.ndarray:
         quat = self.data.qpos[self._quat_idx]

@@ -289,7 +289,7 @@ class FrameRenderer:
         if model is not None:
             self.model, self.data, self._pose_robots = model, sim.data, False
         else:
-            scene = build_scene(sim.placements, sim.conditions)
+            scene = build_scene(sim.placements, sim.conditions, obstacles=getattr(sim, "obstacles", ()))
             self.model = scene.model
             self.data = mujoco.MjData(self.model)
             self._pose_robots = True

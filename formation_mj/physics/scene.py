@@ -1,7 +1,10 @@
 """Compose one MuJoCo model from robots, a payload, obstacles and a floor with `mujoco.MjSpec`.
 
 Robot ``i`` is attached with the prefix ``robot_i/`` (``robot_0/left_wheel_motor`` …), the
-payload is ``payload/box``, obstacles are ``obstacle_k``. Physical conditions are written into
+payload is ``payload/box``, obstacles are ``obstacle_k`` (a non-convex polygon: its convex
+pieces ``obstacle_k_piece_p``, mesh prisms). Every obstacle geom is of the default class
+``obstacle``, in geom group `OBSTACLE_GROUP` and no other geom is, so that ray casts
+(`mujoco.mj_ray` with a group mask) can see obstacles alone. Physical conditions are written into
 the spec before compiling: floor, castor and payload friction, payload mass, the motors'
 DC-motor parameters (voltage and torque scale), their wheel-speed controller when
 ``Conditions.speed_loop`` is "physics", and the solver settings.
@@ -15,7 +18,9 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from formation_mj.physics.world import ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.polygons import check_polygon, convex_pieces
+from formation_mj.physics.world import (ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement,
+                                        check_obstacle)
 from formation_mj.maths import yaw_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
@@ -28,6 +33,14 @@ PAYLOAD_XML = ASSETS_DIR / "payloads" / "box.xml"
 PAYLOAD_DROP_GAP = 0.0005
 PAYLOAD_PREFIX = "payload/"
 PAYLOAD_BODY = "payload/box"
+# Geom group of the obstacles (and of nothing else): the floor and the payload are in group
+# 0, the robots' visuals in 2 and their collision geoms in 3 (the robots' default classes,
+# assets/<robot>/<robot>.xml). Group 1 is drawn by default, so obstacles show in renders.
+OBSTACLE_GROUP = 1
+OBSTACLE_CLASS = "obstacle"
+OBSTACLE_RGBA = [0.7, 0.3, 0.3, 1.0]
+# The mask that makes a ray cast see obstacle geoms only (mj_ray's geomgroup).
+OBSTACLE_RAY_GROUPS = np.array([int(g == OBSTACLE_GROUP) for g in range(mujoco.mjNGROUP)], dtype=np.uint8)
 # dcmotor input signature with the speed loop in the physics: position and velocity
 # setpoints of the on-board controller, and the raw terminal voltage (mjtCtrlInput flags).
 PHYSICS_LOOP_INPUTS = int(mujoco.mjtCtrlInput.mjINPUT_POS | mujoco.mjtCtrlInput.mjINPUT_VEL
@@ -47,6 +60,8 @@ class Scene:
     placements: tuple[RobotPlacement, ...]
     payload: PayloadSpec | None
     payload_start_height: float | None
+    # names of the geoms of each obstacle, in the order of the obstacles given
+    obstacle_geoms: tuple[tuple[str, ...], ...] = ()
 
 
 def _set_options(spec: mujoco.MjSpec, conditions: Conditions) -> None:
@@ -136,19 +151,46 @@ def _add_payload(spec: mujoco.MjSpec, payload: PayloadSpec, placements: Sequence
     return float(height)
 
 
-def _add_obstacle(spec: mujoco.MjSpec, k: int, obstacle: Obstacle) -> None:
-    kinds = {"box": (mujoco.mjtGeom.mjGEOM_BOX, 3), "wall": (mujoco.mjtGeom.mjGEOM_BOX, 3),
-             "cylinder": (mujoco.mjtGeom.mjGEOM_CYLINDER, 2)}
-    if obstacle.kind not in kinds:
-        raise ConfigError(f"obstacles[{k}].kind", f"unknown kind {obstacle.kind!r}; allowed: {', '.join(kinds)}")
-    gtype, nsize = kinds[obstacle.kind]
-    size = list(obstacle.size)
-    if len(size) != nsize or any(s <= 0 for s in size):
-        raise ConfigError(f"obstacles[{k}].size", f"{obstacle.kind} needs {nsize} positive half sizes, got {size}")
-    half_height = size[-1]
-    spec.worldbody.add_geom(name=f"obstacle_{k}", type=gtype, size=size + [0] * (3 - nsize),
-                            pos=[obstacle.x, obstacle.y, half_height], quat=yaw_quat(obstacle.yaw),
-                            rgba=[0.7, 0.3, 0.3, 1])
+def obstacle_geom_names(k: int, obstacle: Obstacle) -> tuple[str, ...]:
+    """The geom names `build_scene` gives obstacle ``k``: ``obstacle_k``, or for a polygon
+    that is not convex its convex pieces ``obstacle_k_piece_0``, ``_1``, ..."""
+    if obstacle.kind == "polygon":
+        pieces = convex_pieces(_local_polygon(obstacle))
+        if len(pieces) > 1:
+            return tuple(f"obstacle_{k}_piece_{p}" for p in range(len(pieces)))
+    return (f"obstacle_{k}",)
+
+
+def _local_polygon(obstacle: Obstacle) -> np.ndarray:
+    """A polygon obstacle's vertices [n, 2] in its own frame, counter-clockwise."""
+    return check_polygon("vertices", obstacle.vertices)
+
+
+def _add_obstacle(spec: mujoco.MjSpec, default, k: int, obstacle: Obstacle) -> tuple[str, ...]:
+    """Obstacle ``k`` as geoms of the ``obstacle`` class, standing on the floor; returns
+    their names. A polygon is a mesh prism per convex piece (MuJoCo collides with a mesh's
+    convex hull, so a non-convex prism must be split), vertices in the obstacle's frame."""
+    check_obstacle(f"obstacles[{k}]", obstacle)
+    kinds = {"box": mujoco.mjtGeom.mjGEOM_BOX, "wall": mujoco.mjtGeom.mjGEOM_BOX,
+             "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
+    half_height = obstacle.half_height
+    pose = dict(pos=[obstacle.x, obstacle.y, half_height], quat=yaw_quat(obstacle.yaw))
+    if obstacle.kind != "polygon":
+        size = list(obstacle.size)
+        spec.worldbody.add_geom(default, name=f"obstacle_{k}", type=kinds[obstacle.kind],
+                                size=size + [0] * (3 - len(size)), **pose)
+        return (f"obstacle_{k}",)
+    names = obstacle_geom_names(k, obstacle)
+    for name, piece in zip(names, convex_pieces(_local_polygon(obstacle))):
+        n = len(piece)
+        prism = np.concatenate([np.column_stack([piece, np.full(n, -half_height)]),
+                                np.column_stack([piece, np.full(n, half_height)])])
+        # no faces given: MuJoCo makes the mesh the convex hull of its vertices, which for a
+        # convex piece is exactly the prism
+        spec.add_mesh(name=name, uservert=prism.ravel().tolist())
+        spec.worldbody.add_geom(default, name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
+                                **pose)
+    return names
 
 
 RANGE_SITES = ("range_front", "range_left", "range_right")
@@ -182,10 +224,12 @@ def build_scene(placements: Sequence[RobotPlacement], conditions: Conditions | N
         frame = spec.worldbody.add_frame(pos=[placement.x, placement.y, 0.0], quat=yaw_quat(placement.theta))
         spec.attach(_robot_spec(placement, conditions), prefix=robot_prefix(i), frame=frame)
     start_height = _add_payload(spec, payload, placements, conditions) if payload is not None else None
-    for k, obstacle in enumerate(obstacles):
-        _add_obstacle(spec, k, obstacle)
+    default = spec.add_default(OBSTACLE_CLASS, spec.default)
+    default.geom.group = OBSTACLE_GROUP
+    default.geom.rgba = OBSTACLE_RGBA
+    obstacle_geoms = tuple(_add_obstacle(spec, default, k, obstacle) for k, obstacle in enumerate(obstacles))
     if range_sensors:
         _add_range_sensors(spec, len(placements), max_range)
     model = spec.compile()
     return Scene(model=model, spec=spec, placements=tuple(placements), payload=payload,
-                 payload_start_height=start_height)
+                 payload_start_height=start_height, obstacle_geoms=obstacle_geoms)

@@ -7,9 +7,14 @@ so that each of them can describe a world without importing another.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, Sequence
 
+import numpy as np
+
+from formation_mj.errors import ConfigError
+from formation_mj.physics.polygons import check_polygon
 from formation_mj.physics.robots import RobotSpec
 
 # Half the side of the square floor [m], centred on the origin: the plane's size in
@@ -47,17 +52,96 @@ class PayloadSpec:
     carriers: tuple[int, ...] = ()
 
 
+OBSTACLE_KINDS: tuple[str, ...] = ("box", "cylinder", "wall", "polygon")
+# How many half sizes each kind takes (`Obstacle.size`).
+OBSTACLE_SIZES = {"box": 3, "cylinder": 2, "wall": 3, "polygon": 1}
+# The largest half size [m] of an obstacle: far beyond any arena, far below float trouble.
+MAX_OBSTACLE_SIZE = 100.0
+
+
 @dataclass(frozen=True)
 class Obstacle:
-    """A static obstacle. ``kind`` is ``box`` (size = half sizes x, y, z), ``cylinder``
-    (size = radius, half height) or ``wall`` (a thin box: size = half length, half
-    thickness, half height). Pose (x, y, yaw)."""
+    """A static obstacle, posed by (x [m], y [m], yaw [rad]) like a robot. ``kind`` is
 
-    kind: Literal["box", "cylinder", "wall"]
+    - ``box``: ``size`` = half sizes (x, y, z) [m];
+    - ``cylinder``: ``size`` = (radius, half height) [m];
+    - ``wall``: a thin box, ``size`` = (half length, half thickness, half height) [m];
+    - ``polygon``: a vertical prism over a simple polygon, convex or not: ``vertices`` =
+      ((x, y), ...) [m] in the obstacle's own frame (rotated by ``yaw``, then moved to
+      (x, y)), in either direction, the first not repeated at the end; ``size`` =
+      (half height,) [m]. `formation_mj.physics.polygons.check_polygon` says what is
+      allowed.
+
+    Every obstacle stands on the floor (its bottom at z = 0). `check_obstacle` validates
+    one; the backends and the scene builder call it."""
+
+    kind: Literal["box", "cylinder", "wall", "polygon"]
     size: tuple[float, ...]
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
+    vertices: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        # vertices given as lists or an array become tuples, so that an obstacle stays
+        # hashable (the kinematic ray casts cache outlines by obstacle); what cannot be
+        # read as pairs is left as given for `check_obstacle` to refuse by name
+        try:
+            vertices = tuple((float(x), float(y)) for x, y in self.vertices)
+        except (TypeError, ValueError):
+            return
+        object.__setattr__(self, "vertices", vertices)
+
+    @property
+    def half_height(self) -> float:
+        """Half its height [m] (the last size)."""
+        return float(self.size[-1])
+
+    def outline(self) -> np.ndarray | None:
+        """Its footprint's vertices [n, 2] (x, y) [m] in the world frame, counter-clockwise:
+        the rectangle of a box or wall, the polygon of a polygon; None for a cylinder."""
+        if self.kind == "cylinder":
+            return None
+        if self.kind == "polygon":
+            local = check_polygon("vertices", self.vertices)
+        else:
+            hx, hy = self.size[0], self.size[1]
+            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]], dtype=float)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.column_stack([self.x + c * local[:, 0] - s * local[:, 1],
+                                self.y + s * local[:, 0] + c * local[:, 1]])
+
+
+def check_obstacle(field: str, obstacle: Obstacle) -> None:
+    """`ConfigError` on ``<field>.kind``, ``.size`` or ``.vertices`` unless ``obstacle`` is
+    one of `OBSTACLE_KINDS` with `OBSTACLE_SIZES` finite half sizes in (0, 100] m and, for a
+    polygon (only), valid ``vertices`` (`check_polygon`); its pose must be finite."""
+    if obstacle.kind not in OBSTACLE_SIZES:
+        raise ConfigError(f"{field}.kind", f"unknown kind {obstacle.kind!r}; allowed: "
+                                           f"{', '.join(OBSTACLE_KINDS)}")
+    nsize = OBSTACLE_SIZES[obstacle.kind]
+    size = list(obstacle.size)
+    if (len(size) != nsize or not all(isinstance(s, (int, float)) and math.isfinite(s)
+                                      and 0 < s <= MAX_OBSTACLE_SIZE for s in size)):
+        what = {"box": "half sizes x, y, z", "cylinder": "radius, half height",
+                "wall": "half length, half thickness, half height",
+                "polygon": "the half height"}[obstacle.kind]
+        raise ConfigError(f"{field}.size", f"a {obstacle.kind} needs {nsize} number(s) in "
+                                           f"(0, {MAX_OBSTACLE_SIZE:g}] m ({what}), got {size}")
+    for name in ("x", "y", "yaw"):
+        if not math.isfinite(getattr(obstacle, name)):
+            raise ConfigError(f"{field}.{name}", f"{getattr(obstacle, name)!r} is not finite")
+    if obstacle.kind == "polygon":
+        check_polygon(f"{field}.vertices", obstacle.vertices)
+    elif obstacle.vertices:
+        raise ConfigError(f"{field}.vertices", f"only a polygon has vertices; a {obstacle.kind} "
+                                               "is given by its size")
+
+
+def check_obstacles(obstacles: Sequence[Obstacle], field: str = "obstacles") -> None:
+    """`check_obstacle` on each, naming ``obstacles[k]``."""
+    for k, obstacle in enumerate(obstacles):
+        check_obstacle(f"{field}[{k}]", obstacle)
 
 
 class Collisions(NamedTuple):

@@ -54,12 +54,14 @@ def _label(i: int, n: int) -> str:
 
 def _draw_obstacle(ax, obstacle: Obstacle) -> None:
     """Its footprint: a disc for a cylinder, a rotated rectangle (half sizes x, y) for a box
-    or a wall (`formation_mj.physics.world.Obstacle`)."""
-    from matplotlib.patches import Circle, Rectangle
+    or a wall, the outline of a polygon (`formation_mj.physics.world.Obstacle`)."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
 
     style = dict(facecolor=OBSTACLE_COLOR, edgecolor="k", lw=0.6, alpha=0.8)
     if obstacle.kind == "cylinder":
         ax.add_patch(Circle((obstacle.x, obstacle.y), obstacle.size[0], **style))
+    elif obstacle.kind == "polygon":
+        ax.add_patch(Polygon(obstacle.outline(), closed=True, **style))
     else:
         hx, hy = obstacle.size[0], obstacle.size[1]
         ax.add_patch(Rectangle((obstacle.x - hx, obstacle.y - hy), 2 * hx, 2 * hy,

@@ -19,7 +19,11 @@
    its output is held in between (the recorded ``cmd`` and ``target`` are the held ones);
    it sees odometry instead of the truth when encoders are modelled, and its robots'
    messages pass a channel with delay and loss — a robot that lost a message of one of its
-   leaders (``Controller.leaders_of``) keeps its previous command at that sample.
+   leaders (``Controller.leaders_of``) keeps its previous command at that sample. A
+   controller with ``needs_camera`` gets ``extras["camera"]`` (`formation_mj.control.camera`)
+   from the scenario's ``[sensors.camera]``, else from its own ``camera_spec()``, each robot
+   watching its first leader (−1 without one), with its own generator seeded from the
+   scenario's seed (`CAMERA_STREAM`).
 3. **finishing** (`_finish`): metrics, then ``trajectory.npz``, ``plots/*.png``,
    ``video.mp4`` and ``metrics.json`` written into the run folder's staging copy, which
    then replaces the output folder whole (`formation_mj.pipeline.output`).
@@ -92,6 +96,9 @@ MEMORY_FRACTION = 0.5
 # Controller diagnostics (info_<name>) per robot per step counted by `record_bytes`; the
 # shipped controllers report at most 10 (s001_psd_avoid).
 INFO_ALLOWANCE = 12
+# The camera's generator is np.random.default_rng([seed, CAMERA_STREAM]): its own stream, so
+# that its draws neither depend on nor shift the encoders' and the channel's.
+CAMERA_STREAM = 4
 
 
 @dataclass
@@ -192,6 +199,7 @@ class _Setup:
     report: Any  # the controller's FeasibilityReport, or None
     folder: RunFolder | None
     record_bytes: int
+    camera: Any = None  # formation_mj.control.camera.Camera for a controller with needs_camera
 
 
 def _set_up(scenario, backend, out_dir, video, controller, simulator, overwrite) -> _Setup:
@@ -210,7 +218,32 @@ def _set_up(scenario, backend, out_dir, video, controller, simulator, overwrite)
         sim = simulator
     ctrl = controller if controller is not None else built
     need = check_memory(scenario, backend)
-    return _Setup(scenario, backend, ctrl, sim, ctrl.feasibility(), folder, need)
+    camera = _camera(scenario, ctrl, sim)
+    return _Setup(scenario, backend, ctrl, sim, ctrl.feasibility(), folder, need, camera)
+
+
+def _camera(scenario: Scenario, controller, sim):
+    """The `Camera` a controller with ``needs_camera`` sees through (None for others): the
+    scenario's ``[sensors.camera]``, else ``controller.camera_spec()``; robot i watches
+    ``leaders_of(i)[0]`` (−1 without a leader). `ConfigError` naming the file if there is no
+    camera to build or its rate does not fit the control step."""
+    if not getattr(controller, "needs_camera", False):
+        return None
+    from formation_mj.control.camera import Camera
+
+    spec, field = scenario.camera, "sensors.camera"
+    if spec is None:
+        spec, field = controller.camera_spec(), "controller.camera"
+    if spec is None:
+        raise ConfigError("sensors.camera", f"controller {getattr(controller, 'name', '?')!r} needs a "
+                          "camera and declares none: add a [sensors.camera] table",
+                          source=scenario.source_name)
+    targets = [(controller.leaders_of(i) or (-1,))[0] for i in range(scenario.n_robots)]
+    try:
+        return Camera(spec, sim, scenario.control_dt,
+                      np.random.default_rng([scenario.seed, CAMERA_STREAM]), targets, field=field)
+    except ConfigError as err:
+        raise (err.with_source(scenario.source_name) if err.source is None else err) from None
 
 
 def _print_header(setup: _Setup, stream: TextIO) -> None:
@@ -280,7 +313,7 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
     n, dt, effects = scenario.n_robots, scenario.control_dt, scenario.effects
     every = effects.controller_period_steps(dt)  # control steps per controller sample
     perception = Perception(effects, sim, dt, np.random.default_rng(scenario.seed),
-                            needs_ranges=ctrl.needs_ranges)
+                            needs_ranges=ctrl.needs_ranges, camera=setup.camera)
     # a lone robot in an empty arena touches nothing: skip the contact query (~20 µs a step)
     can_touch = n > 1 or bool(scenario.obstacles)
     start = time.perf_counter()

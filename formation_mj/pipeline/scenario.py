@@ -36,12 +36,21 @@ Schema (see the shipped envs/*.toml)::
     [payload]                     # optional: size = [sx, sy, sz] (full sizes, m),
                                   #           carriers = [robot indices] (default: all)
     [conditions]                  # optional, formation_mj.physics.conditions.Conditions fields
-    [[obstacles]]                 # optional: kind = box | cylinder | wall,
+    [[obstacles]]                 # optional: kind = box | cylinder | wall | polygon,
                                   #   size = MuJoCo half sizes (box: hx, hy, hz;
                                   #   cylinder: radius, half height; wall: half length,
-                                  #   half thickness, half height), position = [x, y] (m,
-                                  #   as poses), yaw = rad in [-2π, 2π]; no robot may start
-                                  #   inside one
+                                  #   half thickness, half height; polygon: [half height]),
+                                  #   vertices = [[x, y], ...] (polygon only: m in its own
+                                  #   frame, 3 to 64, a simple polygon, convex or not, either
+                                  #   direction, the first not repeated), position = [x, y]
+                                  #   (m, as poses), yaw = rad in [-2π, 2π]; no robot may
+                                  #   start inside one
+    [effects]                     # optional, formation_mj.control.sensing.Effects
+    [sensors.camera]              # optional, formation_mj.control.camera.CameraSpec fields
+                                  #   (rho_min, rho_max, alpha_min, alpha_max,
+                                  #   obstacle_range, rate, noise_rho, noise_alpha,
+                                  #   dropout): the camera of controllers with needs_camera,
+                                  #   instead of the one the controller declares
 """
 
 from __future__ import annotations
@@ -55,26 +64,30 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
+
 from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.simulator import BACKENDS
-from formation_mj.physics.world import WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.physics.world import (MAX_OBSTACLE_SIZE, OBSTACLE_SIZES, WORLD_HALF_SIZE, Obstacle,
+                                        PayloadSpec, RobotPlacement, check_obstacle)
 from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenario, shipped_scenarios
 from formation_mj.physics.robots import RobotSpec, get_robot
+from formation_mj.control.camera import CameraSpec
 from formation_mj.control.sensing import Effects
 from formation_mj.maths import whole_multiple
 from formation_mj.validation import check_choice, check_keys, check_number
 
 TOP_LEVEL_KEYS = ("name", "description", "duration", "control_dt", "backend", "seed", "robots",
                   "reference", "formation", "controller", "payload", "conditions", "obstacles",
-                  "effects")
+                  "effects", "sensors")
 # [reference] is optional: leader-follower controllers define their leaders themselves.
 REQUIRED_KEYS = ("name", "duration", "control_dt", "robots", "controller")
 ROBOT_KEYS = ("type", "pose")
 PAYLOAD_KEYS = ("size", "carriers")
-OBSTACLE_KEYS = ("kind", "size", "position", "yaw")
-OBSTACLE_SIZES = {"box": 3, "cylinder": 2, "wall": 3}
+OBSTACLE_KEYS = ("kind", "size", "position", "yaw", "vertices")
+SENSOR_KEYS = ("camera",)
 MAX_ROBOTS = 64
 MAX_DURATION = 1.0e5
 # The longest run a file may ask for: MAX_DURATION at a 100 Hz control step (the wheel-speed
@@ -124,6 +137,8 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     source: Path | None = None
     effects: Effects = Effects()
+    # [sensors.camera]: the camera of a controller with needs_camera (None: the controller's own)
+    camera: CameraSpec | None = None
     # What the loader accepted but a user should hear about (printed before a run, kept in
     # metrics.json["warnings"]); bad input is refused instead. Each is "<field>: <message>"
     # (the printer adds the file), e.g. "conditions.payload_mass: 80 kg is above ...".
@@ -338,13 +353,54 @@ def _obstacles(value: Any) -> tuple[Obstacle, ...]:
             if key not in table:
                 raise ConfigError(f"{field}.{key}", "missing required key")
         kind = check_choice(f"{field}.kind", table["kind"], OBSTACLE_SIZES)
-        size = _vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, 100.0,
+        size = _vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, MAX_OBSTACLE_SIZE,
                        low_inclusive=False)
         x, y = _vector(f"{field}.position", table.get("position", [0.0, 0.0]), 2)
         _position(f"{field}.position", (x, y))
         yaw = _angle(f"{field}.yaw", check_number(f"{field}.yaw", table.get("yaw", 0.0)))
-        obstacles.append(Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw))
+        vertices: tuple[tuple[float, float], ...] = ()
+        if kind == "polygon":
+            if "vertices" not in table:
+                raise ConfigError(f"{field}.vertices", "missing required key (a polygon's "
+                                                       "[[x, y], ...] in its own frame, m)")
+            raw = table["vertices"]
+            if not isinstance(raw, list):
+                raise ConfigError(f"{field}.vertices", f"expected an array of [x, y] pairs, got "
+                                                       f"{_type_name(raw)} {raw!r}")
+            vertices = tuple(_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+        elif "vertices" in table:
+            raise ConfigError(f"{field}.vertices", f"only kind = \"polygon\" takes vertices; a "
+                                                   f"{kind} is given by its size")
+        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw, vertices=vertices)
+        check_obstacle(field, obstacle)  # a polygon's outline: simple, not degenerate
+        _obstacle_extent(field, obstacle)
+        obstacles.append(obstacle)
     return tuple(obstacles)
+
+
+def _obstacle_extent(field: str, obstacle: Obstacle) -> None:
+    """Every point of the obstacle's footprint within `MAX_COORDINATE` of the origin, as
+    robots are (a vertex far out would be a world beyond the world's edge)."""
+    outline = obstacle.outline()
+    if outline is None:
+        reach = np.array([[abs(obstacle.x) + obstacle.size[0], abs(obstacle.y) + obstacle.size[0]]])
+    else:
+        reach = np.abs(outline)
+    if np.any(reach > MAX_COORDINATE):
+        raise ConfigError(f"{field}.position", f"the {obstacle.kind} reaches beyond the world's "
+                                               f"edge (|x|, |y| <= {MAX_COORDINATE:g} m)")
+
+
+def _sensors(value: Any, control_dt: float) -> CameraSpec | None:
+    """The ``[sensors]`` table: ``[sensors.camera]`` (`CameraSpec.from_mapping`), whose
+    period must be a whole multiple of the control step."""
+    table = _table("sensors", value)
+    check_keys("sensors", table, SENSOR_KEYS)
+    if "camera" not in table:
+        return None
+    camera = CameraSpec.from_mapping(_table("sensors.camera", table["camera"]), "sensors.camera")
+    camera.period_steps(control_dt, "sensors.camera")
+    return camera
 
 
 def _check_backend(backend: str, control_dt: float, conditions: Conditions,
@@ -477,6 +533,7 @@ def _build(data: dict, source: Path | None) -> Scenario:
         reference = _factory("reference", make_reference, copy.deepcopy(reference_table),
                              field="reference")
     effects = _factory("effects", Effects.from_mapping, _table("effects", data.get("effects", {})))
+    camera = _sensors(data["sensors"], control_dt) if "sensors" in data else None
     formation = None
     if "formation" in data:
         formation_table = _table("formation", data["formation"])
@@ -493,7 +550,8 @@ def _build(data: dict, source: Path | None) -> Scenario:
                         control_dt=control_dt, backend=backend, seed=seed, placements=placements,
                         reference=reference, formation=formation,
                         controller_table=copy.deepcopy(controller_table), payload=payload,
-                        conditions=conditions, obstacles=obstacles, source=source, effects=effects)
+                        conditions=conditions, obstacles=obstacles, source=source, effects=effects,
+                        camera=camera)
     return dataclasses.replace(scenario, warnings=_warnings(scenario))
 
 

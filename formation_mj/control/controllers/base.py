@@ -35,7 +35,9 @@ class Observation:
         velocities: [N, 2] measured (v, ω) of every robot.
         extras: ``received`` [N, N, 5] (row i: what robot i knows of every robot, from
             messages), ``fresh`` [N, N] bool (a message from j reached i at this update), and
-            ``ranges`` [N, 3] (front, left, right) [m] for controllers with ``needs_ranges``.
+            ``ranges`` [N, 3] (front, left, right) [m] for controllers with ``needs_ranges``,
+            and ``camera`` (a dict of [N] arrays, `formation_mj.control.camera`) for
+            controllers with ``needs_camera``.
     """
 
     t: float
@@ -102,6 +104,9 @@ class Controller(ABC):
     name: ClassVar[str]
     equations: ClassVar[str] = ""
     needs_ranges: ClassVar[bool] = False  # the runner then passes extras["ranges"]
+    # the runner then passes extras["camera"] (formation_mj.control.camera): the scenario's
+    # [sensors.camera], else camera_spec(), each robot watching leaders_of(i)[0]
+    needs_camera: ClassVar[bool] = False
     PARAMS: ClassVar[Mapping[str, Param]] = {}
     TABLE_KEYS: ClassVar[tuple[str, ...]] = ()  # non-numeric keys, read by `build`
 
@@ -109,6 +114,12 @@ class Controller(ABC):
         """The robots whose messages robot ``i`` needs. When one of them is lost, the runner
         skips robot i's update and holds its previous command (seed 001 sec. 4.2.2)."""
         return ()
+
+    def camera_spec(self):
+        """The camera (`formation_mj.control.camera.CameraSpec`) this controller was designed
+        for, used when the scenario has no ``[sensors.camera]``; None for a controller
+        without ``needs_camera``."""
+        return None
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
