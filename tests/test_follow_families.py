@@ -176,3 +176,25 @@ def test_the_follow_task_of_the_comparison(tmp_path):
     assert "follow" in (out / "report.md").read_text()
     assert cli.main(["compare", "--task", "transport", "--controller", "s001_ll",
                      "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.parametrize("name", SETUPS)
+def test_a_setup_keeps_observations_in_their_space_under_every_preset_and_is_seeded(name):
+    from formation_mj.envs.presets import PRESETS
+
+    rng = np.random.default_rng(0)
+    for preset in PRESETS:
+        env = follow_v0.parallel_env(controller=name, backend="kinematic", preset=preset,
+                                     randomize={"sensor_noise": (0.0, 0.05)})
+        space = env.observation_space("follower_0")
+        obs, _ = env.reset(seed=1)
+        for _ in range(60):
+            if not env.agents:
+                obs, _ = env.reset()
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.agents})
+            assert all(space.contains(o) for o in obs.values())
+            assert env.state_space.contains(env.state())
+    a, b = (follow_v0.parallel_env(controller=name, backend="kinematic") for _ in range(2))
+    oa, _ = a.reset(seed=7)
+    ob, _ = b.reset(seed=7)
+    assert all(np.array_equal(oa[k], ob[k]) for k in oa)

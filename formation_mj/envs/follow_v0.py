@@ -563,6 +563,17 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         return {agent: obs.copy() for agent, obs in observations.items()}
 
 
+def _short(value: Any) -> str:
+    """A set-up value for the docstring table, numbers to 4 significant digits."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k}: {_short(v)}" for k, v in value.items()) + "}"
+    return repr(value)
+
+
 FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a leader robot.
 
     **Robots**: robot 0 is the leader, robots 1 … N the followers (agents ``follower_0`` …
@@ -587,7 +598,7 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     ``controller=NAME`` sets the task up in that controller's terms, `CONTROLLER_SETUPS`
     (the other keywords override it):
 
-{table(["controller", "setup"], [(name, ", ".join(f"{k}={v!r}" for k, v in setup.items())) for name, setup in CONTROLLER_SETUPS.items()])}
+{table(["controller", "setup"], [(name, ", ".join(f"{k}={_short(v)}" for k, v in setup.items())) for name, setup in CONTROLLER_SETUPS.items()])}
 
     **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
     limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,
