@@ -28,6 +28,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
+from formation_mj.control.camera import Camera, CameraSpec
 from formation_mj.control.leaders import LeaderMotion, make_leader
 from formation_mj.envs.follow_formations import FAMILIES, FollowFormation
 from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
@@ -39,7 +40,8 @@ from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.robots import get_robot
-from formation_mj.physics.world import RobotPlacement
+from formation_mj.physics.footprints import disc_obstacle_gap
+from formation_mj.physics.world import Obstacle, RobotPlacement
 from formation_mj.validation import check_choice, check_number
 
 __all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
@@ -115,6 +117,24 @@ CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
 }
 
 
+def _obstacle_list(field: str, value: Any) -> tuple:
+    if value is None or (isinstance(value, (list, tuple)) and not value):
+        return ()
+    from formation_mj.pipeline.scenario import parse_obstacles
+
+    if isinstance(value, tuple):
+        value = list(value)
+    if isinstance(value, list) and all(isinstance(v, Obstacle) for v in value):
+        return tuple(value)
+    return parse_obstacles(value, field)
+
+
+def _camera_spec(field: str, value: Any) -> CameraSpec | None:
+    if value is None or isinstance(value, CameraSpec):
+        return None if value is None else value.validate(field)
+    return CameraSpec.from_mapping(value, field)
+
+
 def _controller_setup(field: str, value: Any) -> str | None:
     return None if value is None else check_choice(field, value, tuple(CONTROLLER_SETUPS))
 
@@ -172,6 +192,13 @@ ARGUMENTS = [
     Argument("start_lag", 0.05, "followers start this far behind their places [m]", number_in(0.0, 1.0)),
     Argument("start_noise", (0.02, 0.05), "uniform start perturbation (position [m], heading [rad])",
              numbers_in(("position [m]", "heading [rad]"), 0.0, 1.0)),
+    Argument("obstacles", (), "static obstacles: a list of tables as a scenario's [[obstacles]] "
+             "(kind box / cylinder / wall / polygon, size, position, yaw, vertices); touching one "
+             "is a collision", _obstacle_list),
+    Argument("camera", None, "None, or a formation_mj.control.camera.CameraSpec table (rho_min, "
+             "rho_max, alpha_min, alpha_max, obstacle_range, rate, noise_rho, noise_alpha, "
+             "dropout): each follower then sees the robot it follows only through its field-of-"
+             "view camera (seed 004) and measures the nearest obstacle in it", _camera_spec),
     Argument("k_neighbors", 2, "nearest other robots in each observation", integer_in(1, 8)),
     Argument("sensing_range", 1.0, "robots farther than this [m] are not seen as neighbours",
              number_in(0.0, 10.0, False)),
@@ -188,25 +215,52 @@ ARGUMENTS = [
 ]
 
 
-def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool = False) -> ObservationLayout:
+def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool = False,
+                       camera: CameraSpec | None = None) -> ObservationLayout:
     """Per-follower observation, in the follower's own frame (x forward, y left): what a
     real follower measures (range and bearing to the robot it follows — its predecessor —,
     relative heading, the predecessor's velocities as received over the channel, own
     odometry, neighbours within sensing range, its three range sensors); with
-    ``second_leader`` (the ll family) also range and bearing to its second leader."""
+    ``second_leader`` (the ll family) also range and bearing to its second leader.
+
+    With a ``camera`` (seed 004) the predecessor is seen only through it: ``leader_visible``,
+    the camera's ``leader_range`` and ``leader_bearing`` (0 while not visible, held between
+    samples), no relative heading and no place error (a camera measures neither), and the
+    nearest obstacle point in the field of view (``obstacle_seen``, ``obstacle_distance``,
+    ``obstacle_bearing``)."""
     s = float(sensing_range)
     second = [
         ObservationField("leader2_range", 1, 0.0, 5.0, "m", "ll: distance to the other leader, robot k − 1 (0 for follower_0, which has none)"),
         ObservationField("leader2_bearing", 1, -np.pi, np.pi, "rad", "ll: bearing of the other leader in the own frame"),
     ] if second_leader else []
+    if camera is None:
+        sight = [
+            ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the robot it follows)"),
+            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "bearing of the predecessor in the own frame"),
+            *second,
+            ObservationField("leader_heading", 1, -np.pi, np.pi, "rad", "predecessor's heading minus own heading"),
+        ]
+        place = [ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (the family's, from the predecessor) minus own position")]
+        obstacle = []
+    else:
+        sight = [
+            ObservationField("leader_visible", 1, 0.0, 1.0, "-", "camera: 1 while the predecessor is detected"),
+            ObservationField("leader_range", 1, 0.0, camera.rho_max, "m", "camera: ρ of the predecessor (0 while not visible)"),
+            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "camera: α of the predecessor (0 while not visible)"),
+            *second,
+        ]
+        place = []
+        obstacle = [
+            ObservationField("obstacle_seen", 1, 0.0, 1.0, "-", "camera: 1 when an obstacle point is within the field of view and obstacle_range"),
+            ObservationField("obstacle_distance", 1, 0.0, camera.obstacle_range, "m", "camera: ρ_o of the nearest obstacle point (obstacle_range when none)"),
+            ObservationField("obstacle_bearing", 1, -np.pi, np.pi, "rad", "camera: α_o of that point (0 when none)"),
+        ]
     return ObservationLayout([
-        ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the robot it follows)"),
-        ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "bearing of the predecessor in the own frame"),
-        *second,
-        ObservationField("leader_heading", 1, -np.pi, np.pi, "rad", "predecessor's heading minus own heading"),
+        *sight,
         ObservationField("leader_v", 1, -1.0, 1.0, "m/s", "predecessor's forward speed, as received over the channel"),
         ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s", "predecessor's yaw rate, as received over the channel"),
-        ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (the family's, from the predecessor) minus own position"),
+        *place,
+        *obstacle,
         ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
         ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
         ObservationField("neighbours", 2 * k, -s, s, "m",
@@ -303,7 +357,8 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.agents: list[str] = []
         self.k = min(p["k_neighbors"], n)
         self.observation_layout = observation_layout(self.k, p["sensing_range"],
-                                                     second_leader=p["family"] == "ll")
+                                                     second_leader=p["family"] == "ll",
+                                                     camera=p["camera"])
         self.state_layout = state_layout(n + 1)
         self._observation_space = self.observation_layout.space()
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -314,9 +369,19 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
             np.random.default_rng(0), p["max_cycles"] * p["control_dt"], p["path_speed"],
             p["path_turn"], p["path_segment"])
         self.episode = self.sampler.fixed()
-        placements = [RobotPlacement(self.robot, x, y, th) for x, y, th in self._start_poses(None)]
+        self.obstacles: tuple[Obstacle, ...] = p["obstacles"]
+        start = self._start_poses(None)
+        for i, (x, y, _) in enumerate(start):
+            for k, obstacle in enumerate(self.obstacles):
+                if disc_obstacle_gap(x, y, self.robot.body_radius, obstacle) < 0.0:
+                    who = "the leader" if i == 0 else f"follower_{i - 1}"
+                    raise ConfigError(f"{NAME}.obstacles[{k}]", f"{who} starts at ({x:.3g}, {y:.3g}) "
+                                                                f"inside this {obstacle.kind}; move it")
+        placements = [RobotPlacement(self.robot, x, y, th) for x, y, th in start]
         self.sim = make_simulator(p["backend"], placements, p["control_dt"], self.episode.physics,
-                                  range_sensors=True)
+                                  obstacles=self.obstacles, range_sensors=True)
+        self.camera: Camera | None = None  # built at reset, on the episode's generator
+        self.camera_sample: dict[str, np.ndarray] | None = None
         self.np_random = np.random.default_rng()
 
     # --- PettingZoo API ------------------------------------------------------------------
@@ -341,6 +406,9 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.channel = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
         self.broadcast = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
         self.received = np.zeros((n, 2))  # predecessors' (v, ω) as the followers last received them
+        if p["camera"] is not None:  # robot i + 1 watches the robot it follows; the leader none
+            self.camera = Camera(p["camera"], self.sim, p["control_dt"], rng,
+                                 [-1, *(int(j) for j in self.follows)], field=f"{NAME}.camera")
         self.agents = list(self.possible_agents)
         self._read()
         self._last_observations = self._observations()
@@ -369,7 +437,8 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
             self._read()
             self.received, _ = self.broadcast.send(self.velocities[self.follows])
             self._last_observations = self._observations()
-            collided = bool(self.sim.robot_contacts().any())
+            hits = self.sim.collisions()
+            collided = bool(hits.robots or hits.obstacles)
             flipped = bool((self.sim.robot_tilts() > self.params["flip_angle"]).any())
         parts, error = self._score(clipped, sound, collided)
         reward = float(sum(parts.values()))
@@ -490,6 +559,9 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.places = self.formation.places(self.poses)
         rel = self.poses[self.follows, :2] - self.poses[1:, :2]
         self.ranges = np.hypot(rel[:, 0], rel[:, 1])
+        if self.camera is not None:  # the camera's rows of this step, followers only
+            sample = self.camera.sample(self.t)
+            self.camera_sample = {key: value[1:].copy() for key, value in sample.items()}
 
     def _observations(self) -> dict[str, np.ndarray]:
         layout, k, s = self.observation_layout, self.k, self.params["sensing_range"]
@@ -497,22 +569,34 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         xy, theta = poses[:, :2], poses[:, 2]
         obs = np.empty((n, layout.size))
         second = self.formation.family == "ll"
+        camera = self.camera_sample
         for i in range(n):
             me, pred = i + 1, self.follows[i]
             c, sn = math.cos(theta[me]), math.sin(theta[me])
             rot = np.array([[c, sn], [-sn, c]])  # world → own frame
             to_pred = rot @ (xy[pred] - xy[me])
-            obs[i, layout.index("leader_range")] = self.ranges[i]
-            obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
+            if camera is None:
+                obs[i, layout.index("leader_range")] = self.ranges[i]
+                obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
+                obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
+                obs[i, layout.slice("place_error")] = rot @ (self.places[i] - xy[me])
+            else:
+                seen = bool(camera["visible"][i])
+                obs[i, layout.index("leader_visible")] = float(seen)
+                obs[i, layout.index("leader_range")] = camera["rho"][i] if seen else 0.0
+                obs[i, layout.index("leader_bearing")] = camera["alpha"][i] if seen else 0.0
+                near = bool(camera["obstacle_seen"][i])
+                obs[i, layout.index("obstacle_seen")] = float(near)
+                obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][i] if near
+                                                             else self.params["camera"].obstacle_range)
+                obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][i] if near else 0.0
             if second:
                 other = self.formation.second_leader(i)
                 to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)
                 obs[i, layout.index("leader2_range")] = math.hypot(*to_second)
                 obs[i, layout.index("leader2_bearing")] = math.atan2(to_second[1], to_second[0])
-            obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
             obs[i, layout.index("leader_v")] = self.received[i, 0]
             obs[i, layout.index("leader_omega")] = self.received[i, 1]
-            obs[i, layout.slice("place_error")] = rot @ (self.places[i] - xy[me])
             obs[i, layout.index("v")] = self.velocities[me, 0]
             obs[i, layout.index("omega")] = self.velocities[me, 1]
             others = np.delete(np.arange(n + 1), me)

@@ -344,10 +344,12 @@ def _payload(value: Any, n_robots: int) -> PayloadSpec:
     return PayloadSpec(size=size, carriers=carriers)
 
 
-def _obstacles(value: Any) -> tuple[Obstacle, ...]:
+def parse_obstacles(value: Any, where: str = "obstacles") -> tuple[Obstacle, ...]:
+    """Obstacles from an array of tables (a scenario's ``[[obstacles]]``, or an env's
+    ``obstacles`` keyword: keys `OBSTACLE_KEYS`); `ConfigError` naming ``<where>[k].<key>``."""
     obstacles = []
-    for i, table in enumerate(_array_of_tables("obstacles", value)):
-        field = f"obstacles[{i}]"
+    for i, table in enumerate(_array_of_tables(where, value)):
+        field = f"{where}[{i}]"
         check_keys(field, table, OBSTACLE_KEYS)
         for key in ("kind", "size"):
             if key not in table:
@@ -520,7 +522,7 @@ def _build(data: dict, source: Path | None) -> Scenario:
     conditions = _factory("conditions", Conditions.from_mapping, conditions_table, field="conditions")
 
     payload = _payload(data["payload"], len(placements)) if "payload" in data else None
-    obstacles = _obstacles(data["obstacles"]) if "obstacles" in data else ()
+    obstacles = parse_obstacles(data["obstacles"]) if "obstacles" in data else ()
     _check_start(placements, obstacles)
 
     from formation_mj.control.controllers import make_controller
