@@ -18,7 +18,8 @@ ENVS = Path(__file__).resolve().parent.parent / "envs"
 # one shipped scenario per controller, to build it with real references, leaders and robots
 EXAMPLE = {"s000_saturated_tracking": "s000_ex2_pentagon", "s001_cascade": "s001_cascade_triangle",
            "s001_lpsi": "s001_lpsi", "s001_ll": "s001_ll", "s001_psd_avoid": "s001_avoid_wall",
-           "s002_consolini": "s002_consolini", "s003_apf_chain": "s003_ex2_circle"}
+           "s002_consolini": "s002_consolini", "s003_apf_chain": "s003_ex2_circle",
+           "s004_fov": "s004_study_a"}
 
 
 def _scenario(name):

@@ -27,6 +27,12 @@ Kinds (``make_leader`` reads them from a scenario table, strict keys):
   leader changes from the straight line to the circle" would mean v ≈ 1 m / 2.3 s ≈ 0.43 m/s;
   set ``v = 0.435`` for that reading.
 - ``piecewise``: ``segments = [[duration, v, omega], ...]`` and ``after`` ("stop" or "hold").
+- ``sine_turn`` (seed 004 Study A (4.1): θ̇_L = 0.09 sin(0.05 t)): constant ``v`` [m/s] and
+  ω(t) = ``amplitude`` sin(``frequency`` t + ``phase``) + ``bias`` [rad/s] (frequency
+  [rad/s], phase [rad], bias default 0). Not piecewise constant, so it is a `SmoothTurnMotion`
+  (no segments): only callers that ask for it (``make_leader(..., smooth=True)``, the seed 004
+  controller) accept it. Its heading is exact, its position a Gauss–Legendre quadrature of
+  v (cos φ, sin φ) (error below 1e-12 m per 5 s panel at the speeds of the seeds).
 
 A virtual leader also has an initial pose (``pose = [x, y, φ]``, allowed only where the caller
 asks for it, e.g. the cascade's virtual robot q_r,0 = [0, −2, 0] of seed 001 §4.1.2).
@@ -53,11 +59,13 @@ from formation_mj.errors import ConfigError
 from formation_mj.validation import check_choice, check_keys, check_number
 
 LEADER_KINDS = ("unicycle", "line", "line_arc", "piecewise")
+SMOOTH_KINDS = ("sine_turn",)
 _KEYS = {
     "unicycle": ("kind", "v", "omega"),
     "line": ("kind", "v"),
     "line_arc": ("kind", "v", "line_length", "radius", "arc_deg", "turn", "after"),
     "piecewise": ("kind", "segments", "after"),
+    "sine_turn": ("kind", "v", "amplitude", "frequency", "phase", "bias"),
 }
 _SPEED_LIMIT = 100.0  # |v| [m/s], |ω| [rad/s] accepted in tables (typo guard)
 
@@ -210,12 +218,76 @@ class LeaderMotion:
         return f"LeaderMotion(kind={self.kind!r}, {self.params})"
 
 
+class SmoothTurnMotion:
+    """A leader at constant speed v [m/s] with ω(t) = a sin(f t + φ0) + b [rad/s] (kind
+    ``sine_turn``). Same reading interface as `LeaderMotion` (command, pose, poses,
+    speed_sup, omega_sup, as_dict); no segments, no breakpoints.
+
+    Heading φ(t) = φ(0) + b t + (a/f)(cos φ0 − cos(f t + φ0)) exactly; position by 8-point
+    Gauss–Legendre quadrature on panels of at most ``panel`` seconds.
+    """
+
+    kind = "sine_turn"
+    breakpoints: tuple[float, ...] = ()
+
+    def __init__(self, v: float, amplitude: float, frequency: float, phase: float = 0.0,
+                 bias: float = 0.0, panel: float = 5.0):
+        if not frequency > 0:
+            raise ValueError("frequency must be positive")
+        self.v, self.amplitude, self.frequency = float(v), float(amplitude), float(frequency)
+        self.phase, self.bias, self.panel = float(phase), float(bias), float(panel)
+        self.params = {"v": self.v, "amplitude": self.amplitude, "frequency": self.frequency,
+                       "phase": self.phase, "bias": self.bias}
+        self._nodes, self._weights = np.polynomial.legendre.leggauss(8)
+
+    def command(self, t: float) -> tuple[float, float]:
+        """(v [m/s], ω(t) [rad/s])."""
+        return self.v, self.amplitude * math.sin(self.frequency * float(t) + self.phase) + self.bias
+
+    def heading(self, t, phi0: float = 0.0):
+        """φ(t) [rad] from φ(0) = ``phi0`` (exact; arrays allowed)."""
+        a, f, p0 = self.amplitude, self.frequency, self.phase
+        return phi0 + self.bias * t + (a / f) * (math.cos(p0) - np.cos(f * np.asarray(t) + p0))
+
+    def speed_sup(self) -> float:
+        return abs(self.v)
+
+    def omega_sup(self) -> float:
+        return abs(self.amplitude) + abs(self.bias)
+
+    def pose(self, t: float, pose0: Sequence[float]) -> np.ndarray:
+        """(x, y, φ) at ``t`` ≥ 0 [s] from ``pose0`` at t = 0 (φ not wrapped)."""
+        t = float(t)
+        x0, y0, phi0 = (float(c) for c in pose0)
+        if t <= 0.0:
+            return np.array([x0, y0, phi0])
+        panels = max(1, int(math.ceil(t / self.panel)))
+        edges = np.linspace(0.0, t, panels + 1)
+        half = 0.5 * np.diff(edges)
+        mid = 0.5 * (edges[1:] + edges[:-1])
+        s = (mid[:, None] + half[:, None] * self._nodes[None, :]).ravel()
+        w = (half[:, None] * self._weights[None, :]).ravel()
+        phi = self.heading(s, phi0)
+        return np.array([x0 + self.v * float(np.sum(w * np.cos(phi))),
+                         y0 + self.v * float(np.sum(w * np.sin(phi))),
+                         float(self.heading(t, phi0))])
+
+    def poses(self, ts, pose0: Sequence[float]) -> np.ndarray:
+        return np.array([self.pose(t, pose0) for t in np.ravel(ts)])
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, **self.params}
+
+    def __repr__(self) -> str:
+        return f"SmoothTurnMotion({self.params})"
+
+
 @dataclass(frozen=True)
 class Leader:
     """A leader definition from a table: its inputs and, for a virtual leader, its pose at
     t = 0 (None when the table gave none)."""
 
-    motion: LeaderMotion
+    motion: LeaderMotion | SmoothTurnMotion
     pose0: tuple[float, float, float] | None = None
 
 
@@ -259,7 +331,8 @@ def _pose(field: str, value: Any) -> tuple[float, float, float]:
     return tuple(check_number(f"{field}[{i}]", v, -1e6, 1e6) for i, v in enumerate(value))
 
 
-def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "forbidden") -> Leader:
+def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "forbidden",
+                smooth: bool = False) -> Leader:
     """Build a `Leader` from a scenario table (strict keys; see the module docstring).
 
     Args:
@@ -267,6 +340,8 @@ def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "fo
         field: dotted name for errors (e.g. ``controller.leader``).
         pose: ``"forbidden"`` (a real robot: its pose is its ``[[robots]]`` pose),
             ``"required"`` (a virtual leader) or ``"optional"``.
+        smooth: also accept the kinds of ``SMOOTH_KINDS`` (a `SmoothTurnMotion`, which has no
+            segments: only for callers that read nothing but its commands and poses).
 
     Raises `ConfigError` naming ``<field>.<key>`` for a missing, unknown or bad key.
     """
@@ -274,9 +349,10 @@ def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "fo
         raise ConfigError(field, f"expected a table, got {table!r}")
     table = dict(table)
     check_choice("pose", pose, ("forbidden", "required", "optional"))
+    kinds = LEADER_KINDS + (SMOOTH_KINDS if smooth else ())
     if "kind" not in table:
-        raise ConfigError(f"{field}.kind", f"missing required key; allowed: {', '.join(LEADER_KINDS)}")
-    kind = check_choice(f"{field}.kind", table["kind"], LEADER_KINDS)
+        raise ConfigError(f"{field}.kind", f"missing required key; allowed: {', '.join(kinds)}")
+    kind = check_choice(f"{field}.kind", table["kind"], kinds)
     allowed = _KEYS[kind] + (("pose",) if pose != "forbidden" else ())
     check_keys(field, table, allowed)
     pose0 = None
@@ -286,6 +362,13 @@ def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "fo
         raise ConfigError(f"{field}.pose", "missing required key: the virtual leader's initial "
                                            "pose [x, y, phi] (m, m, rad)")
 
+    if kind == "sine_turn":
+        v = _number(field, table, "v")
+        amp = _number(field, table, "amplitude")
+        freq = _number(field, table, "frequency", None, 0.0, 1e3, low_inclusive=False)
+        phase = _number(field, table, "phase", 0.0, -1e3, 1e3)
+        bias = _number(field, table, "bias", 0.0)
+        return Leader(SmoothTurnMotion(v, amp, freq, phase, bias), pose0)
     if kind == "unicycle":
         v = _number(field, table, "v")
         w = _number(field, table, "omega", 0.0)

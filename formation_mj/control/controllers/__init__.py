@@ -16,6 +16,7 @@ from formation_mj.control.controllers.s001_lpsi import LPsiFormation
 from formation_mj.control.controllers.s001_psd_avoid import PSDAvoidance
 from formation_mj.control.controllers.s002_consolini import ConsoliniLeaderFollower
 from formation_mj.control.controllers.s003_apf_chain import APFChain
+from formation_mj.control.controllers.s004_fov import FOVFollower
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import RobotSpec
 
@@ -27,6 +28,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
     PSDAvoidance.name: PSDAvoidance,
     ConsoliniLeaderFollower.name: ConsoliniLeaderFollower,
     APFChain.name: APFChain,
+    FOVFollower.name: FOVFollower,
 }
 
 __all__ = ["CONTROLLERS", "CascadeFormation", "ControlOutput", "Controller", "LLFormation",
