@@ -114,3 +114,45 @@ def test_camera_observations_stay_in_their_space_and_are_seeded():
 def test_bad_camera_and_obstacles_are_config_errors_naming_them(kwargs, field):
     with pytest.raises(ConfigError, match=field):
         follow_v0.parallel_env(backend="kinematic", **kwargs)
+
+
+# --- seed 004's controller as a policy: Study C's corridor -------------------------------------
+def _study_c_episode(seed, backend="kinematic"):
+    from formation_mj.rl.policies import make
+
+    env = follow_v0.parallel_env(controller="s004_fov", backend=backend)
+    policy = make("s004_fov", env)
+    obs, infos = env.reset(seed=seed)
+    policy.reset(obs, infos)
+    modes, errors, visible = [], [], []
+    while env.agents:
+        obs, _, terms, _, infos = env.step(policy.act(obs, infos))
+        modes.append(int(policy.last_output.info["mode"][1]))
+        errors.append(infos["follower_0"]["place_error"])
+        visible.append(obs["follower_0"][env.observation_layout.index("leader_visible")])
+    return env, policy, np.array(modes), np.array(errors), np.array(visible), terms["follower_0"]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_s004_in_study_cs_corridor_loses_the_leader_at_the_first_corner_and_stops(seed):
+    """controller="s004_fov" is Study C (envs/s004_study_c.toml) as a follow_v0 task; the
+    analytical follower fails there as in the thesis and the scenario run: the camera loses
+    L at the first corner (measured 14.35 s; the scenario file's exact start: 15.25 s), F
+    drives to the last detected position, stops (19.7 s) and never sees L again."""
+    env, policy, modes, errors, visible, terminated = _study_c_episode(seed)
+    dt = env.params["control_dt"]
+    assert policy.feasibility.ok and not terminated and len(modes) == 648
+    lost = np.argmax(visible == 0.0) * dt
+    assert 12.0 < lost < 17.0 and not visible[int(lost / dt):].any()
+    stopped = np.argmax(modes == 3) * dt
+    assert lost < stopped < 23.0 and np.all(modes[int(stopped / dt):] == 3)
+    assert errors[-1] > 3.0  # L went on down the next lane
+
+
+def test_s004_needs_the_env_camera_and_its_family():
+    from formation_mj.rl.policies import make
+
+    with pytest.raises(ConfigError, match="through the env's camera"):
+        make("s004_fov", follow_v0.parallel_env(backend="kinematic", family="dphi", d_d=1.0))
+    with pytest.raises(ConfigError, match="'dphi' formation family"):
+        make("s004_fov", follow_v0.parallel_env(backend="kinematic", camera=CAMERA))

@@ -19,6 +19,7 @@ from formation_mj.rl import policies
 from formation_mj.rl.evaluation import evaluate
 
 SETUPS = list(follow_v0.CONTROLLER_SETUPS)
+KEEPING = [name for name in SETUPS if name != "s004_fov"]  # s004's Study C fails by design
 
 
 def _pose_of(xy, theta):
@@ -77,13 +78,17 @@ def test_a_setup_starts_in_its_formation_and_observations_fit_their_space(name):
     env = follow_v0.parallel_env(controller=name, backend="kinematic", start_lag=0.0,
                                  start_noise=(0.0, 0.0))
     obs, _ = env.reset(seed=0)
-    setup = follow_v0.CONTROLLER_SETUPS[name]
+    setup = follow_v0.controller_setup(name)
     assert env.formation.family == setup["family"] and env.robot.name == setup["robot"]
     assert len(env.possible_agents) == setup["n_followers"]
     layout = env.observation_layout
     for o in obs.values():
         assert env.observation_space("follower_0").contains(o)
-        np.testing.assert_allclose(o[layout.slice("place_error")], 0.0, atol=1e-6)
+        if setup.get("camera") is None:
+            np.testing.assert_allclose(o[layout.slice("place_error")], 0.0, atol=1e-6)
+        else:  # seen through the camera, at (ρ_d, α_d)
+            assert o[layout.index("leader_visible")] == 1.0
+            assert o[layout.index("leader_bearing")] == pytest.approx(setup["phi_d"], abs=1e-6)
     np.testing.assert_allclose([o[layout.index("leader_range")] for o in obs.values()], env.range_d, atol=1e-6)
     if setup["family"] == "ll":
         assert obs["follower_1"][layout.index("leader2_range")] == pytest.approx(0.3, abs=1e-6)
@@ -96,7 +101,7 @@ def test_user_keywords_override_a_setup():
 
 
 @pytest.mark.parametrize("kwargs, field", [
-    ({"controller": "s004_fov"}, "follow_v0.controller"),
+    ({"controller": "s005_unknown"}, "follow_v0.controller"),
     ({"family": "circle"}, "follow_v0.family"),
     ({"follows": [0, 2, 1]}, r"follow_v0.follows\[1\]"),
     ({"follows": [0, 0]}, "follow_v0.follows"),
@@ -121,7 +126,7 @@ BOUNDS = {"s001_lpsi": 0.045, "s001_ll": 0.01, "s002_consolini": 0.01, "s003_apf
 
 
 @pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
-@pytest.mark.parametrize("name", SETUPS)
+@pytest.mark.parametrize("name", KEEPING)
 def test_each_controller_keeps_its_own_formation(name, backend):
     env = follow_v0.parallel_env(controller=name, backend=backend)
     result = evaluate(name, env, episodes=1, seed=0)

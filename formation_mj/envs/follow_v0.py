@@ -46,7 +46,7 @@ from formation_mj.validation import check_choice, check_number
 
 __all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
            "leader_command", "observation_layout", "parallel_env", "raw_env", "random_path",
-           "state_layout"]
+           "state_layout", "controller_setup", "study_c_setup"]
 
 NAME = "follow_v0"
 
@@ -114,6 +114,10 @@ CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
                        "d_y": 0.0, "control_dt": 0.1, "max_cycles": 400,
                        "leader": {"kind": "unicycle", "v": 0.2, "omega": 0.4,
                                   "pose": [0.5, 0.0, math.pi / 2]}},
+    # seed 004 Study C, read from envs/s004_study_c.toml when used (`study_c_setup`): the
+    # corridor, its leader path and the camera; kinematic (the thesis's 0.25 m/s leader is
+    # beyond a MuJoCo Burger)
+    "s004_fov": {"source": "envs/s004_study_c.toml"},
 }
 
 
@@ -133,6 +137,39 @@ def _camera_spec(field: str, value: Any) -> CameraSpec | None:
     if value is None or isinstance(value, CameraSpec):
         return None if value is None else value.validate(field)
     return CameraSpec.from_mapping(value, field)
+
+
+def study_c_setup() -> dict[str, Any]:
+    """follow_v0's keywords for seed 004 Study C, read from envs/s004_study_c.toml (the one
+    definition of its corridor, leader path and camera): one Burger follower at ρ_d, α_d
+    (the dphi family: the leader seen at (ρ_d, α_d) in the follower's frame) behind a leader
+    Burger, the field-of-view camera of Table 11, the corridor's non-convex obstacles."""
+    import tomllib
+
+    from formation_mj.resources import shipped_scenario
+
+    with open(shipped_scenario("s004_study_c"), "rb") as fh:
+        data = tomllib.load(fh)
+    ctrl = data["controller"]
+    leader = data["robots"][0]["pose"]
+    return {"family": "dphi", "robot": data["robots"][1]["type"], "n_followers": 1,
+            "d_d": ctrl["rho_d"], "phi_d": ctrl["alpha_d"], "backend": data["backend"],
+            "control_dt": data["control_dt"],
+            "max_cycles": int(round(data["duration"] / data["control_dt"])),
+            "leader": {**ctrl["leader"], "pose": list(leader)},
+            "camera": {"rho_min": ctrl["rho_min"], "rho_max": ctrl["rho_max"],
+                       "alpha_min": ctrl["alpha_min"], "alpha_max": ctrl["alpha_max"],
+                       "obstacle_range": ctrl["rho_o_sen"]},
+            "obstacles": data["obstacles"], "start_lag": 0.0}
+
+
+def controller_setup(name: str) -> dict[str, Any]:
+    """The keywords ``controller=name`` sets (`CONTROLLER_SETUPS`; seed 004's read from its
+    Study C file, `study_c_setup`)."""
+    if name not in CONTROLLER_SETUPS:
+        raise ConfigError(f"{NAME}.controller", f"unknown controller {name!r}; allowed: "
+                                                f"{', '.join(CONTROLLER_SETUPS)}")
+    return study_c_setup() if name == "s004_fov" else dict(CONTROLLER_SETUPS[name])
 
 
 def _controller_setup(field: str, value: Any) -> str | None:
@@ -337,7 +374,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
     def __init__(self, **kwargs: Any):
         setup = kwargs.get("controller")
         if isinstance(setup, str) and setup in CONTROLLER_SETUPS:
-            kwargs = {**CONTROLLER_SETUPS[setup], **kwargs}
+            kwargs = {**controller_setup(setup), **kwargs}
         p = self._configure(kwargs)
         n = p["n_followers"]
         if p["path_speed"][0] > p["path_speed"][1] or p["path_segment"][0] > p["path_segment"][1]:
@@ -559,9 +596,8 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.places = self.formation.places(self.poses)
         rel = self.poses[self.follows, :2] - self.poses[1:, :2]
         self.ranges = np.hypot(rel[:, 0], rel[:, 1])
-        if self.camera is not None:  # the camera's rows of this step, followers only
-            sample = self.camera.sample(self.t)
-            self.camera_sample = {key: value[1:].copy() for key, value in sample.items()}
+        if self.camera is not None:  # this step's sample, every robot's row (the leader's watches nobody)
+            self.camera_sample = {key: np.array(value) for key, value in self.camera.sample(self.t).items()}
 
     def _observations(self) -> dict[str, np.ndarray]:
         layout, k, s = self.observation_layout, self.k, self.params["sensing_range"]
@@ -581,15 +617,15 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
                 obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
                 obs[i, layout.slice("place_error")] = rot @ (self.places[i] - xy[me])
             else:
-                seen = bool(camera["visible"][i])
+                seen = bool(camera["visible"][me])
                 obs[i, layout.index("leader_visible")] = float(seen)
-                obs[i, layout.index("leader_range")] = camera["rho"][i] if seen else 0.0
-                obs[i, layout.index("leader_bearing")] = camera["alpha"][i] if seen else 0.0
-                near = bool(camera["obstacle_seen"][i])
+                obs[i, layout.index("leader_range")] = camera["rho"][me] if seen else 0.0
+                obs[i, layout.index("leader_bearing")] = camera["alpha"][me] if seen else 0.0
+                near = bool(camera["obstacle_seen"][me])
                 obs[i, layout.index("obstacle_seen")] = float(near)
-                obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][i] if near
+                obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][me] if near
                                                              else self.params["camera"].obstacle_range)
-                obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][i] if near else 0.0
+                obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][me] if near else 0.0
             if second:
                 other = self.formation.second_leader(i)
                 to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)

@@ -340,7 +340,8 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
 # --- follow_v0: leader-follower controllers in the env's formation --------------------
 # controller -> the follow_v0 formation family it is written in
 FOLLOW_FAMILIES: dict[str, str] = {"s001_lpsi": "lpsi", "s001_ll": "ll",
-                                   "s002_consolini": "dphi", "s003_apf_chain": "offset"}
+                                   "s002_consolini": "dphi", "s003_apf_chain": "offset",
+                                   "s004_fov": "dphi"}
 FOLLOW_CONTROLLERS = tuple(FOLLOW_FAMILIES)
 _IDLE_LEADER = {"kind": "line", "v": 0.1}  # satisfies a table's leader key: the env drives robot 0
 
@@ -419,11 +420,17 @@ class FollowControllerPolicy(Policy):
         poses4 = state[layout.slice("robot_poses")].reshape(n, 4)
         poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
         velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
-        return Observation(task.time(infos), poses, velocities)
+        extras = {}
+        sample = getattr(task.base, "camera_sample", None)
+        if sample is not None:  # the env's camera (seed 004): what each follower sees
+            extras["camera"] = {key: np.array(value) for key, value in sample.items()}
+        return Observation(task.time(infos), poses, velocities, extras)
 
     @staticmethod
     def _subset(observation: Observation, robots: tuple[int, ...]) -> Observation:
         rows = list(robots)
+        if rows == list(range(len(observation.poses))):
+            return observation
         return Observation(observation.t, observation.poses[rows], observation.velocities[rows])
 
     def reset(self, observations, infos) -> None:
@@ -490,6 +497,8 @@ def _follow_parts(name: str, base, params: dict[str, Any]) -> list:
             controller.leader = base.motion
             parts.append((controller, pair, {i + 1: 1}))
         return parts
+    if name == "s004_fov":
+        return [_s004_part(base, params, field)]
     # s003_apf_chain: one displacement for every follower (the paper's d^{i−1,i})
     d_x, d_y = set(formation.first), set(formation.second)
     if len(d_x) != 1 or len(d_y) != 1:
@@ -500,6 +509,42 @@ def _follow_parts(name: str, base, params: dict[str, Any]) -> list:
              "leader": {"kind": "ellipse", "A": 1.0, "B": 1.0, "omega": 1.0}}
     return [(make_controller(table, None, None, robots, field=field), everyone,
              {i + 1: i + 1 for i in range(formation.n)})]
+
+
+def s004_follow_gains() -> dict[str, float]:
+    """Seed 004 Study C's gains (Tables 12-14, from envs/s004_study_c.toml): every numeric
+    parameter of its ``[controller]`` but the camera's limits and ρ_d, α_d, which the env
+    gives."""
+    import tomllib
+
+    from formation_mj.resources import shipped_scenario
+
+    with open(shipped_scenario("s004_study_c"), "rb") as fh:
+        table = tomllib.load(fh)["controller"]
+    skip = {"name", "leader", "followers", "rho_min", "rho_max", "alpha_min", "alpha_max",
+            "rho_o_sen", "rho_d", "alpha_d"}
+    return {k: float(v) for k, v in table.items() if k not in skip}
+
+
+def _s004_part(base, params: dict[str, Any], field: str):
+    """One seed 004 controller over every robot: the env's camera limits (ρ, α, ρ_o,sen),
+    each follower's (ρ_d, α_d) = the env's (d_i, φ_i) (the dphi family), Study C's gains
+    under ``params``; the feasibility report checks the env's leader motion."""
+    spec = base.params["camera"]
+    if spec is None:
+        raise ConfigError(field, "s004_fov sees its leader through the env's camera: build the "
+                                 "env with camera={...} (controller='s004_fov' sets Study C's)")
+    formation = base.formation
+    limits = {"rho_min": spec.rho_min, "rho_max": spec.rho_max, "alpha_min": spec.alpha_min,
+              "alpha_max": spec.alpha_max, "rho_o_sen": spec.obstacle_range}
+    followers = [{"follower": i + 1, "leader": int(j), "rho_d": formation.first[i],
+                  "alpha_d": formation.second[i]} for i, j in enumerate(formation.follows)]
+    table = {"name": "s004_fov", **s004_follow_gains(), **params, **limits,
+             "leader": _IDLE_LEADER, "followers": followers}
+    n = formation.n + 1
+    controller = make_controller(table, None, None, [base.robot] * n, field=field)
+    controller.motions = {0: base.motion}  # the env's leader: checked against u_L_bar
+    return controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)}
 
 
 def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
@@ -515,6 +560,9 @@ def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
     - ``s002_consolini``: one (d, φ) controller per follower and the robot it follows
       (Theorem 2's stabilizer), its bounds `s002_follow_gains`.
     - ``s003_apf_chain``: one APF chain over every robot with the env's displacement.
+    - ``s004_fov``: one field-of-view controller over every robot, seeing through the env's
+      camera (``env.camera_sample``), its (ρ_d, α_d) the env's (d, φ), Study C's gains
+      (`s004_follow_gains`).
     """
     if name not in FOLLOW_FAMILIES:
         raise ConfigError("policy.name", f"{name!r} does not act in follow_v0; allowed: "
