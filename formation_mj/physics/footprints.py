@@ -37,10 +37,9 @@ class Footprints:
     `collisions` (called every control step by a run) is a few vectorised operations.
 
     A pair is reported only if its footprints overlap; when nothing overlaps (the usual
-    case) no Python loop runs. Obstacles are checked against every robot's disc with
-    `disc_obstacle_gap`'s geometry, vectorised: rectangles in their own frames, discs by
-    centre distance. Polygons (rarely more than a few) are checked one by one, only against
-    the robots within their bounding circle."""
+    case) no Python loop over robots runs. Obstacles are checked against every robot's disc
+    with `disc_obstacle_gap`'s geometry, vectorised: rectangles in their own frames, discs by
+    centre distance, polygons through all their edges at once."""
 
     def __init__(self, robots: Sequence[RobotSpec], obstacles: Sequence[Obstacle] = ()):
         self.radius = np.array([r.body_radius for r in robots], dtype=float)
@@ -58,14 +57,15 @@ class Footprints:
         self._disc_index = np.array(discs, dtype=int)
         self._disc_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in discs]).reshape(-1, 2)
         self._disc_radius = np.array([self.obstacles[k].size[0] for k in discs])
-        # polygons: (index, outline [n, 2], centre of the vertices, radius of the circle about
-        # it holding them all) -- the circle rules out most robots in one vectorised test
-        self._polygons = []
-        for k, o in enumerate(self.obstacles):
-            if o.kind == "polygon":
-                outline = o.outline()
-                centre = outline.mean(axis=0)
-                self._polygons.append((k, outline, centre, float(np.max(np.hypot(*(outline - centre).T)))))
+        # polygons: every edge a→b of every outline, with the polygon it belongs to, so that
+        # all robots meet all edges in one vectorised pass
+        polygons = [k for k, o in enumerate(self.obstacles) if o.kind == "polygon"]
+        outlines = [self.obstacles[k].outline() for k in polygons]
+        self._poly_index = np.array(polygons, dtype=int)
+        self._edge_a = np.concatenate(outlines) if outlines else np.zeros((0, 2))
+        self._edge_b = np.concatenate([np.roll(o, -1, axis=0) for o in outlines]) if outlines else np.zeros((0, 2))
+        self._edge_owner = np.concatenate([np.full(len(o), p) for p, o in enumerate(outlines)]) \
+            if outlines else np.zeros(0, dtype=int)
 
     def collisions(self, poses: np.ndarray) -> Collisions:
         """Robot pairs whose discs overlap and robot–obstacle pairs whose footprints overlap,
@@ -90,9 +90,29 @@ class Footprints:
             d = xy[:, None] - self._disc_centre[None]
             gap = np.hypot(d[..., 0], d[..., 1]) - self._disc_radius - self.radius[:, None]
             hits += [(int(r), int(self._disc_index[k])) for r, k in zip(*np.nonzero(gap < 0.0))]
-        for k, outline, centre, reach in self._polygons:
-            near = np.hypot(*(xy - centre).T) < reach + self.radius
-            for r in np.flatnonzero(near):
-                if disc_polygon_gap(xy[r, 0], xy[r, 1], self.radius[r], outline) < 0.0:
-                    hits.append((int(r), k))
+        if self._poly_index.size:
+            gap = self._polygon_gaps(xy)
+            hits += [(int(r), int(self._poly_index[p])) for r, p in zip(*np.nonzero(gap < 0.0))]
         return Collisions(robot_pairs, tuple(sorted(hits)))
+
+    def _polygon_gaps(self, xy: np.ndarray) -> np.ndarray:
+        """[N, P] `disc_polygon_gap` of every robot's disc and every polygon, at once: the
+        distance to the nearest edge, negated when the centre is inside (crossing number of
+        a ray towards +x), less the radius."""
+        a, d = self._edge_a, self._edge_b - self._edge_a  # [E, 2]
+        rel = xy[:, None] - a[None]  # [N, E, 2]
+        t = np.clip(np.einsum("nej,ej->ne", rel, d) / np.einsum("ej,ej->e", d, d), 0.0, 1.0)
+        gap = rel - t[..., None] * d[None]
+        edge_distance = np.sqrt(np.einsum("nej,nej->ne", gap, gap))
+        n_poly = len(self._poly_index)
+        distance = np.full((len(xy), n_poly), np.inf)
+        for p in range(n_poly):  # few polygons: the per-polygon minimum over its edges
+            distance[:, p] = edge_distance[:, self._edge_owner == p].min(axis=1)
+        ay, by = a[:, 1], self._edge_b[:, 1]
+        y = xy[:, 1:2]
+        straddles = (ay[None] > y) != (by[None] > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross_x = a[None, :, 0] + (y - ay[None]) * d[None, :, 0] / (by - ay)[None]
+        right = (straddles & (xy[:, 0:1] < cross_x)).astype(int)
+        crossings = np.stack([right[:, self._edge_owner == p].sum(axis=1) for p in range(n_poly)], axis=1)
+        return np.where(crossings % 2 == 1, -distance, distance) - self.radius[:, None]

@@ -227,15 +227,6 @@ def disc_polygon_gap(x: float, y: float, radius: float, poly: np.ndarray) -> flo
     return (-d if point_in_polygon(x, y, poly) else d) - radius
 
 
-def ray_polygon(origin: np.ndarray, direction: np.ndarray, poly: np.ndarray) -> float:
-    """Distance [m] along the unit ``direction`` from ``origin`` to the polygon's outline
-    (0 from inside, inf if missed)."""
-    if point_in_polygon(origin[0], origin[1], poly):
-        return 0.0
-    s = ray_edges(origin, direction, poly, np.roll(poly, -1, axis=0))
-    return float(s.min()) if s.size else math.inf
-
-
 def ray_edges(origin: np.ndarray, direction: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distances [m] (>= 0) along the unit ``direction`` at which the ray from ``origin``
     crosses the segments a→b ([E, 2] each); inf where it misses one."""

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from formation_mj.maths import TWO_PI, wrap_angle
-from formation_mj.physics.polygons import ray_edges, ray_polygon
+from formation_mj.physics.polygons import ray_edges
 from formation_mj.physics.world import Obstacle
 from formation_mj.physics.robots import RobotSpec
 
@@ -46,72 +46,50 @@ def sensor_geometry(robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     return np.array(origins), np.array(angles)
 
 
-def _ray_circle(origin, direction, centre, radius) -> float:
-    """Distance along the unit ``direction`` to the circle, inf if missed or behind."""
-    oc = origin - centre
-    b = float(oc @ direction)
-    c = float(oc @ oc) - radius * radius
-    disc = b * b - c
-    if disc < 0.0:
-        return math.inf
-    root = math.sqrt(disc)
-    for s in (-b - root, -b + root):
-        if s >= 0.0:
-            return s
-    return math.inf
-
-
-def _ray_rectangle(origin, direction, centre, half, yaw) -> float:
-    """Distance to a rectangle (half sizes ``half``, rotated by ``yaw``): slab method in its frame."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    rel = origin - centre
-    o = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
-    d = np.array([c * direction[0] + s * direction[1], -s * direction[0] + c * direction[1]])
-    near, far = -math.inf, math.inf
-    for k in range(2):
-        if abs(d[k]) < 1e-12:
-            if abs(o[k]) > half[k]:
-                return math.inf
-            continue
-        t1, t2 = (-half[k] - o[k]) / d[k], (half[k] - o[k]) / d[k]
-        near, far = max(near, min(t1, t2)), min(far, max(t1, t2))
-    if near > far or far < 0.0:
-        return math.inf
-    return max(near, 0.0)
-
-
-@functools.lru_cache(maxsize=256)
-def _outline(obstacle: Obstacle) -> np.ndarray:
-    """`Obstacle.outline`, computed once per obstacle (obstacles are frozen, so hashable)."""
-    return obstacle.outline()
-
-
 def range_readings(poses: np.ndarray, robots: Sequence[RobotSpec], obstacles: Sequence[Obstacle],
                    max_range: float = MAX_RANGE) -> np.ndarray:
-    """[N, 3] (front, left, right) distances [m] from each robot's range sites."""
-    out = np.full((len(poses), 3), max_range)
-    for i, (pose, robot) in enumerate(zip(poses, robots)):
-        origins, angles = sensor_geometry(robot)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        for k in range(3):
-            origin = pose[:2] + np.array([c * origins[k, 0] - s * origins[k, 1], s * origins[k, 0] + c * origins[k, 1]])
-            a = pose[2] + angles[k]
-            direction = np.array([math.cos(a), math.sin(a)])
-            best = max_range
-            for obstacle in obstacles:
-                centre = np.array([obstacle.x, obstacle.y])
-                if obstacle.kind == "cylinder":
-                    hit = _ray_circle(origin, direction, centre, obstacle.size[0])
-                elif obstacle.kind == "polygon":
-                    hit = ray_polygon(origin, direction, _outline(obstacle))
-                else:
-                    hit = _ray_rectangle(origin, direction, centre, obstacle.size[:2], obstacle.yaw)
-                best = min(best, hit)
-            for j, (other, other_robot) in enumerate(zip(poses, robots)):
-                if j != i:
-                    best = min(best, _ray_circle(origin, direction, other[:2], other_robot.body_radius))
-            out[i, k] = best
-    return out
+    """[N, 3] (front, left, right) distances [m] from each robot's range sites: every ray
+    against every obstacle edge and circle (`ObstacleShapes.rays`) and every other robot's
+    disc at once; ``max_range`` where nothing is nearer."""
+    poses = np.asarray(poses, dtype=float)
+    n = len(poses)
+    geometry = [sensor_geometry(robot) for robot in robots]
+    local = np.stack([g[0] for g in geometry])  # [N, 3, 2] site positions in the robot frames
+    angle = poses[:, 2:3] + np.stack([g[1] for g in geometry])  # [N, 3]
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    origin = poses[:, None, :2] + np.stack([c * local[..., 0] - s * local[..., 1],
+                                            s * local[..., 0] + c * local[..., 1]], axis=-1)
+    origin = origin.reshape(-1, 2)
+    direction = np.stack([np.cos(angle), np.sin(angle)], axis=-1).reshape(-1, 2)
+    best = np.full(3 * n, float(max_range))
+    if obstacles:
+        best = np.minimum(best, _shapes(tuple(obstacles)).rays(origin, direction))
+    radius = np.array([robot.body_radius for robot in robots], dtype=float)
+    hits = _rays_circles(origin, direction, poses[:, :2], radius)  # [3N, N]
+    hits[np.arange(3 * n), np.repeat(np.arange(n), 3)] = math.inf  # a robot does not see itself
+    best = np.minimum(best, hits.min(axis=1))
+    return best.reshape(n, 3)
+
+
+def _rays_circles(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray,
+                  radius: np.ndarray) -> np.ndarray:
+    """[R, C] distances along the unit rays (``origin``, ``direction`` [R, 2]) to the circles
+    (``centre`` [C, 2], ``radius`` [C]): the first crossing ahead, 0 from inside, inf if
+    missed or behind."""
+    oc = origin[:, None] - centre[None]  # [R, C, 2]
+    b = np.einsum("rcj,rj->rc", oc, direction)
+    cc = np.einsum("rcj,rcj->rc", oc, oc) - radius[None] ** 2
+    disc = b * b - cc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    near, far = -b - root, -b + root
+    s = np.where(near >= 0.0, near, np.where(far >= 0.0, np.where(cc <= 0.0, 0.0, far), math.inf))
+    return np.where(disc >= 0.0, s, math.inf)
+
+
+@functools.lru_cache(maxsize=64)
+def _shapes(obstacles: tuple[Obstacle, ...]) -> "ObstacleShapes":
+    """`ObstacleShapes` of a world's obstacles, built once (obstacles are frozen, hashable)."""
+    return ObstacleShapes(obstacles)
 
 
 # Tolerance [rad] of the field-of-view test: a point computed on a bounding ray of the
@@ -154,6 +132,34 @@ class ObstacleShapes:
                 return True
         c = self.circles
         return bool(np.any(np.hypot(c[:, 0] - x, c[:, 1] - y) <= c[:, 2]))
+
+    def rays(self, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """[R] distances [m] along the unit rays (``origin``, ``direction`` [R, 2]) to the
+        nearest obstacle outline or circle: 0 from inside an outline, inf if none is hit."""
+        out = np.full(len(origin), math.inf)
+        if self.a.size:
+            d = self.b - self.a  # [E, 2]
+            rel = self.a[None] - origin[:, None]  # [R, E, 2]
+            denom = direction[:, 0:1] * d[None, :, 1] - direction[:, 1:2] * d[None, :, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (rel[..., 0] * d[None, :, 1] - rel[..., 1] * d[None, :, 0]) / denom
+                u = (rel[..., 0] * direction[:, 1:2] - rel[..., 1] * direction[:, 0:1]) / denom
+            hit = (np.abs(denom) > 1e-15) & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+            out = np.where(hit, t, math.inf).min(axis=1)
+            # crossing numbers of a horizontal ray from each origin: odd -> inside an outline
+            ay, by = self.a[:, 1], self.b[:, 1]
+            y = origin[:, 1:2]
+            straddles = (ay[None] > y) != (by[None] > y)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cross_x = self.a[None, :, 0] + (y - ay[None]) * d[None, :, 0] / (by - ay)[None]
+            right = straddles & (origin[:, 0:1] < cross_x)
+            for k in range(self.n_outlines):
+                inside = np.count_nonzero(right[:, self.owner == k], axis=1) % 2 == 1
+                out[inside] = 0.0
+        if self.circles.size:
+            out = np.minimum(out, _rays_circles(origin, direction, self.circles[:, :2],
+                                                self.circles[:, 2]).min(axis=1))
+        return out
 
     def line_of_sight(self, p: np.ndarray, q: np.ndarray) -> bool:
         """True when the segment from ``p`` to ``q`` (x, y) [m] meets no obstacle (neither
