@@ -5,6 +5,7 @@
     python baselines/train_shipped_policies.py ppo_transport_randomized
     python baselines/train_shipped_policies.py ppo_tracking
     python baselines/train_shipped_policies.py ppo_follow_randomized
+    python baselines/train_shipped_policies.py ppo_follow_study_c
     python baselines/train_shipped_policies.py ppo_transport_nominal --timesteps 20000 --dest /tmp/p
 
 Each run trains PPO (`formation_mj.rl.training.train_ppo`, the batched transport env with
@@ -18,7 +19,10 @@ and copies what a user needs into ``--dest`` (default ``assets/policies/<name>/`
   battery from [35 %, 100 %] every episode (the compare grid's ranges);
 - ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal;
 - ``ppo_follow_randomized``: follow_v0 (three Burgers following a leader Burger on a random
-  smooth path in seed 001's l–ψ column, mujoco), μ and the battery drawn as for transport.
+  smooth path in seed 001's l–ψ column, mujoco), μ and the battery drawn as for transport;
+- ``ppo_follow_study_c``: follow_v0 set up as seed 004 Study C (``controller="s004_fov"``:
+  the hairpin corridor, one follower seeing its leader only through the field-of-view
+  camera, kinematic), where the analytical s004_fov follower loses the leader and stops.
 """
 
 from __future__ import annotations
@@ -45,10 +49,13 @@ POLICIES = {
                                      env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
                                                                "voltage_scale": [0.35, 1.0]}},
                                      ppo_kwargs=PPO),
-    "ppo_follow_randomized": dict(env_name="follow", n_envs=8, n_workers=0, total_timesteps=1_200_000,
+    "ppo_follow_randomized": dict(env_name="follow", n_envs=16, n_workers=0, total_timesteps=2_400_000,
                                   env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
                                                             "voltage_scale": [0.35, 1.0]}},
                                   ppo_kwargs={"n_steps": 128, "batch_size": 256}),
+    "ppo_follow_study_c": dict(env_name="follow", n_envs=8, n_workers=0, total_timesteps=1_200_000,
+                               env_kwargs={"controller": "s004_fov"},
+                               ppo_kwargs={"n_steps": 256, "batch_size": 256}),
     "ppo_tracking": dict(env_name="tracking", n_envs=8, threads=1, total_timesteps=600_000, env_kwargs={},
                          ppo_kwargs={"n_steps": 256, "batch_size": 256}),
 }

@@ -13,6 +13,9 @@ from formation_mj.resources import POLICIES_DIR, shipped_policies, shipped_polic
 from formation_mj.rl import evaluation
 from formation_mj.rl.training import load_policy
 
+# follow_v0 preset -> bound on ppo_follow_randomized's RMS place error [m] over the last half
+# (measured on 4 episodes: 0.112 nominal, 0.124 slippery; s001_lpsi 0.052, 0.072)
+FOLLOW_BOUND = {"nominal": 0.2, "slippery": 0.25}
 TRANSPORT = {  # name -> (preset, bound on the RMS place error over the last half [m])
     "ppo_transport_nominal": ("nominal", 0.08),  # measured 0.023 (seed 000 controller: 0.186)
     "ppo_transport_randomized": ("slippery", 0.4),  # measured 0.125 on ice; the controller: 0.81
@@ -26,7 +29,7 @@ def _curve(name):
             np.array([float(r["mean_length"]) for r in rows]))
 
 
-@pytest.mark.parametrize("name", sorted(TRANSPORT) + ["ppo_tracking"])
+@pytest.mark.parametrize("name", sorted(TRANSPORT) + ["ppo_follow_randomized", "ppo_tracking"])
 def test_each_shipped_policy_has_its_files_and_a_curve_that_learnt_to_last(name):
     assert name in shipped_policies()
     folder = POLICIES_DIR / name
@@ -38,6 +41,8 @@ def test_each_shipped_policy_has_its_files_and_a_curve_that_learnt_to_last(name)
     first, last = slice(0, 3), slice(-max(len(steps) // 10, 1), None)  # the first rollouts; the last tenth
     if name in TRANSPORT:  # random actions crash within tens of steps: it learnt to last
         assert lengths[first].mean() < 0.5 * 300 and lengths[last].mean() > 0.95 * 300
+    elif name == "ppo_follow_randomized":  # random followers touch a neighbour now and then
+        assert lengths[last].mean() > 0.95 * 300
     else:  # Tracking-v0's robot rarely strays 2 m in 400 steps, even at random
         assert lengths[last].mean() > 0.95 * 400
     assert returns[last].mean() > returns[first].mean() + 50.0
@@ -61,3 +66,16 @@ def test_shipped_tracking_policy_tracks():
     result = evaluation.evaluate(policy, "tracking", episodes=1, seed=0)
     assert result["lengths"] == [400] and result["terminated"] == 0
     assert result["mean_rms_error"] < 0.01  # measured 0.0004 (the seed 000 controller: 0.117)
+
+
+@pytest.mark.slow
+def test_shipped_follow_policy_keeps_the_chain_on_ice_and_in_the_nominal_env():
+    """ppo_follow_randomized (trained on follow_v0's random paths, μ ∈ [0.05, 1], battery
+    ∈ [35 %, 100 %]) against seed 001's l–ψ controller on the same episodes."""
+    policy = load_policy(shipped_policy_path("ppo_follow_randomized"))
+    for preset in ("nominal", "slippery"):
+        learnt = evaluation.evaluate(policy, "follow", episodes=2, seed=0, env_kwargs={"preset": preset})
+        lpsi = evaluation.evaluate("s001_lpsi", "follow", episodes=2, seed=0, env_kwargs={"preset": preset})
+        assert learnt["lengths"] == [300, 300] and learnt["terminated"] == 0
+        assert learnt["mean_rms_error"] < FOLLOW_BOUND[preset], (preset, learnt["mean_rms_error"],
+                                                                  lpsi["mean_rms_error"])
