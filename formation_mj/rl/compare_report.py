@@ -49,7 +49,8 @@ METRICS: tuple[Metric, ...] = (
     Metric("max_error", "m", True, description="max place error, last half"),
     Metric("time_to_5cm", "s", True, description="time to come within 5 cm for good "
                                                  "(never: the episode's duration)"),
-    Metric("success", "", False, True, "carried to the end, no collision, no divergence"),
+    Metric("success", "", False, True, "ran to the end (the box not dropped), no collision, no "
+                                       "divergence"),
     Metric("payload_dropped", "", True, True, "box dropped"),
     Metric("drop_time", "s", None, description="time of the drop (dropped episodes only)"),
     Metric("collisions", "", True, True, "episode ended on a collision"),
@@ -195,6 +196,8 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]],
                   "are far too narrow (with 2, any two differences of one sign exclude 0); "
                   "read the marks as indicative only.", ""]
     for metric in METRICS:
+        if all(entry["n"] == 0 for (_, _, name), entry in index.items() if name == metric.name):
+            continue  # a metric this task does not have (no payload: drops, tilt)
         unit = f" [{metric.unit}]" if metric.unit else ""
         better = {True: "lower is better", False: "higher is better", None: ""}[metric.lower_is_better]
         lines += [f"## {metric.name}{unit}", "", f"{metric.description}" +
