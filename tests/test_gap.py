@@ -281,7 +281,10 @@ def test_the_readme_holds_the_full_table():
     rows = [[c.strip() for c in line.strip("|").split(" | ")] for line in table[2:]]
     assert [(r[0], r[2]) for r in rows] == [(f"`{p.stem}`", b) for p in shipped_scenarios()
                                             for b in gap.BACKENDS_COMPARED]
-    assert all(r[3] == "ok" for r in rows)
+    # every run ok but seed 004 Study A at the thesis's speeds on MuJoCo, whose leader leaves
+    # the floor (the README says why)
+    assert [(r[0], r[2]) for r in rows if r[3] != "ok"] == [("`s004_study_a`", "mujoco")]
+    assert all(r[3] in ("ok", "diverged") for r in rows)
     demo = [r[1] for r in rows if r[0] == "`transport_pentagon`"]
     assert demo == ["demo", "demo"]
 
