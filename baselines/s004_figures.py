@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a ch
 
 from formation_mj.control.controllers.s004_fov import MODE_NAMES, REGION_NAMES  # noqa: E402
 from formation_mj.pipeline.plots import _draw_obstacle  # noqa: E402
-from formation_mj.pipeline.scenario import load_scenario  # noqa: E402
+from formation_mj.pipeline.time_scale import load_time_scaled  # noqa: E402
 
 NEEDED = ("t", "pose", "cmd", "info_visible", "info_rho", "info_alpha", "info_mode",
           "info_region", "info_obstacle_distance", "info_obstacle_bearing")
@@ -115,14 +115,16 @@ def make_figures(run_dir: Path, scenario_path: Path | None = None,
         raise SystemExit(f"{run_dir / 'trajectory.npz'} lacks {missing}: not a run of s004_fov "
                          "(or an info column was dropped as non-finite)")
     rec = {k: data[k] for k in data.files}
+    metrics = json.loads((run_dir / "metrics.json").read_text())
     if scenario_path is None:
-        source = json.loads((run_dir / "metrics.json").read_text()).get("source")
+        source = metrics.get("source")
         if not source:
             raise SystemExit("metrics.json names no scenario file: give --scenario")
         scenario_path = Path(source)
         if not scenario_path.is_absolute() and not scenario_path.exists():
             scenario_path = Path(__file__).resolve().parent.parent / source
-    scenario = load_scenario(scenario_path)
+    # a slowed run (formation-mj run --time-scale S) draws its own, slowed, bounds
+    scenario = load_time_scaled(scenario_path, metrics.get("time_scale", 1.0))
     ctrl = scenario.make_controller()
     pairs = list(ctrl.pairs)
     params = {f: ctrl.follower_params(f) for f, _ in pairs}

@@ -1,10 +1,10 @@
 """The ``formation-mj`` command line.
 
     formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--overwrite]
-                              [--video] [--no-progress]
+                              [--video] [--no-progress] [--time-scale S]
     formation-mj demo [--out DIR] [--overwrite] [--compare]
     formation-mj list
-    formation-mj check SCENARIO
+    formation-mj check SCENARIO [--time-scale S]
     formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
                        [--workers W] [--threads T] [--resume] [--backend ...] [--preset ...]
                        [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
@@ -29,7 +29,9 @@ conditions into DIR (default ``runs/compare_<task>/``; `formation_mj.rl.compare`
 an interrupted comparison; bad input exits 2 before anything is written.
 ``list`` prints the robot types, controllers, condition presets and shipped scenarios, one
 line each. ``check`` prints the controller's feasibility report without running (exit
-status 1 if a condition fails).
+status 1 if a condition fails). ``--time-scale S`` (0 < S <= 1) runs or checks the scenario
+slowed by S (`formation_mj.pipeline.time_scale`: every speed and rate x S, every duration / S,
+the same paths; metrics.json["time_scale"] = S).
 
 Exit status of ``run`` and ``demo``:
 
@@ -91,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="replace an earlier run in DIR (whole)")
     run.add_argument("--video", action="store_true", help="also write DIR/video.mp4")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--time-scale", metavar="S", default=None,
+                     help="slow the run by S in (0, 1]: speeds and rates x S, durations / S, "
+                          "the same paths (formation_mj.pipeline.time_scale)")
 
     demo = sub.add_parser("demo", help="five Burgers carrying a box on MuJoCo, with video")
     demo.add_argument("--out", metavar="DIR", default="runs/demo",
@@ -110,18 +115,31 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="print a scenario's feasibility report without running")
     check.add_argument("scenario",
                        help="scenario TOML file, or the name of a shipped one (formation-mj list)")
+    check.add_argument("--time-scale", metavar="S", default=None,
+                       help="check the scenario slowed by S in (0, 1] (see run --time-scale)")
     _add_training_parsers(sub)
     _add_compare_parser(sub)
     return parser
 
 
-def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
-         progress: bool, overwrite: bool) -> int:
-    from formation_mj.pipeline.output import RunFolder
-    from formation_mj.pipeline.runner import run
+def _load(scenario_path: str, time_scale: str | None):
+    """The scenario, slowed by ``--time-scale`` when given (`ConfigError` on a bad factor)."""
     from formation_mj.pipeline.scenario import load_scenario
 
-    scenario = load_scenario(scenario_path)
+    if time_scale is None:
+        return load_scenario(scenario_path), None
+    from formation_mj.pipeline.time_scale import check_factor, load_time_scaled
+
+    factor = check_factor(time_scale, "--time-scale")
+    return load_time_scaled(scenario_path, factor), factor
+
+
+def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
+         progress: bool, overwrite: bool, time_scale: str | None = None) -> int:
+    from formation_mj.pipeline.output import RunFolder
+    from formation_mj.pipeline.runner import run
+
+    scenario, _ = _load(scenario_path, time_scale)
     # The folder is checked before the simulator is built (the loader has checked that the
     # name is one safe folder name); nothing is made until run() has validated the backend,
     # the simulator and the memory.
@@ -220,10 +238,10 @@ def _run_both(scenario, folder, video: bool, progress: bool) -> int:
     return max(statuses)
 
 
-def _check(scenario_path: str) -> int:
-    from formation_mj.pipeline.scenario import load_scenario
-
-    scenario = load_scenario(scenario_path)
+def _check(scenario_path: str, time_scale: str | None = None) -> int:
+    scenario, factor = _load(scenario_path, time_scale)
+    if factor is not None and factor != 1.0:
+        print(f"{scenario.name}: {scenario.warnings[0]}")
     report = scenario.make_controller().feasibility()
     if report is None:
         print(f"{scenario.name}: the controller {scenario.controller_table['name']!r} states no "
@@ -521,7 +539,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "run":
             return _run(args.scenario, args.backend, args.out, args.video, not args.no_progress,
-                        args.overwrite)
+                        args.overwrite, args.time_scale)
         if args.command == "demo":
             return _demo(args)
         if args.command in ("train", "evaluate"):
@@ -529,7 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "compare":
             return _compare(args)
         if args.command == "check":
-            return _check(args.scenario)
+            return _check(args.scenario, args.time_scale)
         return _list()
     except ConfigError as err:
         print("error: " + " ".join(str(err).splitlines()), file=sys.stderr)

@@ -450,6 +450,7 @@ def _metrics(setup: _Setup, records, length: int, outcome: _Outcome,
         "control_dt": scenario.control_dt,
         "duration": scenario.duration,
         "seed": scenario.seed,
+        "time_scale": scenario.time_scale,  # < 1: slowed (formation_mj.pipeline.time_scale)
         "simulated_time": sim_time,  # the time reached
         "wall_time": outcome.wall,
         "real_time_factor": sim_time / outcome.wall if outcome.wall > 0 else None,

@@ -143,6 +143,8 @@ class Scenario:
     # metrics.json["warnings"]); bad input is refused instead. Each is "<field>: <message>"
     # (the printer adds the file), e.g. "conditions.payload_mass: 80 kg is above ...".
     warnings: tuple[str, ...] = ()
+    # the factor s a slowed run was made with (`formation_mj.pipeline.time_scale`); 1: as written
+    time_scale: float = 1.0
 
     @property
     def robots(self) -> list[RobotSpec]:

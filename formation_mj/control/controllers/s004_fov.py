@@ -109,6 +109,10 @@ Obstacle avoidance acts on top per Table 2. When F reaches the goal (within
 ``goal_tolerance`` of it, or past the normal through it) without seeing L it stops (mode
 "stopped") — Study C's failure. As soon as L is detected again, tracking resumes.
 
+The law and every condition of the report are homogeneous in time:
+`formation_mj.pipeline.time_scale` slows a run by s with the same paths (its docstring has
+the check), which is how the studies run on MuJoCo's TurtleBot3s.
+
 Records (``info``, one number per robot; the runner writes ``info_<key>``; every value
 finite; leader robots and robots that watch nobody: mode −1 and zeros):
 
