@@ -5,16 +5,18 @@
     formation-mj demo [--out DIR] [--overwrite] [--compare]
     formation-mj list
     formation-mj check SCENARIO [--time-scale S]
-    formation-mj train {transport,tracking} [--timesteps N] [--out DIR] [--seed S] [--n-envs K]
-                       [--workers W] [--threads T] [--resume] [--backend ...] [--preset ...]
+    formation-mj train {transport,tracking,follow} [--timesteps N] [--out DIR] [--seed S]
+                       [--n-envs K] [--workers W] [--threads T] [--resume] [--backend ...]
+                       [--preset ...] [--controller NAME (follow)]
                        [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
                           [--out FILE]
     formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
-    formation-mj compare --task {transport,tracking} --policies P1,P2 [--grid FIELD=V1,V2 ...]
+    formation-mj compare --task {transport,tracking,follow} --policies P1,P2 [--grid FIELD=V1,V2 ...]
                          [--grid-file FILE] [--episodes K] [--seed S] [--max-steps N]
                          [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
-                         [--backend ...] [--preset ...] [--n-robots N] [--no-progress]
+                         [--backend ...] [--preset ...] [--n-robots N] [--controller NAME]
+                         [--no-progress]
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
 (default ``runs/<scenario name>/``). DIR must be new or empty, or hold an earlier run that
