@@ -4,7 +4,6 @@ of sight, the start check and the xy plot."""
 
 from __future__ import annotations
 
-import copy
 import math
 import tomllib
 from pathlib import Path

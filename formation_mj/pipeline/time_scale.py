@@ -90,7 +90,6 @@ _LEADER_KEY_EXPONENT = {
 # per-follower / per-pair tables whose other keys are not PARAMS: the robot indices and,
 # for s001's pairs, the desired geometry l_d [m], psi_d [rad], psi_d_deg [deg]
 _GEOMETRY_PAIR_KEYS = ("follower", "leader", "l_d", "psi_d", "psi_d_deg")
-METRICS_KEY = "time_scale"
 
 
 def check_factor(value: Any, field: str = "time_scale") -> float:
