@@ -19,6 +19,8 @@ tables are generated from the specs the code uses.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 from typing import Any, Mapping
 
@@ -46,7 +48,7 @@ from formation_mj.validation import check_choice, check_number
 
 __all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
            "leader_command", "observation_layout", "parallel_env", "raw_env", "random_path",
-           "state_layout", "controller_setup", "study_c_setup"]
+           "state_layout", "controller_setup", "study_c_data", "study_c_setup"]
 
 NAME = "follow_v0"
 
@@ -139,17 +141,27 @@ def _camera_spec(field: str, value: Any) -> CameraSpec | None:
     return CameraSpec.from_mapping(value, field)
 
 
-def study_c_setup() -> dict[str, Any]:
-    """follow_v0's keywords for seed 004 Study C, read from envs/s004_study_c.toml (the one
-    definition of its corridor, leader path and camera): one Burger follower at ρ_d, α_d
-    (the dphi family: the leader seen at (ρ_d, α_d) in the follower's frame) behind a leader
-    Burger, the field-of-view camera of Table 11, the corridor's non-convex obstacles."""
+@functools.lru_cache(maxsize=1)
+def _study_c_file() -> dict[str, Any]:
     import tomllib
 
     from formation_mj.resources import shipped_scenario
 
     with open(shipped_scenario("s004_study_c"), "rb") as fh:
-        data = tomllib.load(fh)
+        return tomllib.load(fh)
+
+
+def study_c_data() -> dict[str, Any]:
+    """envs/s004_study_c.toml as a dict (read once; a fresh copy each call)."""
+    return copy.deepcopy(_study_c_file())
+
+
+def study_c_setup() -> dict[str, Any]:
+    """follow_v0's keywords for seed 004 Study C, read from envs/s004_study_c.toml (the one
+    definition of its corridor, leader path and camera): one Burger follower at ρ_d, α_d
+    (the dphi family: the leader seen at (ρ_d, α_d) in the follower's frame) behind a leader
+    Burger, the field-of-view camera of Table 11, the corridor's non-convex obstacles."""
+    data = study_c_data()
     ctrl = data["controller"]
     leader = data["robots"][0]["pose"]
     return {"family": "dphi", "robot": data["robots"][1]["type"], "n_followers": 1,

@@ -126,7 +126,6 @@ class KinematicSimulator(Simulator):
         self.payload = payload
         self.obstacles = tuple(obstacles)
         check_obstacles(self.obstacles)
-        self._shapes = None  # raycast.ObstacleShapes, built on first use
         self.seed = seed
         self.saturate = bool(saturate)
         self._initial = np.array([[p.x, p.y, p.theta] for p in placements], dtype=float)
@@ -288,11 +287,10 @@ class KinematicSimulator(Simulator):
         return range_readings(self.robot_poses(), self.robots, self.obstacles)
 
     def _obstacle_shapes(self):
-        if self._shapes is None:
-            from formation_mj.physics.raycast import ObstacleShapes
+        """The obstacles' outlines and circles (`raycast.obstacle_shapes`, built once per world)."""
+        from formation_mj.physics.raycast import obstacle_shapes
 
-            self._shapes = ObstacleShapes(self.obstacles)
-        return self._shapes
+        return obstacle_shapes(self.obstacles)
 
     def line_of_sight(self, i: int, j: int) -> bool:
         """Exact: the segment between the two centres against every obstacle's footprint

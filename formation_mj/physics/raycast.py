@@ -63,7 +63,7 @@ def range_readings(poses: np.ndarray, robots: Sequence[RobotSpec], obstacles: Se
     direction = np.stack([np.cos(angle), np.sin(angle)], axis=-1).reshape(-1, 2)
     best = np.full(3 * n, float(max_range))
     if obstacles:
-        best = np.minimum(best, _shapes(tuple(obstacles)).rays(origin, direction))
+        best = np.minimum(best, obstacle_shapes(tuple(obstacles)).rays(origin, direction))
     radius = np.array([robot.body_radius for robot in robots], dtype=float)
     hits = _rays_circles(origin, direction, poses[:, :2], radius)  # [3N, N]
     hits[np.arange(3 * n), np.repeat(np.arange(n), 3)] = math.inf  # a robot does not see itself
@@ -87,7 +87,7 @@ def _rays_circles(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray,
 
 
 @functools.lru_cache(maxsize=64)
-def _shapes(obstacles: tuple[Obstacle, ...]) -> "ObstacleShapes":
+def obstacle_shapes(obstacles: tuple[Obstacle, ...]) -> "ObstacleShapes":
     """`ObstacleShapes` of a world's obstacles, built once (obstacles are frozen, hashable)."""
     return ObstacleShapes(obstacles)
 

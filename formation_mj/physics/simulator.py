@@ -115,13 +115,14 @@ class Simulator(ABC):
         range_front|left|right sites, `formation_mj.physics.raycast.MAX_RANGE` when nothing is hit."""
 
     # --- what a camera sees (seed 004) ----------------------------------------------
+    @abstractmethod
     def line_of_sight(self, i: int, j: int) -> bool:
         """True when the straight segment from robot ``i``'s centre to robot ``j``'s centre
         crosses no static obstacle (other robots do not block it). The MuJoCo backend casts
         one ray (`mujoco.mj_ray`) at robot i's sensor height against the obstacle geoms; the
         kinematic backend tests the segment against the obstacles' footprints exactly."""
-        raise NotImplementedError(f"{type(self).__name__} has no line_of_sight")
 
+    @abstractmethod
     def nearest_obstacle(self, i: int, bearing_min: float, bearing_max: float,
                          max_range: float) -> tuple[float, float]:
         """(distance [m] from robot ``i``'s centre, bearing [rad] in robot i's frame, in
@@ -131,7 +132,6 @@ class Simulator(ABC):
         footprints' outlines clipped to the sector); the MuJoCo backend casts a fan of rays
         (`mujoco.mj_multiRay`) every `formation_mj.physics.mujoco_backend.FAN_SPACING` rad
         at robot i's sensor height, so it finds the nearest point of the sampled bearings."""
-        raise NotImplementedError(f"{type(self).__name__} has no nearest_obstacle")
 
     def robot_tilts(self) -> np.ndarray:
         """[N] angle [rad] between each robot's z axis and the world's (0 on a flat floor)."""

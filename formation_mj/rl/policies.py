@@ -175,6 +175,16 @@ class TaskView:
         """The virtual leader's pose at ``t``, as transport_v0 defines it (part of the task)."""
         return self.base.leader_pose(t)
 
+    def state_robots(self) -> tuple[np.ndarray, np.ndarray]:
+        """(poses [R, 3], velocities [R, 2]) of every robot of the simulator (follow_v0: the
+        leader first) from ``env.state()``: θ = atan2(sin θ, cos θ) of its x, y, cos θ, sin θ."""
+        layout = self.state_layout
+        n = self.n + 1 if self.follow else self.n
+        state = np.asarray(self.base.state(), dtype=float)
+        poses4 = state[layout.slice("robot_poses")].reshape(n, 4)
+        poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
+        return poses, state[layout.slice("robot_velocities")].reshape(n, 2).copy()
+
     def targets(self, t: float) -> np.ndarray:
         """[N, 2] each agent's formation place at ``t`` (the env's current step): transport's
         place around the leader on the reference, follow_v0's place from the actual poses,
@@ -270,12 +280,7 @@ class ControllerPolicy(Policy):
         task = self.task
         t = task.time(infos)
         if self.source == "state":
-            n, layout = task.n, task.state_layout
-            state = np.asarray(task.base.state(), dtype=float)
-            poses4 = state[layout.slice("robot_poses")].reshape(n, 4)  # x, y, cos θ, sin θ
-            poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
-            velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
-            return Observation(t, poses, velocities)
+            return Observation(t, *task.state_robots())
         layout = task.observation_layout
         if task.multi_agent:
             obs = np.stack([np.asarray(observations[a], dtype=float) for a in task.agents])
@@ -415,11 +420,7 @@ class FollowControllerPolicy(Policy):
 
     def observe(self, observations, infos) -> Observation:
         task = self.task
-        n, layout = task.n + 1, task.state_layout
-        state = np.asarray(task.base.state(), dtype=float)
-        poses4 = state[layout.slice("robot_poses")].reshape(n, 4)
-        poses = np.column_stack([poses4[:, :2], np.arctan2(poses4[:, 3], poses4[:, 2])])
-        velocities = state[layout.slice("robot_velocities")].reshape(n, 2).copy()
+        poses, velocities = task.state_robots()
         extras = {}
         sample = getattr(task.base, "camera_sample", None)
         if sample is not None:  # the env's camera (seed 004): what each follower sees
@@ -515,12 +516,9 @@ def s004_follow_gains() -> dict[str, float]:
     """Seed 004 Study C's gains (Tables 12-14, from envs/s004_study_c.toml): every numeric
     parameter of its ``[controller]`` but the camera's limits and ρ_d, α_d, which the env
     gives."""
-    import tomllib
+    from formation_mj.envs.follow_v0 import study_c_data
 
-    from formation_mj.resources import shipped_scenario
-
-    with open(shipped_scenario("s004_study_c"), "rb") as fh:
-        table = tomllib.load(fh)["controller"]
+    table = study_c_data()["controller"]
     skip = {"name", "leader", "followers", "rho_min", "rho_max", "alpha_min", "alpha_max",
             "rho_o_sen", "rho_d", "alpha_d"}
     return {k: float(v) for k, v in table.items() if k not in skip}

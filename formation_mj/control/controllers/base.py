@@ -17,10 +17,12 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
+from formation_mj.control.leaders import make_leader
+from formation_mj.errors import ConfigError
 from formation_mj.validation import check_keys, check_number
 
 
@@ -207,3 +209,67 @@ class LeaderRobots(Controller):
             if self._pose0 is not None:
                 target[r] = motion.pose(t, self._pose0[r])[:2]
         return cmd, target
+
+
+# --- controller-table helpers shared by the leader-follower controllers --------------------
+def robot_index(field: str, value: Any, n: int) -> int:
+    """A 0-based robot index in [0, n)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(field, f"expected a robot index (integer), got {value!r}")
+    if not 0 <= value < n:
+        raise ConfigError(field, f"robot index {value} is outside [0, {n - 1}]")
+    return value
+
+
+def follower_pair(where: str, table: Mapping[str, Any], keys: Sequence[str], n: int,
+                  follows: Mapping[int, int]) -> tuple[int, int]:
+    """(follower, leader) robot indices of one ``pairs``/``followers`` entry ``table`` at
+    ``where``: its required ``keys`` present (``follower``, ``leader`` among them), both
+    indices in [0, n), a robot not following itself nor a second robot (``follows``: the
+    entries read so far); `ConfigError` naming the key otherwise."""
+    for key in keys:
+        if key not in table:
+            raise ConfigError(f"{where}.{key}", "missing required key")
+    f = robot_index(f"{where}.follower", table["follower"], n)
+    j = robot_index(f"{where}.leader", table["leader"], n)
+    if f == j:
+        raise ConfigError(f"{where}.leader", f"robot {f} cannot follow itself")
+    if f in follows:
+        raise ConfigError(f"{where}.follower", f"robot {f} already follows robot "
+                                               f"{follows[f]} (one leader per follower)")
+    return f, j
+
+
+def check_chains(field: str, follows: Mapping[int, int]) -> None:
+    """Every follower's chain (``follows``: follower → the robot it follows) must end at a
+    leader robot: `ConfigError` on ``field`` for a cycle."""
+    for f in follows:
+        seen, r = {f}, follows[f]
+        while r in follows:
+            if r in seen:
+                raise ConfigError(field, f"the leader chain of robot {f} is a cycle")
+            seen.add(r)
+            r = follows[r]
+
+
+def leader_motions(table: Mapping[str, Any], field: str, roots: Sequence[int],
+                   smooth: bool = False) -> dict:
+    """The motion of every leader robot in ``roots``: ``table["leader"]`` is one table (the
+    same inputs for all) or an array of tables, one per leader robot in index order
+    (`formation_mj.control.leaders.make_leader`; ``smooth`` also admits its smooth kinds
+    such as ``sine_turn``). No roots: no motions."""
+    if not roots:
+        return {}
+    if "leader" not in table:
+        raise ConfigError(f"{field}.leader", "missing required key: the leader robots' motion, "
+                                             "e.g. {kind = \"unicycle\", v = 0.1, omega = 0.1}")
+    raw = table["leader"]
+    if isinstance(raw, list):
+        if len(raw) != len(roots):
+            raise ConfigError(f"{field}.leader", f"expected {len(roots)} tables (one per leader "
+                                                 f"robot {list(roots)}), got {len(raw)}")
+        return {r: make_leader(t, f"{field}.leader[{k}]", smooth=smooth).motion
+                for k, (r, t) in enumerate(zip(roots, raw))}
+    motion = make_leader(raw, f"{field}.leader", smooth=smooth).motion
+    return {r: motion for r in roots}
+

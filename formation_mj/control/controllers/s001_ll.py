@@ -63,7 +63,8 @@ import numpy as np
 
 from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
                                                    checked_poses)
-from formation_mj.control.controllers.s001_lpsi import leader_motions, offset_point, robot_index
+from formation_mj.control.controllers.base import leader_motions, robot_index
+from formation_mj.control.controllers.s001_lpsi import offset_point
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion

@@ -80,47 +80,22 @@ every chain must end at a leader robot.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
-                                                   checked_poses)
+                                                   check_chains, checked_poses, follower_pair,
+                                                   leader_motions)
 from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
-from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.control.leaders import LeaderMotion
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.validation import check_keys, check_number
 
 _TWO_PI = 2.0 * math.pi
 PAIR_KEYS = ("follower", "leader", "l_d", "psi_d_deg", "psi_d")
-
-
-def robot_index(field: str, value: Any, n: int) -> int:
-    """A 0-based robot index in [0, n)."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(field, f"expected a robot index (integer), got {value!r}")
-    if not 0 <= value < n:
-        raise ConfigError(field, f"robot index {value} is outside [0, {n - 1}]")
-    return value
-
-
-def leader_motions(table: Mapping[str, Any], field: str, roots: Sequence[int]) -> dict[int, LeaderMotion]:
-    """The motion of every leader robot in ``roots``: ``table["leader"]`` is one table (the
-    same inputs for all) or an array of tables, one per leader robot in index order."""
-    if "leader" not in table:
-        raise ConfigError(f"{field}.leader", "missing required key: the leader robots' motion, "
-                                             "e.g. {kind = \"unicycle\", v = 0.1, omega = 0.1}")
-    raw = table["leader"]
-    if isinstance(raw, list):
-        if len(raw) != len(roots):
-            raise ConfigError(f"{field}.leader", f"expected {len(roots)} tables (one per leader "
-                                                 f"robot {list(roots)}), got {len(raw)}")
-        return {r: make_leader(t, f"{field}.leader[{k}]").motion for k, (r, t) in
-                enumerate(zip(roots, raw))}
-    motion = make_leader(raw, f"{field}.leader").motion
-    return {r: motion for r in roots}
 
 
 def offset_point(pose: np.ndarray, c: float) -> np.ndarray:
@@ -206,16 +181,7 @@ class LPsiFormation(LeaderRobots):
         for k, p in enumerate(raw):
             where = f"{field}.pairs[{k}]"
             check_keys(where, p, PAIR_KEYS)
-            for key in ("follower", "leader", "l_d"):
-                if key not in p:
-                    raise ConfigError(f"{where}.{key}", "missing required key")
-            f = robot_index(f"{where}.follower", p["follower"], n)
-            j = robot_index(f"{where}.leader", p["leader"], n)
-            if f == j:
-                raise ConfigError(f"{where}.leader", f"robot {f} cannot follow itself")
-            if f in followers:
-                raise ConfigError(f"{where}.follower", f"robot {f} already follows robot "
-                                                       f"{followers[f]} (one leader per follower)")
+            f, j = follower_pair(where, p, ("follower", "leader", "l_d"), n, followers)
             l_d = check_number(f"{where}.l_d", p["l_d"], 0.0, 1e3, low_inclusive=False)
             if l_d <= params["c"]:
                 raise ConfigError(f"{where}.l_d", f"{l_d:g} m must exceed the offset c = "
@@ -229,13 +195,7 @@ class LPsiFormation(LeaderRobots):
                 psi_d = check_number(f"{where}.psi_d", p["psi_d"], -4 * math.pi, 4 * math.pi)
             followers[f] = j
             pairs.append((f, j, l_d, psi_d))
-        for f in followers:  # every chain must end at a leader robot
-            seen, r = {f}, followers[f]
-            while r in followers:
-                if r in seen:
-                    raise ConfigError(f"{field}.pairs", f"the leader chain of robot {f} is a cycle")
-                seen.add(r)
-                r = followers[r]
+        check_chains(f"{field}.pairs", followers)  # every chain must end at a leader robot
         roots = [i for i in range(n) if i not in followers]
         motions = leader_motions(table, field, roots)
         return cls(pairs, motions, robots, **params)

@@ -165,9 +165,9 @@ import numpy as np
 
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
-                                                   checked_poses)
+                                                   check_chains, checked_poses, follower_pair,
+                                                   leader_motions)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
-from formation_mj.control.leaders import make_leader
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.validation import check_keys
@@ -453,35 +453,19 @@ class FOVFollower(LeaderRobots):
             for k, p in enumerate(raw):
                 where = f"{field}.followers[{k}]"
                 check_keys(where, p, allowed)
-                for key in FOLLOWER_KEYS:
-                    if key not in p:
-                        raise ConfigError(f"{where}.{key}", "missing required key")
-                f = _robot_index(f"{where}.follower", p["follower"], n)
-                j = _robot_index(f"{where}.leader", p["leader"], n)
-                if f == j:
-                    raise ConfigError(f"{where}.leader", f"robot {f} cannot follow itself")
-                if f in seen:
-                    raise ConfigError(f"{where}.follower", f"robot {f} already follows robot "
-                                                           f"{seen[f]}")
+                f, j = follower_pair(where, p, FOLLOWER_KEYS, n, seen)
                 seen[f] = j
                 pairs.append((f, j))
                 overrides[f] = {key: cls.PARAMS[key].read(f"{where}.{key}", value)
                                 for key, value in p.items() if key not in FOLLOWER_KEYS}
-            for f in seen:
-                chain, r = {f}, seen[f]
-                while r in seen:
-                    if r in chain:
-                        raise ConfigError(f"{field}.followers",
-                                          f"the chain of robot {f} is a cycle")
-                    chain.add(r)
-                    r = seen[r]
+            check_chains(f"{field}.followers", seen)
         followers = {f for f, _ in pairs}
         roots = [i for i in range(n) if i not in followers]
         _check_ordering(field, params)
         for k, (f, _) in enumerate(pairs):
             if overrides.get(f):
                 _check_ordering(f"{field}.followers[{k}]", {**params, **overrides[f]})
-        motions = _leader_motions(table, field, roots)
+        motions = leader_motions(table, field, roots, smooth=True)
         return cls(pairs, motions, overrides, **params)
 
     # --- camera and graph -------------------------------------------------------------
@@ -769,14 +753,6 @@ def _fov_conditions(p: Mapping[str, float], who: str) -> list[Condition]:
 
 # --- helpers ------------------------------------------------------------------------------
 
-def _robot_index(field: str, value: Any, n: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(field, f"expected a robot index (integer), got {value!r}")
-    if not 0 <= value < n:
-        raise ConfigError(field, f"robot index {value} is outside [0, {n - 1}]")
-    return value
-
-
 def _check_ordering(field: str, p: Mapping[str, float]) -> None:
     """The limits must bracket the desired values (else (3.1)-(3.2) divide by zero)."""
     if not p["rho_min"] < p["rho_d"] < p["rho_max"]:
@@ -786,23 +762,3 @@ def _check_ordering(field: str, p: Mapping[str, float]) -> None:
     if not p["alpha_min"] < p["alpha_d"] < p["alpha_max"]:
         raise ConfigError(f"{field}.alpha_d",
                           "need alpha_min < alpha_d < alpha_max (seed 004 (3.2))")
-
-
-def _leader_motions(table: Mapping[str, Any], field: str, roots: Sequence[int]) -> dict[int, Any]:
-    """The leader robots' motions: ``table["leader"]`` (one table for all, or one per leader
-    robot); the kinds of `formation_mj.control.leaders` including ``sine_turn``."""
-    if not roots:
-        return {}
-    if "leader" not in table:
-        raise ConfigError(f"{field}.leader", "missing required key: the leader robot's motion, "
-                                             "e.g. {kind = \"sine_turn\", v = 0.2, amplitude = "
-                                             "0.09, frequency = 0.05}")
-    raw = table["leader"]
-    if isinstance(raw, list):
-        if len(raw) != len(roots):
-            raise ConfigError(f"{field}.leader", f"expected {len(roots)} tables (one per leader "
-                                                 f"robot {list(roots)}), got {len(raw)}")
-        return {r: make_leader(t, f"{field}.leader[{k}]", smooth=True).motion
-                for k, (r, t) in enumerate(zip(roots, raw))}
-    motion = make_leader(raw, f"{field}.leader", smooth=True).motion
-    return {r: motion for r in roots}
