@@ -113,6 +113,40 @@ W_DIVERGED = Argument("w_diverged", 10.0, "penalty when the physics diverges (th
 RENDER_MODE = Argument("render_mode", None, "None, 'rgb_array' or 'human' (needs a display)", check_render_mode)
 
 
+# --- what a step costs the robots: energy and action changes ----------------------------------
+# Default weights of the two costs every env's reward has (tests/test_rewards.py shows what
+# they do to a bang-bang policy against the seed 000 controller's).
+W_ENERGY_DEFAULT = 2.0
+W_ACTION_RATE_DEFAULT = 0.05
+
+
+def energy_argument(what: str = "mean over robots") -> Argument:
+    return Argument("w_energy", W_ENERGY_DEFAULT, "weight of the electrical energy the motors draw "
+                    f"from the battery in the step [1/J] ({what}; `drawn_energy`)", number_in(0.0, 1e6))
+
+
+def action_rate_argument(what: str = "mean over robots") -> Argument:
+    return Argument("w_action_rate", W_ACTION_RATE_DEFAULT, "weight of the squared change of the "
+                    f"action since the last step ({what}; the first step's against 0)", number_in(0.0, 1e6))
+
+
+def drawn_energy(motor, voltage: np.ndarray, wheel_speed: np.ndarray, torque_scale, dt: float) -> np.ndarray:
+    """[B, N] energy [J] each robot's two motors draw from the battery over one control step
+    of ``dt`` [s]: the power `MotorSpec.electrical_power` at the end of the step (``voltage``
+    and ``wheel_speed`` [B, N, 2], ``torque_scale`` [B]) held over the step — the rule of the
+    comparison's ``energy`` metric — with a braking motor's negative power counted as 0, so
+    that a reward never pays for braking. 0 on the kinematic backend (V = K ω)."""
+    scale = np.asarray(torque_scale, dtype=float).reshape(-1, 1, 1)
+    power = motor.electrical_power(np.asarray(voltage, dtype=float), np.asarray(wheel_speed, dtype=float), scale)
+    return np.maximum(power, 0.0).sum(axis=-1) * dt
+
+
+def action_change(actions: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """[B, N] squared change ‖a − a_prev‖² of every robot's clipped action [B, N, 2]."""
+    change = actions - previous
+    return np.sum(change * change, axis=-1)
+
+
 # --- observations ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ObservationField:
@@ -303,13 +337,21 @@ def draw_episode(sampler, sim, rng: np.random.Generator):
     return episode
 
 
+# The environments' physics under their presets: 10 ms MuJoCo steps where scenario runs keep
+# 5 ms. README "Physics settings": at 10 ms straight-line speed, slip ratio and box drift stay
+# within 0.2 % of the 1 ms reference at about half the cost of 5 ms, and the monitor's sweep
+# (benchmarks/conditions_sweep.py) allows steps up to 10 ms. conditions={"physics_timestep":
+# 0.005} gives the scenario runs' step; an env built from a scenario file keeps the file's.
+ENV_CONDITIONS = Conditions(physics_timestep=0.01)
+
+
 def condition_sampler(params: Mapping[str, Any], env_name: str, base: Conditions | None = None) -> ConditionSampler:
     """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords in
-    ``params`` on top of ``base``; a bad value raises `ConfigError` naming the env and the
-    keyword."""
+    ``params`` on top of ``base`` (default `ENV_CONDITIONS`); a bad value raises
+    `ConfigError` naming the env and the keyword."""
     try:
         return ConditionSampler(params["preset"], params["conditions"], params["randomize"],
-                                base=base or Conditions())
+                                base=base or ENV_CONDITIONS)
     except ConfigError as err:
         raise ConfigError(f"{env_name}.{err.field}", err.message) from None
 

@@ -35,8 +35,10 @@ from formation_mj.control.leaders import LeaderMotion, make_leader
 from formation_mj.envs.follow_formations import FAMILIES, FollowFormation
 from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
                                       Argument, CommandChannel, FormationEnvBase, ObservationField,
-                                      ObservationLayout, action_array, arguments_table, check_finite,
-                                      clip_unit, draw_episode, integer_in, number_in, numbers_in, table)
+                                      ObservationLayout, action_array, action_change, action_rate_argument,
+                                      arguments_table, check_finite, clip_unit, draw_episode,
+                                      drawn_energy, energy_argument, integer_in, number_in, numbers_in,
+                                      table)
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
@@ -257,6 +259,8 @@ ARGUMENTS = [
     Argument("w_heading", 0.1, "weight of the mean heading difference to the predecessor [1/rad]",
              number_in(0.0, 1e6)),
     Argument("w_control", 0.01, "weight of the mean squared action", number_in(0.0, 1e6)),
+    energy_argument("mean over the followers"),
+    action_rate_argument("mean over the followers"),
     Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
     W_DIVERGED,
     Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
@@ -336,8 +340,11 @@ REWARD_TERMS = [
     ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i: the family's place from the actual poses)"),
     ("heading", "−w_heading · mean_i |wrap(θ_pred(i) − θ_i)|"),
     ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
-    ("cap", "+ the amount by which formation + heading + control cost more than w_alive "
-            "(usually 0): the step's shaping never goes below −w_alive"),
+    ("energy", "−w_energy · mean_i E_i, E_i [J] the electrical energy follower i's motors drew in "
+               "the step (end-of-step power V·(V − Kω)/R' held over control_dt, braking counted 0)"),
+    ("action_rate", "−w_action_rate · mean_i ‖a_i − a_i,prev‖²  (the first step's against 0)"),
+    ("cap", "+ the amount by which formation + heading + control + energy + action_rate cost more "
+            "than w_alive (usually 0): the step's shaping never goes below −w_alive"),
     ("collision", "−w_collision if any two robots (leader included) touch"),
     ("diverged", "−w_diverged if the physics diverged this step (shaping then from the last good state)"),
 ]
@@ -459,6 +466,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
             self.camera = Camera(p["camera"], self.sim, p["control_dt"], rng,
                                  [-1, *(int(j) for j in self.follows)], field=f"{NAME}.camera")
         self.agents = list(self.possible_agents)
+        self._previous_actions = np.zeros((n, 2))
         self._read()
         self._last_observations = self._observations()
         infos = {a: {"t": 0.0, "conditions": episode} for a in self.agents}
@@ -482,14 +490,20 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.t = self.steps * self.params["control_dt"]
         sound = self.diverged is None
         collided = flipped = False
+        energy = np.zeros(len(self.possible_agents))
         if sound:
+            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None, 1:],
+                                  self.sim.wheel_speeds()[None, 1:], self.episode.physics.torque_scale,
+                                  self.params["control_dt"])[0]
             self._read()
             self.received, _ = self.broadcast.send(self.velocities[self.follows])
             self._last_observations = self._observations()
             hits = self.sim.collisions()
             collided = bool(hits.robots or hits.obstacles)
             flipped = bool((self.sim.robot_tilts() > self.params["flip_angle"]).any())
-        parts, error = self._score(clipped, sound, collided)
+        rate = action_change(clipped, self._previous_actions)
+        self._previous_actions = clipped
+        parts, error = self._score(clipped, sound, collided, energy, rate)
         reward = float(sum(parts.values()))
         terminated = collided or flipped or not sound
         truncated = (not terminated) and self.steps >= self.params["max_cycles"]
@@ -661,14 +675,17 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         obs = np.clip(obs, layout.low, layout.high).astype(np.float32)
         return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
 
-    def _score(self, clipped: np.ndarray, sound: bool, collided: bool) -> tuple[dict[str, float], np.ndarray]:
+    def _score(self, clipped: np.ndarray, sound: bool, collided: bool, energy: np.ndarray,
+               rate: np.ndarray) -> tuple[dict[str, float], np.ndarray]:
         p = self.params
         gap = self.places - self.poses[1:, :2]
         error = np.hypot(gap[:, 0], gap[:, 1])
         heading = np.abs(wrap_angle(self.poses[self.follows, 2] - self.poses[1:, 2]))
         shaping = {"formation": -p["w_formation"] * float(error.mean()),
                    "heading": -p["w_heading"] * float(heading.mean()),
-                   "control": -p["w_control"] * float(np.mean(np.sum(clipped ** 2, axis=1)))}
+                   "control": -p["w_control"] * float(np.mean(np.sum(clipped ** 2, axis=1))),
+                   "energy": -p["w_energy"] * float(energy.mean()),
+                   "action_rate": -p["w_action_rate"] * float(rate.mean())}
         cost = -sum(shaping.values())
         alive = float(p["w_alive"])
         parts = {"alive": alive, **shaping, "cap": max(cost - alive, 0.0),

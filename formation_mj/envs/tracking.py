@@ -16,8 +16,9 @@ from formation_mj.physics import make_simulator
 from formation_mj.physics.world import RobotPlacement
 from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
                                       Argument, FormationEnvBase, ObservationField,
-                                      ObservationLayout, a_table, action_array, arguments_table,
-                                      draw_episode, number_in, numbers_in, table)
+                                      ObservationLayout, a_table, action_array, action_change,
+                                      action_rate_argument, arguments_table, draw_episode,
+                                      drawn_energy, energy_argument, number_in, numbers_in, table)
 from formation_mj.maths import to_body_frame, wrap_angle
 from formation_mj.physics.robots import get_robot
 from formation_mj.control.trajectories import make_reference
@@ -39,9 +40,14 @@ ARGUMENTS = [
     Argument("start_noise", (0.3, 0.5), "uniform start offset from the reference (position [m], heading [rad])",
              numbers_in(("position [m]", "heading [rad]"), 0.0, 5.0)),
     Argument("max_distance", 2.0, "farther than this from the reference [m] terminates", number_in(0.0, 100.0, False)),
+    Argument("w_alive", 1.0, "reward for every step; the shaping costs of a step are capped at it, so a "
+             "step is never worth less than 0 and ending early (max_distance) never pays",
+             number_in(0.0, 1e6)),
     Argument("w_position", 1.0, "weight of the distance to the reference point [1/m]", number_in(0.0, 1e6)),
     Argument("w_heading", 0.1, "weight of |heading error|/π", number_in(0.0, 1e6)),
     Argument("w_control", 0.01, "weight of the squared action", number_in(0.0, 1e6)),
+    energy_argument("the robot's two motors"),
+    action_rate_argument("the robot"),
     W_DIVERGED,
     Argument("flip_angle", 1.0, "tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
     RENDER_MODE,
@@ -57,9 +63,15 @@ OBSERVATION = ObservationLayout([
 ])
 
 REWARD_TERMS = [
+    ("alive", "+w_alive every step"),
     ("position", "−w_position · ‖p_d(t) − p‖"),
     ("heading", "−w_heading · |wrap(θ_d(t) − θ)| / π, θ_d the reference's heading"),
     ("control", "−w_control · ‖a‖²  (a after clipping to [-1, 1])"),
+    ("energy", "−w_energy · E, E [J] the electrical energy the motors drew in the step (end-of-step "
+               "power V·(V − Kω)/R' held over control_dt, braking counted 0)"),
+    ("action_rate", "−w_action_rate · ‖a − a_prev‖²  (the first step's against 0)"),
+    ("cap", "+ the amount by which position + heading + control + energy + action_rate cost more "
+            "than w_alive: the step's shaping never goes below −w_alive"),
     ("diverged", "−w_diverged if the physics diverged this step (position and heading are then "
                  "those of the last good state)"),
 ]
@@ -94,6 +106,7 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
         self.episode = episode = draw_episode(self.sampler, self.sim, rng)
         start = start_pose(self.reference, self.params["start_noise"], rng)
         self._start_episode(episode, start[None], rng)
+        self._previous_action = np.zeros((1, 2))
         observation, distance, heading_error = self._observe()
         self._last = (observation, distance, heading_error)
         self._render_human()
@@ -111,11 +124,16 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
             observation, distance, heading_error = self._observe()
             flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
             self._last = (observation, distance, heading_error)
+            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None], self.sim.wheel_speeds()[None],
+                                  self.episode.physics.torque_scale, p["control_dt"])[:, 0]
         else:  # the simulator's state means nothing now: the last good one stands in
             observation, distance, heading_error = self._last
             flipped = False
+            energy = np.zeros(1)
+        rate = action_change(clipped, self._previous_action)
+        self._previous_action = clipped
         parts, reward = reward_parts(p, np.array([distance]), np.array([heading_error]), clipped,
-                                     np.array([diverged]))
+                                     np.array([diverged]), energy, rate)
         terminated = bool(is_terminated(p, np.array([distance]), np.array([flipped]), np.array([diverged]))[0])
         info = {"t": self.t, "distance": distance, "heading_error": heading_error,
                 "action_clipped": int(n_clipped[0]), "packet_lost": bool(lost[0]), "flipped": flipped,
@@ -178,16 +196,23 @@ def noisy_observations(raw: np.ndarray, noise: np.ndarray, rngs) -> np.ndarray:
 
 
 def reward_parts(params, distance: np.ndarray, heading_error: np.ndarray, clipped: np.ndarray,
-                 diverged: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                 diverged: np.ndarray, energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The reward parts of `REWARD_TERMS`, each [B], and their sum [B], from the distances and
-    heading errors [B], the clipped actions [B, 2] and whether each copy diverged [B]."""
-    parts = {
+    heading errors [B], the clipped actions [B, 2], whether each copy diverged [B], the energy
+    its motors drew [B] [J] (`formation_mj.envs.common.drawn_energy`) and its action change
+    [B] (`formation_mj.envs.common.action_change`)."""
+    alive = np.full(len(distance), float(params["w_alive"]))
+    shaping = {
         "position": -params["w_position"] * distance,
         "heading": -params["w_heading"] * np.abs(heading_error) / np.pi,
         "control": -params["w_control"] * np.sum(clipped ** 2, axis=-1),
-        "diverged": -params["w_diverged"] * diverged.astype(float),
+        "energy": -params["w_energy"] * energy,
+        "action_rate": -params["w_action_rate"] * rate,
     }
-    return parts, parts["position"] + parts["heading"] + parts["control"] + parts["diverged"]
+    cost = -sum(shaping.values())
+    parts = {"alive": alive, **shaping, "cap": np.maximum(cost - alive, 0.0),
+             "diverged": -params["w_diverged"] * diverged.astype(float)}
+    return parts, sum(parts.values())
 
 
 def is_terminated(params, distance: np.ndarray, flipped: np.ndarray, diverged: np.ndarray) -> np.ndarray:

@@ -20,8 +20,9 @@ from gymnasium.vector.utils import batch_space
 
 from formation_mj.control.trajectories import make_reference
 from formation_mj.envs import tracking
-from formation_mj.envs.common import (Argument, BatchedCommandChannel, arguments_table, check_finite,
-                                      clip_unit, integer_in, parse_arguments)
+from formation_mj.envs.common import (ENV_CONDITIONS, Argument, BatchedCommandChannel, action_change,
+                                      arguments_table, check_finite, clip_unit, drawn_energy,
+                                      integer_in, parse_arguments)
 from formation_mj.envs.presets import ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
@@ -119,7 +120,7 @@ class TrackingVectorEnv(VectorEnv):
         self.robot = get_robot(p["robot"])
         self.reference = make_reference(p["reference"], field=f"{NAME}.reference")
         try:
-            self.sampler = ConditionSampler(p["preset"], p["conditions"], p["randomize"], base=Conditions())
+            self.sampler = ConditionSampler(p["preset"], p["conditions"], p["randomize"], base=ENV_CONDITIONS)
         except ConfigError as err:
             raise ConfigError(f"{NAME}.{err.field}", err.message) from None
         if p["action_mode"] == "unicycle":
@@ -146,6 +147,7 @@ class TrackingVectorEnv(VectorEnv):
         self._last_distance = np.zeros(n)
         self._last_heading = np.zeros(n)
         self._done = np.zeros(n, dtype=bool)  # ended last step: reset at the next (NextStep)
+        self._previous_actions = np.zeros((n, 2))
         self._started = False
 
     # --- reset -------------------------------------------------------------------------
@@ -198,6 +200,7 @@ class TrackingVectorEnv(VectorEnv):
         self.batch.reset(ids, poses)
         self.steps[ids] = 0
         self.t[ids] = 0.0
+        self._previous_actions[ids] = 0.0
         self._observe(ids)
 
     def _observe(self, ids: np.ndarray) -> None:
@@ -254,7 +257,13 @@ class TrackingVectorEnv(VectorEnv):
         distance, heading_error = self._last_distance.copy(), self._last_heading.copy()
         flipped = good & (self.batch.robot_tilts()[:, 0] > p["flip_angle"])
 
-        parts, rewards = tracking.reward_parts(p, distance, heading_error, clipped, diverged)
+        torque_scale = np.array([episode.physics.torque_scale for episode in self.episodes])
+        energy = drawn_energy(self.robot.motor, self.batch.motor_voltages(), self.batch.wheel_speeds(),
+                              torque_scale, p["control_dt"])[:, 0]
+        energy[~good] = 0.0
+        rate = action_change(clipped, self._previous_actions)
+        self._previous_actions = np.where(stepping[:, None], clipped, self._previous_actions)
+        parts, rewards = tracking.reward_parts(p, distance, heading_error, clipped, diverged, energy, rate)
         rewards = np.where(stepping, rewards, 0.0)
         terminated = tracking.is_terminated(p, distance, flipped, diverged) & stepping
         truncated = stepping & (self.steps >= self.max_episode_steps)  # the TimeLimit's rule

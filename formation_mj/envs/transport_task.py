@@ -21,8 +21,8 @@ from formation_mj.physics import make_simulator
 from formation_mj.physics.world import PayloadSpec, RobotPlacement
 from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, W_DIVERGED, Argument,
                                       ObservationField, ObservationLayout, a_table,
-                                      condition_sampler, integer_in, number_in, numbers_in,
-                                      parse_arguments)
+                                      action_rate_argument, condition_sampler, energy_argument,
+                                      integer_in, number_in, numbers_in, parse_arguments)
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle, yaw_from_quat
 from formation_mj.control.formation import CircularFormation
@@ -72,6 +72,8 @@ ARGUMENTS = [
     Argument("w_payload_slip", 1.0, "weight of the box's speed relative to its carriers [s/m]", number_in(0.0, 1e6)),
     Argument("w_tilt", 1.0, "weight of the box's tilt [1/rad]", number_in(0.0, 1e6)),
     Argument("w_control", 0.01, "weight of the mean squared action", number_in(0.0, 1e6)),
+    energy_argument(),
+    action_rate_argument(),
     Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
     Argument("w_drop", 10.0, "penalty when the box drops", number_in(0.0, 1e6)),
     W_DIVERGED,
@@ -115,8 +117,11 @@ REWARD_TERMS = [
     ("payload_slip", "−w_payload_slip · ‖Δ(box − carriers' centroid)‖ / control_dt"),
     ("tilt", "−w_tilt · box tilt"),
     ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
-    ("cap", "+ the amount by which formation + payload_slip + tilt + control cost more than "
-            "w_alive (usually 0): the step's shaping never goes below −w_alive"),
+    ("energy", "−w_energy · mean_i E_i, E_i [J] the electrical energy robot i's motors drew in "
+               "the step (end-of-step power V·(V − Kω)/R' held over control_dt, braking counted 0)"),
+    ("action_rate", "−w_action_rate · mean_i ‖a_i − a_i,prev‖²  (the first step's against 0)"),
+    ("cap", "+ the amount by which formation + payload_slip + tilt + control + energy + action_rate "
+            "cost more than w_alive (usually 0): the step's shaping never goes below −w_alive"),
     ("collision", "−w_collision if any two robots touch"),
     ("drop", "−w_drop if the box dropped this step"),
     ("diverged", "−w_diverged if the physics diverged this step (formation and tilt are then "
@@ -256,12 +261,15 @@ class StepOutcome:
 
 
 def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start_height: np.ndarray | None,
-          sound: np.ndarray, contacts: np.ndarray, tilts: np.ndarray, p: Mapping[str, Any]) -> StepOutcome:
+          sound: np.ndarray, contacts: np.ndarray, tilts: np.ndarray, p: Mapping[str, Any],
+          energy: np.ndarray, rate: np.ndarray) -> StepOutcome:
     """Reward parts (`REWARD_TERMS`: the alive bonus, the shaping costs capped at it, the
     failure penalties) and episode ends of B copies. ``actions`` [B, N, 2] after clipping;
     ``sound`` [B]: the copy's physics did not diverge (a diverged copy's ``now`` is its last
     good snapshot and its contacts and tilts are not read); ``contacts`` [B, N] and ``tilts``
-    [B, N] from the simulators; ``box_start_height`` [B] [m] or None without a box."""
+    [B, N] from the simulators; ``box_start_height`` [B] [m] or None without a box;
+    ``energy`` [B, N] [J] (`formation_mj.envs.common.drawn_energy`, 0 where not sound) and
+    ``rate`` [B, N] (`formation_mj.envs.common.action_change`)."""
     gap = now.places - now.poses[..., :2]
     error = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
     offset = box_offsets(now)
@@ -279,6 +287,8 @@ def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start
         "payload_slip": -p["w_payload_slip"] * slip,
         "tilt": -p["w_tilt"] * now.box[:, 4],
         "control": -p["w_control"] * np.mean(np.sum(actions ** 2, axis=2), axis=1),
+        "energy": -p["w_energy"] * energy.mean(axis=1),
+        "action_rate": -p["w_action_rate"] * rate.mean(axis=1),
     }
     cost = -sum(shaping.values())
     parts = {

@@ -17,8 +17,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from formation_mj.envs.common import (RENDER_MODES, FormationEnvBase, action_array, arguments_table,
-                                      draw_episode, table)
+from formation_mj.envs.common import (RENDER_MODES, FormationEnvBase, action_array, action_change,
+                                      arguments_table, draw_episode, drawn_energy, table)
 from formation_mj.envs.transport_task import (ARGUMENTS, NAME, REWARD_TERMS, Snapshot, TransportTask,
                                               box_offsets, finish_observations, global_state,
                                               leader_poses, observation_layout, observe,
@@ -73,6 +73,7 @@ class TransportEnv(FormationEnvBase, ParallelEnv):
         self.now = self._read()
         self._box_start_height = self.now.box[:, 2].copy() if self.sim.payload_pose() is not None else None
         self._slip_anchor = box_offsets(self.now)
+        self._previous_actions = np.zeros((len(self.possible_agents), 2))
         self._last_observations = self._observations()
         infos = {a: {"t": 0.0, "conditions": episode} for a in self.agents}
         self._render_human()
@@ -88,10 +89,15 @@ class TransportEnv(FormationEnvBase, ParallelEnv):
             self.now = self._read()
             self._last_observations = self._observations()
             contacts, tilts = self.sim.robot_contacts()[None], self.sim.robot_tilts()[None]
+            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None],
+                                  self.sim.wheel_speeds()[None], self.episode.physics.torque_scale,
+                                  self.params["control_dt"])
         else:  # the simulator's state means nothing: the last good snapshot and observations stand in
-            contacts = tilts = np.zeros((1, len(self.possible_agents)))
+            contacts = tilts = energy = np.zeros((1, len(self.possible_agents)))
+        rate = action_change(clipped, self._previous_actions)[None]
+        self._previous_actions = clipped
         outcome = score(self.now, clipped[None], self._slip_anchor, self._box_start_height,
-                        np.array([sound]), contacts, tilts, self.params)
+                        np.array([sound]), contacts, tilts, self.params, energy, rate)
         self._slip_anchor = outcome.box_offset
         parts = {name: float(value[0]) for name, value in outcome.parts.items()}
         reward = float(outcome.reward[0])
@@ -186,7 +192,7 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
 
     **Reward**: one team reward, the same for every agent, the sum of the parts reported as
     ``infos[agent]["reward_<part>"]``. Every step pays ``w_alive`` and its shaping costs
-    (formation, payload slip, tilt, control) are capped at ``w_alive``, so a step is never
+    (formation, payload slip, tilt, control, energy, action rate) are capped at ``w_alive``, so a step is never
     worth less than 0; a failure (drop, collision, flip, divergence) costs its weight on the
     step it happens and ends a sum that could only have grown. Carrying the box to the time
     limit is therefore the best return a policy can get. (With costs alone, ending early

@@ -19,7 +19,8 @@ from typing import Any, Sequence
 import gymnasium
 import numpy as np
 
-from formation_mj.envs.common import BatchedCommandChannel, check_finite, clip_unit
+from formation_mj.envs.common import (BatchedCommandChannel, action_change, check_finite, clip_unit,
+                                      drawn_energy)
 from formation_mj.envs.transport_task import (NAME, REWARD_TERMS, TransportTask, box_offsets,
                                               finish_observations, global_state, observe,
                                               read_snapshot, score, start_poses)
@@ -164,8 +165,14 @@ class TransportVectorEnv:
             obs[~sound] = self._last_obs[~sound]
         contacts = self.batch.robot_contacts() & sound[:, None]
         tilts = np.where(sound[:, None], self.batch.robot_tilts(), 0.0)
+        torque_scale = np.array([episode.physics.torque_scale for episode in self.episodes])
+        energy = drawn_energy(self.task.robot.motor, self.batch.motor_voltages(), self.batch.wheel_speeds(),
+                              torque_scale, self.params["control_dt"])
+        energy[~sound] = 0.0
+        rate = action_change(clipped, self._previous_actions)
+        self._previous_actions = clipped
         outcome = score(self.now, clipped, self._slip_anchor, self._box_start_height, sound, contacts,
-                        tilts, self.params)
+                        tilts, self.params, energy, rate)
         self._slip_anchor = outcome.box_offset
         terminated = outcome.dropped | outcome.collided | outcome.flipped | ~sound
         truncated = ~terminated & (self._steps >= self.params["max_cycles"])
@@ -209,6 +216,9 @@ class TransportVectorEnv:
             self.channel.reset(b, episode.action_delay, episode.packet_loss, rng)
         self.batch.reset(env_ids, poses)
         self._steps[env_ids] = 0
+        if self.now is None:
+            self._previous_actions = np.zeros((self.num_envs, self.n_agents, 2))
+        self._previous_actions[env_ids] = 0.0
         started = self._read(self._steps * p["control_dt"])
         if self.now is None:
             self.now = started

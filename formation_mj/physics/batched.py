@@ -88,6 +88,11 @@ class BatchedSimulator(ABC):
         """[B, N, 2] [rad/s]."""
 
     @abstractmethod
+    def motor_voltages(self) -> np.ndarray:
+        """[B, N, 2] terminal voltage of each motor after the last step [V]
+        (`Simulator.motor_voltages`)."""
+
+    @abstractmethod
     def motor_saturated(self) -> np.ndarray:
         """[B, N, 2] bool."""
 
@@ -185,6 +190,9 @@ class SimulatorBatch(BatchedSimulator):
 
     def wheel_speeds(self):
         return self._stack("wheel_speeds")
+
+    def motor_voltages(self):
+        return self._stack("motor_voltages")
 
     def motor_saturated(self):
         return self._stack("motor_saturated")

@@ -55,6 +55,16 @@ class MotorSpec:
         k, r = self.motor_constant, self.resistance / torque_scale
         return k / r * (voltage - k * speed)
 
+    def electrical_power(self, voltage, speed, torque_scale=1.0):
+        """Electrical power P = V·I [W] drawn at terminal ``voltage`` V [V] and output
+        ``speed`` ω [rad/s], I = (V − K ω)/R' the armature current of the quasi-static model
+        above, R' = R / ``torque_scale`` [Ω] (how `Conditions.torque_scale` acts). Negative
+        where the motor brakes and feeds power back. Element-wise over arrays (``torque_scale``
+        broadcast against them)."""
+        k = self.motor_constant
+        r = self.resistance / torque_scale
+        return voltage * (voltage - k * speed) / r
+
 
 @dataclass(frozen=True)
 class SpeedLoopGains:
