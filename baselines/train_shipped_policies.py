@@ -1,25 +1,33 @@
 #!/usr/bin/env python3
 """Train the policies shipped in assets/policies/ (what trained each one, reproducibly).
 
-    python baselines/train_shipped_policies.py ppo_transport_nominal
-    python baselines/train_shipped_policies.py ppo_transport_randomized
-    python baselines/train_shipped_policies.py ppo_tracking
-    python baselines/train_shipped_policies.py ppo_follow_randomized
-    python baselines/train_shipped_policies.py ppo_follow_study_c
-    python baselines/train_shipped_policies.py ppo_transport_nominal --timesteps 20000 --dest /tmp/p
+    python baselines/train_shipped_policies.py ppo_transport_nominal --seeds 0,1,2
+    python baselines/train_shipped_policies.py ppo_transport_randomized --seeds 0,1,2
+    python baselines/train_shipped_policies.py ppo_follow_randomized --seeds 0,1,2
+    python baselines/train_shipped_policies.py ppo_tracking --seeds 0,1,2
+    python baselines/train_shipped_policies.py ppo_follow_study_c --seeds 0
+    python baselines/train_shipped_policies.py ppo_transport_nominal --seeds 0 --timesteps 20000 --dest /tmp/p
 
-Each run trains PPO (`formation_mj.rl.training.train_ppo`, the batched transport env with
-its copies' physics in 2 threads, or Tracking-v0's vector) into ``runs/shipped/<name>/``
-and copies what a user needs into ``--dest`` (default ``assets/policies/<name>/``):
-``model.zip``, ``vecnormalize.pkl``, ``train_config.json``, ``learning_curve.csv`` and
-``manifest.json`` (this exact command, the package versions, timesteps, wall time).
+Every shipped policy is a family of training seeds: each seed trains PPO
+(`formation_mj.rl.training.train_ppo`, observations and rewards normalized) into
+``runs/shipped/<name>/seed_<s>/`` — resumed from its latest checkpoint when one is there (an
+interrupted training loses at most ``checkpoint_every`` timesteps; ``--fresh`` starts over) —
+and what a user needs is copied into ``--dest`` (default ``assets/policies/<name>/``) under
+``seed_<s>/``: ``model.zip``, ``vecnormalize.pkl``, ``train_config.json`` (with the physics
+step it trained on), ``learning_curve.csv`` and ``manifest.json`` (this exact command, the
+package versions, timesteps, wall time, the final mean return).
+
+The rewards are the envs' defaults, energy and action-rate terms included (``w_energy`` = 2
+per joule, ``w_action_rate`` = 0.05), on the envs' 10 ms physics:
 
 - ``ppo_transport_nominal``: transport_v0 (5 Burgers, mujoco) on nominal conditions;
-- ``ppo_transport_randomized``: the same with floor friction μ drawn from [0.05, 1] and the
-  battery from [35 %, 100 %] every episode (the compare grid's ranges);
-- ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal;
+- ``ppo_transport_randomized``: the same with everything the comparison grid can vary drawn
+  every episode: floor friction μ ∈ [0.05, 1], battery ∈ [35 %, 100 %], payload ∈ [1, 10] kg,
+  castor friction ∈ [0.02, 0.5], sensor noise ∈ [0, 0.05], action delay ∈ {0 … 3} steps and
+  packet loss ∈ [0, 0.5];
 - ``ppo_follow_randomized``: follow_v0 (three Burgers following a leader Burger on a random
   smooth path in seed 001's l–ψ column, mujoco), μ and the battery drawn as for transport;
+- ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal;
 - ``ppo_follow_study_c``: follow_v0 set up as seed 004 Study C (``controller="s004_fov"``:
   the hairpin corridor, one follower seeing its leader only through the field-of-view
   camera, kinematic), where the analytical s004_fov follower loses the leader and stops.
@@ -28,6 +36,7 @@ and copies what a user needs into ``--dest`` (default ``assets/policies/<name>/`
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import platform
 import shutil
@@ -39,16 +48,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout too
 
-from formation_mj.rl.training import train_ppo  # noqa: E402
+from formation_mj.rl.training import latest_checkpoint, train_ppo  # noqa: E402
 
 PPO = {"n_steps": 64, "batch_size": 256}
+RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.0], "payload_mass": [1.0, 10.0],
+                       "castor_friction": [0.02, 0.5], "sensor_noise": [0.0, 0.05], "action_delay": [0, 3],
+                       "packet_loss": [0.0, 0.5]}
 POLICIES = {
-    "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=2, total_timesteps=1_500_000,
+    "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=1_500_000,
                                   env_kwargs={}, ppo_kwargs=PPO),
-    "ppo_transport_randomized": dict(env_name="transport", n_envs=16, threads=2, total_timesteps=1_500_000,
-                                     env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
-                                                               "voltage_scale": [0.35, 1.0]}},
-                                     ppo_kwargs=PPO),
+    "ppo_transport_randomized": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=2_000_000,
+                                     env_kwargs={"randomize": RANDOMIZE_TRANSPORT}, ppo_kwargs=PPO),
     "ppo_follow_randomized": dict(env_name="follow", n_envs=16, n_workers=0, total_timesteps=2_400_000,
                                   env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
                                                             "voltage_scale": [0.35, 1.0]}},
@@ -62,37 +72,62 @@ POLICIES = {
 SHIPPED_FILES = ("model.zip", "vecnormalize.pkl", "train_config.json", "learning_curve.csv")
 
 
+def _final_return(curve: Path) -> float | None:
+    try:
+        rows = list(csv.DictReader(curve.open()))
+        tail = rows[-max(1, len(rows) // 10):]  # the last tenth of the rollouts
+        return round(sum(float(r["mean_return"]) for r in tail) / len(tail), 2)
+    except (OSError, KeyError, ValueError, ZeroDivisionError):
+        return None
+
+
+def train_seed(name: str, seed: int, config: dict, dest: Path, command: str, fresh: bool) -> float:
+    run = ROOT / "runs" / "shipped" / name / f"seed_{seed}"
+    if fresh and run.exists():
+        shutil.rmtree(run)
+    resume = latest_checkpoint(run) is not None
+    start = time.perf_counter()
+    train_ppo(out_dir=run, seed=seed, normalize=True, progress=False, resume=resume, **config)
+    wall = time.perf_counter() - start
+    earlier = 0.0
+    stamp = run / "wall_time_s.json"
+    if resume and stamp.exists():  # the time an interrupted run had already spent
+        earlier = float(json.loads(stamp.read_text()).get("wall_time_s", 0.0))
+    stamp.write_text(json.dumps({"wall_time_s": earlier + wall}) + "\n")
+    target = dest / f"seed_{seed}"
+    target.mkdir(parents=True, exist_ok=True)
+    for file in SHIPPED_FILES:
+        shutil.copy2(run / file, target / file)
+    manifest = {
+        "name": name, "seed": seed, "command": command,
+        "config": {k: v for k, v in config.items()}, "normalize": True,
+        "wall_time_s": round(earlier + wall, 1), "final_mean_return": _final_return(run / "learning_curve.csv"),
+        "machine": f"{platform.machine()}, Python {platform.python_version()}",
+        "versions": {p: version(p) for p in ("formation-mj", "mujoco", "gymnasium", "pettingzoo",
+                                             "stable_baselines3", "torch", "numpy")},
+    }
+    (target / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    return earlier + wall
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("name", choices=sorted(POLICIES))
+    parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated (default: 0,1,2)")
     parser.add_argument("--timesteps", type=int, default=None, help="override the total (quick checks)")
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dest", default=None, help="where the shipped files go (default assets/policies/NAME)")
+    parser.add_argument("--fresh", action="store_true", help="start over instead of resuming a checkpoint")
     args = parser.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",")]
     config = dict(POLICIES[args.name])
     if args.timesteps is not None:
         config["total_timesteps"] = args.timesteps
-    run = ROOT / "runs" / "shipped" / args.name
-    if run.exists():
-        shutil.rmtree(run)
-    start = time.perf_counter()
-    train_ppo(out_dir=run, seed=args.seed, normalize=True, progress=False, **config)
-    wall = time.perf_counter() - start
     dest = Path(args.dest) if args.dest else ROOT / "assets" / "policies" / args.name
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in SHIPPED_FILES:
-        shutil.copy2(run / name, dest / name)
-    manifest = {
-        "name": args.name,
-        "command": " ".join(["python", "baselines/train_shipped_policies.py", *(argv or sys.argv[1:])]),
-        "config": {k: v for k, v in config.items()}, "seed": args.seed, "normalize": True,
-        "wall_time_s": round(wall, 1),
-        "machine": f"{platform.machine()}, Python {platform.python_version()}",
-        "versions": {p: version(p) for p in ("mujoco", "gymnasium", "pettingzoo", "stable_baselines3",
-                                             "torch", "numpy")},
-    }
-    (dest / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    print(f"{args.name}: {config['total_timesteps']} timesteps in {wall:.0f} s -> {dest}")
+    command = " ".join(["python", "baselines/train_shipped_policies.py", *(argv if argv is not None else sys.argv[1:])])
+    for seed in seeds:
+        wall = train_seed(args.name, seed, config, dest, command, args.fresh)
+        print(f"{args.name} seed {seed}: {config['total_timesteps']} timesteps in {wall:.0f} s -> "
+              f"{dest / f'seed_{seed}'}", flush=True)
     return 0
 
 

@@ -12,11 +12,13 @@
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
                           [--out FILE]
     formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
-    formation-mj compare --task {transport,tracking,follow} --policies P1,P2 [--grid FIELD=V1,V2 ...]
-                         [--grid-file FILE] [--episodes K] [--seed S] [--max-steps N]
-                         [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
+    formation-mj compare --task {transport,tracking,follow} [--policies P1,P2] [--policy-file FILE]
+                         [--grid FIELD=V1,V2 ...] [--grid-file FILE] [--episodes K] [--seed S]
+                         [--max-steps N] [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
                          [--backend ...] [--preset ...] [--n-robots N] [--controller NAME]
-                         [--no-progress]
+                         [--video CELL [--video-policies A,B] [--video-episode J]] [--no-progress]
+    formation-mj tune CONTROLLER --task {transport,follow} [--grid FIELD=V1,V2 ...] [--trials N]
+                      [--episodes K] [--seed S] [--params P1,P2] [--max-steps N] [--out DIR]
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
 (default ``runs/<scenario name>/``). DIR must be new or empty, or hold an earlier run that
@@ -121,6 +123,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="check the scenario slowed by S in (0, 1] (see run --time-scale)")
     _add_training_parsers(sub)
     _add_compare_parser(sub)
+    _add_tune_parser(sub)
     return parser
 
 
@@ -468,26 +471,30 @@ def _evaluate(args) -> int:
 def _add_compare_parser(sub) -> None:
     compare = sub.add_parser("compare", help="compare policies over a grid of conditions")
     compare.add_argument("--task", choices=("transport", "tracking", "follow"), required=True)
-    compare.add_argument("--policies", default="s000_saturated_tracking",
-                         help="comma-separated: controller names, shipped policy names, model "
-                              "files / run folders, or LABEL=PATH (default: "
-                              "s000_saturated_tracking)")
+    compare.add_argument("--policies", default=None,
+                         help="comma-separated NAME or LABEL=NAME: controller names, shipped parameter "
+                              "sets (formation-mj list), shipped policies (a family of seeds is one "
+                              "row), model files / run folders (default: s000_saturated_tracking "
+                              "unless --policy-file is given)")
+    compare.add_argument("--policy-file", metavar="FILE", default=None,
+                         help="TOML file of [[policy]] tables: label, controller or model, params = "
+                              "{...}, observe = 'truth' | 'observations' (formation_mj.rl.contestants)")
     compare.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
                          help="a grid axis (repeatable): a Conditions or channel field, preset, "
                               "or randomize.FIELD=LOW:HIGH,...; default floor_friction="
                               "1.0,0.3,0.1,0.05 x voltage_scale=1.0,0.7,0.5,0.35")
     compare.add_argument("--grid-file", metavar="FILE", default=None,
                          help="TOML file with a [grid] table of axes (--grid axes win)")
-    compare.add_argument("--episodes", type=int, default=10, help="episodes per cell")
+    compare.add_argument("--episodes", type=int, default=10, help="episodes per cell (default: 10)")
     compare.add_argument("--seed", type=int, default=0,
-                         help="episode j of every cell and policy is seeded SEED + j")
+                         help="episode j of every cell and policy is seeded SEED + j (default: 0)")
     compare.add_argument("--max-steps", type=int, default=None,
-                         help="stop every episode after this many steps (quick looks)")
+                         help="stop every episode after this many steps: the horizon (quick looks)")
     compare.add_argument("--out", metavar="DIR", default=None,
                          help="output folder (default: runs/compare_<task>/); an interrupted "
                               "comparison resumes there")
     compare.add_argument("--baseline", default=None,
-                         help="policy the others are compared with (default: the first "
+                         help="policy the difference heatmaps are drawn against (default: the first "
                               "analytical controller)")
     compare.add_argument("--workers", type=int, default=0,
                          help="worker processes (0: in this process)")
@@ -499,8 +506,15 @@ def _add_compare_parser(sub) -> None:
     compare.add_argument("--controller", default=None, metavar="NAME",
                          help="follow: set the task up in this controller's terms "
                               "(follow_v0.CONTROLLER_SETUPS: s001_lpsi, s001_ll, s002_consolini, "
-                              "s003_apf_chain)")
-    compare.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
+                              "s003_apf_chain, s004_fov)")
+    compare.add_argument("--video", metavar="CELL", default=None,
+                         help="transport: after the comparison, render one episode of CELL (its index "
+                              "or FIELD=VALUE,...) for two policies side by side into DIR/video_c<CELL>.mp4")
+    compare.add_argument("--video-policies", metavar="A,B", default=None,
+                         help="the two policies of --video (labels; default: the first learned and "
+                              "the first analytical)")
+    compare.add_argument("--video-episode", type=int, default=0, metavar="J",
+                         help="the episode of --video (default: 0, seeded SEED + J)")
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -517,17 +531,90 @@ def _compare(args) -> int:
     names = {name for name, _ in given}
     axes = [a for a in axes if a[0] not in names] + given
     grid = compare.make_grid(axes or None, where="--grid ")
-    policies = [p.strip() for p in args.policies.split(",")]
+    policies = args.policies if args.policies is not None else \
+        ("" if args.policy_file else "s000_saturated_tracking")
     out = Path(args.out) if args.out is not None else Path("runs") / f"compare_{args.task}"
-    comparison = compare.prepare(args.task, policies, grid, out=out, episodes=args.episodes,
-                                 seed=args.seed, max_steps=args.max_steps, env_kwargs=env_kwargs,
-                                 baseline=args.baseline, resamples=args.resamples)
+    comparison = compare.prepare(args.task, [policies] if policies else [], grid, out=out,
+                                 episodes=args.episodes, seed=args.seed, max_steps=args.max_steps,
+                                 env_kwargs=env_kwargs, baseline=args.baseline, policy_file=args.policy_file)
+    video = None
+    if args.video is not None:
+        video = comparison.video_plan(args.video, args.video_policies, args.video_episode)
+    elif args.video_policies is not None:
+        raise ConfigError("--video-policies", "only with --video CELL")
     cells = len(comparison.cells)
-    print(f"compare {len(comparison.policies)} policies x {cells} cells x {args.episodes} "
-          f"episodes on {args.task} into {out}/ (baseline {comparison.baseline})")
+    print(f"compare {len(comparison.labels)} policies ({len(comparison.policies)} with every seed) x "
+          f"{cells} cells x {args.episodes} episodes on {args.task} into {out}/")
     result = comparison.run(workers=args.workers, ray=args.ray, progress=not args.no_progress)
     print(f"computed {len(result.computed)} tasks, reused {len(result.reused)}; wrote "
-          f"{out}/episodes.csv, cells.csv, report.md, heatmaps/")
+          f"{out}/report.md, episodes.csv, cells.csv, comparisons.csv, heatmaps/")
+    if video is not None:
+        summary = comparison.render_video(video, progress=not args.no_progress)
+        for side in summary["sides"]:
+            print(f"  {side['label']}: {side['end'] or 'ran to the end'}, mean place error "
+                  f"{side['mean_place_error']:.3f} m at t = {side['t_end']:.1f} s")
+        print(f"wrote {summary['out']}")
+    return 0
+
+
+# --- tune (formation_mj.rl.tune) -----------------------------------------------------------------
+def _add_tune_parser(sub) -> None:
+    tune = sub.add_parser("tune", help="tune an analytical controller's parameters with Optuna")
+    tune.add_argument("controller", help="a registered controller (formation-mj list)")
+    tune.add_argument("--task", choices=("transport", "follow", "tracking"), required=True)
+    tune.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
+                      help="a grid axis of the conditions tuned on (repeatable; default "
+                           "floor_friction=1.0,0.1 x voltage_scale=1.0,0.5)")
+    tune.add_argument("--grid-file", metavar="FILE", default=None, help="TOML [grid] table (as compare's)")
+    tune.add_argument("--trials", type=int, default=40, help="Optuna trials (default: 40; trial 0 is the "
+                                                             "paper's set)")
+    tune.add_argument("--episodes", type=int, default=2, help="episodes per cell and trial (default: 2)")
+    tune.add_argument("--seed", type=int, default=10_000,
+                      help="trial episodes are seeded SEED + j, and the sampler SEED (default: 10000, "
+                           "disjoint from compare's 0 ...)")
+    tune.add_argument("--params", default=None, metavar="P1,P2",
+                      help="the parameters to tune (default: every one with a search range)")
+    tune.add_argument("--error-metric", default="rms_error", choices=("rms_error", "max_error", "time_to_5cm"),
+                      help="the objective's error term (default: rms_error)")
+    tune.add_argument("--max-steps", type=int, default=None, help="shorter episodes (quick looks)")
+    tune.add_argument("--workers", type=int, default=0, help="worker processes per trial (0: in this process)")
+    tune.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/tune_<controller>/)")
+    tune.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
+    tune.add_argument("--preset", default=None, help="condition preset under the grid")
+    tune.add_argument("--controller-setup", dest="controller_setup", default=None, metavar="NAME",
+                      help="follow: set the task up in this controller's terms (default: the tuned one's)")
+    tune.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _tune(args) -> int:
+    from formation_mj.rl import compare
+    from formation_mj.rl.tune import tune
+
+    env_kwargs = {k: v for k, v in (("backend", args.backend), ("preset", args.preset)) if v is not None}
+    if args.task == "follow":
+        env_kwargs["controller"] = args.controller_setup or args.controller
+    elif args.controller_setup is not None:
+        raise ConfigError("--controller-setup", "only the follow environment is set up by a controller")
+    if args.workers < 0:
+        raise ConfigError("--workers", f"{args.workers} must be >= 0")
+    axes = compare.load_grid_file(args.grid_file) if args.grid_file else []
+    given = compare.parse_grid_options(args.grid)
+    names = {name for name, _ in given}
+    axes = [a for a in axes if a[0] not in names] + given
+    params = None if args.params is None else [p.strip() for p in args.params.split(",") if p.strip()]
+    out = Path(args.out) if args.out is not None else Path("runs") / f"tune_{args.controller}"
+    record = tune(args.controller, args.task, out=out, trials=args.trials, episodes=args.episodes,
+                  grid=axes or None, seed=args.seed, params=params, max_steps=args.max_steps,
+                  env_kwargs=env_kwargs, error_metric=args.error_metric, workers=args.workers,
+                  progress=not args.no_progress)
+    best, paper = record["best"], record["paper"]
+    print(f"paper's set: success {paper['success']:.2f}, {record['error_metric']} {paper['error']:.4g}, "
+          f"energy {paper['energy']:.3g} J; {paper['guarantee']}")
+    print(f"best of {record['trials']} trials (#{best['trial']}): success {best['success']:.2f}, "
+          f"{record['error_metric']} {best['error']:.4g}, energy {best['energy']:.3g} J; "
+          f"{record['tuned_guarantee']}")
+    print("  " + ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items()))
+    print(f"wrote {out}/params.toml, trials.csv, tuning.json ({record['wall_s']:.0f} s)")
     return 0
 
 
@@ -548,6 +635,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _train(args) if args.command == "train" else _evaluate(args)
         if args.command == "compare":
             return _compare(args)
+        if args.command == "tune":
+            return _tune(args)
         if args.command == "check":
             return _check(args.scenario, args.time_scale)
         return _list()

@@ -48,20 +48,61 @@ def _safe_name(name: str) -> bool:
     return bool(name) and "/" not in name and "\\" not in name and not name.startswith(".")
 
 
-def shipped_policy_path(name: str) -> Path | None:
-    """The model file of the shipped policy ``name`` (``<dir>/<name>/model.zip`` in
-    `POLICY_DIRS`), or None if there is none."""
+def _seed_of(folder: Path) -> int | None:
+    name = folder.name
+    return int(name[5:]) if name.startswith("seed_") and name[5:].isdigit() else None
+
+
+def shipped_policy_members(name: str) -> list[Path]:
+    """The model files of the shipped policy ``name``: a family trained with several seeds
+    (``<dir>/<name>/seed_<s>/model.zip``, sorted by seed) or one model
+    (``<dir>/<name>/model.zip``); [] if there is none."""
     if not _safe_name(name):
-        return None
+        return []
     for folder in POLICY_DIRS:
-        path = folder / name / POLICY_MODEL_FILE
-        if path.is_file():
-            return path
-    return None
+        root = folder / name
+        if not root.is_dir():
+            continue
+        seeds = sorted((s, d) for d in root.iterdir() if d.is_dir() and (s := _seed_of(d)) is not None
+                       and (d / POLICY_MODEL_FILE).is_file())
+        if seeds:
+            return [d / POLICY_MODEL_FILE for _, d in seeds]
+        if (root / POLICY_MODEL_FILE).is_file():
+            return [root / POLICY_MODEL_FILE]
+    return []
+
+
+def shipped_policy_path(name: str) -> Path | None:
+    """The model file of the shipped policy ``name`` — of a family, its first seed's — or
+    None if there is none (`shipped_policy_members` gives every seed)."""
+    members = shipped_policy_members(name)
+    return members[0] if members else None
 
 
 def shipped_policies() -> list[str]:
-    """Names of the shipped policies, sorted."""
+    """Names of the shipped policies (single models and families), sorted."""
     names = {p.parent.name for folder in POLICY_DIRS if folder.is_dir()
              for p in folder.glob(f"*/{POLICY_MODEL_FILE}")}
+    names |= {p.parent.parent.name for folder in POLICY_DIRS if folder.is_dir()
+              for p in folder.glob(f"*/seed_*/{POLICY_MODEL_FILE}") if _seed_of(p.parent) is not None}
     return sorted(names)
+
+
+# Shipped parameter sets of the analytical controllers (tuned with `formation-mj tune`):
+# <PARAMS_DIR>/<name>/params.toml ([params] table, the controller, the task) with the tuning
+# record beside it (trials.csv, tuning.json).
+PARAMS_DIR = ASSETS_DIR / "params"
+PARAM_SET_FILE = "params.toml"
+
+
+def shipped_param_set(name: str) -> Path | None:
+    """The ``params.toml`` of the shipped parameter set ``name``, or None."""
+    if not _safe_name(name):
+        return None
+    path = PARAMS_DIR / name / PARAM_SET_FILE
+    return path if path.is_file() else None
+
+
+def shipped_param_sets() -> list[str]:
+    """Names of the shipped parameter sets, sorted."""
+    return sorted(p.parent.name for p in PARAMS_DIR.glob(f"*/{PARAM_SET_FILE}")) if PARAMS_DIR.is_dir() else []

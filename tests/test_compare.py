@@ -16,7 +16,7 @@ import pytest
 from formation_mj import cli, resources
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import get_robot
-from formation_mj.rl import compare, stats
+from formation_mj.rl import compare, contestants, stats
 
 QUICK = {"episodes": 2, "max_steps": 20, "env_kwargs": {"backend": "kinematic"}}
 GRID_2x2 = [("floor_friction", [1.0, 0.1]), ("voltage_scale", [1.0, 0.35])]
@@ -66,23 +66,14 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-# --- statistics ----------------------------------------------------------------------------
-def test_bootstrap_is_seeded_and_brackets_the_mean():
-    x = np.random.default_rng(1).normal(2.0, 1.0, 20)
-    a, b = stats.bootstrap_mean(x, seed=3), stats.bootstrap_mean(x, seed=3)
-    assert a == b and a.n == 20
-    assert a.low < a.mean < a.high and a.mean == pytest.approx(float(np.mean(x)))
-    assert stats.bootstrap_mean([1.0, None, float("nan")]).n == 1
-    assert math.isnan(stats.bootstrap_mean([]).mean)
-
-
+# --- statistics (the coverage figures: tests/test_stats.py) -------------------------------
 def test_paired_difference_removes_the_shared_spread():
     rng = np.random.default_rng(0)
     shared = rng.normal(0.0, 10.0, 12)  # far larger than the difference
     a, b = shared + 0.5 + rng.normal(0, 0.01, 12), shared
-    diff = stats.paired_difference(a, b)
-    assert diff.excludes(0.0) and diff.mean == pytest.approx(0.5, abs=0.02)
-    assert not (stats.bootstrap_mean(a).low > stats.bootstrap_mean(b).high)  # unpaired: overlap
+    diff = stats.difference(a, b)
+    assert diff.excludes(0.0) and diff.mean == pytest.approx(0.5, abs=0.02) and diff.p < 1e-6
+    assert not (stats.mean_interval(a).low > stats.mean_interval(b).high)  # unpaired: overlap
 
 
 def test_wilson_interval_known_values():
@@ -90,7 +81,7 @@ def test_wilson_interval_known_values():
     assert zero.mean == 0.0 and zero.low == 0.0 and zero.high == pytest.approx(0.2775, abs=1e-4)
     half = stats.wilson_interval(5, 10)
     assert half.low == pytest.approx(0.2366, abs=1e-4) and half.high == pytest.approx(0.7634, abs=1e-4)
-    assert stats.rate([1, 0, None, 1]).n == 3
+    assert stats.rate_interval([1, 0, None, 1]).n == 3
 
 
 def test_energy_of_a_motor_against_its_model():
@@ -124,17 +115,23 @@ def test_grid_shape_columns_and_paired_seeds(tmp_path, transport_model):
     assert set(map(tuple, seeds.values())) == {(5, 6)}
     # same seed, same episode start: the analytical policy's two cells without a physical
     # difference on the kinematic backend give the same numbers
+    assert {r["end_reason"] for r in rows} <= set(compare.END_REASONS.values())
+    assert {r["train_seed"] for r in rows if r["policy"] == "s000_saturated_tracking"} == {""}
+    assert {r["observe"] for r in rows} == {"truth", "observations"}
     cell_rows = _read_csv(out / "cells.csv")
     assert {r["metric"] for r in cell_rows} == set(compare.METRIC_NAMES)
-    ppo = [r for r in cell_rows if r["policy"] == "ppo" and r["metric"] == "rms_error"]
-    assert len(ppo) == 4 and all(r["diff_mean"] != "" and r["baseline"] == "s000_saturated_tracking"
-                                 for r in ppo)
+    assert {r["best"] for r in cell_rows} <= {"0", "1"}
+    pairs = _read_csv(out / "comparisons.csv")
+    rms = [r for r in pairs if r["metric"] == "rms_error"]
+    assert len(rms) == 4 and all(r["policy"] == "ppo" and r["other"] == "s000_saturated_tracking" for r in rms)
+    assert {r["verdict"] for r in pairs} <= {"better", "worse", "same", "withheld"}
     report = (out / "report.md").read_text()
     assert "## rms_error [m]" in report and "| floor_friction \\ voltage_scale |" in report
-    assert "**s000_saturated_tracking" in report  # a winner marked
+    assert "## Contestants" in report and "| L1 | `ppo` | learned" in report and "| A1 |" in report
+    assert "n=2" in report and "## End reasons" in report
     pngs = sorted(p.name for p in (out / "heatmaps").glob("*.png"))
-    assert "diff_rms_error_ppo.png" in pngs and "success_ppo.png" in pngs
-    assert (out / "heatmaps" / "success_ppo.png").read_bytes()[:4] == b"\x89PNG"
+    assert "abs_rms_error.png" in pngs and "abs_success.png" in pngs and "diff_rms_error_ppo.png" in pngs
+    assert (out / "heatmaps" / "abs_success.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_tracking_task_and_randomized_axis_from_a_toml_file(tmp_path):
@@ -148,9 +145,12 @@ def test_tracking_task_and_randomized_axis_from_a_toml_file(tmp_path):
                              **QUICK)
     rows = _read_csv(tmp_path / "t" / "episodes.csv")
     assert len(rows) == 4 * 2 and {r["randomize.payload_mass"] for r in rows} == {"1:3", "1:8"}
-    noisy = [float(r["rms_error"]) for r in rows if r["sensor_noise"] == "0.05"]
-    clean = [float(r["rms_error"]) for r in rows if r["sensor_noise"] == "0.0"]
+    rows = [{k: (float(v) if v not in ("",) and k in ("energy", "return") else v) for k, v in r.items()}
+            for r in rows]
+    noisy = [r["energy"] + r["return"] for r in rows if r["sensor_noise"] == "0.05"]
+    clean = [r["energy"] + r["return"] for r in rows if r["sensor_noise"] == "0.0"]
     assert noisy != clean  # the analytical policy reads the noisy observation
+    assert {r["observe"] for r in rows} == {"observations"}  # Tracking-v0 has no global state
     assert len(result.cells) == 4 * len(compare.METRICS)
 
 
@@ -278,14 +278,14 @@ def test_shipped_policy_by_name(tmp_path, monkeypatch, transport_model):
     assert resources.shipped_policies() == ["ppo_transport"]
     for name in ("missing", "", "../policies/ppo_transport", ".hidden"):
         assert resources.shipped_policy_path(name) is None
-    ref = compare.resolve_policy("ppo_transport", "transport", {"backend": "kinematic"})
+    (ref,) = contestants.resolve({"target": "ppo_transport", "where": "--policies ppo_transport"}, "transport")
     assert ref.kind == "model" and ref.label == "ppo_transport" and Path(ref.target) == shipped
 
 
 def test_model_trained_on_another_task_is_refused(tmp_path):
     model = _dummy_model("tracking", tmp_path / "trk" / "model.zip", {"backend": "kinematic"})
     with pytest.raises(ConfigError) as err:
-        compare.resolve_policy(str(model), "transport", {"backend": "kinematic"})
+        contestants.resolve({"target": str(model), "where": f"--policies {model}"}, "transport")
     assert err.value.field == f"--policies {model}" and "tracking" in err.value.message
 
 

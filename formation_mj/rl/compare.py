@@ -1,58 +1,63 @@
 """Compare policies over a grid of conditions, episode by episode (``formation-mj compare``).
 
-A comparison runs every policy (registered analytical controllers by name, SB3 model files,
-shipped policies by name) on every cell of a grid over condition axes — by default floor
-friction μ ∈ {1.0, 0.3, 0.1, 0.05} × battery ``voltage_scale`` ∈ {1.0, 0.7, 0.5, 0.35} — for
-K episodes per cell, and reports per-episode metrics, per-cell means with intervals, and
-paired differences against a baseline.
+A comparison runs every contestant (`formation_mj.rl.contestants`: analytical controllers
+with the paper's, a tuned or a given parameter set; learned policies, one model or a family
+of training seeds; each stating what it observes) on every cell of a grid over condition
+axes — by default floor friction μ ∈ {1.0, 0.3, 0.1, 0.05} × battery ``voltage_scale`` ∈
+{1.0, 0.7, 0.5, 0.35} — for K episodes per cell (default 10), and reports per-episode
+metrics, per-cell intervals, pairwise verdicts learned vs analytical, and the best policy
+(`formation_mj.rl.verdicts`, `formation_mj.rl.compare_report`).
 
-**Common random numbers.** Episode j of every cell and every policy is reset with seed
-``seed + j``: the same start perturbation, the same randomization draws and the same noise
-sequence wherever the policies' actions do not change them. Differences between policies are
-therefore paired (`formation_mj.rl.stats.paired_difference`), and differences between cells
-come from the conditions, not from other starts. A task's seeds depend only on the episode
-index, never on the worker or the order tasks run in, so in-process, worker-process and Ray
-runs give the same ``episodes.csv``.
+**Common random numbers.** Episode j of every cell and every policy (every seed of a
+family) is reset with seed ``seed + j``: the same start perturbation, the same randomization
+draws and the same noise sequence wherever the policies' actions do not change them.
+Differences between policies are therefore paired, and differences between cells come from
+the conditions, not from other starts. A task's seeds depend only on the episode index,
+never on the worker or the order tasks run in, so in-process, worker-process and Ray runs
+give the same ``episodes.csv``.
 
-**Tasks.** One task = one policy on one cell: `run_task` builds the cell's env, the policy,
-and calls `formation_mj.rl.evaluation.evaluate` once per episode (so that each episode's drawn
-conditions — its torque scale, for the energy — can be read from the env). Each finished
-task is written atomically to ``DIR/tasks/p<policy>_c<cell>.json`` by the driving process;
-``DIR/manifest.json`` holds the comparison's arguments. Run again into the same DIR, only
-the missing tasks are computed; other arguments are refused (`ConfigError`).
+**Tasks.** One task = one policy (one seed of a family) on one cell: `run_task` builds the
+cell's env and the policy, and calls `formation_mj.rl.evaluation.evaluate` once per episode
+(so that each episode's drawn conditions — its torque scale, for the energy — can be read
+from the env). Each finished task is written atomically to ``DIR/tasks/p<policy>_c<cell>.json``
+by the driving process; ``DIR/manifest.json`` holds the comparison's arguments. Run again
+into the same DIR, only the missing tasks are computed; other arguments are refused
+(`ConfigError`).
 
-**Per-episode metrics** (`episode_row`; records of `formation_mj.rl.evaluation.run_episode`):
+**Per-episode metrics** (`episode_row`; records of `formation_mj.rl.evaluation.run_episode`),
+with H the task's horizon (``--max-steps``, else the env's ``max_cycles`` or TimeLimit) and
+the same window for every episode:
 
-- ``rms_error``, ``max_error`` [m]: place error over the last half of the episode (all robots);
-- ``time_to_5cm`` [s]: when every robot came within 5 cm for good (empty: never);
-- ``success``: the episode ran to its end (time limit or ``max_steps``), no divergence, no
-  collision, no flip, box not dropped;
+- ``end_reason``: ``ran_to_end`` (the horizon reached), ``collision``, ``payload_dropped``,
+  ``flipped``, ``diverged``, and Tracking-v0's ``max_distance``; ``success`` = ran to the end
+  with the box on. An episode that ended early is a failure: its error metrics are empty;
+- ``rms_error``, ``max_error`` [m]: place error over t ∈ [H·dt/2, H·dt) (all robots);
+- ``time_to_5cm`` [s]: when every robot came within 5 cm for good (empty: never — censored
+  at the horizon ``horizon_s`` in the statistics); ``reached_5cm`` 1/0;
 - ``payload_dropped``, ``drop_time`` [s] (empty: no drop, or no box on the kinematic backend);
 - ``collisions``: 1 if the episode ended on a collision (the env terminates on the first);
 - ``saturated_fraction``: fraction of motor steps with a saturated motor (robots' mean);
 - ``control_effort``: mean over steps, robots and both components of the squared action
-  (the env's normalized actions in [-1, 1]; what transport_v0's ``w_control`` weighs);
+  (the env's normalized actions in [-1, 1]);
 - ``energy`` [J]: electrical energy Σ_k Σ_motors V·I·Δt with I = (V − K ω)/R' from the
   recorded terminal voltage V at the end of step k, the wheel speed ω at that instant and
-  the robot's `MotorSpec` at the episode's torque scale (R' = R / torque_scale, K =
-  V_nom/ω_0); negative terms (braking that feeds power back) count (`episode_energy`). On
-  the kinematic backend the voltage is K ω, so the energy is 0 (the ideal model has no
-  load);
+  the robot's `MotorSpec` at the episode's torque scale (`episode_energy`); negative terms
+  (braking that feeds power back) count. On the kinematic backend the voltage is K ω, so the
+  energy is 0 (the ideal model has no load);
 - ``max_tilt`` [rad] of the box (empty without a box); ``return`` (team reward summed).
 
-For the statistics, an episode that never came within 5 cm counts with its duration as
-``time_to_5cm`` (a lower bound), so that "never" does not drop out of the mean.
+Each row also names the ``policy`` (the report's row), its ``train_seed`` (empty for an
+analytical controller) and what it ``observe``-d.
 """
 
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -61,16 +66,19 @@ import numpy as np
 from formation_mj.envs.presets import CHANNEL_FIELDS, PRESETS, RANDOMIZABLE, ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
-from formation_mj.resources import shipped_policy_path
-from formation_mj.rl import compare_report, stats
-from formation_mj.rl.compare_report import METRICS, atomic_write, metric_values
+from formation_mj.rl import compare_report
+from formation_mj.rl.compare_report import atomic_write
+from formation_mj.rl.contestants import (PolicyRef, group, load_policy_file, parse_policy_names,
+                                         resolve_all)
 from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
 from formation_mj.rl.tasks import run_tasks
+from formation_mj.rl.verdicts import METRICS, cell_statistics
 
 MANIFEST_FILE = "manifest.json"
 TASKS_DIR = "tasks"
 LOG_FILE = "log.txt"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2
+DEFAULT_EPISODES = 10
 
 DEFAULT_GRID: tuple[tuple[str, tuple], ...] = (
     ("floor_friction", (1.0, 0.3, 0.1, 0.05)),
@@ -81,14 +89,12 @@ DEFAULT_GRID: tuple[tuple[str, tuple], ...] = (
 CONDITION_AXES = tuple(f for f in Conditions.__dataclass_fields__) + tuple(CHANNEL_FIELDS)
 STRING_AXES = ("cone", "speed_loop", "preset")
 RANDOMIZE_PREFIX = "randomize."
-# Keywords of a model's training env that define its observation/action interface: a model
-# is run in the comparison's env with these taken from its train_config.json.
-INTERFACE_KEYS = ("action_mode", "k_neighbors")
-
 
 METRIC_NAMES = tuple(m.name for m in METRICS)
-ROW_COLUMNS = ("policy", "cell", "episode", "seed")  # then the axes, then these:
-ROW_TAIL = ("end", "length", "duration") + METRIC_NAMES
+ROW_COLUMNS = ("policy", "train_seed", "observe", "cell", "episode", "seed")  # then the axes, then:
+ROW_TAIL = ("end_reason", "length", "duration", "horizon_s", "rms_error", "max_error", "time_to_5cm",
+            "reached_5cm", "success", "payload_dropped", "drop_time", "collisions", "saturated_fraction",
+            "control_effort", "energy", "max_tilt", "return")
 
 
 # --- the grid ------------------------------------------------------------------------------
@@ -266,93 +272,6 @@ def cell_env_kwargs(base: Mapping[str, Any], cell: Mapping[str, Any]) -> dict[st
 
 
 # --- policies ------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PolicyRef:
-    """A policy of the comparison: ``kind`` "controller" (``target`` its registered name)
-    or "model" (``target`` the model file's absolute path, ``sha256`` its content, and
-    ``env_kwargs`` the interface keywords from its training run)."""
-
-    label: str
-    kind: str
-    target: str
-    sha256: str = ""
-    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
-
-    def as_json(self) -> dict[str, Any]:
-        return {"label": self.label, "kind": self.kind, "target": self.target,
-                "sha256": self.sha256, "env_kwargs": dict(self.env_kwargs)}
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _model_label(path: Path) -> str:
-    return path.parent.name if path.stem == "model" and path.parent.name else path.stem
-
-
-def resolve_policy(name: str, task: str, env_kwargs: Mapping[str, Any]) -> PolicyRef:
-    """A `PolicyRef` from a name: ``LABEL=PATH`` or a path (an SB3 model file or run
-    folder), a registered controller, or a shipped policy (`shipped_policy_path`). The
-    policy is built once in the task's env to check that it applies (`ConfigError` if
-    not)."""
-    from formation_mj.control.controllers import CONTROLLERS
-
-    field_name = f"--policies {name}"
-    label, _, target = name.partition("=") if "=" in name else ("", "", name)
-    label, target = label.strip(), target.strip()
-    if not target:
-        raise ConfigError("--policies", f"{name!r}: an empty policy name")
-    if not label and target in CONTROLLERS:
-        ref = PolicyRef(target, "controller", target)
-    else:
-        path = shipped_policy_path(target) if "/" not in target and "\\" not in target else None
-        if path is None:
-            candidate = Path(target)
-            if candidate.is_dir():
-                candidate = candidate / "model.zip"
-            elif not candidate.exists() and candidate.with_suffix(".zip").is_file():
-                candidate = candidate.with_suffix(".zip")
-            path = candidate if candidate.is_file() else None
-        if path is None:
-            raise ConfigError(field_name, f"unknown policy: not a registered controller "
-                                          f"({', '.join(CONTROLLERS)}), a shipped policy or a "
-                                          f"model file")
-        path = path.resolve()
-        config = _train_config(path, field_name)
-        trained_on = config.get("env_name")
-        if trained_on is not None and trained_on != task:
-            raise ConfigError(field_name, f"the model was trained on {trained_on!r}, not {task!r}")
-        interface = {k: v for k, v in dict(config.get("env_kwargs", {})).items()
-                     if k in INTERFACE_KEYS and k not in env_kwargs}
-        ref = PolicyRef(label or _model_label(path), "model", str(path), _sha256(path), interface)
-    _check_applies(ref, task, env_kwargs, field_name)
-    return ref
-
-
-def _train_config(path: Path, field_name: str) -> dict:
-    from formation_mj.rl.training import load_config
-
-    try:
-        return load_config(path)
-    except (OSError, ValueError) as err:
-        raise ConfigError(field_name, f"cannot read the model's train_config.json ({err})") from None
-
-
-def _check_applies(ref: PolicyRef, task: str, env_kwargs: Mapping[str, Any], field_name: str) -> None:
-    env = make_env(task, **{**dict(env_kwargs), **dict(ref.env_kwargs)})
-    try:
-        build_policy(ref, env)
-    except ConfigError as err:
-        raise ConfigError(field_name, f"does not apply to {task}: {err}") from None
-    finally:
-        env.close()
-
-
 _MODELS: dict[str, Any] = {}
 
 
@@ -371,11 +290,13 @@ def _load_model(path: str):
 
 
 def build_policy(ref: PolicyRef, env):
-    """The `formation_mj.rl.policies.Policy` of ``ref`` acting in ``env``."""
+    """The `formation_mj.rl.policies.Policy` of ``ref`` acting in ``env``: a controller with
+    its parameters on what ``ref.observe`` says, or the model on its observations."""
     from formation_mj.rl.policies import from_sb3, make
 
     if ref.kind == "controller":
-        return make(ref.target, env)
+        source = "state" if ref.observe == "truth" else "observations"
+        return make(ref.target, env, source=source, **dict(ref.params))
     model = _load_model(ref.target)
     policy = from_sb3(model, env)
     base = policy.task.base
@@ -388,6 +309,21 @@ def build_policy(ref: PolicyRef, env):
     return policy
 
 
+def _check_applies(ref: PolicyRef, task: str, env_kwargs: Mapping[str, Any], where: str) -> None:
+    if ref.kind == "model":
+        try:
+            _load_model(ref.target)
+        except ConfigError as err:
+            raise ConfigError(where, f"cannot load {ref.target}: {err.message}") from None
+    env = make_env(task, **{**dict(env_kwargs), **dict(ref.env_kwargs)})
+    try:
+        build_policy(ref, env)
+    except ConfigError as err:
+        raise ConfigError(where, f"does not apply to {task}: {err}") from None
+    finally:
+        env.close()
+
+
 # --- one task ------------------------------------------------------------------------------
 def task_id(policy_index: int, cell_index: int) -> str:
     return f"p{policy_index:02d}_c{cell_index:03d}"
@@ -395,13 +331,15 @@ def task_id(policy_index: int, cell_index: int) -> str:
 
 def episode_energy(records: Mapping[str, np.ndarray], motor, torque_scale: float,
                    final_wheel_speed: np.ndarray | None = None) -> float:
-    """Σ_k Σ_motors V_k·I_k·Δt_k [J], I_k = (V_k − K ω_{k+1})/(R / torque_scale).
+    """Σ_k Σ_motors P(V_k, ω_{k+1})·Δt_k [J], P = `MotorSpec.electrical_power` (V·(V − Kω)/R',
+    R' = R / torque_scale).
 
     V_k is the voltage the simulator reports for step k — the terminal voltage in the state
     at the end of the step — so it is paired with the wheel speed at that same instant,
     ω_{k+1} (the next record's, and ``final_wheel_speed`` [N, 2] after the last step; the
     last recorded one when it is not given). Δt_k = t_{k+1} − t_k [s]. Each step is counted
-    as if that power held over it (a rectangle rule on the end-of-step state)."""
+    as if that power held over it (a rectangle rule on the end-of-step state); braking that
+    feeds power back counts negative."""
     voltage = np.asarray(records["voltage"], dtype=float)
     if voltage.size == 0:
         return 0.0
@@ -410,31 +348,55 @@ def episode_energy(records: Mapping[str, np.ndarray], motor, torque_scale: float
     after = np.concatenate([speed[1:], last])
     t = np.asarray(records["t"], dtype=float)
     dt = np.diff(np.append(t, float(records["final_t"])))
-    k = motor.motor_constant
-    r = motor.resistance / torque_scale
-    power = voltage * (voltage - k * after) / r  # [T, N, 2] W
+    power = motor.electrical_power(voltage, after, torque_scale)  # [T, N, 2] W
     return float(np.sum(power.sum(axis=(1, 2)) * dt))
 
 
-def episode_row(episode: Mapping[str, Any], motor, torque_scale: float,
+# evaluation's `end` -> the comparison's end_reason
+END_REASONS = {"truncated": "ran_to_end", "max_steps": "ran_to_end", "collision": "collision",
+               "payload_dropped": "payload_dropped", "flipped": "flipped", "diverged": "diverged",
+               "max_distance": "max_distance", "terminated": "terminated"}
+
+
+def window_errors(records: Mapping[str, np.ndarray], horizon_s: float) -> dict[str, Any]:
+    """``rms_error``, ``max_error`` [m] over the records with t ≥ horizon_s / 2 (the second
+    half of the horizon, all robots), and ``time_to_5cm`` [s]: the first time after which
+    every robot stays within 5 cm up to the last record (None: never)."""
+    from formation_mj.pipeline.metrics import SETTLING_THRESHOLD, position_errors, time_below
+
+    t = np.asarray(records["t"], dtype=float)
+    error = position_errors(records["pose"], records["target"])  # [T, N]
+    late = error[t >= horizon_s / 2.0 - 1e-9]
+    times = [time_below(t, error[:, i], SETTLING_THRESHOLD) for i in range(error.shape[1])]
+    reached = None if any(x is None for x in times) else max(times)
+    return {"rms_error": float(np.sqrt(np.mean(late ** 2))) if late.size else None,
+            "max_error": float(late.max()) if late.size else None, "time_to_5cm": reached}
+
+
+def episode_row(episode: Mapping[str, Any], motor, torque_scale: float, horizon_steps: int, dt: float,
                 final_wheel_speed: np.ndarray | None = None) -> dict[str, Any]:
     """The per-episode metrics (module docstring) of one `run_episode` result (with
-    records); ``motor`` the robots' `MotorSpec`, ``torque_scale`` the episode's, and
-    ``final_wheel_speed`` [N, 2] rad/s after the last step (for `episode_energy`)."""
+    records); ``motor`` the robots' `MotorSpec`, ``torque_scale`` the episode's,
+    ``horizon_steps`` × ``dt`` [s] the task's horizon and ``final_wheel_speed`` [N, 2] rad/s
+    after the last step (for `episode_energy`). Error metrics are empty for an episode that
+    did not run to its horizon."""
     m = episode["metrics"]
     records = episode["records"]
     dropped = m.get("payload_dropped")
-    diverged = episode.get("diverged") is not None
-    finished = episode["end"] in ("truncated", "max_steps")
+    reason = END_REASONS.get(episode["end"], episode["end"])
+    success = reason == "ran_to_end" and not dropped
     action = np.asarray(records["action"], dtype=float)
+    horizon_s = horizon_steps * dt
+    errors = window_errors(records, horizon_s) if success else \
+        {"rms_error": None, "max_error": None, "time_to_5cm": None}
     return {
-        "end": episode["end"],
+        "end_reason": reason,
         "length": int(episode["length"]),
         "duration": float(records["final_t"]),
-        "rms_error": float(m["rms_error"]),
-        "max_error": float(m["max_error"]),
-        "time_to_5cm": m.get("time_to_5cm"),
-        "success": int(finished and not diverged and not dropped),
+        "horizon_s": horizon_s,
+        **errors,
+        "reached_5cm": (int(errors["time_to_5cm"] is not None) if success else None),
+        "success": int(success),
         "payload_dropped": None if dropped is None else int(dropped),
         "drop_time": m.get("payload_drop_time"),
         "collisions": int(episode["end"] == "collision"),
@@ -444,6 +406,19 @@ def episode_row(episode: Mapping[str, Any], motor, torque_scale: float,
         "max_tilt": m.get("payload_max_tilt"),
         "return": float(episode["return"]),
     }
+
+
+def env_horizon(env) -> int:
+    """The steps an episode of ``env`` runs when nothing ends it: ``max_cycles`` (transport,
+    follow) or the registered TimeLimit (Tracking-v0)."""
+    base = getattr(env, "unwrapped", env)
+    if "max_cycles" in getattr(base, "params", {}):
+        return int(base.params["max_cycles"])
+    spec = getattr(env, "spec", None)
+    limit = getattr(spec, "max_episode_steps", None)
+    if limit is None:
+        raise ConfigError("env", f"{type(base).__name__} has no horizon (max_cycles or a TimeLimit)")
+    return int(limit)
 
 
 def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
@@ -456,6 +431,7 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
     rows = []
     try:
         policy = build_policy(ref, env)
+        horizon = spec["max_steps"] or env_horizon(env)
         for j in range(spec["episodes"]):
             seed = spec["seed"] + j
             result = evaluate(policy, episodes=1, seed=seed, max_steps=spec["max_steps"])
@@ -465,14 +441,14 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
             # divergence: then the last recorded speed stands in)
             final_speed = None if episode["diverged"] is not None else \
                 np.array(policy.task.base.sim.wheel_speeds(), dtype=float)[policy.task.agent_robots]
-            row = {"policy": ref.label, "cell": spec["cell"], "episode": j, "seed": seed,
-                   **spec["axes"]}
-            row.update(episode_row(episode, policy.task.robot.motor, conditions.torque_scale,
-                                   final_speed))
+            row = {"policy": ref.label, "train_seed": ref.train_seed, "observe": ref.observe,
+                   "cell": spec["cell"], "episode": j, "seed": seed, **spec["axes"]}
+            row.update(episode_row(episode, policy.task.robot.motor, conditions.torque_scale, horizon,
+                                   policy.task.dt, final_speed))
             rows.append(row)
     finally:
         env.close()
-    return {"id": spec["id"], "policy": ref.label, "cell": spec["cell"], "rows": rows,
+    return {"id": spec["id"], "policy": ref.member, "cell": spec["cell"], "rows": rows,
             "seconds": time.perf_counter() - start}
 
 
@@ -483,7 +459,9 @@ def _normal(value):
 
 @dataclass
 class Comparison:
-    """A validated comparison (nothing written yet); `run` computes what is missing."""
+    """A validated comparison (nothing written yet); `run` computes what is missing.
+    ``policies`` holds one `PolicyRef` per policy and training seed (a family's seeds share
+    its label); ``labels`` are the report's rows."""
 
     task: str
     policies: list[PolicyRef]
@@ -494,11 +472,18 @@ class Comparison:
     env_kwargs: dict[str, Any]
     out: Path
     baseline: str
-    resamples: int = stats.DEFAULT_RESAMPLES
 
     @property
     def cells(self) -> list[dict[str, Any]]:
         return self.grid.cells()
+
+    @property
+    def labels(self) -> list[str]:
+        return list(group(self.policies))
+
+    @property
+    def learned(self) -> dict[str, bool]:
+        return {label: members[0].learned for label, members in group(self.policies).items()}
 
     def manifest(self) -> dict[str, Any]:
         """What must match for a resumed run to reuse the task files."""
@@ -508,18 +493,21 @@ class Comparison:
                         "seed": self.seed, "max_steps": self.max_steps,
                         "env_kwargs": self.env_kwargs})
 
-    def _axis_values(self, cell: Mapping[str, Any]) -> dict[str, Any]:
+    def axis_values(self, cell: Mapping[str, Any]) -> dict[str, Any]:
         return {k: _show(v) if isinstance(v, tuple) else v for k, v in cell.items()}
+
+    def cell_kwargs(self, ref: PolicyRef, cell: Mapping[str, Any]) -> dict[str, Any]:
+        """The env keywords ``ref`` runs under in ``cell``."""
+        return cell_env_kwargs({**self.env_kwargs, **dict(ref.env_kwargs)}, cell)
 
     def task_specs(self) -> list[dict[str, Any]]:
         """Every (policy, cell) task as plain data, policies outer, cells inner."""
         specs = []
         for pi, ref in enumerate(self.policies):
-            base = {**self.env_kwargs, **dict(ref.env_kwargs)}
             for ci, cell in enumerate(self.cells):
                 specs.append({"id": task_id(pi, ci), "task": self.task, "policy": ref.as_json(),
-                              "cell": ci, "axes": self._axis_values(cell),
-                              "env_kwargs": cell_env_kwargs(base, cell),
+                              "cell": ci, "axes": self.axis_values(cell),
+                              "env_kwargs": self.cell_kwargs(ref, cell),
                               "episodes": self.episodes, "seed": self.seed,
                               "max_steps": self.max_steps})
         return specs
@@ -540,6 +528,8 @@ class Comparison:
             except (OSError, ValueError) as err:
                 raise ConfigError("--out", f"{manifest}: unreadable ({err})") from None
             new = self.manifest()
+            if not isinstance(old, dict):
+                old = {}
             if old != new:
                 keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
                 raise ConfigError("--out", f"{out} holds a comparison with other arguments "
@@ -565,7 +555,7 @@ class Comparison:
             ray_init: Mapping[str, Any] | None = None) -> "CompareResult":
         """Compute the missing tasks (in-process, on ``workers`` processes, or on Ray at
         ``ray`` = "auto"/"local" or an address), then write episodes.csv, cells.csv,
-        report.md and heatmaps/ (`formation_mj.rl.compare_report`)."""
+        comparisons.csv, report.md and the figures (`formation_mj.rl.compare_report`)."""
         self._check_out()
         self.tasks_dir.mkdir(parents=True, exist_ok=True)
         atomic_write(self.out / MANIFEST_FILE, json.dumps(self.manifest(), indent=2) + "\n")
@@ -591,9 +581,10 @@ class Comparison:
             bar.close()
             log.close()
         rows = self.load_rows()
-        cells = cell_statistics(self, rows)
-        files = compare_report.write_all(self, rows, cells)
-        return CompareResult(self.out, rows, cells, computed, sorted(done & {s["id"] for s in specs}), files)
+        cells, pairs = cell_statistics(self, rows)
+        files = compare_report.write_all(self, rows, cells, pairs)
+        return CompareResult(self.out, rows, cells, pairs, computed, sorted(done & {s["id"] for s in specs}),
+                             files)
 
     def load_rows(self) -> list[dict[str, Any]]:
         """Every episode row from the task files, in (policy, cell, episode) order."""
@@ -607,16 +598,195 @@ class Comparison:
     def row_columns(self) -> tuple[str, ...]:
         return ROW_COLUMNS + self.grid.fields + ROW_TAIL
 
+    # --- what the report says about the set-up ------------------------------------------
+    def _facts(self) -> dict[str, Any]:
+        """The env under the grid's first cell, read once: its physics step, control step,
+        horizon, robots and backend."""
+        cached = getattr(self, "_facts_cache", None)
+        if cached is None:
+            env = make_env(self.task, **cell_env_kwargs(self.env_kwargs, self.cells[0]))
+            try:
+                base = getattr(env, "unwrapped", env)
+                physics = base.sampler.fixed().physics
+                cached = {"physics_timestep": physics.physics_timestep, "control_dt": float(base.params["control_dt"]),
+                          "horizon": self.max_steps or env_horizon(env), "backend": base.params.get("backend"),
+                          "robot": getattr(base.robot, "name", ""),
+                          "robots": len(getattr(base, "possible_agents", [None])),
+                          "conditions": physics}
+            finally:
+                env.close()
+            self._facts_cache = cached
+        return cached
+
+    def physics_timestep(self) -> float:
+        return self._facts()["physics_timestep"]
+
+    def horizon_text(self) -> str:
+        f = self._facts()
+        return f"{f['horizon']} steps of {f['control_dt']:g} s ({f['horizon'] * f['control_dt']:g} s)"
+
+    def fixed_conditions(self) -> str:
+        f = self._facts()
+        gridded = set(self.grid.fields)
+        shown = {k: v for k, v in self.env_kwargs.items()}
+        physics = f["conditions"]
+        parts = [f"{f['robots']} {f['robot']} robots" if self.task != "tracking" else f"one {f['robot']}",
+                 f"backend {f['backend']}", f"preset {self.env_kwargs.get('preset', 'nominal')}",
+                 f"physics step {f['physics_timestep'] * 1000:g} ms", f"control step {f['control_dt']:g} s"]
+        held = ("floor_friction", "voltage_scale", "torque_scale", "castor_friction") + \
+            (("payload_mass",) if self.task == "transport" else ())
+        parts += [f"{name} = {getattr(physics, name):g}" for name in held if name not in gridded]
+        if shown:
+            parts.append(f"env keywords `{json.dumps(shown, sort_keys=True)}`")
+        return ", ".join(parts)
+
+    def controller_facts(self, ref: PolicyRef) -> tuple[dict[str, Any], str]:
+        """(the parameters the controller runs with, what its paper's sufficient conditions
+        say of them) in the env under the grid's first cell."""
+        env = make_env(self.task, **self.cell_kwargs(ref, self.cells[0]))
+        try:
+            policy = build_policy(ref, env)
+            controller = getattr(policy, "controller", None)
+            if controller is None and getattr(policy, "parts", None):
+                controller = policy.parts[0][0]
+            params = controller.params() if controller is not None else dict(policy.params)
+            reports = policy.feasibility if isinstance(policy.feasibility, list) else [policy.feasibility]
+        finally:
+            env.close()
+        conditions = [c for r in reports for c in r.conditions]
+        failed = [c for r in reports for c in r.failed]
+        if not failed:
+            text = f"the paper's sufficient conditions hold ({len(conditions)} checked)"
+        else:
+            text = "leaves the paper's guarantee: " + "; ".join(
+                f"{c.equation} {c.name}: {c.lhs:.4g} {c.relation} {c.rhs:.4g} fails" for c in failed[:3])
+            if len(failed) > 3:
+                text += f"; {len(failed) - 3} more"
+        return params, text
+
+    def effort_lines(self) -> list[str]:
+        """Tuning effort (trials × episodes, from each tuned set's record) beside training
+        effort (timesteps × seeds, wall time)."""
+        from formation_mj.resources import shipped_param_set
+
+        lines = []
+        for label, members in group(self.policies).items():
+            ref = members[0]
+            if ref.kind == "controller" and ref.param_set:
+                path = shipped_param_set(ref.param_set)
+                try:
+                    record = json.loads((path.parent / "tuning.json").read_text())
+                    lines.append(f"- `{label}`: tuned with {record['trials']} trials × {record['episodes_per_trial']} "
+                                 f"episodes = {record['trials'] * record['episodes_per_trial']} episodes "
+                                 f"({record['episodes_per_trial'] * record['trials'] * record.get('steps_per_episode', 0) / 1e6:.3g} M "
+                                 f"env steps, {record.get('wall_s', 0) / 60:.0f} min)")
+                except (OSError, ValueError, KeyError, TypeError, AttributeError):
+                    lines.append(f"- `{label}`: tuned ({ref.param_set}; no readable tuning record)")
+            elif ref.learned:
+                from formation_mj.rl.compare_report import _run_records
+
+                records = [_run_records(m.target) for m in members]
+                steps = [r.get("train_config.json", {}).get("total_timesteps") for r in records]
+                agents = [r.get("train_config.json", {}).get("agents_per_episode", 1) for r in records]
+                walls = [r.get("manifest.json", {}).get("wall_time_s") for r in records]
+                if all(isinstance(x, (int, float)) for x in steps):
+                    env_steps = sum(s / max(int(a or 1), 1) for s, a in zip(steps, agents))
+                    text = (f"- `{label}`: trained with {len(members)} seed(s) × {steps[0] / 1e6:.3g} M agent timesteps "
+                            f"= {env_steps / 1e6:.3g} M env steps")
+                    if all(isinstance(w, (int, float)) for w in walls):
+                        text += f" ({sum(walls) / 60:.0f} min on 2 cores)"
+                    lines.append(text)
+        return (["Effort spent on each side:", "", *lines]) if lines else []
+
+    # --- one cell on video ------------------------------------------------------------------
+    def video_plan(self, cell: str, policies: str | None = None, episode: int = 0) -> dict[str, Any]:
+        """What ``--video`` renders, checked before anything runs: the cell index, the two
+        policies (labels; a family by its first seed), the episode. `ConfigError` for a cell
+        that is not in the grid, an unknown label, an episode outside the comparison."""
+        if self.task != "transport":
+            raise ConfigError("--video", f"the side-by-side video films transport_v0; the task is {self.task}")
+        index = self.find_cell(cell)
+        groups = group(self.policies)
+        if policies is None:
+            learned = [label for label in groups if groups[label][0].learned]
+            analytical = [label for label in groups if not groups[label][0].learned]
+            chosen = (learned[:1] + analytical[:1]) if learned and analytical else list(groups)[:2]
+        else:
+            chosen = [p.strip() for p in policies.split(",")]
+        if len(chosen) != 2 or len(set(chosen)) != 2:
+            raise ConfigError("--video-policies", f"expected two different policies, got {chosen}")
+        for label in chosen:
+            if label not in groups:
+                raise ConfigError("--video-policies", f"{label!r} is not one of the policies: "
+                                                      f"{', '.join(groups)}")
+        if isinstance(episode, bool) or not isinstance(episode, int) or not 0 <= episode < self.episodes:
+            raise ConfigError("--video-episode", f"expected an episode in 0-{self.episodes - 1}, got {episode!r}")
+        return {"cell": index, "policies": [groups[label][0] for label in chosen], "episode": episode,
+                "out": self.out / f"video_c{index:03d}.mp4"}
+
+    def render_video(self, plan: Mapping[str, Any], progress: bool = True) -> dict[str, Any]:
+        """The episode of `video_plan` for its two policies side by side (the same seed, the
+        cell's conditions: `formation_mj.rl.side_by_side`)."""
+        from formation_mj.rl.side_by_side import PolicySpec, side_by_side_video
+
+        cell = self.cells[plan["cell"]]
+        names = {label: tag for label, tag in zip(self.labels, compare_report.tags(self).values())}
+        specs = []
+        for ref in plan["policies"]:
+            shown = f"{names[ref.label]} {ref.label}" + ("" if ref.train_seed is None else f" (seed {ref.train_seed})")
+            specs.append(PolicySpec(ref.member, shown, factory=lambda env, ref=ref: build_policy(ref, env),
+                                    env_kwargs=dict(ref.env_kwargs)))
+        kwargs = cell_env_kwargs(self.env_kwargs, cell)
+        dt = float(kwargs.get("control_dt", self._facts()["control_dt"]))
+        seconds = self._facts()["horizon"] * dt
+        return side_by_side_video(specs[0], specs[1], plan["out"], seconds=seconds, seed=self.seed + plan["episode"],
+                                  progress=progress, env_kwargs=kwargs)
+
+    def find_cell(self, text: str) -> int:
+        """The index of the cell ``text`` names: its index, or ``FIELD=VALUE`` pairs
+        (comma-separated) that pick exactly one cell; `ConfigError` otherwise."""
+        cells = self.cells
+        text = str(text).strip()
+        shown = [", ".join(f"{k}={_show(v)}" for k, v in c.items()) for c in cells]
+        if text.isdigit():
+            index = int(text)
+            if index < len(cells):
+                return index
+            raise ConfigError("--video", f"cell {index} is not in the grid (cells 0-{len(cells) - 1})")
+        wanted = {}
+        for part in filter(None, (p.strip() for p in text.split(","))):
+            name, sep, value = part.partition("=")
+            if not sep or name.strip() not in self.grid.fields:
+                raise ConfigError("--video", f"{part!r}: expected FIELD=VALUE with FIELD one of "
+                                             f"{', '.join(self.grid.fields)}, or a cell index")
+            wanted[name.strip()] = value.strip()
+        matches = [i for i, c in enumerate(cells)
+                   if all(_same(c[k], v) for k, v in wanted.items())]
+        if len(matches) != 1:
+            raise ConfigError("--video", f"{text!r} names {len(matches)} cells; the grid's cells: "
+                                         f"{'; '.join(shown)}")
+        return matches[0]
+
+
+def _same(value, text: str) -> bool:
+    if isinstance(value, float):
+        try:
+            return math.isclose(value, float(text))
+        except ValueError:
+            return False
+    return _show(value) == text
+
 
 @dataclass
 class CompareResult:
-    """What `Comparison.run` produced: the folder, the episode rows, the cell statistics,
-    the task ids computed in this run and those reused from an earlier one, and the files
-    written."""
+    """What `Comparison.run` produced: the folder, the episode rows, the cell statistics, the
+    pairwise comparisons, the task ids computed in this run and those reused from an earlier
+    one, and the files written."""
 
     out: Path
     rows: list[dict[str, Any]]
     cells: list[dict[str, Any]]
+    comparisons: list[dict[str, Any]]
     computed: list[str]
     reused: list[str]
     files: list[Path]
@@ -638,41 +808,6 @@ def _progress(total: int, initial: int, enabled: bool):
     return tqdm(total=total, initial=initial, unit="task", desc="compare", dynamic_ncols=True)
 
 
-# --- statistics per cell -------------------------------------------------------------------
-def cell_statistics(comparison: Comparison, rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """One record per (policy, cell, metric): ``n``, ``mean`` with its 95 % interval
-    (bootstrap; Wilson for 0/1 metrics) and, for every policy but the baseline, the paired
-    difference policy − baseline over the same episodes with its bootstrap interval."""
-    by_key: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
-    for row in rows:
-        by_key.setdefault((row["policy"], row["cell"]), []).append(row)
-    out = []
-    for ci, cell in enumerate(comparison.cells):
-        axes = comparison._axis_values(cell)
-        base_rows = sorted(by_key.get((comparison.baseline, ci), []), key=lambda r: r["episode"])
-        for ref in comparison.policies:
-            mine = sorted(by_key.get((ref.label, ci), []), key=lambda r: r["episode"])
-            for metric in METRICS:
-                values = metric_values(mine, metric.name)
-                if metric.binary:
-                    est = stats.rate(values)
-                else:
-                    est = stats.bootstrap_mean(values, resamples=comparison.resamples,
-                                               seed=comparison.seed)
-                record = {"policy": ref.label, "cell": ci, **axes, "metric": metric.name,
-                          "n": est.n, "mean": est.mean, "ci_low": est.low, "ci_high": est.high,
-                          "baseline": comparison.baseline, "diff_n": None, "diff_mean": None,
-                          "diff_low": None, "diff_high": None}
-                if ref.label != comparison.baseline and base_rows:
-                    diff = stats.paired_difference(values, metric_values(base_rows, metric.name),
-                                                   resamples=comparison.resamples,
-                                                   seed=comparison.seed)
-                    record.update(diff_n=diff.n, diff_mean=diff.mean, diff_low=diff.low,
-                                  diff_high=diff.high)
-                out.append(record)
-    return out
-
-
 # --- building a comparison -----------------------------------------------------------------
 def _positive_int(field_name: str, value, allow_none: bool = False):
     if value is None and allow_none:
@@ -682,18 +817,19 @@ def _positive_int(field_name: str, value, allow_none: bool = False):
     return value
 
 
-def prepare(task: str, policies: Sequence[str], grid: Grid | Iterable | Mapping | None = None, *,
-            out: str | Path, episodes: int = 10, seed: int = 0, max_steps: int | None = None,
+def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable | Mapping | None = None, *,
+            out: str | Path, episodes: int = DEFAULT_EPISODES, seed: int = 0, max_steps: int | None = None,
             env_kwargs: Mapping[str, Any] | None = None, baseline: str | None = None,
-            resamples: int = stats.DEFAULT_RESAMPLES) -> Comparison:
-    """Validate everything and return a `Comparison`; writes nothing. `ConfigError`
-    (naming the field) for an unknown task, policy or grid field, a bad value, a baseline
-    that is not among the policies, or an --out that holds something else."""
+            policy_file: str | Path | None = None) -> Comparison:
+    """Validate everything and return a `Comparison`; writes nothing. ``policies``: names as
+    ``--policies`` takes them (a list, or one comma-separated string), and/or ``policy_file``
+    (`formation_mj.rl.contestants.load_policy_file`). `ConfigError` (naming the field) for an
+    unknown task, policy or grid field, a bad value, a baseline that is not among the
+    policies, or an --out that holds something else."""
     if task not in ENV_NAMES:
         raise ConfigError("--task", f"{task!r} is not one of {', '.join(ENV_NAMES)}")
     episodes = _positive_int("--episodes", episodes)
     max_steps = _positive_int("--max-steps", max_steps, allow_none=True)
-    resamples = _positive_int("--resamples", resamples)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError("--seed", f"expected a non-negative integer, got {seed!r}")
     grid = grid if isinstance(grid, Grid) else make_grid(grid)
@@ -710,33 +846,38 @@ def prepare(task: str, policies: Sequence[str], grid: Grid | Iterable | Mapping 
         except ConfigError as err:
             where = ", ".join(f"{k} = {_show(v)}" for k, v in cell.items())
             raise ConfigError(f"grid ({where})", f"{err.field}: {err.message}") from None
-    names = [p for p in policies]
-    if not names:
-        raise ConfigError("--policies", "no policy given")
-    refs = [resolve_policy(name, task, env_kwargs) for name in names]
-    labels = [r.label for r in refs]
-    for label in labels:
-        if labels.count(label) > 1:
-            raise ConfigError("--policies", f"{label!r} appears twice (name a model LABEL=PATH)")
+    entries = parse_policy_names(policies) if isinstance(policies, str) else \
+        [e for name in policies for e in parse_policy_names(name)]
+    if policy_file is not None:
+        entries += load_policy_file(policy_file)
+    if not entries:
+        raise ConfigError("--policies", "no policy given (--policies or --policy-file)")
+    refs = resolve_all(entries, task)
+    checked = set()
+    for ref in refs:  # every policy and every seed of a family loads and acts in the task's env
+        key = (ref.label, ref.kind, ref.target, json.dumps(dict(ref.env_kwargs), sort_keys=True))
+        if key not in checked:
+            checked.add(key)
+            _check_applies(ref, task, env_kwargs, f"policy {ref.member}")
+    labels = list(group(refs))
     if baseline is None:
         baseline = next((r.label for r in refs if r.kind == "controller"), refs[0].label)
     elif baseline not in labels:
         raise ConfigError("--baseline", f"{baseline!r} is not one of the policies: {', '.join(labels)}")
-    comparison = Comparison(task, refs, grid, episodes, seed, max_steps, env_kwargs, Path(out),
-                            baseline, resamples)
+    comparison = Comparison(task, refs, grid, episodes, seed, max_steps, env_kwargs, Path(out), baseline)
     comparison._check_out()
     return comparison
 
 
-def compare(task: str, policies: Sequence[str], grid=None, *, out: str | Path, episodes: int = 10,
-            seed: int = 0, max_steps: int | None = None, env_kwargs: Mapping[str, Any] | None = None,
-            baseline: str | None = None, workers: int = 0, ray: str | None = None,
-            progress: bool = False, resamples: int = stats.DEFAULT_RESAMPLES,
-            ray_init: Mapping[str, Any] | None = None) -> CompareResult:
+def compare(task: str, policies: Sequence[str] | str = (), grid=None, *, out: str | Path,
+            episodes: int = DEFAULT_EPISODES, seed: int = 0, max_steps: int | None = None,
+            env_kwargs: Mapping[str, Any] | None = None, baseline: str | None = None, workers: int = 0,
+            ray: str | None = None, progress: bool = False, ray_init: Mapping[str, Any] | None = None,
+            policy_file: str | Path | None = None) -> CompareResult:
     """`prepare` and `Comparison.run` in one call; see the module docstring."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ConfigError("--workers", f"expected a non-negative integer, got {workers!r}")
     comparison = prepare(task, policies, grid, out=out, episodes=episodes, seed=seed,
                          max_steps=max_steps, env_kwargs=env_kwargs, baseline=baseline,
-                         resamples=resamples)
+                         policy_file=policy_file)
     return comparison.run(workers=workers, ray=ray, progress=progress, ray_init=ray_init)

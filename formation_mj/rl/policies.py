@@ -328,7 +328,7 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
     if name not in CONTROLLERS:
         raise ConfigError("policy.name", f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
     if getattr(getattr(env, "unwrapped", env), "NAME", None) == "follow_v0":
-        return make_follow(name, env, **params)
+        return make_follow(name, env, source=source, **params)
     task = TaskView(env)
     rule = GAIN_RULES.get(name)
     if rule is None and not params:
@@ -408,9 +408,26 @@ class FollowControllerPolicy(Policy):
 
     uses = ("env.state() robot poses and velocities, infos[agent]['t'], env.formation, "
             "env.params['control_dt']")
+    # controllers whose law reads only the follower's own pose and what it knows of its
+    # predecessor (Observation.known): they can act on each follower's own observation
+    OBSERVATION_LAWS = ("s001_lpsi", "s002_consolini")
 
-    def __init__(self, env, parts, params: Mapping[str, Any]):
+    def __init__(self, env, parts, params: Mapping[str, Any], source: str = "state", name: str = ""):
         super().__init__(env)
+        if source not in ("state", "observations"):
+            raise ConfigError("policy.source", f"unknown value {source!r}; allowed: state, observations")
+        if source == "observations":
+            if name not in self.OBSERVATION_LAWS:
+                raise ConfigError("policy.observe", f"{name} needs more than a follower's own observation "
+                                                    f"holds; allowed: truth (observations: "
+                                                    f"{', '.join(self.OBSERVATION_LAWS)})")
+            if self.task.base.params.get("camera") is not None:
+                raise ConfigError("policy.observe", "with the env's camera the observation has no "
+                                                    "predecessor heading; allowed: truth")
+            self.uses = ("each follower's own observation (predecessor range, bearing, relative "
+                         "heading, its broadcast (v, ω); own (v, ω)), infos[agent]['t'], "
+                         "env.formation, env.params['control_dt']")
+        self.source = source
         self.parts = [(c, tuple(r), dict(m)) for c, r, m in parts]
         self.controller = self.parts[0][0] if len(self.parts) == 1 else None
         self.params = dict(params)
@@ -419,6 +436,8 @@ class FollowControllerPolicy(Policy):
         self.last_output = None
 
     def observe(self, observations, infos) -> Observation:
+        if self.source == "observations":
+            return self._own_views(observations, infos)
         task = self.task
         poses, velocities = task.state_robots()
         extras = {}
@@ -427,12 +446,35 @@ class FollowControllerPolicy(Policy):
             extras["camera"] = {key: np.array(value) for key, value in sample.items()}
         return Observation(task.time(infos), poses, velocities, extras)
 
+    def _own_views(self, observations, infos) -> Observation:
+        """Each follower's view from its own observation, in its own frame (the laws of
+        `OBSERVATION_LAWS` are invariant to the frame): its pose (0, 0, 0), its measured
+        (v, ω), and in ``extras["received"]`` its predecessor at (r cos β, r sin β) with
+        heading Δθ and the (v, ω) the predecessor broadcast. Rows nobody reads stay 0."""
+        task = self.task
+        layout = task.observation_layout
+        n = task.n + 1
+        poses = np.zeros((n, 3))
+        velocities = np.zeros((n, 2))
+        received = np.zeros((n, n, 5))
+        for i, agent in enumerate(task.agents):
+            obs = np.asarray(observations[agent], dtype=float)
+            me, pred = i + 1, int(task.base.follows[i])
+            r, bearing = obs[layout.index("leader_range")], obs[layout.index("leader_bearing")]
+            received[me, pred] = (r * np.cos(bearing), r * np.sin(bearing), obs[layout.index("leader_heading")],
+                                  obs[layout.index("leader_v")], obs[layout.index("leader_omega")])
+            velocities[me] = obs[layout.index("v")], obs[layout.index("omega")]
+        return Observation(task.time(infos), poses, velocities, {"received": received})
+
     @staticmethod
     def _subset(observation: Observation, robots: tuple[int, ...]) -> Observation:
         rows = list(robots)
         if rows == list(range(len(observation.poses))):
             return observation
-        return Observation(observation.t, observation.poses[rows], observation.velocities[rows])
+        extras = {}
+        if "received" in observation.extras:
+            extras["received"] = observation.extras["received"][np.ix_(rows, rows)]
+        return Observation(observation.t, observation.poses[rows], observation.velocities[rows], extras)
 
     def reset(self, observations, infos) -> None:
         full = self.observe(observations, infos)
@@ -545,7 +587,7 @@ def _s004_part(base, params: dict[str, Any], field: str):
     return controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)}
 
 
-def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
+def make_follow(name: str, env, *, source: str = "state", **params: Any) -> FollowControllerPolicy:
     """``name`` (one of `FOLLOW_CONTROLLERS`) acting in a follow_v0 env whose formation is in
     that controller's family (`FOLLOW_FAMILIES`; ``follow_v0.parallel_env(controller=name)``
     sets one up). ``params`` override the controller's defaults:
@@ -571,7 +613,7 @@ def make_follow(name: str, env, **params: Any) -> FollowControllerPolicy:
         raise ConfigError("policy.name", f"{name} keeps the {FOLLOW_FAMILIES[name]!r} formation "
                                          f"family, the env's is {family!r}; build the env with "
                                          f"follow_v0.parallel_env(controller={name!r})")
-    return FollowControllerPolicy(env, _follow_parts(name, base, dict(params)), params)
+    return FollowControllerPolicy(env, _follow_parts(name, base, dict(params)), params, source, name)
 
 
 # --- stable-baselines3 -----------------------------------------------------------------

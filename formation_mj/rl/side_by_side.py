@@ -34,9 +34,9 @@ import argparse
 import math
 import sys
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -61,16 +61,22 @@ OK_COLOR, END_COLOR = (255, 255, 255), (255, 110, 90)
 
 @dataclass
 class PolicySpec:
-    """A policy named on the command line, resolved: a controller name or a loaded SB3
-    model (``model``), with the label shown on its half."""
+    """A policy named on the command line, resolved: a controller name, a loaded SB3 model
+    (``model``) or a ``factory`` env -> Policy (what `formation_mj.rl.compare` hands over),
+    with the label shown on its half and the env keywords its side runs under beyond the
+    video's (``env_kwargs``)."""
 
     name: str
     label: str
     controller: str | None = None
     model: Any = None
+    factory: Callable[[Any], Policy] | None = None
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def bind(self, env) -> Policy:
         """The policy acting in ``env``."""
+        if self.factory is not None:
+            return self.factory(env)
         if self.controller is not None:
             return make(self.controller, env)
         want = env.observation_space(env.possible_agents[0]).shape
@@ -184,12 +190,14 @@ def _overview(env, seconds: float):
     return view, path, marker_z
 
 
-def side_by_side_video(left_policy: str, right_policy: str, out_path: str | Path, seconds: float = 30.0,
-                       preset: str = "slippery", seed: int = 0, labels: Sequence[str | None] = (None, None),
-                       fps: int = 30, *, progress: bool = True, stills: Sequence[float] = (),
-                       stills_dir: str | Path | None = None) -> dict[str, Any]:
-    """Render ``left_policy`` and ``right_policy`` (names, see the module docstring) side by
-    side on transport_v0 with ``preset``, both reset with ``seed``, for ``seconds`` of
+def side_by_side_video(left_policy: str | PolicySpec, right_policy: str | PolicySpec, out_path: str | Path,
+                       seconds: float = 30.0, preset: str = "slippery", seed: int = 0,
+                       labels: Sequence[str | None] = (None, None), fps: int = 30, *, progress: bool = True,
+                       stills: Sequence[float] = (), stills_dir: str | Path | None = None,
+                       env_kwargs: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Render ``left_policy`` and ``right_policy`` (names, see the module docstring, or
+    resolved `PolicySpec`) side by side on transport_v0 with ``preset`` (or the keywords
+    ``env_kwargs``, e.g. a comparison cell's), both reset with ``seed``, for ``seconds`` of
     simulated time at ``fps`` frames a second, into ``out_path`` (mp4, written atomically:
     it appears only when finished). ``labels`` overrides the names shown on each half.
     ``stills``: times [s] whose frames are also saved as PNG in ``stills_dir``.
@@ -209,12 +217,14 @@ def side_by_side_video(left_policy: str, right_policy: str, out_path: str | Path
     if out_path.is_dir():
         raise ConfigError("out", f"{out_path} is a folder")
     labels = list(labels) + [None] * (2 - len(labels))
-    specs = [resolve_policy(left_policy, labels[0]), resolve_policy(right_policy, labels[1])]
-    dt = 0.1
+    specs = [p if isinstance(p, PolicySpec) else resolve_policy(p, label)
+             for p, label in zip((left_policy, right_policy), labels)]
+    base = {"preset": preset} if env_kwargs is None else dict(env_kwargs)
+    dt = float(base.setdefault("control_dt", 0.1))
+    base["max_cycles"] = max(1, int(math.ceil(seconds / dt - 1e-9)))
     sides = []
     for spec in specs:
-        env = transport_v0.parallel_env(preset=preset, control_dt=dt,
-                                        max_cycles=max(1, int(math.ceil(seconds / dt - 1e-9))))
+        env = transport_v0.parallel_env(**{**base, **dict(spec.env_kwargs)})
         sides.append(_Side(spec, env, spec.bind(env)))
     for side in sides:
         side.start(seed)
@@ -267,7 +277,7 @@ def side_by_side_video(left_policy: str, right_policy: str, out_path: str | Path
             side.env.close()
     wall = _time.perf_counter() - started
     return {"out": str(out_path), "frames": frames, "size": [2 * width, height], "fps": fps,
-            "seconds": seconds, "preset": preset, "seed": seed, "wall_s": wall,
+            "seconds": seconds, "preset": base.get("preset", "nominal"), "seed": seed, "wall_s": wall,
             "frames_per_s": frames / wall if wall > 0 else None,
             "sides": [{"policy": s.spec.name, "label": s.spec.label, "steps": s.steps, "end": s.end,
                        "t_end": s.t, "mean_place_error": s.error} for s in sides]}

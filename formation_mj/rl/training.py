@@ -58,6 +58,19 @@ def make_tracking_env(**env_kwargs):
     return gym.make(TRACKING_ID, **env_kwargs)
 
 
+def physics_timestep(env_name: str, env_kwargs: Mapping[str, Any]) -> float:
+    """The MuJoCo step [s] the env ``env_name`` with ``env_kwargs`` runs (its preset's,
+    under its fixed conditions): what a run's ``train_config.json`` records as the physics it
+    was trained on."""
+    from formation_mj.rl.evaluation import make_env
+
+    env = make_env(env_name, **dict(env_kwargs))
+    try:
+        return float(getattr(env, "unwrapped", env).sampler.fixed().physics.physics_timestep)
+    finally:
+        env.close()
+
+
 def _check_env_name(env_name: str) -> str:
     if env_name not in ENV_NAMES:
         raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
@@ -339,6 +352,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             "n_workers": n_workers, "threads": threads, "normalize": isinstance(venv, VecNormalize),
             "ppo_kwargs": dict(ppo_kwargs or {}), "total_timesteps": total_timesteps,
             "agents_per_episode": agents_per_episode,
+            "physics_timestep": physics_timestep(env_name, env_kwargs),
         }
         if checkpoint is not None:
             config["ppo_kwargs"] = saved.get("ppo_kwargs", {})  # a resumed model keeps its own

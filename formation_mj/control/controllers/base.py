@@ -82,6 +82,8 @@ class Param:
         meaning: what it is, with the equation it enters (e.g. ``seed 000 (7)``).
         low, high: the allowed range; ``low_inclusive``, ``high_inclusive`` close its ends.
             The default range (0, inf] is that of a gain.
+        search: (low, high), the finite range ``formation-mj tune`` searches (log-uniform,
+            inside the allowed range); None: the parameter is not tuned.
     """
 
     default: float
@@ -91,6 +93,7 @@ class Param:
     high: float = math.inf
     low_inclusive: bool = False
     high_inclusive: bool = True
+    search: tuple[float, float] | None = None
 
     def read(self, field: str, value: Any) -> float:
         """``value`` as a float inside the range; `ConfigError` naming ``field`` if not."""

@@ -70,12 +70,16 @@ class SaturatedTracking(Controller):
     name = "s000_saturated_tracking"
     equations = "seed 000 (2), (6)-(10), (14)-(19)"
     PARAMS = {
-        "v_max": Param(0.52, "m/s", "maximum translational speed, seed 000 (7)"),
-        "omega_max": Param(11.5, "rad/s", "maximum angular speed, seed 000 (8)"),
-        "eta_v": Param(10.0, "1/m", "distance gain, seed 000 (7)"),
-        "eta_omega": Param(10.0, "1/rad", "heading gain, seed 000 (8)"),
-        "Omega_max": Param(7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)"),
-        "epsilon_theta": Param(0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)"),
+        # search ranges (formation-mj tune) sized for the TurtleBot3 Burger of the transport
+        # task (wheel budget 0.22 m/s, the paper's set η_v = 6.2, η_ω = 10, Ω_max = 0.5)
+        "v_max": Param(0.52, "m/s", "maximum translational speed, seed 000 (7)", search=(0.08, 0.2)),
+        "omega_max": Param(11.5, "rad/s", "maximum angular speed, seed 000 (8)", search=(0.5, 2.8)),
+        "eta_v": Param(10.0, "1/m", "distance gain, seed 000 (7)", search=(1.0, 200.0)),
+        "eta_omega": Param(10.0, "1/rad", "heading gain, seed 000 (8)", search=(1.0, 100.0)),
+        "Omega_max": Param(7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)",
+                           search=(0.05, 2.0)),
+        "epsilon_theta": Param(0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)",
+                               search=(0.005, 0.5)),
     }
 
     def __init__(self, reference, formation: CircularFormation | None = None,

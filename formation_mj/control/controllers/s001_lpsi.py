@@ -154,8 +154,10 @@ class LPsiFormation(LeaderRobots):
     PARAMS = {
         "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), "
                              "(4.12)", high=1e3),
-        "alpha1": Param(0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2", high=1e3),
-        "alpha2": Param(0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2", high=1e3),
+        "alpha1": Param(0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2", high=1e3,
+                        search=(0.05, 20.0)),
+        "alpha2": Param(0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2", high=1e3,
+                        search=(0.05, 20.0)),
     }
     TABLE_KEYS = ("leader", "pairs")
 
