@@ -289,17 +289,28 @@ def _list() -> int:
         print(f"  {path.stem:30s} {description}")
     import json
 
-    from formation_mj.resources import POLICIES_DIR, shipped_policies
+    from formation_mj.resources import (PARAMS_DIR, shipped_param_sets, shipped_policies,
+                                        shipped_policy_members)
 
-    print("shipped policies:")
+    print("shipped policies (families of training seeds):")
     for name in shipped_policies():
+        members = shipped_policy_members(name)
         try:
-            config = json.loads((POLICIES_DIR / name / "manifest.json").read_text())["config"]
+            config = json.loads((members[0].parent / "manifest.json").read_text())["config"]
             text = (f"{config['env_name']}, {config['total_timesteps']:,} timesteps"
-                    + (f", randomize {config['env_kwargs']['randomize']}"
+                    + (f", randomize {', '.join(config['env_kwargs']['randomize'])}"
                        if config["env_kwargs"].get("randomize") else ""))
-        except (OSError, KeyError, ValueError):
+        except (OSError, KeyError, ValueError, TypeError):
             text = ""
+        print(f"  {name:30s} {len(members)} seed{'s' if len(members) != 1 else ''}; {text}")
+    print("shipped parameter sets (formation-mj tune):")
+    for name in shipped_param_sets():
+        try:
+            table = tomllib.loads((PARAMS_DIR / name / "params.toml").read_text())
+            text = f"{table['controller']} on {table.get('task', '?')}: " + ", ".join(
+                f"{k} = {v:.4g}" for k, v in table["params"].items())
+        except (OSError, KeyError, ValueError, TypeError, tomllib.TOMLDecodeError):
+            text = "(unreadable)"
         print(f"  {name:30s} {text}")
     return 0
 

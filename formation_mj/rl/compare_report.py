@@ -465,7 +465,7 @@ def _pareto(path: Path, comparison, index) -> bool:
     for k, d in enumerate(down):
         ax = axes[0][k]
         for p, label in enumerate(comparison.labels):
-            xs, ys, xerr, yerr = [], [], [[], []], [[], []]
+            xs, ys, xerr, yerr, names_at = [], [], [[], []], [[], []], []
             for ci, cell in enumerate(comparison.cells):
                 if _value_text(cell[down_field]) != _value_text(d):
                     continue
@@ -474,6 +474,7 @@ def _pareto(path: Path, comparison, index) -> bool:
                     continue
                 xs.append(e["mean"])
                 ys.append(r["mean"])
+                names_at.append(", ".join(_value_text(cell[f]) for f in grid.fields[1:]))
                 for err, entry in ((xerr, e), (yerr, r)):
                     low, high = entry["ci_low"], entry["ci_high"]
                     err[0].append(max(entry["mean"] - low, 0) if low is not None and math.isfinite(low) else 0)
@@ -481,17 +482,29 @@ def _pareto(path: Path, comparison, index) -> bool:
             if xs:
                 ax.errorbar(xs, ys, xerr=xerr, yerr=yerr, fmt="o", ms=4, capsize=2, lw=0.8,
                             color=colors(p % 10), label=f"{names[label]} {label}")
+                for x, y, text in zip(xs, ys, names_at):  # which cell of the other axes
+                    if text:
+                        ax.annotate(text, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=5.5,
+                                    color=colors(p % 10))
         positive = all(index[(label, ci, "energy")]["mean"] > 0 for label in comparison.labels
                        for ci in range(len(comparison.cells)) if index[(label, ci, "energy")]["n"])
         if positive:
+            from matplotlib.ticker import FuncFormatter, LogLocator
+
             ax.set_xscale("log")
+            plain = FuncFormatter(lambda v, _: f"{v:g}")
+            ax.xaxis.set_major_formatter(plain)
+            ax.xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+            ax.xaxis.set_minor_formatter(plain)
+            ax.tick_params(axis="x", which="both", labelsize=7)
         ax.set_title(f"{down_field} = {_value_text(d)}", fontsize=8)
         ax.set_xlabel("energy [J]" + (" (log)" if positive else ""))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("RMS place error [m], completed episodes")
     axes[0][-1].legend(fontsize=6, loc="best")
-    fig.suptitle("error against energy: each point one cell of the other axes (95 % intervals); lower left is better",
-                 fontsize=8)
+    others = ", ".join(f for f in grid.fields[1:])
+    fig.suptitle(f"error against energy, 95 % intervals; each point one cell{f' (labelled {others})' if others else ''}; "
+                 "lower left is better", fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True

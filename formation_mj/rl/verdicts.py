@@ -107,7 +107,14 @@ def matrix(rows: Sequence[Mapping[str, Any]], metric: Metric, episodes: int) -> 
 
 
 def estimate(values: np.ndarray, metric: Metric) -> stats.Estimate:
-    return stats.rate_interval(values) if metric.binary else stats.mean_interval(values)
+    """The mean (rate) and interval of ``metric``'s values; the interval of a metric that
+    cannot be negative is cut at 0 (which only adds coverage)."""
+    if metric.binary:
+        return stats.rate_interval(values)
+    est = stats.mean_interval(values)
+    if metric.name != "return" and math.isfinite(est.low) and est.low < 0.0:
+        est = stats.Estimate(est.mean, 0.0, est.high, est.n, est.seeds, est.p, est.df)
+    return est
 
 
 def seed_spread(values: np.ndarray) -> tuple[float | None, float | None]:
