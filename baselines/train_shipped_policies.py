@@ -55,9 +55,9 @@ RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.
                        "castor_friction": [0.02, 0.5], "sensor_noise": [0.0, 0.05], "action_delay": [0, 3],
                        "packet_loss": [0.0, 0.5]}
 POLICIES = {
-    "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=1_500_000,
+    "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=3_000_000,
                                   env_kwargs={}, ppo_kwargs=PPO),
-    "ppo_transport_randomized": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=2_000_000,
+    "ppo_transport_randomized": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=3_000_000,
                                      env_kwargs={"randomize": RANDOMIZE_TRANSPORT}, ppo_kwargs=PPO),
     "ppo_follow_randomized": dict(env_name="follow", n_envs=16, n_workers=0, total_timesteps=2_400_000,
                                   env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],

@@ -593,7 +593,8 @@ def _add_tune_parser(sub) -> None:
     tune.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
     tune.add_argument("--preset", default=None, help="condition preset under the grid")
     tune.add_argument("--controller-setup", dest="controller_setup", default=None, metavar="NAME",
-                      help="follow: set the task up in this controller's terms (default: the tuned one's)")
+                      help="follow: set the task up in this controller's terms (follow_v0.CONTROLLER_SETUPS; "
+                           "default: follow_v0's defaults, the l-psi column behind a random path)")
     tune.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -602,8 +603,8 @@ def _tune(args) -> int:
     from formation_mj.rl.tune import tune
 
     env_kwargs = {k: v for k, v in (("backend", args.backend), ("preset", args.preset)) if v is not None}
-    if args.task == "follow":
-        env_kwargs["controller"] = args.controller_setup or args.controller
+    if args.task == "follow" and args.controller_setup is not None:
+        env_kwargs["controller"] = args.controller_setup
     elif args.controller_setup is not None:
         raise ConfigError("--controller-setup", "only the follow environment is set up by a controller")
     if args.workers < 0:
@@ -617,7 +618,7 @@ def _tune(args) -> int:
     record = tune(args.controller, args.task, out=out, trials=args.trials, episodes=args.episodes,
                   grid=axes or None, seed=args.seed, params=params, max_steps=args.max_steps,
                   env_kwargs=env_kwargs, error_metric=args.error_metric, workers=args.workers,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, command=" ".join(["formation-mj", *sys.argv[1:]]))
     best, paper = record["best"], record["paper"]
     print(f"paper's set: success {paper['success']:.2f}, {record['error_metric']} {paper['error']:.4g}, "
           f"energy {paper['energy']:.3g} J; {paper['guarantee']}")

@@ -20,7 +20,7 @@ from formation_mj.physics.robots import ASSETS_DIR, ROBOTS, RobotSpec
 from formation_mj.physics.scene import build_scene, robot_prefix
 
 TOL = 1e-6
-NON_ROBOT_FOLDERS = {"arenas", "payloads", "policies"}
+NON_ROBOT_FOLDERS = {"arenas", "params", "payloads", "policies"}
 ROBOT_NAMES = sorted(ROBOTS)
 REQUIRED = {
     mujoco.mjtObj.mjOBJ_JOINT: ["root", "left_wheel", "right_wheel"],

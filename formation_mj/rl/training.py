@@ -242,6 +242,21 @@ def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: d
     return venv, 1
 
 
+def _cut_curve(path: Path, timesteps: int) -> None:
+    """Drop the learning-curve rows past ``timesteps``: an interrupted run wrote them after its
+    last checkpoint, and the resumed run learns that stretch again."""
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    kept = [rows[0]] + [r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) <= timesteps]
+    if len(kept) != len(rows):
+        with path.open("w", newline="") as f:
+            csv.writer(f).writerows(kept)
+
+
 def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: int = 0,
               n_envs: int = 2, n_workers: int = 0, env_kwargs: Mapping[str, Any] | None = None,
               resume: bool = False, ppo_kwargs: Mapping[str, Any] | None = None,
@@ -336,6 +351,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
                              tensorboard_log=str(out_dir / "tb"), verbose=verbose)
             # fresh, reproducible randomness for the continued part
             model.set_random_seed(seed + model.num_timesteps)
+            _cut_curve(out_dir / CURVE_FILE, model.num_timesteps)
         else:
             if normalize:
                 venv = VecNormalize(venv, gamma=dict(DEFAULT_PPO_KWARGS,

@@ -99,8 +99,9 @@ def _check_out(out: Path) -> None:
 def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episodes: int = 2,
          grid=None, seed: int = TUNE_SEED, params: Sequence[str] | None = None, max_steps: int | None = None,
          env_kwargs: Mapping[str, Any] | None = None, error_metric: str = "rms_error", workers: int = 0,
-         progress: bool = True) -> dict[str, Any]:
-    """Run the study (module docstring); returns the ``tuning.json`` record."""
+         progress: bool = True, command: str = "") -> dict[str, Any]:
+    """Run the study (module docstring); returns the ``tuning.json`` record (``command``: the
+    command line that ran it, recorded there)."""
     import optuna
 
     from formation_mj.control.controllers import CONTROLLERS
@@ -166,7 +167,7 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     full, guarantee = comparison.controller_facts(comparison.policies[0])
     steps = comparison._facts()["horizon"]
     record = {
-        "controller": controller, "task": task, "trials": trials, "episodes_per_trial": episodes * len(grid.cells()),
+        "command": command, "controller": controller, "task": task, "trials": trials, "episodes_per_trial": episodes * len(grid.cells()),
         "episodes_per_cell": episodes, "steps_per_episode": steps, "grid": grid.as_json(), "seeds": [seed, seed + episodes - 1],
         "env_kwargs": dict(env_kwargs or {}), "search": {k: list(v) for k, v in space.items()},
         "objective": f"{FAIL_WEIGHT:g}·(1 − success rate) + mean {error_metric} over completed episodes + "
