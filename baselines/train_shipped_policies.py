@@ -13,9 +13,12 @@ Every shipped policy is a family of training seeds: each seed trains PPO
 ``runs/shipped/<name>/seed_<s>/`` — resumed from its latest checkpoint when one is there (an
 interrupted training loses at most ``checkpoint_every`` timesteps; ``--fresh`` starts over) —
 and what a user needs is copied into ``--dest`` (default ``assets/policies/<name>/``) under
-``seed_<s>/``: ``model.zip``, ``vecnormalize.pkl``, ``train_config.json`` (with the physics
-step it trained on), ``learning_curve.csv`` and ``manifest.json`` (this exact command, the
-package versions, timesteps, wall time, the final mean return).
+``seed_<s>/``: the policy in the safe format (``policy.json``, ``policy_weights.pt``,
+``obs_normalization.npz``: no pickle, `formation_mj.rl.policy_files`), ``train_config.json``
+(with the physics step it trained on), ``learning_curve.csv`` and ``manifest.json`` (this exact
+command, the package versions, timesteps, wall time, the final mean return). SB3's
+``model.zip`` and ``vecnormalize.pkl`` stay in the run folder (``--resume`` and ``evaluate
+--allow-pickle`` read them). ``--ship-only`` copies finished runs without training.
 
 The rewards are the envs' defaults, energy and action-rate terms included (``w_energy`` = 2
 per joule, ``w_action_rate`` = 0.05), on the envs' 10 ms physics:
@@ -48,7 +51,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout too
 
-from formation_mj.rl.training import latest_checkpoint, train_ppo  # noqa: E402
+from formation_mj.rl.policy_files import is_safe  # noqa: E402
+from formation_mj.rl.training import convert_to_safe, latest_checkpoint, train_ppo  # noqa: E402
 
 PPO = {"n_steps": 64, "batch_size": 256}
 RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.0], "payload_mass": [1.0, 10.0],
@@ -69,7 +73,10 @@ POLICIES = {
     "ppo_tracking": dict(env_name="tracking", n_envs=8, threads=1, total_timesteps=600_000, env_kwargs={},
                          ppo_kwargs={"n_steps": 256, "batch_size": 256}),
 }
-SHIPPED_FILES = ("model.zip", "vecnormalize.pkl", "train_config.json", "learning_curve.csv")
+# what is shipped: the safe format (no pickle, formation_mj.rl.policy_files) and the records;
+# SB3's model.zip and vecnormalize.pkl stay in the run folder
+SHIPPED_FILES = ("policy.json", "policy_weights.pt", "obs_normalization.npz", "train_config.json",
+                 "learning_curve.csv")
 
 
 def _final_return(curve: Path) -> float | None:
@@ -81,21 +88,29 @@ def _final_return(curve: Path) -> float | None:
         return None
 
 
-def train_seed(name: str, seed: int, config: dict, dest: Path, command: str, fresh: bool) -> float:
+def train_seed(name: str, seed: int, config: dict, dest: Path, command: str, fresh: bool,
+               ship_only: bool = False) -> float:
     run = ROOT / "runs" / "shipped" / name / f"seed_{seed}"
-    if fresh and run.exists():
-        shutil.rmtree(run)
-    resume = latest_checkpoint(run) is not None
-    start = time.perf_counter()
-    train_ppo(out_dir=run, seed=seed, normalize=True, progress=False, resume=resume, **config)
-    wall = time.perf_counter() - start
-    earlier = 0.0
     stamp = run / "wall_time_s.json"
-    if resume and stamp.exists():  # the time an interrupted run had already spent
-        earlier = float(json.loads(stamp.read_text()).get("wall_time_s", 0.0))
-    stamp.write_text(json.dumps({"wall_time_s": earlier + wall}) + "\n")
+    if ship_only:  # a finished run: (convert and) copy it
+        wall, earlier = 0.0, float(json.loads(stamp.read_text()).get("wall_time_s", 0.0))
+    else:
+        if fresh and run.exists():
+            shutil.rmtree(run)
+        resume = latest_checkpoint(run) is not None
+        start = time.perf_counter()
+        train_ppo(out_dir=run, seed=seed, normalize=True, progress=False, resume=resume, **config)
+        wall = time.perf_counter() - start
+        earlier = 0.0
+        if resume and stamp.exists():  # the time an interrupted run had already spent
+            earlier = float(json.loads(stamp.read_text()).get("wall_time_s", 0.0))
+        stamp.write_text(json.dumps({"wall_time_s": earlier + wall}) + "\n")
+    if not is_safe(run):  # a run of an older train_ppo: its own SB3 files, converted here
+        convert_to_safe(run / "model.zip", allow_pickle=True)
     target = dest / f"seed_{seed}"
     target.mkdir(parents=True, exist_ok=True)
+    for file in ("model.zip", "vecnormalize.pkl"):  # an earlier layout's pickles go
+        (target / file).unlink(missing_ok=True)
     for file in SHIPPED_FILES:
         shutil.copy2(run / file, target / file)
     manifest = {
@@ -117,6 +132,8 @@ def main(argv=None) -> int:
     parser.add_argument("--timesteps", type=int, default=None, help="override the total (quick checks)")
     parser.add_argument("--dest", default=None, help="where the shipped files go (default assets/policies/NAME)")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming a checkpoint")
+    parser.add_argument("--ship-only", action="store_true",
+                        help="train nothing: copy the finished runs in runs/shipped/NAME/ into --dest")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     config = dict(POLICIES[args.name])
@@ -125,7 +142,7 @@ def main(argv=None) -> int:
     dest = Path(args.dest) if args.dest else ROOT / "assets" / "policies" / args.name
     command = " ".join(["python", "baselines/train_shipped_policies.py", *(argv if argv is not None else sys.argv[1:])])
     for seed in seeds:
-        wall = train_seed(args.name, seed, config, dest, command, args.fresh)
+        wall = train_seed(args.name, seed, config, dest, command, args.fresh, args.ship_only)
         print(f"{args.name} seed {seed}: {config['total_timesteps']} timesteps in {wall:.0f} s -> "
               f"{dest / f'seed_{seed}'}", flush=True)
     return 0

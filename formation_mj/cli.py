@@ -65,6 +65,9 @@ DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
 # side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
 DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_randomized", seconds=20.0,
                     preset="slippery", seed=0)
+ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and loading one "
+                     "runs whatever code it carries (only for files you trust; run folders in the safe "
+                     "format, policy.json, need no such flag)")
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
 EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
@@ -354,7 +357,8 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     evaluate = sub.add_parser("evaluate", help="evaluate a saved PPO model")
-    evaluate.add_argument("model", help="model .zip (or its run folder)")
+    evaluate.add_argument("model", help="run folder (the safe format: policy.json), its policy.json, or an "
+                                         "SB3 .zip (with --allow-pickle)")
     evaluate.add_argument("--episodes", type=int, default=10)
     evaluate.add_argument("--seed", type=int, default=0)
     evaluate.add_argument("--preset", default=None,
@@ -363,6 +367,7 @@ def _add_training_parsers(sub) -> None:
                           help="simulator backend (default: the training run's)")
     evaluate.add_argument("--out", metavar="FILE", default=None,
                           help="JSON result file (default: <run>/evaluation_<preset>_<seed>.json)")
+    evaluate.add_argument("--allow-pickle", action="store_true", help=ALLOW_PICKLE_HELP)
 
 
 def _env_overrides(args, task: str | None = None) -> dict:
@@ -452,7 +457,7 @@ def _evaluate(args) -> int:
     if args.out is not None and Path(args.out).is_dir():
         raise ConfigError("--out", f"{args.out} is a folder; give a file name")
     result = evaluate_sb3(args.model, episodes=args.episodes, seed=args.seed,
-                          env_overrides=_env_overrides(args))
+                          env_overrides=_env_overrides(args), allow_pickle=args.allow_pickle)
     path = _evaluation_file(args, result)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -526,6 +531,7 @@ def _add_compare_parser(sub) -> None:
                               "the first analytical)")
     compare.add_argument("--video-episode", type=int, default=0, metavar="J",
                          help="the episode of --video (default: 0, seeded SEED + J)")
+    compare.add_argument("--allow-pickle", action="store_true", help=ALLOW_PICKLE_HELP)
     compare.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -547,7 +553,8 @@ def _compare(args) -> int:
     out = Path(args.out) if args.out is not None else Path("runs") / f"compare_{args.task}"
     comparison = compare.prepare(args.task, [policies] if policies else [], grid, out=out,
                                  episodes=args.episodes, seed=args.seed, max_steps=args.max_steps,
-                                 env_kwargs=env_kwargs, baseline=args.baseline, policy_file=args.policy_file)
+                                 env_kwargs=env_kwargs, baseline=args.baseline, policy_file=args.policy_file,
+                                 allow_pickle=args.allow_pickle)
     video = None
     if args.video is not None:
         video = comparison.video_plan(args.video, args.video_policies, args.video_episode)

@@ -28,6 +28,17 @@ SCENARIOS_DIR = _data_dir("envs")
 POLICIES_DIR = ASSETS_DIR / "policies"
 POLICY_DIRS = (POLICIES_DIR,)
 POLICY_MODEL_FILE = "model.zip"
+# a policy folder holds the safe format's description (formation_mj.rl.policy_files) or an
+# SB3 zip; a member is named by the first of these it has
+POLICY_FILES = ("policy.json", POLICY_MODEL_FILE)
+
+
+def policy_file(folder: Path) -> Path | None:
+    """The file that names the policy in ``folder`` (`POLICY_FILES`), or None."""
+    for name in POLICY_FILES:
+        if (folder / name).is_file():
+            return folder / name
+    return None
 
 
 def shipped_scenarios() -> list[Path]:
@@ -54,21 +65,22 @@ def _seed_of(folder: Path) -> int | None:
 
 
 def shipped_policy_members(name: str) -> list[Path]:
-    """The model files of the shipped policy ``name``: a family trained with several seeds
-    (``<dir>/<name>/seed_<s>/model.zip``, sorted by seed) or one model
-    (``<dir>/<name>/model.zip``); [] if there is none."""
+    """The policy files (`policy_file`) of the shipped policy ``name``: a family trained with
+    several seeds (``<dir>/<name>/seed_<s>/``, sorted by seed) or one policy
+    (``<dir>/<name>/``); [] if there is none."""
     if not _safe_name(name):
         return []
     for folder in POLICY_DIRS:
         root = folder / name
         if not root.is_dir():
             continue
-        seeds = sorted((s, d) for d in root.iterdir() if d.is_dir() and (s := _seed_of(d)) is not None
-                       and (d / POLICY_MODEL_FILE).is_file())
+        seeds = sorted((s, f) for d in root.iterdir() if d.is_dir() and (s := _seed_of(d)) is not None
+                       and (f := policy_file(d)) is not None)
         if seeds:
-            return [d / POLICY_MODEL_FILE for _, d in seeds]
-        if (root / POLICY_MODEL_FILE).is_file():
-            return [root / POLICY_MODEL_FILE]
+            return [f for _, f in seeds]
+        single = policy_file(root)
+        if single is not None:
+            return [single]
     return []
 
 
@@ -80,11 +92,11 @@ def shipped_policy_path(name: str) -> Path | None:
 
 
 def shipped_policies() -> list[str]:
-    """Names of the shipped policies (single models and families), sorted."""
-    names = {p.parent.name for folder in POLICY_DIRS if folder.is_dir()
-             for p in folder.glob(f"*/{POLICY_MODEL_FILE}")}
-    names |= {p.parent.parent.name for folder in POLICY_DIRS if folder.is_dir()
-              for p in folder.glob(f"*/seed_*/{POLICY_MODEL_FILE}") if _seed_of(p.parent) is not None}
+    """Names of the shipped policies (single policies and families), sorted."""
+    names = set()
+    for folder in POLICY_DIRS:
+        if folder.is_dir():
+            names |= {d.name for d in folder.iterdir() if d.is_dir() and shipped_policy_members(d.name)}
     return sorted(names)
 
 

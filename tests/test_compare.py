@@ -17,14 +17,16 @@ from formation_mj import cli, resources
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import get_robot
 from formation_mj.rl import compare, contestants, stats
+from formation_mj.rl.policy_files import SAFE_FILES, save_safe
 
 QUICK = {"episodes": 2, "max_steps": 20, "env_kwargs": {"backend": "kinematic"}}
 GRID_2x2 = [("floor_friction", [1.0, 0.1]), ("voltage_scale", [1.0, 0.35])]
 
 
 def _dummy_model(task: str, path: Path, env_kwargs=None) -> Path:
-    """An untrained PPO with the task's spaces, saved at ``path`` (with a train_config.json
-    beside it when ``env_kwargs`` is given)."""
+    """An untrained PPO with the task's spaces, saved at ``path`` (an SB3 zip) and in the safe
+    format beside it (with a train_config.json when ``env_kwargs`` is given); returns the
+    run folder."""
     import gymnasium as gym
     from stable_baselines3 import PPO
 
@@ -48,11 +50,13 @@ def _dummy_model(task: str, path: Path, env_kwargs=None) -> Path:
             return np.zeros(obs_space.shape, np.float32), 0.0, False, False, {}
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    PPO("MlpPolicy", Spaces(), seed=0, device="cpu", n_steps=64, batch_size=32).save(str(path))
+    model = PPO("MlpPolicy", Spaces(), seed=0, device="cpu", n_steps=64, batch_size=32)
+    model.save(str(path))
+    save_safe(model, path.parent, config={"env_name": task, "env_kwargs": env_kwargs or {}})
     if env_kwargs is not None:
         (path.parent / "train_config.json").write_text(json.dumps(
             {"env_name": task, "env_kwargs": env_kwargs}))
-    return path
+    return path.parent
 
 
 @pytest.fixture(scope="module")
@@ -270,9 +274,11 @@ def test_cli_compare_bad_input(tmp_path, capsys, bad, field):
 
 
 def test_shipped_policy_by_name(tmp_path, monkeypatch, transport_model):
-    shipped = tmp_path / "policies" / "ppo_transport" / "model.zip"
+    shipped = tmp_path / "policies" / "ppo_transport" / "policy.json"
     shipped.parent.mkdir(parents=True)
-    shipped.write_bytes(transport_model.read_bytes())
+    for name in SAFE_FILES:
+        if (transport_model / name).is_file():  # (an untrained dummy has no observation statistics)
+            (shipped.parent / name).write_bytes((transport_model / name).read_bytes())
     monkeypatch.setattr(resources, "POLICY_DIRS", (tmp_path / "none", tmp_path / "policies"))
     assert resources.shipped_policy_path("ppo_transport") == shipped
     assert resources.shipped_policies() == ["ppo_transport"]
@@ -294,7 +300,7 @@ def test_cli_evaluate_writes_its_result_into_the_run_folder(tmp_path, capsys):
                          {"backend": "kinematic", "max_cycles": 10})
     code, stdout, _ = _cli(["evaluate", str(model), "--episodes", "2", "--seed", "3"], capsys)
     assert code == 0
-    path = tmp_path / "run" / "evaluation_nominal_3.json"
+    path = tmp_path / "run" / "evaluation_nominal_3.json"  # (the model: the run folder, safe format)
     result = json.loads(path.read_text())
     assert result["episodes"] == 2 and len(result["per_episode"]) == 2
     assert len(stdout.splitlines()) < 15 and "mean return" in stdout and str(path) in stdout

@@ -38,11 +38,11 @@ def family(tmp_path_factory) -> Path:
 
     root = tmp_path_factory.mktemp("family") / "ppo_fam"
     for seed in (0, 1):
-        model = _dummy_model("transport", root / f"seed_{seed}" / "model.zip")
-        (model.parent / "train_config.json").write_text(json.dumps(
+        folder = _dummy_model("transport", root / f"seed_{seed}" / "model.zip")
+        (folder / "train_config.json").write_text(json.dumps(
             {"env_name": "transport", "seed": seed, "env_kwargs": {"backend": "kinematic"},
              "total_timesteps": 1000, "agents_per_episode": 5, "physics_timestep": 0.005}))
-        (model.parent / "learning_curve.csv").write_text(
+        (folder / "learning_curve.csv").write_text(
             "timesteps,episodes,mean_return,mean_length\n500,1,10,20\n1000,1,%d,20\n" % (12 + seed))
     return root
 
@@ -71,16 +71,17 @@ def test_a_family_with_a_broken_seed_is_refused(tmp_path, capsys, family, fault)
     root = tmp_path / "fam"
     shutil.copytree(family, root)
     if fault == "missing":
-        (root / "seed_1" / "model.zip").unlink()
+        for name in ("model.zip", "policy.json"):
+            (root / "seed_1" / name).unlink()
     elif fault == "corrupt":
-        (root / "seed_1" / "model.zip").write_bytes(b"PK\x03\x04 not a model")
+        (root / "seed_1" / "policy_weights.pt").write_bytes(b"PK\x03\x04 not a tensor file")
     else:
         config = json.loads((root / "seed_1" / "train_config.json").read_text())
         (root / "seed_1" / "train_config.json").write_text(json.dumps({**config, "seed": 0}))
     out = tmp_path / "never"
     code, _, err = _cli(["compare", "--task", "transport", "--policies", f"fam={root}", "--backend", "kinematic",
                          "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
-    words = {"missing": "seed_1 of the family has no model.zip", "corrupt": "cannot load",
+    words = {"missing": "seed_1 of the family has no policy", "corrupt": "not a tensor file",
              "same seed": "repeat a training seed"}[fault]
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()

@@ -275,17 +275,17 @@ def cell_env_kwargs(base: Mapping[str, Any], cell: Mapping[str, Any]) -> dict[st
 _MODELS: dict[str, Any] = {}
 
 
-def _load_model(path: str):
-    """The SB3 model at ``path``, loaded once per process (torch limited to one thread, so
-    that its sums are the same in every process: identical results in-process and on
-    workers)."""
+def _load_model(path: str, allow_pickle: bool = False):
+    """The policy at ``path``, loaded once per process (torch limited to one thread, so that
+    its sums are the same in every process: identical results in-process and on workers);
+    an SB3 zip only with ``allow_pickle`` (`formation_mj.rl.training.load_policy`)."""
     if path not in _MODELS:
         import torch
 
         torch.set_num_threads(1)
         from formation_mj.rl.training import load_policy
 
-        _MODELS[path] = load_policy(path)
+        _MODELS[path] = load_policy(path, allow_pickle=allow_pickle)
     return _MODELS[path]
 
 
@@ -297,7 +297,7 @@ def build_policy(ref: PolicyRef, env):
     if ref.kind == "controller":
         source = "state" if ref.observe == "truth" else "observations"
         return make(ref.target, env, source=source, **dict(ref.params))
-    model = _load_model(ref.target)
+    model = _load_model(ref.target, ref.allow_pickle)
     policy = from_sb3(model, env)
     base = policy.task.base
     space = base.observation_space(base.possible_agents[0]) if policy.task.multi_agent \
@@ -312,7 +312,7 @@ def build_policy(ref: PolicyRef, env):
 def _check_applies(ref: PolicyRef, task: str, env_kwargs: Mapping[str, Any], where: str) -> None:
     if ref.kind == "model":
         try:
-            _load_model(ref.target)
+            _load_model(ref.target, ref.allow_pickle)
         except ConfigError as err:
             raise ConfigError(where, f"cannot load {ref.target}: {err.message}") from None
     env = make_env(task, **{**dict(env_kwargs), **dict(ref.env_kwargs)})
@@ -820,12 +820,13 @@ def _positive_int(field_name: str, value, allow_none: bool = False):
 def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable | Mapping | None = None, *,
             out: str | Path, episodes: int = DEFAULT_EPISODES, seed: int = 0, max_steps: int | None = None,
             env_kwargs: Mapping[str, Any] | None = None, baseline: str | None = None,
-            policy_file: str | Path | None = None) -> Comparison:
+            policy_file: str | Path | None = None, allow_pickle: bool = False) -> Comparison:
     """Validate everything and return a `Comparison`; writes nothing. ``policies``: names as
     ``--policies`` takes them (a list, or one comma-separated string), and/or ``policy_file``
-    (`formation_mj.rl.contestants.load_policy_file`). `ConfigError` (naming the field) for an
-    unknown task, policy or grid field, a bad value, a baseline that is not among the
-    policies, or an --out that holds something else."""
+    (`formation_mj.rl.contestants.load_policy_file`); ``allow_pickle`` lets SB3 zips (pickles)
+    be loaded. `ConfigError` (naming the field) for an unknown task, policy or grid field, a
+    bad value, a baseline that is not among the policies, or an --out that holds something
+    else."""
     if task not in ENV_NAMES:
         raise ConfigError("--task", f"{task!r} is not one of {', '.join(ENV_NAMES)}")
     episodes = _positive_int("--episodes", episodes)
@@ -852,7 +853,7 @@ def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable
         entries += load_policy_file(policy_file)
     if not entries:
         raise ConfigError("--policies", "no policy given (--policies or --policy-file)")
-    refs = resolve_all(entries, task)
+    refs = resolve_all(entries, task, allow_pickle)
     checked = set()
     for ref in refs:  # every policy and every seed of a family loads and acts in the task's env
         key = (ref.label, ref.kind, ref.target, json.dumps(dict(ref.env_kwargs), sort_keys=True))
@@ -873,11 +874,11 @@ def compare(task: str, policies: Sequence[str] | str = (), grid=None, *, out: st
             episodes: int = DEFAULT_EPISODES, seed: int = 0, max_steps: int | None = None,
             env_kwargs: Mapping[str, Any] | None = None, baseline: str | None = None, workers: int = 0,
             ray: str | None = None, progress: bool = False, ray_init: Mapping[str, Any] | None = None,
-            policy_file: str | Path | None = None) -> CompareResult:
+            policy_file: str | Path | None = None, allow_pickle: bool = False) -> CompareResult:
     """`prepare` and `Comparison.run` in one call; see the module docstring."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
         raise ConfigError("--workers", f"expected a non-negative integer, got {workers!r}")
     comparison = prepare(task, policies, grid, out=out, episodes=episodes, seed=seed,
                          max_steps=max_steps, env_kwargs=env_kwargs, baseline=baseline,
-                         policy_file=policy_file)
+                         policy_file=policy_file, allow_pickle=allow_pickle)
     return comparison.run(workers=workers, ray=ray, progress=progress, ray_init=ray_init)

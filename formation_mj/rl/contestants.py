@@ -58,7 +58,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from formation_mj.errors import ConfigError
-from formation_mj.resources import (PARAM_SET_FILE, shipped_param_set, shipped_param_sets,
+from formation_mj.resources import (PARAM_SET_FILE, policy_file, shipped_param_set, shipped_param_sets,
                                     shipped_policy_members)
 
 OBSERVE = ("truth", "observations")
@@ -95,6 +95,7 @@ class PolicyRef:
         train_seed: the model's training seed (None for a controller).
         physics_timestep: [s] the physics step the model was trained on (None: unknown, or a
             controller).
+        allow_pickle: the model is an SB3 zip (a pickle) the user allowed to be loaded.
     """
 
     label: str
@@ -107,6 +108,7 @@ class PolicyRef:
     observe: str = "truth"
     train_seed: int | None = None
     physics_timestep: float | None = None
+    allow_pickle: bool = False
 
     @property
     def learned(self) -> bool:
@@ -122,7 +124,7 @@ class PolicyRef:
         return {"label": self.label, "kind": self.kind, "target": self.target, "sha256": self.sha256,
                 "env_kwargs": dict(self.env_kwargs), "params": dict(self.params),
                 "param_set": self.param_set, "observe": self.observe, "train_seed": self.train_seed,
-                "physics_timestep": self.physics_timestep}
+                "physics_timestep": self.physics_timestep, "allow_pickle": self.allow_pickle}
 
 
 def _sha256(path: Path) -> str:
@@ -237,20 +239,22 @@ def parse_policy_names(text: str) -> list[dict[str, Any]]:
 
 # --- resolving -------------------------------------------------------------------------------
 def _seed_folders(root: Path, where: str) -> list[Path]:
-    """The ``seed_<s>`` folders of a family folder, sorted by seed; a seed folder without its
-    ``model.zip`` is refused (a family with a missing seed cannot be scored over its seeds)."""
+    """The policy files of the ``seed_<s>`` folders of a family folder, sorted by seed; a
+    seed folder without a policy is refused (a family with a missing seed cannot be scored
+    over its seeds)."""
     seeds = sorted((int(d.name[5:]), d) for d in root.iterdir()
                    if d.is_dir() and d.name.startswith("seed_") and d.name[5:].isdigit())
-    missing = [d.name for _, d in seeds if not (d / "model.zip").is_file()]
+    missing = [d.name for _, d in seeds if policy_file(d) is None]
     if missing:
-        raise ConfigError(where, f"{root}: {', '.join(missing)} of the family has no model.zip; every "
-                                 f"seed folder needs one (or remove the folder)")
-    return [d / "model.zip" for _, d in seeds]
+        raise ConfigError(where, f"{root}: {', '.join(missing)} of the family has no policy (policy.json "
+                                 f"or model.zip); every seed folder needs one (or remove the folder)")
+    return [policy_file(d) for _, d in seeds]
 
 
 def _model_files(target: str, where: str) -> list[Path] | None:
-    """The model files named by ``target``: a shipped policy (its seeds), a folder holding
-    ``seed_<s>/model.zip`` (a family), a run folder or a model file; None if none."""
+    """The policy files named by ``target``: a shipped policy (its seeds), a folder holding
+    ``seed_<s>/`` policies (a family), a run folder (its ``policy.json`` or ``model.zip``) or
+    a file; None if none."""
     if "/" not in target and "\\" not in target:
         from formation_mj.resources import POLICY_DIRS
 
@@ -267,10 +271,22 @@ def _model_files(target: str, where: str) -> list[Path] | None:
         seeds = _seed_folders(path, where)
         if seeds:
             return seeds
-        path = path / "model.zip"
-    elif not path.exists() and path.with_suffix(".zip").is_file():
+        found = policy_file(path)
+        return None if found is None else [found]
+    if not path.exists() and path.with_suffix(".zip").is_file():
         path = path.with_suffix(".zip")
     return [path] if path.is_file() else None
+
+
+def _policy_digest(path: Path) -> str:
+    """sha256 of what the policy is made of: the safe format's three files, or the file."""
+    from formation_mj.rl.policy_files import SAFE_FILE, SAFE_FILES
+
+    parts = [path.parent / n for n in SAFE_FILES if (path.parent / n).is_file()] if path.name == SAFE_FILE else [path]
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(_sha256(part).encode())
+    return digest.hexdigest()
 
 
 def _train_config(path: Path, where: str) -> dict:
@@ -293,17 +309,18 @@ def _trained_timestep(config: Mapping[str, Any]) -> float | None:
 
 
 def _default_label(target: str, files: list[Path]) -> str:
-    if "/" not in target and "\\" not in target and not target.endswith(".zip"):
+    if "/" not in target and "\\" not in target and not target.endswith((".zip", ".json")):
         return target
     first = files[0]
     if len(files) > 1:
         return first.parent.parent.name
-    return first.parent.name if first.stem == "model" and first.parent.name else first.stem
+    return first.parent.name if first.stem in ("model", "policy") and first.parent.name else first.stem
 
 
-def resolve(entry: Mapping[str, Any], task: str) -> list[PolicyRef]:
+def resolve(entry: Mapping[str, Any], task: str, allow_pickle: bool = False) -> list[PolicyRef]:
     """The `PolicyRef` (one per training seed for a family) of one entry of
-    `parse_policy_names` or `load_policy_file`."""
+    `parse_policy_names` or `load_policy_file`. A model that is an SB3 zip (a pickle) is
+    refused unless ``allow_pickle``."""
     from formation_mj.control.controllers import CONTROLLERS
 
     where = entry["where"]
@@ -333,6 +350,11 @@ def resolve(entry: Mapping[str, Any], task: str) -> list[PolicyRef]:
     refs = []
     for path in files:
         path = path.resolve()
+        if path.suffix == ".zip" and not allow_pickle:
+            from formation_mj.rl.training import PICKLE_WARNING
+
+            raise ConfigError(where, f"{path} is an SB3 zip: {PICKLE_WARNING}; give a run folder in the safe "
+                                     f"format (policy.json), or pass --allow-pickle for a file you trust")
         config = _train_config(path, where)
         trained_on = config.get("env_name")
         if trained_on is not None and trained_on != task:
@@ -346,8 +368,9 @@ def resolve(entry: Mapping[str, Any], task: str) -> list[PolicyRef]:
         if len(files) > 1 and seed is None:
             raise ConfigError(where, f"{path.parent}: a family's seed folder names no training seed "
                                      f"in its train_config.json")
-        refs.append(PolicyRef(label, "model", str(path), _sha256(path), interface, observe="observations",
-                              train_seed=seed, physics_timestep=_trained_timestep(config)))
+        refs.append(PolicyRef(label, "model", str(path), _policy_digest(path), interface, observe="observations",
+                              train_seed=seed, physics_timestep=_trained_timestep(config),
+                              allow_pickle=path.suffix == ".zip"))
     seeds = [r.train_seed for r in refs]
     if len(refs) > 1 and len(set(seeds)) != len(seeds):
         raise ConfigError(where, f"the family's seed folders repeat a training seed: {seeds}")
@@ -381,12 +404,12 @@ def _controller_ref(entry, controller: str, observe: str | None, task: str, wher
     return PolicyRef(label, "controller", name, params=params, param_set=param_set, observe=observe)
 
 
-def resolve_all(entries: Sequence[Mapping[str, Any]], task: str) -> list[PolicyRef]:
+def resolve_all(entries: Sequence[Mapping[str, Any]], task: str, allow_pickle: bool = False) -> list[PolicyRef]:
     """Every entry resolved; labels must be distinct (`ConfigError` otherwise)."""
     refs: list[PolicyRef] = []
     seen: dict[str, str] = {}
     for entry in entries:
-        members = resolve(entry, task)
+        members = resolve(entry, task, allow_pickle)
         label = members[0].label
         if label in seen:
             raise ConfigError(entry["where"], f"the label {label!r} is taken by {seen[label]}; give "

@@ -17,6 +17,7 @@ import functools
 import json
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -272,10 +273,13 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         total_timesteps: the run's total (SB3) timesteps. With ``resume=True`` the run
             continues from its latest checkpoint up to this total (nothing is trained if the
             checkpoint already has it).
-        out_dir: run folder. Written: ``model.zip`` (final), ``checkpoints/ppo_<N>_steps.zip``
-            (every ``checkpoint_every`` timesteps and at the end), ``learning_curve.csv``,
-            ``train_config.json``, TensorBoard logs under ``tb/``, and with ``normalize``
-            ``vecnormalize.pkl`` (and one per checkpoint).
+        out_dir: run folder. Written: the final policy in the safe format
+            (`formation_mj.rl.policy_files`: ``policy.json``, ``policy_weights.pt``,
+            ``obs_normalization.npz``: what `load_policy` reads and a user can share),
+            SB3's ``model.zip`` beside it and ``checkpoints/ppo_<N>_steps.zip`` (every
+            ``checkpoint_every`` timesteps and at the end: what ``resume`` continues from),
+            ``learning_curve.csv``, ``train_config.json``, TensorBoard logs under ``tb/``, and
+            with ``normalize`` ``vecnormalize.pkl`` (and one per checkpoint).
         seed: PPO's seed (torch, action sampling) and the environments' (copy ``j`` is reset
             with ``seed + j``).
         n_envs: environment copies (transport: ``n_envs × n_robots`` slots).
@@ -393,9 +397,15 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         final = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
         model.save(str(final))
         model.save(str(out_dir / MODEL_FILE))
+        stats = {}
         if isinstance(venv, VecNormalize):
             venv.save(str(_vecnormalize_of(final)))
             venv.save(str(out_dir / VECNORM_FILE))
+            if venv.norm_obs:
+                stats = {"obs_rms": venv.obs_rms, "clip_obs": venv.clip_obs, "epsilon": venv.epsilon}
+        from formation_mj.rl.policy_files import save_safe
+
+        save_safe(model, out_dir, config=config, **stats)  # what is shared: no pickle
     finally:
         venv.close()
     return model
@@ -448,6 +458,15 @@ def train_seeds(env_name: str, total_timesteps: int, out_dir: str | Path, seeds,
     return records
 
 
+@dataclass(frozen=True)
+class ObservationStatistics:
+    """Observation mean and variance, what `NormalizedPolicy` normalizes with (VecNormalize's
+    ``obs_rms`` has the same two attributes)."""
+
+    mean: np.ndarray
+    var: np.ndarray
+
+
 class NormalizedPolicy:
     """An SB3 model behind the VecNormalize observation statistics it was trained with; has
     the ``predict`` of an SB3 model."""
@@ -478,62 +497,119 @@ def _run_dir_of(path: Path) -> Path:
 
 
 def resolve_model_path(path: str | Path) -> Path:
-    """A model file from a path that is either the file or a run folder."""
+    """The file a model path names: a run folder's ``policy.json`` (the safe format) or its
+    ``model.zip``, or the file itself."""
+    from formation_mj.rl.policy_files import SAFE_FILE, is_safe
+
     path = Path(path)
     if path.is_dir():
-        path = path / MODEL_FILE
+        path = path / SAFE_FILE if is_safe(path) else path / MODEL_FILE
     if not path.exists() and path.suffix != ".zip" and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     if not path.is_file():
-        raise ConfigError("MODEL", f"{path}: no such model file")
+        raise ConfigError("MODEL", f"{path}: no such model file (a run folder holds policy.json or model.zip)")
     return path
 
 
 def load_config(path: str | Path) -> dict:
     """The ``train_config.json`` of the run a model belongs to ({} if there is none)."""
     config = _run_dir_of(resolve_model_path(path)) / CONFIG_FILE
-    return json.loads(config.read_text()) if config.exists() else {}
+    if not config.exists():
+        return {}
+    value = json.loads(config.read_text())
+    if not isinstance(value, dict):
+        raise ValueError(f"{config}: expected a JSON object")
+    return value
 
 
-def load_policy(path: str | Path):
-    """Load a saved PPO model (a ``.zip`` or a run folder) on the CPU for acting.
+PICKLE_WARNING = ("SB3 zips and VecNormalize .pkl files are pickles: loading one runs whatever code "
+                  "the file carries")
 
-    Returns the SB3 ``PPO`` model, or a `NormalizedPolicy` around it when VecNormalize
-    statistics were saved with it (``vecnormalize.pkl`` beside ``model.zip``, or
-    ``ppo_vecnormalize_<N>_steps.pkl`` beside a checkpoint). Either has
-    ``predict(obs, deterministic=True)``. The run's ``train_config.json`` (environment name and
-    keywords) is attached as ``policy.train_config`` when present.
+
+def load_policy(path: str | Path, allow_pickle: bool = False):
+    """Load a saved PPO policy (a run folder, its ``policy.json``, or an SB3 ``.zip``) on the
+    CPU for acting.
+
+    The safe format (`formation_mj.rl.policy_files`: ``policy.json``, ``policy_weights.pt``,
+    ``obs_normalization.npz``) is loaded without unpickling anything, and is preferred when a
+    run folder or a model's folder holds it. An SB3 ``.zip`` (and its ``vecnormalize.pkl``)
+    is a pickle and is loaded only with ``allow_pickle=True`` (`ConfigError` otherwise).
+
+    Returns SB3's policy or model, or a `NormalizedPolicy` around it when observation
+    statistics were saved with it; either has ``predict(obs, deterministic=True)``. The run's
+    ``train_config.json`` is attached as ``policy.train_config`` when present.
     """
+    from formation_mj.rl.policy_files import SAFE_FILE, is_safe, load_safe
+
+    path = resolve_model_path(path)
+    folder = path.parent
+    checkpoint = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)
+    if path.name == SAFE_FILE or (not checkpoint and path.name == MODEL_FILE and is_safe(folder)):
+        policy = load_safe(folder)
+        config = load_config(folder / SAFE_FILE)
+        if config:
+            policy.train_config = config
+        return policy
+    if not allow_pickle:
+        raise ConfigError("MODEL", f"{path}: {PICKLE_WARNING}; give a run folder in the safe format "
+                                   f"(policy.json; `train` writes it), or pass --allow-pickle "
+                                   f"(allow_pickle=True) for a file you trust")
+    return _load_pickled(path, checkpoint is not None)
+
+
+def _load_pickled(path: Path, checkpoint: bool):
+    """``PPO.load`` and its VecNormalize pickle (only behind ``allow_pickle``)."""
     import pickle
 
     from stable_baselines3 import PPO
 
-    path = resolve_model_path(path)
     try:
         model = PPO.load(str(path), device="cpu")
     except Exception as err:  # noqa: BLE001 — a corrupt/foreign file is bad input
-        raise ConfigError("MODEL", f"{path}: not a PPO model ({err})") from err
-    m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)
-    vn = _vecnormalize_of(path) if m else path.with_name(VECNORM_FILE)
+        raise ConfigError("MODEL", f"{path}: not a PPO model ({type(err).__name__}: {err})") from err
+    vn = _vecnormalize_of(path) if checkpoint else path.with_name(VECNORM_FILE)
     policy = model
     if vn.exists():
-        with vn.open("rb") as f:
-            stats = pickle.load(f)
-        if stats.norm_obs:
-            policy = NormalizedPolicy(model, stats.obs_rms, stats.clip_obs, stats.epsilon)
+        try:
+            with vn.open("rb") as f:
+                stats = pickle.load(f)
+            norm_obs, obs_rms, clip_obs, epsilon = stats.norm_obs, stats.obs_rms, stats.clip_obs, stats.epsilon
+        except Exception as err:  # noqa: BLE001
+            raise ConfigError("MODEL", f"{vn}: not VecNormalize statistics ({type(err).__name__}: {err})") from None
+        if norm_obs:
+            policy = NormalizedPolicy(model, obs_rms, clip_obs, epsilon)
     policy.train_config = load_config(path)
     return policy
 
 
+def convert_to_safe(path: str | Path, allow_pickle: bool = False) -> list[Path]:
+    """Write the safe format of the SB3 model at ``path`` (and its VecNormalize statistics)
+    beside it; loading the zip unpickles it, so ``allow_pickle`` must be given. Returns the
+    files written."""
+    from formation_mj.rl.policy_files import save_safe
+
+    path = resolve_model_path(path)
+    if path.suffix != ".zip":
+        raise ConfigError("MODEL", f"{path}: expected an SB3 .zip to convert")
+    if not allow_pickle:
+        raise ConfigError("MODEL", f"{path}: converting loads it, and {PICKLE_WARNING}; pass "
+                                   f"allow_pickle=True for a file you trust")
+    policy = _load_pickled(path, bool(re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", path.name)))
+    model = policy.model if isinstance(policy, NormalizedPolicy) else policy
+    stats = {} if not isinstance(policy, NormalizedPolicy) else \
+        {"obs_rms": policy.obs_rms, "clip_obs": policy.clip_obs, "epsilon": policy.epsilon}
+    return save_safe(model, path.parent, config=policy.train_config, **stats)
+
+
 def evaluate_sb3(model_path: str | Path, episodes: int = 10, seed: int = 0,
-                 env_overrides: Mapping[str, Any] | None = None) -> dict:
+                 env_overrides: Mapping[str, Any] | None = None, allow_pickle: bool = False) -> dict:
     """Evaluate a saved model on the environment it was trained on (``train_config.json``),
     with ``env_overrides`` (e.g. another ``preset``) on top of the training keywords.
 
     Runs `formation_mj.rl.evaluation.evaluate` (which wraps the model with
     `formation_mj.rl.policies.from_sb3`): the same metrics as scenario runs, plus return and
-    episode length. Returns a JSON-ready dict."""
-    policy = load_policy(model_path)
+    episode length (``allow_pickle``: as `load_policy`). Returns a JSON-ready dict."""
+    policy = load_policy(model_path, allow_pickle=allow_pickle)
     config = policy.train_config
     if "env_name" not in config:
         raise ConfigError("MODEL", f"{model_path}: no {CONFIG_FILE} beside the model, so the "

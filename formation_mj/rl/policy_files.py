@@ -1,0 +1,244 @@
+"""Trained policies as data: saved and loaded without unpickling anything.
+
+An SB3 ``model.zip`` holds cloudpickled entries (``:serialized:``) that ``PPO.load`` unpickles,
+and VecNormalize's statistics are a pickle: loading either runs whatever code the file
+carries. A policy a user is handed is loaded from the **safe format** instead, three files in
+its folder:
+
+- ``policy.json`` — the format tag, the algorithm and policy class, the network's architecture
+  (``net_arch``, activation), the observation and action spaces (bounds, shape, dtype), the
+  task and env keywords it was trained with, and the package versions;
+- ``policy_weights.pt`` — the policy's ``state_dict``: tensors only, read with
+  ``torch.load(weights_only=True)`` (PyTorch's restricted loader: tensors and plain
+  containers, nothing callable);
+- ``obs_normalization.npz`` — the observation statistics it acts with (``mean``, ``var``,
+  ``clip_obs``, ``epsilon``), read with ``numpy.load(allow_pickle=False)``; absent when the
+  policy was trained without normalization.
+
+`save_safe` writes them (``train`` does, beside its SB3 files); `load_safe` rebuilds SB3's
+``ActorCriticPolicy`` from the JSON and loads the weights into it, so the loaded policy acts
+bit for bit as ``PPO.load`` of the same run would (tests/test_policy_files.py). Every field is
+checked: a malformed file is a `ConfigError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_mj.errors import ConfigError
+
+FORMAT = "formation_mj.policy/1"
+SAFE_FILE = "policy.json"
+WEIGHTS_FILE = "policy_weights.pt"
+STATS_FILE = "obs_normalization.npz"
+SAFE_FILES = (SAFE_FILE, WEIGHTS_FILE, STATS_FILE)
+MAX_JSON = 1 << 22  # [bytes]: a policy's description is a few kB (bounds of a few hundred numbers)
+MAX_WEIGHTS = 1 << 28  # [bytes]: the shipped MLPs are ~50 kB
+ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU")
+
+
+def _space_json(space) -> dict[str, Any]:
+    return {"low": np.asarray(space.low, dtype=float).tolist(), "high": np.asarray(space.high, dtype=float).tolist(),
+            "shape": list(space.shape), "dtype": str(space.dtype)}
+
+
+def save_safe(model, folder: str | Path, *, obs_rms=None, clip_obs: float | None = None,
+              epsilon: float | None = None, config: Mapping[str, Any] | None = None) -> list[Path]:
+    """Write ``model``'s policy (an SB3 PPO with an ``MlpPolicy``) into ``folder`` in the safe
+    format, with its observation statistics (``obs_rms``: ``mean``, ``var``) when given and
+    the training ``config`` (task, env keywords) in the JSON. Returns the paths written."""
+    import torch
+
+    policy = model.policy
+    params = policy._get_constructor_parameters()
+    activation = params["activation_fn"].__name__
+    if activation not in ACTIVATIONS:
+        raise ConfigError("policy", f"activation {activation} cannot be saved; allowed: {', '.join(ACTIVATIONS)}")
+    if params.get("use_sde") or params.get("squash_output"):
+        raise ConfigError("policy", "gSDE / squashed policies are not in the safe format")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    description = {
+        "format": FORMAT, "algorithm": type(model).__name__, "policy_class": type(policy).__name__,
+        "net_arch": params["net_arch"], "activation_fn": activation,
+        "log_std_init": float(params.get("log_std_init", 0.0)),
+        "normalize_images": bool(params.get("normalize_images", True)),
+        "observation_space": _space_json(policy.observation_space),
+        "action_space": _space_json(policy.action_space),
+        "normalized_observations": obs_rms is not None,
+        "task": dict(config or {}).get("env_name"), "env_kwargs": dict(config or {}).get("env_kwargs", {}),
+        "versions": _versions(),
+    }
+    paths = [folder / SAFE_FILE, folder / WEIGHTS_FILE]
+    paths[0].write_text(json.dumps(description, indent=2) + "\n")
+    torch.save({k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}, paths[1])
+    stats = folder / STATS_FILE
+    if obs_rms is not None:
+        np.savez(stats, mean=np.asarray(obs_rms.mean, dtype=np.float64), var=np.asarray(obs_rms.var, dtype=np.float64),
+                 clip_obs=np.float64(clip_obs), epsilon=np.float64(epsilon))
+        paths.append(stats)
+    else:
+        stats.unlink(missing_ok=True)
+    return paths
+
+
+def is_safe(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a policy in the safe format."""
+    folder = Path(folder)
+    return (folder / SAFE_FILE).is_file() and (folder / WEIGHTS_FILE).is_file()
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        if not path.is_file():
+            raise ConfigError(str(path), "not a regular file")
+        if path.stat().st_size > MAX_JSON:
+            raise ConfigError(str(path), f"larger than {MAX_JSON} bytes: not a policy description")
+        value = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise ConfigError(str(path), f"cannot read ({err.strerror})") from None
+    except (UnicodeDecodeError, ValueError) as err:
+        raise ConfigError(str(path), f"not JSON ({err})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(str(path), "expected a JSON object")
+    return value
+
+
+def _field(table: Mapping[str, Any], key: str, kinds, where: str):
+    if key not in table:
+        raise ConfigError(f"{where}: {key}", "missing")
+    value = table[key]
+    if isinstance(value, bool) and bool not in (kinds if isinstance(kinds, tuple) else (kinds,)):
+        raise ConfigError(f"{where}: {key}", f"expected {kinds}, got {value!r}")
+    if not isinstance(value, kinds):
+        raise ConfigError(f"{where}: {key}", f"expected {getattr(kinds, '__name__', kinds)}, got {value!r}")
+    return value
+
+
+def _space(table: Any, where: str):
+    import gymnasium
+
+    if not isinstance(table, dict):
+        raise ConfigError(where, "expected an object with low, high, shape, dtype")
+    shape = _field(table, "shape", list, where)
+    if not shape or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 10_000 for x in shape):
+        raise ConfigError(f"{where}: shape", f"expected positive integers, got {shape!r}")
+    if table.get("dtype") != "float32":
+        raise ConfigError(f"{where}: dtype", f"expected 'float32', got {table.get('dtype')!r}")
+    bounds = []
+    for key in ("low", "high"):
+        values = _field(table, key, list, where)
+        try:
+            array = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: {key}", "expected numbers") from None
+        if array.shape != tuple(shape) or np.isnan(array).any():
+            raise ConfigError(f"{where}: {key}", f"expected {shape} numbers, got shape {array.shape}")
+        bounds.append(array.astype(np.float32))
+    if not (bounds[0] <= bounds[1]).all():
+        raise ConfigError(where, "low above high")
+    return gymnasium.spaces.Box(bounds[0], bounds[1], dtype=np.float32)
+
+
+def load_safe(folder: str | Path):
+    """The policy in ``folder`` (safe format): SB3's ``ActorCriticPolicy`` with its weights,
+    behind its observation statistics (`formation_mj.rl.training.NormalizedPolicy`) when it
+    has them; either has ``predict(obs, deterministic=True)``. Nothing is unpickled."""
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    folder = Path(folder)
+    path = folder / SAFE_FILE
+    where = str(path)
+    table = _read_json(path)
+    if table.get("format") != FORMAT:
+        raise ConfigError(f"{where}: format", f"expected {FORMAT!r}, got {table.get('format')!r}")
+    if table.get("policy_class") != "ActorCriticPolicy":
+        raise ConfigError(f"{where}: policy_class", "expected 'ActorCriticPolicy'")
+    activation = _field(table, "activation_fn", str, where)
+    if activation not in ACTIVATIONS:
+        raise ConfigError(f"{where}: activation_fn", f"{activation!r}; allowed: {', '.join(ACTIVATIONS)}")
+    arch = table.get("net_arch")
+
+    def sizes(x) -> bool:
+        return isinstance(x, list) and all(isinstance(n, int) and not isinstance(n, bool) and 0 < n <= 4096 for n in x)
+
+    if not (sizes(arch) or (isinstance(arch, dict) and set(arch) == {"pi", "vf"} and all(map(sizes, arch.values())))):
+        raise ConfigError(f"{where}: net_arch", f"expected {{'pi': [sizes], 'vf': [sizes]}} or [sizes], got {arch!r}")
+    log_std = _field(table, "log_std_init", (int, float), where)
+    if not math.isfinite(log_std):
+        raise ConfigError(f"{where}: log_std_init", "expected a finite number")
+    observation_space = _space(table.get("observation_space"), f"{where}: observation_space")
+    action_space = _space(table.get("action_space"), f"{where}: action_space")
+    normalized = _field(table, "normalized_observations", bool, where)
+    policy = ActorCriticPolicy(observation_space, action_space, lambda _: 0.0, net_arch=arch,
+                               activation_fn=getattr(torch.nn, activation), log_std_init=float(log_std),
+                               ortho_init=False, normalize_images=bool(table.get("normalize_images", True)))
+    weights_path = folder / WEIGHTS_FILE
+    try:
+        if weights_path.stat().st_size > MAX_WEIGHTS:
+            raise ConfigError(str(weights_path), f"larger than {MAX_WEIGHTS} bytes")
+        weights = torch.load(weights_path, map_location="cpu", weights_only=True)
+    except ConfigError:
+        raise
+    except Exception as err:  # noqa: BLE001 — torch's restricted loader refuses anything but tensors
+        raise ConfigError(str(weights_path), f"not a tensor file ({type(err).__name__}: "
+                                             f"{str(err).splitlines()[0] if str(err) else ''})") from None
+    expected = policy.state_dict()
+    if not isinstance(weights, dict) or set(weights) != set(expected):
+        raise ConfigError(str(weights_path), f"expected the tensors {sorted(expected)}, got "
+                                             f"{sorted(weights) if isinstance(weights, dict) else type(weights).__name__}")
+    for key, value in weights.items():
+        if not isinstance(value, torch.Tensor) or tuple(value.shape) != tuple(expected[key].shape):
+            raise ConfigError(f"{weights_path}: {key}", f"expected a tensor of shape {tuple(expected[key].shape)}")
+        if not torch.isfinite(value).all():
+            raise ConfigError(f"{weights_path}: {key}", "holds NaN or infinite values")
+    policy.load_state_dict(weights, strict=True)
+    policy.set_training_mode(False)
+    out: Any = policy
+    if normalized:
+        from formation_mj.rl.training import NormalizedPolicy, ObservationStatistics
+
+        stats = _read_stats(folder / STATS_FILE, observation_space.shape)
+        out = NormalizedPolicy(policy, ObservationStatistics(stats["mean"], stats["var"]),
+                               float(stats["clip_obs"]), float(stats["epsilon"]))
+    out.train_config = {"env_name": table.get("task"), "env_kwargs": table.get("env_kwargs") or {}}
+    out.safe_format = True
+    return out
+
+
+def _read_stats(path: Path, shape) -> dict[str, np.ndarray]:
+    where = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            stats = {k: np.array(data[k]) for k in data.files}
+    except FileNotFoundError:
+        raise ConfigError(where, "missing: policy.json says the observations are normalized") from None
+    except (OSError, ValueError, EOFError) as err:
+        raise ConfigError(where, f"not a numpy .npz of arrays ({err})") from None
+    for key, want in (("mean", tuple(shape)), ("var", tuple(shape)), ("clip_obs", ()), ("epsilon", ())):
+        if key not in stats:
+            raise ConfigError(f"{where}: {key}", "missing")
+        value = stats[key]
+        if value.dtype.kind != "f" or value.shape != want or not np.isfinite(value).all():
+            raise ConfigError(f"{where}: {key}", f"expected finite floats of shape {want}")
+    if (stats["var"] < 0).any() or stats["clip_obs"] <= 0 or stats["epsilon"] <= 0:
+        raise ConfigError(where, "var must be >= 0, clip_obs and epsilon > 0")
+    return stats
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("formation-mj", "stable_baselines3", "torch", "gymnasium", "numpy"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    return out
