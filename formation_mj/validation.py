@@ -43,3 +43,35 @@ def check_keys(field: str, table: dict, allowed: Iterable[str]) -> None:
         if key not in allowed:
             name = f"{field}.{key}" if field else key
             raise ConfigError(name, f"unknown key; allowed keys: {', '.join(sorted(allowed))}")
+
+
+def read_toml_file(path, field: str, what: str, max_bytes: int = 1 << 20) -> dict:
+    """The TOML table in ``path``, a small file of settings (a policy, grid or parameter
+    file): a regular file (not a pipe or device, which could block), at most ``max_bytes``,
+    UTF-8 (a byte-order mark is accepted); `ConfigError` naming ``field`` and the file
+    otherwise."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    where = f"{field} {path}" if field else str(path)
+    try:
+        if not path.exists():
+            raise ConfigError(where, "no such file")
+        if not path.is_file():
+            raise ConfigError(where, f"not a regular file (a folder, pipe or device); expected a {what}")
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise ConfigError(where, f"{size:,} bytes is larger than a {what} may be ({max_bytes:,} bytes)")
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as err:
+        raise ConfigError(where, f"cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(where, f"not UTF-8 text ({err.reason} at byte {err.start}); expected a {what}") from None
+    try:
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError(where, "nested too deeply to parse") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(where, f"not TOML ({err})") from None
+

@@ -277,3 +277,26 @@ def test_a_shipped_parameter_set_by_name(tmp_path, monkeypatch):
     with pytest.raises(ConfigError) as err:
         contestants.resolve({"target": "s000_test_set", "where": "--policies s000_test_set"}, "tracking")
     assert "tuned for 'transport'" in err.value.message
+
+
+@pytest.mark.parametrize("content, words", [
+    ("/dev/zero", "not a regular file"),
+    (bytes(range(256)), "not UTF-8"),
+    ("[grid]\n", "no grid axis"),
+    ("\ufeff[grid]\nfloor_friction = [1.0]\n", None),  # a byte-order mark is fine
+])
+def test_grid_files_get_the_guards_of_scenario_files(tmp_path, capsys, content, words):
+    if content == "/dev/zero":
+        path = Path(content)
+    else:
+        path = tmp_path / "grid.toml"
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    out = tmp_path / "cmp"
+    args = ["compare", "--task", "transport", "--grid-file", str(path), "--backend", "kinematic",
+            "--max-steps", "5", "--episodes", "1", "--out", str(out), "--no-progress"]
+    code, _, err = _cli(args, capsys)
+    if words is None:
+        assert code == 0 and out.is_dir()
+    else:
+        assert code == 2 and f"--grid-file {path}" in err and words in err, err
+        assert not out.exists()

@@ -56,7 +56,6 @@ import copy
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -73,6 +72,7 @@ from formation_mj.rl.contestants import (PolicyRef, group, load_policy_file, par
 from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
 from formation_mj.rl.tasks import run_tasks
 from formation_mj.rl.verdicts import METRICS, cell_statistics
+from formation_mj.validation import read_toml_file
 
 MANIFEST_FILE = "manifest.json"
 TASKS_DIR = "tasks"
@@ -234,14 +234,10 @@ def load_grid_file(path: str | Path) -> list[tuple[str, list]]:
     """Axes from a TOML file: a ``[grid]`` table (or top-level keys) of field = [values],
     randomization ranges as ``[grid.randomize] payload_mass = [[1.0, 3.0], [1.0, 8.0]]`` or
     ``"randomize.payload_mass" = [[1.0, 3.0]]``."""
-    path = Path(path)
-    try:
-        table = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise ConfigError("--grid-file", f"{path}: cannot read ({err.strerror})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError("--grid-file", f"{path}: not TOML ({err})") from None
+    table = read_toml_file(path, "--grid-file", "TOML file with a [grid] table")
     table = table.get("grid", table)
+    if not isinstance(table, dict) or not table:
+        raise ConfigError(f"--grid-file {path}", "no grid axis: give a [grid] table of field = [values]")
     out = []
     for name, values in table.items():
         if name == "randomize" and isinstance(values, dict):

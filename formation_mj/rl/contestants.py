@@ -52,12 +52,12 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from formation_mj.errors import ConfigError
+from formation_mj.validation import read_toml_file
 from formation_mj.resources import (PARAM_SET_FILE, policy_file, shipped_param_set, shipped_param_sets,
                                     shipped_policy_members)
 
@@ -175,27 +175,14 @@ def check_params(controller: str, params: Mapping[str, Any], where: str) -> dict
 
 # --- files -----------------------------------------------------------------------------------
 def _read_toml(path: Path, label: str) -> dict[str, Any]:
-    try:
-        if not path.is_file():
-            raise ConfigError(label, "not a regular file" if path.exists() else "no such file")
-        if path.stat().st_size > MAX_POLICY_FILE:
-            raise ConfigError(label, f"larger than {MAX_POLICY_FILE} bytes: not a policy or parameter file")
-        text = path.read_bytes().decode("utf-8-sig")
-    except OSError as err:
-        raise ConfigError(label, f"cannot read ({err.strerror})") from None
-    except UnicodeDecodeError:
-        raise ConfigError(label, "not UTF-8 text") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(label, f"not TOML ({err})") from None
+    return read_toml_file(path, "", f"policy or parameter file ({label})", MAX_POLICY_FILE)
 
 
 def load_policy_file(path: str | Path) -> list[dict[str, Any]]:
     """The ``[[policy]]`` tables of a policy file, checked for their keys (module
     docstring); `ConfigError` naming the file, the entry and the field."""
     path = Path(path)
-    table = _read_toml(path, f"--policy-file {path}")
+    table = read_toml_file(path, "--policy-file", "TOML file of [[policy]] tables", MAX_POLICY_FILE)
     unknown = [k for k in table if k != "policy"]
     if unknown:
         raise ConfigError(f"{path}: {unknown[0]}", "unknown key; a policy file holds [[policy]] tables")
