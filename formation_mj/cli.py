@@ -68,6 +68,9 @@ DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_randomi
 ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and loading one "
                      "runs whatever code it carries (only for files you trust; run folders in the safe "
                      "format, policy.json, need no such flag)")
+# module -> the optional extra (pyproject.toml) that installs it
+OPTIONAL_MODULES = {"stable_baselines3": "rl", "torch": "rl", "optuna": "rl", "supersuit": "rl",
+                    "tensorboard": "rl", "ray": "ray", "mujoco_warp": "warp"}
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
 EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
@@ -661,6 +664,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _list()
     except ConfigError as err:
         print("error: " + " ".join(str(err).splitlines()), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ModuleNotFoundError as err:
+        extra = OPTIONAL_MODULES.get((err.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"error: {args.command} needs {err.name}, which is in the {extra!r} extra: "
+              f"pip install 'formation-mj[{extra}]' (torch first: pip install torch==2.13.0)", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:  # Ctrl-C outside a run's loop (loading, building): no traceback
         print("interrupted", file=sys.stderr)

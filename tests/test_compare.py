@@ -141,14 +141,14 @@ def test_grid_shape_columns_and_paired_seeds(tmp_path, transport_model):
 def test_tracking_task_and_randomized_axis_from_a_toml_file(tmp_path):
     grid_file = tmp_path / "grid.toml"
     grid_file.write_text('[grid]\nsensor_noise = [0.0, 0.05]\n[grid.randomize]\n'
-                         'payload_mass = [[1.0, 3.0], [1.0, 8.0]]\n')
+                         'floor_friction = [[0.5, 1.0], [0.05, 1.0]]\n')
     axes = compare.load_grid_file(grid_file)
     grid = compare.make_grid(axes)
-    assert grid.shape == (2, 2) and grid.fields == ("sensor_noise", "randomize.payload_mass")
+    assert grid.shape == (2, 2) and grid.fields == ("sensor_noise", "randomize.floor_friction")
     result = compare.compare("tracking", ["s000_saturated_tracking"], grid, out=tmp_path / "t",
                              **QUICK)
     rows = _read_csv(tmp_path / "t" / "episodes.csv")
-    assert len(rows) == 4 * 2 and {r["randomize.payload_mass"] for r in rows} == {"1:3", "1:8"}
+    assert len(rows) == 4 * 2 and {r["randomize.floor_friction"] for r in rows} == {"0.5:1", "0.05:1"}
     rows = [{k: (float(v) if v not in ("",) and k in ("energy", "return") else v) for k, v in r.items()}
             for r in rows]
     noisy = [r["energy"] + r["return"] for r in rows if r["sensor_noise"] == "0.05"]

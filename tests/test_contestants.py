@@ -300,3 +300,64 @@ def test_grid_files_get_the_guards_of_scenario_files(tmp_path, capsys, content, 
     else:
         assert code == 2 and f"--grid-file {path}" in err and words in err, err
         assert not out.exists()
+
+
+def test_a_payload_axis_on_a_task_without_a_box_is_refused(tmp_path, capsys):
+    out = tmp_path / "never"
+    code, _, err = _cli(["compare", "--task", "tracking", "--grid", "payload_mass=3,8", "--backend", "kinematic",
+                         "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
+    assert code == 2 and err.startswith("error: --grid payload_mass: tracking carries no payload"), err
+    assert not out.exists()
+
+
+def test_whole_numbers_stay_whole():
+    from formation_mj.physics.conditions import Conditions
+
+    with pytest.raises(ConfigError) as err:
+        Conditions(solver_iterations=20.5)
+    assert err.value.field == "conditions.solver_iterations" and "whole number" in err.value.message
+    assert Conditions(solver_iterations=30.0).solver_iterations == 30
+
+
+def test_a_missing_extra_is_named_in_one_line(tmp_path, capsys, monkeypatch):
+    """The base install (no rl extra): compare with a learned policy says which extra to
+    install instead of a ModuleNotFoundError traceback."""
+    import builtins
+    import sys
+
+    real_import = builtins.__import__
+
+    def no_sb3(name, *args, **kwargs):
+        if name.split(".")[0] == "stable_baselines3":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *args, **kwargs)
+
+    for module in [m for m in sys.modules if m.startswith("formation_mj.rl.training")]:
+        monkeypatch.delitem(sys.modules, module)
+    monkeypatch.setattr(builtins, "__import__", no_sb3)
+    code, _, err = _cli(["compare", "--task", "transport", "--policies", "ppo_transport_nominal", "--out",
+                         str(tmp_path / "never"), "--no-progress"], capsys)
+    assert code == 2 and "'rl' extra" in err and "pip install 'formation-mj[rl]'" in err, err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("content", ["{}", "null", '{"id": "p00_c001", "rows": [[1, 2]]}', "[1, 2", "folder"])
+def test_resume_recomputes_a_task_file_that_does_not_validate(tmp_path, capsys, content):
+    out = tmp_path / "cmp"
+    grid = [("floor_friction", [1.0, 0.1])]
+    first = compare.compare("transport", ["s000_saturated_tracking"], grid, out=out, **QUICK)
+    episodes_csv = (out / "episodes.csv").read_text()
+    task = out / "tasks" / "p00_c001.json"
+    task.unlink()
+    if content == "folder":
+        task.mkdir()
+        with pytest.raises(ConfigError) as err:
+            compare.compare("transport", ["s000_saturated_tracking"], grid, out=out, **QUICK)
+        assert "is a folder where a task's result file belongs" in err.value.message
+        return
+    task.write_text(content)
+    second = compare.compare("transport", ["s000_saturated_tracking"], grid, out=out, **QUICK)
+    assert second.computed == ["p00_c001"] and len(first.computed) == 2
+    assert (out / "episodes.csv").read_text() == episodes_csv
+    assert "does not hold a valid task result: recomputing it" in capsys.readouterr().err
+    assert not list((out / "tasks").glob(".*tmp*"))

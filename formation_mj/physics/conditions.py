@@ -97,6 +97,8 @@ class Conditions:
     def __post_init__(self):
         for name, (low, high, lo_inc, hi_inc, _, _) in NUMERIC_FIELDS.items():
             value = check_number(f"conditions.{name}", getattr(self, name), low, high, lo_inc, hi_inc)
+            if name == "solver_iterations" and value != int(value):  # 20.5 must not become 20
+                raise ConfigError(f"conditions.{name}", f"expected a whole number of iterations, got {value:g}")
             object.__setattr__(self, name, int(value) if name == "solver_iterations" else value)
         check_choice("conditions.cone", self.cone, CONES)
         check_choice("conditions.speed_loop", self.speed_loop, SPEED_LOOPS)

@@ -98,7 +98,7 @@ MAX_CONTROL_STEPS = 10_000_000
 # path separator), not starting with '.' (no '.', '..' or hidden folder). 100 characters
 # leave room under the 255-byte limit of one path component on Linux and macOS for what is
 # put beside or around a name (suffixes, prefixes such as ppo_) and keep it readable.
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9_.\-]*$")
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*")  # (fullmatch: "$" would let "abc\n" in)
 MAX_NAME_LENGTH = 100
 # |x|, |y| of robots and obstacles [m]: the world's edge (formation_mj.physics.world says why
 # 10 km). The MuJoCo backend also refuses robots off its 50 m floor when it is built.
@@ -228,7 +228,7 @@ def _folder_name(field: str, value: Any) -> str:
     if len(value) > MAX_NAME_LENGTH:
         raise ConfigError(field, f"{value[:20]!r}... has {len(value)} characters; at most "
                                  f"{MAX_NAME_LENGTH} allowed (it names the output folder)")
-    if not NAME_PATTERN.match(value):
+    if not NAME_PATTERN.fullmatch(value):
         raise ConfigError(field, f"{value!r} is not a safe folder name: use 1 to "
                                  f"{MAX_NAME_LENGTH} letters, digits, '_', '.' and '-', not "
                                  "starting with '.' (it names the output folder runs/<name>/)")
@@ -601,7 +601,7 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as err:
         raise ConfigError("file", f"cannot read: {err.strerror or err}", source=str(path)) from None
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a byte-order mark (Windows editors write one) is fine
     except UnicodeDecodeError as err:
         raise ConfigError("file", f"not UTF-8 text ({err.reason} at byte {err.start})",
                           source=str(path)) from None

@@ -55,6 +55,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +90,7 @@ DEFAULT_GRID: tuple[tuple[str, tuple], ...] = (
 CONDITION_AXES = tuple(f for f in Conditions.__dataclass_fields__) + tuple(CHANNEL_FIELDS)
 STRING_AXES = ("cone", "speed_loop", "preset")
 RANDOMIZE_PREFIX = "randomize."
+PAYLOAD_AXES = ("payload_mass", "payload_friction")
 
 METRIC_NAMES = tuple(m.name for m in METRICS)
 ROW_COLUMNS = ("policy", "train_seed", "observe", "cell", "episode", "seed")  # then the axes, then:
@@ -536,15 +538,34 @@ class Comparison:
                                        f"({MANIFEST_FILE}); give a new or empty folder")
 
     def done(self) -> set[str]:
-        """Ids of the tasks whose result file exists and is readable."""
+        """Ids of the tasks whose result file holds a valid result (this task's id, its rows
+        with their columns). A file that does not is recomputed, with a one-line note on
+        stderr and in the log; a folder in a task file's place is refused (`ConfigError`)."""
         found = set()
-        if self.tasks_dir.is_dir():
-            for path in self.tasks_dir.glob("p*_c*.json"):
-                try:
-                    json.loads(path.read_text())
-                except (OSError, ValueError):
-                    continue  # a torn file from another tool: recompute
+        if not self.tasks_dir.is_dir():
+            return found
+        expected = {spec["id"]: spec for spec in self.task_specs()}
+        columns = set(self.row_columns)
+        for path in sorted(self.tasks_dir.glob("p*_c*.json")):
+            if path.stem not in expected:
+                continue
+            if path.is_dir():
+                raise ConfigError("--out", f"{path} is a folder where a task's result file belongs; remove it")
+            try:
+                result = json.loads(path.read_text())
+                rows = result["rows"]
+                valid = (result.get("id") == path.stem and isinstance(rows, list)
+                         and len(rows) == expected[path.stem]["episodes"]
+                         and all(isinstance(r, dict) and columns <= set(r) for r in rows))
+            except (OSError, ValueError, TypeError, KeyError, AttributeError):
+                valid = False
+            if valid:
                 found.add(path.stem)
+            else:
+                note = f"{path} does not hold a valid task result: recomputing it"
+                print(f"note: {note}", file=sys.stderr)
+                with (self.out / LOG_FILE).open("a") as log:
+                    log.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {note}\n")
         return found
 
     def run(self, workers: int = 0, ray: str | None = None, progress: bool = True,
@@ -830,6 +851,11 @@ def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError("--seed", f"expected a non-negative integer, got {seed!r}")
     grid = grid if isinstance(grid, Grid) else make_grid(grid)
+    for name in grid.fields:  # an axis the task's world does not have would give equal cells
+        inner = name[len(RANDOMIZE_PREFIX):] if name.startswith(RANDOMIZE_PREFIX) else name
+        if task != "transport" and inner in PAYLOAD_AXES:
+            raise ConfigError(f"--grid {name}", f"{task} carries no payload; the axes of a payload "
+                                                f"({', '.join(PAYLOAD_AXES)}) apply to transport only")
     env_kwargs = dict(env_kwargs or {})
     preset = env_kwargs.get("preset", "nominal")
     if preset not in PRESETS:

@@ -47,9 +47,14 @@ MARKS = {"better": "✓", "worse": "✗", "withheld": "(✓)"}
 
 
 def atomic_write(path: Path, text: str) -> None:
+    """``text`` into ``path`` all at once (a temporary file renamed over it; removed again if
+    the rename fails, so nothing half-written is left)."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def rows_csv(columns: Sequence[str], rows) -> str:

@@ -516,9 +516,12 @@ def load_config(path: str | Path) -> dict:
     config = _run_dir_of(resolve_model_path(path)) / CONFIG_FILE
     if not config.exists():
         return {}
-    value = json.loads(config.read_text())
-    if not isinstance(value, dict):
-        raise ValueError(f"{config}: expected a JSON object")
+    try:
+        value = json.loads(config.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ConfigError(str(config), f"unreadable ({err})") from None
+    if not isinstance(value, dict) or not isinstance(value.get("env_kwargs", {}), dict):
+        raise ConfigError(str(config), "expected a JSON object with env_name and an env_kwargs object")
     return value
 
 
