@@ -361,3 +361,13 @@ def test_resume_recomputes_a_task_file_that_does_not_validate(tmp_path, capsys, 
     assert (out / "episodes.csv").read_text() == episodes_csv
     assert "does not hold a valid task result: recomputing it" in capsys.readouterr().err
     assert not list((out / "tasks").glob(".*tmp*"))
+
+
+def test_a_parameter_far_outside_any_value_is_refused_at_load(tmp_path):
+    """Omega_max = 1e308 fits the open range (0, inf] but overflows in the law: refused."""
+    path = tmp_path / "p.toml"
+    path.write_text('[[policy]]\ncontroller = "s000_saturated_tracking"\nparams = {Omega_max = 1e308}\n')
+    with pytest.raises(ConfigError) as err:
+        compare.prepare("transport", [], [("floor_friction", [1.0])], out=tmp_path / "never", policy_file=path,
+                        **QUICK)
+    assert err.value.field.endswith("policy[0].params.Omega_max") and "far outside" in err.value.message

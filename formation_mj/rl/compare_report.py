@@ -403,7 +403,8 @@ def _absolute_heatmap(path: Path, comparison, index, metric, extra, where: str) 
     if high <= low:
         high = low + (abs(low) or 1.0) * 1e-3
     rows, cols = data[0]["mean"].shape
-    fig, axes = plt.subplots(1, len(labels), figsize=(0.4 + (1.45 * cols + 0.5) * len(labels), 1.3 + 0.75 * rows),
+    fig, axes = plt.subplots(1, len(labels), figsize=(max(4.0, 0.4 + (1.45 * cols + 0.5) * len(labels)),
+                                                      max(2.6, 1.3 + 0.75 * rows)),
                              squeeze=False, constrained_layout=True)
     cmap = plt.get_cmap("viridis_r" if metric.lower_is_better else "viridis")
     image = None
@@ -438,7 +439,7 @@ def _diff_heatmap(path: Path, comparison, pair_lookup, label: str, metric, extra
     limit = float(np.max(np.abs(finite))) if finite.size else 1.0
     limit = limit or 1.0
     rows, cols = d["mean"].shape
-    fig, ax = plt.subplots(figsize=(1.9 + 1.35 * cols, 1.5 + 0.75 * rows), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(4.2, 1.9 + 1.35 * cols), max(2.8, 1.5 + 0.75 * rows)), constrained_layout=True)
     cmap = plt.get_cmap("RdBu_r" if metric.lower_is_better else "RdBu")
     image = ax.imshow(d["mean"], cmap=cmap, vmin=-limit, vmax=limit, aspect="auto")
     for (i, j), v in np.ndenumerate(d["mean"]):

@@ -72,6 +72,11 @@ class ControlOutput:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+# No controller parameter here is meaningful beyond this magnitude (the largest default is 120):
+# a bound for the ranges that are open above.
+PARAM_MAGNITUDE = 1e6
+
+
 @dataclass(frozen=True)
 class Param:
     """One numeric parameter of a controller.
@@ -96,9 +101,15 @@ class Param:
     search: tuple[float, float] | None = None
 
     def read(self, field: str, value: Any) -> float:
-        """``value`` as a float inside the range; `ConfigError` naming ``field`` if not."""
-        return check_number(field, value, self.low, self.high, self.low_inclusive,
-                            self.high_inclusive)
+        """``value`` as a float inside the range, and no larger in magnitude than
+        `PARAM_MAGNITUDE` (an open range is no licence for 1e308, which overflows in the law
+        and would surface as a physics divergence); `ConfigError` naming ``field`` if not."""
+        value = check_number(field, value, self.low, self.high, self.low_inclusive, self.high_inclusive)
+        if abs(value) > PARAM_MAGNITUDE and not (abs(self.low) > PARAM_MAGNITUDE or abs(self.high) < math.inf
+                                                 and abs(self.high) > PARAM_MAGNITUDE):
+            raise ConfigError(field, f"{value:g} {self.unit} is far outside any value this parameter takes "
+                                     f"(|value| <= {PARAM_MAGNITUDE:g}; {self.meaning})")
+        return value
 
 
 class Controller(ABC):
