@@ -371,3 +371,36 @@ def test_a_parameter_far_outside_any_value_is_refused_at_load(tmp_path):
         compare.prepare("transport", [], [("floor_friction", [1.0])], out=tmp_path / "never", policy_file=path,
                         **QUICK)
     assert err.value.field.endswith("policy[0].params.Omega_max") and "far outside" in err.value.message
+
+
+@pytest.mark.slow
+def test_compare_workers_end_when_compare_is_killed(tmp_path):
+    """SIGKILL of `compare --workers 2`: its worker processes end too (no orphans)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "cmp"
+    proc = subprocess.Popen([sys.executable, "-m", "formation_mj.cli", "compare", "--task", "transport",
+                             "--grid", "floor_friction=1.0,0.3,0.1,0.05", "--episodes", "4",
+                             "--workers", "2", "--out", str(out), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children: list[int] = []
+    deadline = time.time() + 120
+    while time.time() < deadline and len(children) < 2:
+        time.sleep(0.5)
+        listed = subprocess.run(["ps", "--ppid", str(proc.pid), "-o", "pid=,args="], capture_output=True,
+                                text=True).stdout
+        children = [int(line.split()[0]) for line in listed.splitlines() if "multiprocessing" in line
+                    and "resource_tracker" not in line]
+    assert len(children) >= 2, "the workers did not start"
+    time.sleep(2.0)  # into their first tasks
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 20
+    alive = children
+    while alive and time.time() < deadline:
+        time.sleep(0.5)
+        alive = [pid for pid in alive if subprocess.run(["ps", "-p", str(pid)], capture_output=True).returncode == 0]
+    assert not alive, f"workers {alive} outlived their parent"

@@ -250,9 +250,13 @@ def _cost(path: Path, backend: str, duration: float | None) -> float:
     return steps * s.n_robots * _COST.get(backend, 1.0)
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int | None = None) -> None:
     """Workers ignore Ctrl-C between runs (the parent stops them); during a run the
-    runner's own handler stops the run at its next step."""
+    runner's own handler stops the run at its next step. They end with the parent, even
+    when it is killed outright (`formation_mj.processes.die_with_parent`)."""
+    from formation_mj.processes import die_with_parent
+
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -320,7 +324,7 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
                                                               duration))
         pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
                                    mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init)
+                                   initializer=_worker_init, initargs=(os.getpid(),))
         futures: dict = {}
         try:
             futures = {pool.submit(job_fn, *jobs[i]): i for i in order}

@@ -619,7 +619,7 @@ def make_follow(name: str, env, *, source: str = "state", **params: Any) -> Foll
 # --- stable-baselines3 -----------------------------------------------------------------
 class SB3Policy(Policy):
     """An SB3 model (anything with ``predict(obs, deterministic=...)``, e.g. PPO or
-    `formation_mj.rl.training.NormalizedPolicy`) acting for every agent on its own observation
+    `formation_mj.rl.policy_files.NormalizedPolicy`) acting for every agent on its own observation
     (parameter sharing). ``last_command`` = clipped action × limits."""
 
     uses = "each agent's own observation only"

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -147,7 +148,7 @@ def _space(table: Any, where: str):
 
 def load_safe(folder: str | Path):
     """The policy in ``folder`` (safe format): SB3's ``ActorCriticPolicy`` with its weights,
-    behind its observation statistics (`formation_mj.rl.training.NormalizedPolicy`) when it
+    behind its observation statistics (`NormalizedPolicy`) when it
     has them; either has ``predict(obs, deterministic=True)``. Nothing is unpickled."""
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
@@ -202,14 +203,42 @@ def load_safe(folder: str | Path):
     policy.set_training_mode(False)
     out: Any = policy
     if normalized:
-        from formation_mj.rl.training import NormalizedPolicy, ObservationStatistics
-
         stats = _read_stats(folder / STATS_FILE, observation_space.shape)
         out = NormalizedPolicy(policy, ObservationStatistics(stats["mean"], stats["var"]),
                                float(stats["clip_obs"]), float(stats["epsilon"]))
     out.train_config = {"env_name": table.get("task"), "env_kwargs": table.get("env_kwargs") or {}}
     out.safe_format = True
     return out
+
+
+@dataclass(frozen=True)
+class ObservationStatistics:
+    """Observation mean and variance, what `NormalizedPolicy` normalizes with (VecNormalize's
+    ``obs_rms`` has the same two attributes)."""
+
+    mean: np.ndarray
+    var: np.ndarray
+
+
+class NormalizedPolicy:
+    """An SB3 model behind the VecNormalize observation statistics it was trained with; has
+    the ``predict`` of an SB3 model."""
+
+    def __init__(self, model, obs_rms, clip_obs: float, epsilon: float):
+        self.model = model
+        self.obs_rms = obs_rms
+        self.clip_obs = clip_obs
+        self.epsilon = epsilon
+        self.observation_space = model.observation_space
+        self.action_space = model.action_space
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+                       -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return self.model.predict(self.normalize(np.asarray(observation)), state, episode_start,
+                                  deterministic)
 
 
 def _read_stats(path: Path, shape) -> dict[str, np.ndarray]:

@@ -4,16 +4,20 @@ A comparison's (policy, cell) tasks and a training run's seeds are independent: 
 picklable spec (a dict) handed to a module-level function that returns a picklable
 result. `run_tasks` runs them and hands every result to ``finish`` in this process as it
 comes back — so the caller writes the results (an interrupted run keeps every finished
-task) and nothing depends on which worker ran a task: each spec carries its own seed.
+task) and nothing depends on which worker ran a task: each spec carries its own seed. Worker
+processes end with the process that started them, even when it is killed outright
+(`formation_mj.processes.die_with_parent`).
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Mapping, Sequence
 
 from formation_mj.errors import ConfigError
+from formation_mj.processes import die_with_parent
 
 
 def run_tasks(function: Callable[[dict], dict], specs: Sequence[dict], finish: Callable[[dict], None],
@@ -33,7 +37,8 @@ def run_tasks(function: Callable[[dict], dict], specs: Sequence[dict], finish: C
 
 
 def _run_processes(function, specs, finish, workers: int) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=die_with_parent, initargs=(os.getpid(),))
     try:
         futures = [pool.submit(function, spec) for spec in specs]
         for future in as_completed(futures):

@@ -17,7 +17,6 @@ import functools
 import json
 import math
 import re
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,6 +24,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from formation_mj.errors import ConfigError
+from formation_mj.rl.policy_files import NormalizedPolicy, ObservationStatistics  # noqa: F401 (re-exported)
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
 ENV_NAMES = ("transport", "tracking", "follow")
@@ -456,36 +456,6 @@ def train_seeds(env_name: str, total_timesteps: int, out_dir: str | Path, seeds,
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "seeds.json").write_text(json.dumps(records, indent=2) + "\n")
     return records
-
-
-@dataclass(frozen=True)
-class ObservationStatistics:
-    """Observation mean and variance, what `NormalizedPolicy` normalizes with (VecNormalize's
-    ``obs_rms`` has the same two attributes)."""
-
-    mean: np.ndarray
-    var: np.ndarray
-
-
-class NormalizedPolicy:
-    """An SB3 model behind the VecNormalize observation statistics it was trained with; has
-    the ``predict`` of an SB3 model."""
-
-    def __init__(self, model, obs_rms, clip_obs: float, epsilon: float):
-        self.model = model
-        self.obs_rms = obs_rms
-        self.clip_obs = clip_obs
-        self.epsilon = epsilon
-        self.observation_space = model.observation_space
-        self.action_space = model.action_space
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
-                       -self.clip_obs, self.clip_obs).astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=False):
-        return self.model.predict(self.normalize(np.asarray(observation)), state, episode_start,
-                                  deterministic)
 
 
 def _run_dir_of(path: Path) -> Path:

@@ -192,7 +192,11 @@ class _Copies:
 
 def _worker(remote, parent_remote, fns_wrapper) -> None:
     """Worker-process loop: build its copies, then answer (command, data) messages with
-    ("ok", result) or ("error", traceback text)."""
+    ("ok", result) or ("error", traceback text). It ends with its parent (the forkserver,
+    which ends with the training process), even one killed outright."""
+    from formation_mj.processes import die_with_parent
+
+    die_with_parent()
     parent_remote.close()
     try:
         group = _Copies([fn() for fn in fns_wrapper.var])
