@@ -413,3 +413,40 @@ def test_both_backends_print_their_own_header_and_report(tmp_path):
     for backend in ("kinematic", "mujoco"):
         m = json.loads((tmp_path / "out" / backend / "metrics.json").read_text())
         assert m["backend"] == backend and m["n_steps"] == 100
+
+
+def test_a_symlinked_out_writes_into_the_folder_it_links_to(tmp_path, capsys):
+    """--out a symbolic link to an empty folder: the run goes into that folder and the link
+    stays; a link to nothing is refused in one line, naming where it points."""
+    from formation_mj import cli
+
+    folder = tmp_path / "real"
+    folder.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(folder)
+    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(link), "--no-progress"])
+    assert code == 0 and link.is_symlink() and (folder / "metrics.json").is_file()
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "nowhere")
+    capsys.readouterr()
+    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(dangling), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and "is a symbolic link to" in err and "not a folder" in err
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_a_scenario_with_a_byte_order_mark_and_a_name_with_a_newline(tmp_path):
+    from formation_mj.pipeline.scenario import load_scenario
+    from formation_mj.resources import shipped_scenario
+
+    text = shipped_scenario("s000_ex1_ellipse").read_text()
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes("\ufeff".encode() + text.encode())
+    assert load_scenario(bom).name == load_scenario(shipped_scenario("s000_ex1_ellipse")).name
+    newline = tmp_path / "newline.toml"
+    import re
+
+    newline.write_text(re.sub(r'(?m)^name = "([^"]*)"', r'name = "\1\\n"', text, count=1))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(newline)
+    assert err.value.field == "name"

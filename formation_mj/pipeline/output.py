@@ -86,7 +86,8 @@ class RunFolder:
     """The folder ``path`` for one run; see the module docstring.
 
     Args:
-        path: the target folder.
+        path: the target folder (a symbolic link to a folder: the run is written into the
+            folder it links to, and the link stays).
         overwrite: replace a folder that holds an earlier run.
         field: how errors name the folder (``--out`` on the command line).
     """
@@ -100,6 +101,12 @@ class RunFolder:
         self.staging: Path | None = None
         self._place = self.path  # where commit() puts the run (see part())
         self._made: list[Path] = []  # parents open() created, deepest last
+        if self.path.is_symlink():  # a link to a folder: the run goes into the folder it names
+            target = self.path.resolve()
+            if not target.is_dir():
+                raise self._error(f"is a symbolic link to {target}, which is not a folder; link to a "
+                                  f"folder (the run is written into it) or give the folder itself")
+            self._place = target
         self._check()
 
     def part(self, name: str) -> "RunFolder":
