@@ -240,3 +240,28 @@ def test_an_episode_saves_as_mp4(tmp_path):
     assert episode["length"] == 20
     assert frames.shape == (21, 480, 640, 3)  # the reset state and one frame per step
     assert frames[-1].std() > 5
+
+
+@pytest.mark.parametrize("kind", ["controller", "follow", "model"])
+def test_act_before_reset_names_act(kind):
+    from formation_mj.envs import follow_v0, transport_v0
+    from formation_mj.rl.policies import from_sb3, make
+
+    if kind == "follow":
+        env = follow_v0.parallel_env(backend="kinematic")
+        policy = make("s001_lpsi", env)
+    else:
+        env = transport_v0.parallel_env(backend="kinematic")
+        if kind == "controller":
+            policy = make("s000_saturated_tracking", env)
+        else:
+            class Zero:
+                def predict(self, obs, deterministic=True):
+                    return np.zeros((len(obs), 2), np.float32), None
+
+            policy = from_sb3(Zero(), env)
+    obs, infos = env.reset(seed=0)
+    with pytest.raises(RuntimeError, match=r"act\(\) before reset\(\)"):
+        policy.act(obs, infos)
+    policy.reset(obs, infos)
+    policy.act(obs, infos)

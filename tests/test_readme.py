@@ -34,3 +34,11 @@ def test_the_evaluate_example_runs_as_written(capsys):
     assert math.isfinite(result["mean_return"]) and 0.0 < result["mean_rms_error"] < 1.0
     printed = capsys.readouterr().out.split()
     assert len(printed) == 2 and all(math.isfinite(float(x)) for x in printed)
+
+
+def test_the_policy_loop_runs_as_written(capsys):
+    namespace: dict = {}
+    exec(compile(_block("while env.agents:"), "README", "exec"), namespace)
+    assert namespace["env"].steps == 100 and namespace["total"] > 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("return ") and "in 100 steps" in printed

@@ -239,6 +239,12 @@ class Policy(ABC):
         self.task = TaskView(env)
         self.env = env
         self.last_command: np.ndarray | None = None
+        self._was_reset = False
+
+    def _require_reset(self) -> None:
+        if not self._was_reset:
+            raise RuntimeError(f"{type(self).__name__}.act() before reset(): call policy.reset(observations, "
+                               f"infos) with what env.reset() returned, then act() every step")
 
     @abstractmethod
     def reset(self, observations, infos) -> None:
@@ -303,8 +309,10 @@ class ControllerPolicy(Policy):
         self.controller.reset(self.task.n, self.task.dt, self.observe(observations, infos))
         self.last_command = None
         self.last_output = None
+        self._was_reset = True
 
     def act(self, observations, infos):
+        self._require_reset()
         out = self.controller.compute(self.observe(observations, infos))
         self.last_output = out
         self.last_command = np.array(out.cmd, dtype=float).reshape(self.task.n, 2)
@@ -482,8 +490,10 @@ class FollowControllerPolicy(Policy):
             controller.reset(len(robots), self.task.dt, self._subset(full, robots))
         self.last_command = None
         self.last_output = None
+        self._was_reset = True
 
     def act(self, observations, infos):
+        self._require_reset()
         full = self.observe(observations, infos)
         command = np.zeros((self.task.n + 1, 2))
         outputs = []
@@ -631,8 +641,10 @@ class SB3Policy(Policy):
 
     def reset(self, observations, infos) -> None:
         self.last_command = None
+        self._was_reset = True
 
     def act(self, observations, infos):
+        self._require_reset()
         task = self.task
         if task.multi_agent:
             batch = np.stack([np.asarray(observations[a], dtype=np.float32) for a in task.agents])
