@@ -76,8 +76,25 @@ EXIT_DIVERGED = 1
 EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
 
 
+class _DefaultsShown(argparse.HelpFormatter):
+    """--help shows an option's default where it has one and its help does not say it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if ("default" in text or default is None or default is False or default is argparse.SUPPRESS
+                or (isinstance(default, list) and not default) or action.required):
+            return text
+        return f"{text} (default: {default})"
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error in one line (exit status 2)."""
+    """argparse that reports a usage error in one line (exit status 2) and shows every
+    option's default in --help."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsShown)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # noqa: D401
         self.exit(EXIT_BAD_INPUT, f"error: {self.prog}: {message} (see --help)\n")
@@ -332,7 +349,7 @@ def _add_training_parsers(sub) -> None:
                        help="total timesteps of the run (with --resume: continue up to this)")
     train.add_argument("--out", metavar="DIR", default=None,
                        help="run folder (default: runs/ppo_<env>/)")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0, help="PPO's and the envs' seed (copy j: SEED + j)")
     train.add_argument("--n-envs", type=int, default=2, help="environment copies")
     train.add_argument("--workers", type=int, default=0,
                        help="worker processes (0: copies run in this process)")
@@ -346,7 +363,8 @@ def _add_training_parsers(sub) -> None:
                        help="--seeds as Ray tasks: a local Ray (no ADDRESS) or a cluster")
     train.add_argument("--resume", action="store_true",
                        help="continue from the latest checkpoint in --out")
-    train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
+    train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
+                       help="simulator backend (default: the env's, mujoco)")
     train.add_argument("--preset", default=None, help="condition preset (default: nominal)")
     train.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
     train.add_argument("--controller", default=None, metavar="NAME",
@@ -354,7 +372,8 @@ def _add_training_parsers(sub) -> None:
                             "(follow_v0.CONTROLLER_SETUPS)")
     train.add_argument("--normalize", action="store_true", help="VecNormalize observations "
                                                                 "and rewards")
-    train.add_argument("--checkpoint-every", type=int, default=50_000, metavar="N")
+    train.add_argument("--checkpoint-every", type=int, default=50_000, metavar="N",
+                       help="timesteps between checkpoints (what --resume continues from)")
     train.add_argument("--ppo", metavar="JSON", default=None,
                        help='PPO keywords, e.g. \'{"n_steps": 512, "batch_size": 64}\'')
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -362,8 +381,8 @@ def _add_training_parsers(sub) -> None:
     evaluate = sub.add_parser("evaluate", help="evaluate a saved PPO model")
     evaluate.add_argument("model", help="run folder (the safe format: policy.json), its policy.json, or an "
                                          "SB3 .zip (with --allow-pickle)")
-    evaluate.add_argument("--episodes", type=int, default=10)
-    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--episodes", type=int, default=10, help="episodes to run")
+    evaluate.add_argument("--seed", type=int, default=0, help="episode j is seeded SEED + j")
     evaluate.add_argument("--preset", default=None,
                           help="condition preset (default: the training run's)")
     evaluate.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
@@ -489,7 +508,8 @@ def _evaluate(args) -> int:
 # --- compare (formation_mj.rl.compare) ---------------------------------------------------------
 def _add_compare_parser(sub) -> None:
     compare = sub.add_parser("compare", help="compare policies over a grid of conditions")
-    compare.add_argument("--task", choices=("transport", "tracking", "follow"), required=True)
+    compare.add_argument("--task", choices=("transport", "tracking", "follow"), required=True,
+                         help="transport_v0, Tracking-v0 or follow_v0")
     compare.add_argument("--policies", default=None,
                          help="comma-separated NAME or LABEL=NAME: controller names, shipped parameter "
                               "sets (formation-mj list), shipped policies (a family of seeds is one "
@@ -519,7 +539,8 @@ def _add_compare_parser(sub) -> None:
                          help="worker processes (0: in this process)")
     compare.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
                          help="run the tasks on Ray: 'auto' (a local Ray) or a cluster address")
-    compare.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
+    compare.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
+                         help="simulator backend under the grid (default: the env's, mujoco)")
     compare.add_argument("--preset", default=None, help="condition preset under the grid")
     compare.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
     compare.add_argument("--controller", default=None, metavar="NAME",
@@ -582,7 +603,8 @@ def _compare(args) -> int:
 def _add_tune_parser(sub) -> None:
     tune = sub.add_parser("tune", help="tune an analytical controller's parameters with Optuna")
     tune.add_argument("controller", help="a registered controller (formation-mj list)")
-    tune.add_argument("--task", choices=("transport", "follow", "tracking"), required=True)
+    tune.add_argument("--task", choices=("transport", "follow", "tracking"), required=True,
+                      help="the env the controller is tuned in")
     tune.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
                       help="a grid axis of the conditions tuned on (repeatable; default "
                            "floor_friction=1.0,0.1 x voltage_scale=1.0,0.5)")
@@ -600,7 +622,8 @@ def _add_tune_parser(sub) -> None:
     tune.add_argument("--max-steps", type=int, default=None, help="shorter episodes (quick looks)")
     tune.add_argument("--workers", type=int, default=0, help="worker processes per trial (0: in this process)")
     tune.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/tune_<controller>/)")
-    tune.add_argument("--backend", choices=("kinematic", "mujoco"), default=None)
+    tune.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
+                      help="simulator backend (default: the env's, mujoco)")
     tune.add_argument("--preset", default=None, help="condition preset under the grid")
     tune.add_argument("--controller-setup", dest="controller_setup", default=None, metavar="NAME",
                       help="follow: set the task up in this controller's terms (follow_v0.CONTROLLER_SETUPS; "

@@ -118,3 +118,14 @@ def test_unknown_backend_option(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
     assert "bullet" in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_every_option_has_help():
+    """formation-mj and each subcommand: no option without a help text (defaults are shown
+    by the help formatter)."""
+    from formation_mj.cli import _parser
+
+    parser = _parser()
+    missing = [(name, a.option_strings or a.dest) for action in parser._subparsers._group_actions
+               for name, sub in action.choices.items() for a in sub._actions if a.help is None and a.dest != "help"]
+    assert not missing, missing
