@@ -507,8 +507,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"error: {self.prog}: {message} (see --help)\n")
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m formation_mj.pipeline.gap",
+def _parser(prog: str = "formation-mj gap") -> argparse.ArgumentParser:
+    parser = _Parser(prog=prog,
                      description="Run every shipped scenario (or those named) on the kinematic "
                                  "and the mujoco backend and write DIR/gap.csv and DIR/gap.md.")
     parser.add_argument("scenarios", nargs="*", metavar="SCENARIO",
