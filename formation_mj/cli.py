@@ -2,7 +2,7 @@
 
     formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--overwrite]
                               [--video] [--no-progress] [--time-scale S]
-    formation-mj demo [--out DIR] [--overwrite] [--compare]
+    formation-mj demo [--out DIR] [--overwrite] [--compare [--left NAME] [--right NAME]]
     formation-mj list
     formation-mj check SCENARIO [--time-scale S]
     formation-mj train {transport,tracking,follow} [--timesteps N] [--out DIR] [--seed S]
@@ -10,7 +10,7 @@
                        [--preset ...] [--controller NAME (follow)]
                        [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
-                          [--out FILE]
+                          [--out FILE] [--video FILE.mp4] [--allow-pickle]
     formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
     formation-mj compare --task {transport,tracking,follow} [--policies P1,P2] [--policy-file FILE]
                          [--grid FIELD=V1,V2 ...] [--grid-file FILE] [--episodes K] [--seed S]
@@ -131,8 +131,12 @@ def _parser() -> argparse.ArgumentParser:
                       help="replace an earlier run in DIR (whole)")
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
     demo.add_argument("--compare", action="store_true",
-                      help="also render the seed 000 controller and the shipped randomized policy "
-                           "side by side on the slippery floor into DIR/compare.mp4")
+                      help="also render two policies side by side on the slippery floor into "
+                           "DIR/compare.mp4 (--left and --right)")
+    demo.add_argument("--left", default=DEMO_COMPARE["left"], metavar="NAME",
+                      help="--compare: the left policy (controller, shipped policy or run folder)")
+    demo.add_argument("--right", default=DEMO_COMPARE["right"], metavar="NAME",
+                      help="--compare: the right policy")
 
     sub.add_parser("list", help="robot types, controllers, condition presets and scenarios")
     gap = sub.add_parser("gap", add_help=False,
@@ -182,12 +186,12 @@ def _run(scenario_path: str, backend: str | None, out: str | None, video: bool,
 def _demo(args) -> int:
     """The demo run; with ``--compare`` then the side-by-side video (its policy checked
     first, so that a missing one is bad input before anything runs)."""
-    if args.compare:
-        from formation_mj.resources import shipped_policy_path
+    if args.compare:  # both sides resolved before anything runs: a bad name is bad input
+        from formation_mj.rl.side_by_side import resolve_policy
 
-        if shipped_policy_path(DEMO_COMPARE["right"]) is None:
-            raise ConfigError("--compare", f"the shipped policy {DEMO_COMPARE['right']!r} is missing "
-                                           "(baselines/train_shipped_policies.py trains it)")
+        sides = [resolve_policy(args.left), resolve_policy(args.right)]
+    elif (args.left, args.right) != (DEMO_COMPARE["left"], DEMO_COMPARE["right"]):
+        raise ConfigError("--left", "--left and --right choose the pair of --compare; add --compare")
     status = _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress, args.overwrite)
     if status != 0 or not args.compare:
         return status
@@ -195,8 +199,8 @@ def _demo(args) -> int:
 
     path = Path(args.out) / "compare.mp4"
     print(f"side by side on the {DEMO_COMPARE['preset']} floor, seed {DEMO_COMPARE['seed']}: "
-          f"{DEMO_COMPARE['left']} | {DEMO_COMPARE['right']} -> {path}")
-    summary = side_by_side_video(DEMO_COMPARE["left"], DEMO_COMPARE["right"], path,
+          f"{sides[0].label} | {sides[1].label} -> {path}")
+    summary = side_by_side_video(sides[0], sides[1], path,
                                  seconds=DEMO_COMPARE["seconds"], preset=DEMO_COMPARE["preset"],
                                  seed=DEMO_COMPARE["seed"], progress=not args.no_progress)
     for side in summary["sides"]:
@@ -390,6 +394,8 @@ def _add_training_parsers(sub) -> None:
     evaluate.add_argument("--out", metavar="FILE", default=None,
                           help="JSON result file (default: <run>/evaluation_<preset>_<seed>.json)")
     evaluate.add_argument("--allow-pickle", action="store_true", help=ALLOW_PICKLE_HELP)
+    evaluate.add_argument("--video", metavar="FILE.mp4", default=None,
+                          help="also render the first episode (seed --seed) into this mp4")
 
 
 def _env_overrides(args, task: str | None = None) -> dict:
@@ -478,8 +484,11 @@ def _evaluate(args) -> int:
         raise ConfigError("--episodes", f"{args.episodes} must be >= 1")
     if args.out is not None and Path(args.out).is_dir():
         raise ConfigError("--out", f"{args.out} is a folder; give a file name")
+    if args.video is not None and (Path(args.video).suffix.lower() != ".mp4" or Path(args.video).is_dir()):
+        raise ConfigError("--video", f"{args.video}: expected an .mp4 file to write")
     result = evaluate_sb3(args.model, episodes=args.episodes, seed=args.seed,
-                          env_overrides=_env_overrides(args), allow_pickle=args.allow_pickle)
+                          env_overrides=_env_overrides(args), allow_pickle=args.allow_pickle,
+                          video=args.video)
     path = _evaluation_file(args, result)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -193,3 +193,20 @@ def test_the_payloads_are_real(tmp_path, run, where):
     except ConfigError:
         pass  # the payload's return value is no VecNormalize / space: refused after it ran
     assert marker.exists()
+
+
+@pytest.mark.slow
+def test_evaluate_renders_a_users_policy(tmp_path, capsys):
+    """evaluate --video: the first episode of a policy folder as an mp4 (MuJoCo, off-screen)."""
+    import imageio.v3 as iio
+
+    from formation_mj.resources import shipped_policy_path
+
+    folder = shipped_policy_path("ppo_tracking").parent
+    video = tmp_path / "episode.mp4"
+    code = cli.main(["evaluate", str(folder), "--episodes", "1", "--out", str(tmp_path / "e.json"),
+                     "--video", str(video)])
+    assert code == 0, capsys.readouterr().err
+    frames = iio.imread(video)
+    assert len(frames) > 300 and float(frames[len(frames) // 2].std()) > 5.0
+    assert json.loads((tmp_path / "e.json").read_text())["video"] == str(video)

@@ -575,13 +575,15 @@ def convert_to_safe(path: str | Path, allow_pickle: bool = False) -> list[Path]:
 
 
 def evaluate_sb3(model_path: str | Path, episodes: int = 10, seed: int = 0,
-                 env_overrides: Mapping[str, Any] | None = None, allow_pickle: bool = False) -> dict:
+                 env_overrides: Mapping[str, Any] | None = None, allow_pickle: bool = False,
+                 video: str | Path | None = None) -> dict:
     """Evaluate a saved model on the environment it was trained on (``train_config.json``),
     with ``env_overrides`` (e.g. another ``preset``) on top of the training keywords.
 
     Runs `formation_mj.rl.evaluation.evaluate` (which wraps the model with
     `formation_mj.rl.policies.from_sb3`): the same metrics as scenario runs, plus return and
-    episode length (``allow_pickle``: as `load_policy`). Returns a JSON-ready dict."""
+    episode length (``allow_pickle``: as `load_policy`; ``video``: the first episode, seed
+    ``seed``, also rendered into that mp4). Returns a JSON-ready dict."""
     policy = load_policy(model_path, allow_pickle=allow_pickle)
     config = policy.train_config
     if "env_name" not in config:
@@ -593,4 +595,14 @@ def evaluate_sb3(model_path: str | Path, episodes: int = 10, seed: int = 0,
 
     result = as_json(evaluate(policy, env_name, episodes, seed, env_kwargs, keep_records=False))
     result.update(env=env_name, env_kwargs=env_kwargs, model=str(resolve_model_path(model_path)))
+    if video is not None:
+        from formation_mj.rl.evaluation import make_env, run_episode
+        from formation_mj.rl.policies import from_sb3
+
+        env = make_env(env_name, **env_kwargs)
+        try:
+            run_episode(from_sb3(policy, env), seed, keep_records=False, video=video)
+        finally:
+            env.close()
+        result["video"] = str(video)
     return result
