@@ -168,3 +168,43 @@ def test_the_handlers_are_the_runs_only_while_it_runs(tmp_path, signum):
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["interrupted"] is True and m["simulated_time"] == pytest.approx(1.01)
+
+
+@pytest.mark.slow
+def test_sigkill_during_a_video_run_leaves_the_earlier_run_and_no_ffmpeg(tmp_path):
+    """The same with --video: the earlier run (its video included) is as it was, and no
+    ffmpeg is left running."""
+    out = tmp_path / "out"
+    short = dataclasses.replace(load_scenario(ENVS / "s000_ex1_ellipse.toml"), duration=2.0)
+    run(short, backend="mujoco", out_dir=out, progress=False, verbose=False, video=True)
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert "video.mp4" in before
+    proc = _start("run", str(_long_scenario(tmp_path, "s000_ex1_ellipse")), "--backend", "mujoco", "--video",
+                  "--out", str(out), "--overwrite", "--no-progress", cwd=tmp_path)
+    _wait_for_the_loop(proc, then=2.0)
+    proc.kill()
+    proc.communicate(timeout=60)
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    deadline = time.time() + 10
+    while _processes_mentioning(str(tmp_path / f".out.partial-{proc.pid}")) and time.time() < deadline:
+        time.sleep(0.5)  # ffmpeg ends when its pipe closes
+    assert not _processes_mentioning(str(tmp_path / f".out.partial-{proc.pid}"))
+
+
+@pytest.mark.slow
+def test_two_runs_into_the_same_out_at_once(tmp_path):
+    """Both start into the same new folder: the first to finish puts its run there; the
+    other says the folder was filled by someone else and keeps its run aside (nothing
+    mixed, nothing lost)."""
+    out = tmp_path / "out"
+    scenario = _long_scenario(tmp_path, "s000_ex1_ellipse", duration=20.0)
+    first = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress", cwd=tmp_path)
+    second = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress", cwd=tmp_path)
+    results = [p.communicate(timeout=300) for p in (first, second)]
+    codes = sorted(p.returncode for p in (first, second))
+    assert codes == [0, 2], results
+    loser = results[[first.returncode, second.returncode].index(2)]
+    assert "was filled by someone else during the run; this run is kept in" in loser[1]
+    assert (out / "metrics.json").is_file() and not list(out.glob(".*partial*"))
+    kept = loser[1].split("this run is kept in ")[1].strip()
+    assert (Path(kept) / "metrics.json").is_file()

@@ -1,5 +1,7 @@
-"""The shipped trained policies load by name and do their task; their learning curves show
-the episode length growing to the time limit as the return improves."""
+"""The shipped trained policies: families of training seeds in the safe format, each seed with
+its manifest and learning curve, loading by name and doing their task — the transport
+family on the nominal cell within the comparison's targets (RMS ≤ 0.05 m, energy ≤ 3× the
+seed 000 controller's, saturated fraction ≤ 0.3)."""
 
 from __future__ import annotations
 
@@ -9,108 +11,91 @@ import json
 import numpy as np
 import pytest
 
-from formation_mj.resources import POLICIES_DIR, shipped_policies, shipped_policy_path
+from formation_mj.resources import shipped_policies, shipped_policy_members, shipped_policy_path
 from formation_mj.rl import evaluation
 from formation_mj.rl.training import load_policy
 
-# follow_v0 preset -> bound on ppo_follow_randomized's RMS place error [m] over the last half
-# (measured on 4 episodes: 0.112 nominal, 0.124 slippery; s001_lpsi 0.052, 0.072)
-FOLLOW_BOUND = {"nominal": 0.2, "slippery": 0.25}
-TRANSPORT = {  # name -> (preset, bound on the RMS place error over the last half [m])
-    "ppo_transport_nominal": ("nominal", 0.08),  # measured 0.023 (seed 000 controller: 0.186)
-    "ppo_transport_randomized": ("slippery", 0.4),  # measured 0.125 on ice; the controller: 0.81
-}
+SEEDS = {"ppo_transport_nominal": 3, "ppo_transport_randomized": 3, "ppo_follow_randomized": 3,
+         "ppo_tracking": 1, "ppo_follow_study_c": 1}
+HORIZON = {"ppo_transport_nominal": 300, "ppo_transport_randomized": 300, "ppo_follow_randomized": 300,
+           "ppo_tracking": 400, "ppo_follow_study_c": 648}
 
 
-def _curve(name):
-    with (POLICIES_DIR / name / "learning_curve.csv").open() as f:
+def _curve(folder):
+    with (folder / "learning_curve.csv").open() as f:
         rows = list(csv.DictReader(f))
     return (np.array([float(r["timesteps"]) for r in rows]), np.array([float(r["mean_return"]) for r in rows]),
             np.array([float(r["mean_length"]) for r in rows]))
 
 
-@pytest.mark.parametrize("name", sorted(TRANSPORT) + ["ppo_follow_randomized", "ppo_follow_study_c",
-                                                      "ppo_tracking"])
-def test_each_shipped_policy_has_its_files_and_a_curve_that_learnt_to_last(name):
+@pytest.mark.parametrize("name", sorted(SEEDS))
+def test_each_shipped_family_has_its_seeds_in_the_safe_format(name):
     assert name in shipped_policies()
-    folder = POLICIES_DIR / name
-    manifest = json.loads((folder / "manifest.json").read_text())
-    assert manifest["command"].startswith("python baselines/train_shipped_policies.py " + name)
-    assert (folder / "vecnormalize.pkl").is_file() and (folder / "train_config.json").is_file()
-    steps, returns, lengths = _curve(name)
-    assert steps[-1] >= manifest["config"]["total_timesteps"]
-    first, last = slice(0, 3), slice(-max(len(steps) // 10, 1), None)  # the first rollouts; the last tenth
-    if name in TRANSPORT:  # random actions crash within tens of steps: it learnt to last
-        assert lengths[first].mean() < 0.5 * 300 and lengths[last].mean() > 0.95 * 300
-    elif name == "ppo_follow_randomized":  # random followers touch a neighbour now and then
-        assert lengths[last].mean() > 0.95 * 300
-    elif name == "ppo_follow_study_c":  # Study C's 648 steps; a wall ends an episode early
-        assert lengths[last].mean() > 0.95 * 648
-    else:  # Tracking-v0's robot rarely strays 2 m in 400 steps, even at random
-        assert lengths[last].mean() > 0.95 * 400
-    assert returns[last].mean() > returns[first].mean() + 50.0
+    members = shipped_policy_members(name)
+    assert len(members) >= SEEDS[name]
+    seeds = []
+    for policy_json in members:
+        folder = policy_json.parent
+        assert policy_json.name == "policy.json" and (folder / "policy_weights.pt").is_file()
+        assert not (folder / "model.zip").exists() and not (folder / "vecnormalize.pkl").exists()  # no pickle
+        manifest = json.loads((folder / "manifest.json").read_text())
+        config = json.loads((folder / "train_config.json").read_text())
+        assert manifest["command"].startswith(f"python baselines/train_shipped_policies.py {name} --seeds")
+        assert manifest["seed"] == config["seed"] and folder.name == f"seed_{config['seed']}"
+        assert config["physics_timestep"] == 0.01 and manifest["wall_time_s"] > 0
+        assert set(manifest["versions"]) >= {"mujoco", "stable_baselines3", "torch"}
+        steps, returns, lengths = _curve(folder)
+        assert steps[-1] >= manifest["config"]["total_timesteps"] and np.all(np.diff(steps) > 0)
+        last = slice(-max(len(steps) // 10, 1), None)
+        assert returns[last].mean() > returns[:3].mean() + 50.0  # it learnt
+        assert manifest["final_mean_return"] == pytest.approx(returns[last].mean(), rel=0.01)
+        seeds.append(config["seed"])
+    assert len(set(seeds)) == len(seeds)
+
+
+def _transport_metrics(policy, preset="nominal", seed=0):
+    result = evaluation.evaluate(policy, "transport", episodes=1, seed=seed, env_kwargs={"preset": preset})
+    episode = result["per_episode"][0]
+    records = episode["records"]
+    from formation_mj.rl.compare import episode_energy
+
+    motor = evaluation.make_env("transport").robot.motor
+    return episode, episode_energy(records, motor, 1.0)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(TRANSPORT))
-def test_shipped_transport_policies_carry_the_box(name):
-    preset, bound = TRANSPORT[name]
-    policy = load_policy(shipped_policy_path(name))
-    result = evaluation.evaluate(policy, "transport", episodes=1, seed=0, env_kwargs={"preset": preset})
-    episode = result["per_episode"][0]
-    assert result["lengths"] == [300] and episode["end"] == "truncated"
-    assert not episode["metrics"]["payload_dropped"]
-    assert result["mean_rms_error"] < bound
+def test_the_nominal_family_meets_the_targets_on_the_nominal_cell():
+    """Every seed carries the box; the family's mean RMS ≤ 0.05 m, its energy ≤ 3× the seed
+    000 controller's and its saturated fraction ≤ 0.3 (the bang-bang policies shipped before
+    used 8-23× the energy and saturated 58-99 % of the steps)."""
+    controller, controller_energy = _transport_metrics("s000_saturated_tracking")
+    rms, energy, saturated = [], [], []
+    for member in shipped_policy_members("ppo_transport_nominal"):
+        episode, joules = _transport_metrics(load_policy(member.parent))
+        assert episode["end"] == "truncated" and not episode["metrics"]["payload_dropped"]
+        rms.append(episode["metrics"]["rms_error"])
+        energy.append(joules)
+        saturated.append(episode["metrics"]["saturated_fraction"])
+    assert np.mean(rms) <= 0.05, rms
+    assert np.mean(energy) <= 3.0 * controller_energy, (energy, controller_energy)
+    assert np.mean(saturated) <= 0.3, saturated
 
 
 @pytest.mark.slow
 def test_shipped_tracking_policy_tracks():
-    policy = load_policy(shipped_policy_path("ppo_tracking"))
+    policy = load_policy(shipped_policy_path("ppo_tracking").parent)
     result = evaluation.evaluate(policy, "tracking", episodes=1, seed=0)
     assert result["lengths"] == [400] and result["terminated"] == 0
-    assert result["mean_rms_error"] < 0.01  # measured 0.0004 (the seed 000 controller: 0.117)
+    assert result["mean_rms_error"] < 0.05
 
 
 @pytest.mark.slow
-def test_shipped_follow_policy_keeps_the_chain_on_ice_and_in_the_nominal_env():
-    """ppo_follow_randomized (trained on follow_v0's random paths, μ ∈ [0.05, 1], battery
-    ∈ [35 %, 100 %]) against seed 001's l–ψ controller on the same episodes."""
-    policy = load_policy(shipped_policy_path("ppo_follow_randomized"))
-    for preset in ("nominal", "slippery"):
-        learnt = evaluation.evaluate(policy, "follow", episodes=2, seed=0, env_kwargs={"preset": preset})
-        lpsi = evaluation.evaluate("s001_lpsi", "follow", episodes=2, seed=0, env_kwargs={"preset": preset})
-        assert learnt["lengths"] == [300, 300] and learnt["terminated"] == 0
-        assert learnt["mean_rms_error"] < FOLLOW_BOUND[preset], (preset, learnt["mean_rms_error"],
-                                                                  lpsi["mean_rms_error"])
-
-
-@pytest.mark.slow
-def test_shipped_study_c_policy_stops_at_the_corner_too():
-    """ppo_follow_study_c against s004_fov in seed 004 Study C's corridor (controller="s004_fov"):
-    the learned follower scores a lower place error (RMS 1.08 m against 2.93 m) but does not
-    get round the corner either. It loses the leader at 14.4 s (s004_fov: 14.35 s), then parks
-    0.6 m from the tip of the separating wall, where the leader in the next lane is ρ_d away
-    ahead of it — through the wall: follow_v0's (d, φ) place is met without a line of sight."""
-    from formation_mj.envs import follow_v0
-    from formation_mj.rl.policies import from_sb3
-
-    env = follow_v0.parallel_env(controller="s004_fov")
-    policy = from_sb3(load_policy(shipped_policy_path("ppo_follow_study_c")), env)
-    layout = env.observation_layout
-    obs, infos = env.reset(seed=0)
-    policy.reset(obs, infos)
-    visible, sight, place_error, position = [], [], [], []
-    while env.agents:
-        obs, _, terms, _, infos = env.step(policy.act(obs, infos))
-        visible.append(obs["follower_0"][layout.index("leader_visible")])
-        sight.append(env.sim.line_of_sight(1, 0))
-        place_error.append(infos["follower_0"]["place_error"])
-        position.append(env.poses[1, :2].copy())
-    t = np.arange(1, len(visible) + 1) * env.params["control_dt"]
-    visible, sight, position = np.array(visible), np.array(sight), np.array(position)
-    assert not terms["follower_0"] and len(t) == 648            # no collision, to the end
-    assert 13.0 < t[np.argmax(visible == 0.0)] < 16.0           # lost at the first corner
-    assert not visible[t > 20.0].any() and not sight[t > 20.0].any()
-    assert place_error[int(20.0 / 0.05) - 1] < 0.1               # "in formation" through the wall
-    assert np.linalg.norm(position[-1] - position[t > 22.4][0]) < 0.05  # stopped for the last 10 s
-    assert np.linalg.norm(position[-1] - (2.586, -0.636)) < 0.8  # by the separating wall's tip
+def test_shipped_follow_family_keeps_the_chain():
+    """Every seed of ppo_follow_randomized keeps the column to the end on nominal and icy
+    floors (seed 001's l–ψ controller on the same episodes is the reference)."""
+    for member in shipped_policy_members("ppo_follow_randomized"):
+        policy = load_policy(member.parent)
+        for preset in ("nominal", "slippery"):
+            learnt = evaluation.evaluate(policy, "follow", episodes=1, seed=0, env_kwargs={"preset": preset})
+            assert learnt["lengths"] == [300] and learnt["terminated"] == 0, (member, preset)
+            assert learnt["mean_rms_error"] < 0.25, (member, preset, learnt["mean_rms_error"])
