@@ -3,6 +3,7 @@
 #   make test        same set-up, run the whole test suite
 #   make test-quick  the suite without the physics-heavy tests (-m "not slow")
 #   make bench       run every benchmarks/*.py
+#   make latest      a second venv (.venv-latest) with the newest releases: what moved, then the quick tests
 
 PYTHON ?= python3
 VENV := .venv
@@ -14,15 +15,16 @@ TORCH := torch==2.13.0
 TORCH_LINKS := $(if $(wildcard /opt/wheels/torch-*),--find-links /opt/wheels,)
 GL := MUJOCO_GL=egl
 
-.PHONY: .venv demo test test-quick bench clean
+.PHONY: .venv demo test test-quick bench latest clean
 
 .venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+# constraints.txt pins every package (the versions the README's figures were made with)
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --upgrade pip
 	$(VPY) -m pip install $(TORCH_LINKS) $(TORCH)
-	$(VPY) -m pip install -e '.[dev,rl,ray]'
+	$(VPY) -m pip install -c constraints.txt -e '.[dev,rl,ray]'
 	touch $(STAMP)
 
 demo: .venv
@@ -38,6 +40,15 @@ bench: .venv
 	@set -e; for f in benchmarks/*.py; do \
 		echo "== $$f"; $(GL) $(VPY) $$f; \
 	done
+
+latest:
+	test -x .venv-latest/bin/python || $(PYTHON) -m venv .venv-latest
+	.venv-latest/bin/python -m pip install --upgrade pip
+	.venv-latest/bin/python -m pip install $(TORCH_LINKS) $(TORCH)
+	.venv-latest/bin/python -m pip install --upgrade -e '.[dev,rl,ray]'
+	.venv-latest/bin/python -m pip freeze --exclude-editable | sed 's/+cpu$$//' | sort > .venv-latest/freeze.txt
+	@echo "== moved from constraints.txt:"; grep -v '^#' constraints.txt | sort | comm -13 - .venv-latest/freeze.txt || true
+	$(GL) .venv-latest/bin/python -m pytest -q -m "not slow"
 
 clean:
 	rm -rf runs build *.egg-info .pytest_cache

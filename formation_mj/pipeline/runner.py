@@ -78,6 +78,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from formation_mj.control.sensing import Perception
+from formation_mj.versions import package_versions
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.pipeline.output import RunFolder
 from formation_mj.pipeline.recorder import CollisionLog, Recorder, read_motors, read_state
@@ -463,6 +464,7 @@ def _metrics(setup: _Setup, records, length: int, outcome: _Outcome,
             "message": str(diverged)},
         "interrupted": interrupted is not None,
         "interrupted_by": None if interrupted is None else signal.Signals(interrupted).name,
+        "versions": package_versions(),  # the software this run's figures came from
     })
     return metrics
 

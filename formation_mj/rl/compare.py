@@ -74,10 +74,12 @@ from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
 from formation_mj.rl.tasks import run_tasks
 from formation_mj.rl.verdicts import METRICS, cell_statistics
 from formation_mj.validation import read_toml_file
+from formation_mj.versions import package_versions
 
 MANIFEST_FILE = "manifest.json"
 TASKS_DIR = "tasks"
 LOG_FILE = "log.txt"
+VERSIONS_FILE = "versions.json"
 MANIFEST_VERSION = 2
 DEFAULT_EPISODES = 10
 
@@ -576,6 +578,7 @@ class Comparison:
         self._check_out()
         self.tasks_dir.mkdir(parents=True, exist_ok=True)
         atomic_write(self.out / MANIFEST_FILE, json.dumps(self.manifest(), indent=2) + "\n")
+        self._note_versions()
         specs = self.task_specs()
         done = self.done()
         pending = [s for s in specs if s["id"] not in done]
@@ -602,6 +605,28 @@ class Comparison:
         files = compare_report.write_all(self, rows, cells, pairs)
         return CompareResult(self.out, rows, cells, pairs, computed, sorted(done & {s["id"] for s in specs}),
                              files)
+
+    def _note_versions(self) -> None:
+        """``DIR/versions.json``: the package versions of every run that computed tasks here
+        (a resumed comparison may span upgrades; the report names them)."""
+        path = self.out / VERSIONS_FILE
+        try:
+            seen = json.loads(path.read_text()) if path.is_file() else []
+        except (OSError, ValueError):
+            seen = []
+        if not isinstance(seen, list):
+            seen = []
+        current = package_versions()
+        if current not in seen:
+            seen.append(current)
+            atomic_write(path, json.dumps(seen, indent=2) + "\n")
+
+    def versions(self) -> list[dict[str, str]]:
+        try:
+            value = json.loads((self.out / VERSIONS_FILE).read_text())
+            return value if isinstance(value, list) else []
+        except (OSError, ValueError):
+            return []
 
     def load_rows(self) -> list[dict[str, Any]]:
         """Every episode row from the task files, in (policy, cell, episode) order."""

@@ -333,6 +333,11 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]], cells: Sequen
               "its success rate is below A1's beyond chance. **Bold**: the best policy, better than every "
               "other beyond chance and failing no more often (`best` = 1 in `cells.csv`; every verdict "
               "is in `comparisons.csv`).", ""]
+    versions = comparison.versions()
+    if versions:
+        shown = "; ".join(", ".join(f"{k} {v}" for k, v in sorted(entry.items())) for entry in versions)
+        lines += [f"Software (`versions.json`{', every run that computed tasks here' if len(versions) > 1 else ''}): "
+                  f"{shown}.", ""]
     lines += _cautions(comparison, cells)
     lines += _brief(comparison, pairs, names)
     for metric in METRICS:

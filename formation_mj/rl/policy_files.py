@@ -32,6 +32,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_mj.errors import ConfigError
+from formation_mj.versions import package_versions
 
 FORMAT = "formation_mj.policy/1"
 SAFE_FILE = "policy.json"
@@ -73,7 +74,7 @@ def save_safe(model, folder: str | Path, *, obs_rms=None, clip_obs: float | None
         "action_space": _space_json(policy.action_space),
         "normalized_observations": obs_rms is not None,
         "task": dict(config or {}).get("env_name"), "env_kwargs": dict(config or {}).get("env_kwargs", {}),
-        "versions": _versions(),
+        "versions": package_versions(),
     }
     paths = [folder / SAFE_FILE, folder / WEIGHTS_FILE]
     paths[0].write_text(json.dumps(description, indent=2) + "\n")
@@ -259,15 +260,3 @@ def _read_stats(path: Path, shape) -> dict[str, np.ndarray]:
     if (stats["var"] < 0).any() or stats["clip_obs"] <= 0 or stats["epsilon"] <= 0:
         raise ConfigError(where, "var must be >= 0, clip_obs and epsilon > 0")
     return stats
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for name in ("formation-mj", "stable_baselines3", "torch", "gymnasium", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            pass
-    return out

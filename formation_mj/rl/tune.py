@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from formation_mj.errors import ConfigError
+from formation_mj.versions import package_versions
 from formation_mj.rl.compare_report import atomic_write, rows_csv
 
 TUNE_GRID: tuple[tuple[str, tuple], ...] = (("floor_friction", (1.0, 0.1)), ("voltage_scale", (1.0, 0.5)))
@@ -178,7 +179,7 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
         "paper": {"params": {k: float(v) for k, v in paper_params.items()}, "guarantee": paper_guarantee,
                   **{k: records[0][k] for k in ("success", "error", "energy", "score")}},
         "tuned_guarantee": guarantee, "tuned_params": {k: float(v) for k, v in full.items()},
-        "versions": _versions(),
+        "versions": package_versions(),
     }
     lines = [f'controller = "{controller}"', f'task = "{task}"',
              "description = " + json.dumps(f"formation-mj tune {controller} --task {task}: best of {trials} "
@@ -189,15 +190,3 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     atomic_write(out / "tuning.json", json.dumps(record, indent=2) + "\n")
     atomic_write(out / "params.toml", "\n".join(lines) + "\n")
     return record
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for name in ("formation-mj", "mujoco", "optuna", "numpy"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            pass
-    return out
