@@ -42,3 +42,20 @@ def test_the_policy_loop_runs_as_written(capsys):
     assert namespace["env"].steps == 100 and namespace["total"] > 0
     printed = capsys.readouterr().out
     assert printed.startswith("return ") and "in 100 steps" in printed
+
+
+def test_the_scenario_example_is_a_valid_scenario(tmp_path):
+    """The README's scenario TOML (the first toml block) loads as written."""
+    from formation_mj.pipeline.scenario import load_scenario
+
+    block = re.findall(r"```toml\n(.*?)```", README, flags=re.S)[0]
+    path = tmp_path / "my_run.toml"
+    path.write_text(block)
+    scenario = load_scenario(path)
+    assert scenario.name == "my_run" and scenario.n_robots == 2
+
+
+def test_the_supersuit_block_imports_what_it_uses():
+    block = _block("import supersuit as ss")
+    assert "from formation_mj.envs import transport_v0" in block
+    compile(block, "README", "exec")  # (tests/test_supersuit.py trains it)
