@@ -82,6 +82,13 @@ def _move_entries(path: Path, staging: Path, aside: Path | None) -> None:
         os.rename(entry, path / entry.name)
 
 
+def _is_link(path: Path) -> bool:
+    try:
+        return path.is_symlink()
+    except OSError:  # a name too long to look up: _check says so
+        return False
+
+
 class RunFolder:
     """The folder ``path`` for one run; see the module docstring.
 
@@ -101,7 +108,7 @@ class RunFolder:
         self.staging: Path | None = None
         self._place = self.path  # where commit() puts the run (see part())
         self._made: list[Path] = []  # parents open() created, deepest last
-        if self.path.is_symlink():  # a link to a folder: the run goes into the folder it names
+        if _is_link(self.path):  # a link to a folder: the run goes into the folder it names
             target = self.path.resolve()
             if not target.is_dir():
                 raise self._error(f"is a symbolic link to {target}, which is not a folder; link to a "

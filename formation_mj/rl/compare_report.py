@@ -155,8 +155,9 @@ def describe(comparison) -> list[dict[str, Any]]:
             note = f"trained on {physics} physics, evaluated on {env_step * 1000:g} ms"
             if any(t is not None and not math.isclose(t, env_step) for t in trained):
                 note += " — **other physics than it was trained on**"
-            record.update(kind="learned", what="PPO (`" + Path(ref.target).parent.name + "`…)"
-                          if len(members) > 1 else f"PPO `{Path(ref.target).parent.name}`",
+            folder = Path(ref.target).parent
+            record.update(kind="learned", what=f"PPO, the family `{folder.parent.name}/seed_*`"
+                          if len(members) > 1 else f"PPO `{folder.name}`",
                           setup=train, guarantee=note, curves=[r.get("curve") for r in records])
         sees = ("`env.state()`: every robot's true pose and velocity (noise-free)" if ref.observe == "truth"
                 else "its own observations (with the env's noise, delay and loss)")
