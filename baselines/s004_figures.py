@@ -40,7 +40,12 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
+try:
+    import numpy as np
+    import mujoco  # noqa: F401  (what the package needs: a Python without it is not the venv's)
+except ModuleNotFoundError as err:
+    raise SystemExit(f"{Path(__file__).name}: {err.name} is not installed for {sys.executable}; run it with "
+                     f"the project's venv: .venv/bin/python baselines/{Path(__file__).name} (make .venv makes it)")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
