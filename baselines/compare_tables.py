@@ -95,7 +95,8 @@ def grid_tables(folder: Path) -> str:
             if r["metric"] == metric:
                 rows.setdefault(r[down], {})[r[across] if across else ""] = r["cell"]
         columns = list(next(iter(rows.values())))
-        out.append(f"| {down} \\ {across or ''} | " + " | ".join(columns) + " |")
+        head = f"{down} \\ {across}" if across else down
+        out.append(f"| {head} | " + " | ".join(columns if across else ["all"]) + " |")
         out.append("| --- |" + " --- |" * len(columns))
         for d, by in rows.items():
             out.append(f"| {d} | " + " | ".join(_entry(cells, pairs, by[c], metric, digits, short)

@@ -140,7 +140,8 @@ def main(argv=None) -> int:
     if args.timesteps is not None:
         config["total_timesteps"] = args.timesteps
     dest = Path(args.dest) if args.dest else ROOT / "assets" / "policies" / args.name
-    command = " ".join(["python", "baselines/train_shipped_policies.py", *(argv if argv is not None else sys.argv[1:])])
+    given = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--ship-only"]
+    command = " ".join(["python", "baselines/train_shipped_policies.py", *given])  # what trained it
     for seed in seeds:
         wall = train_seed(args.name, seed, config, dest, command, args.fresh, args.ship_only)
         print(f"{args.name} seed {seed}: {config['total_timesteps']} timesteps in {wall:.0f} s -> "

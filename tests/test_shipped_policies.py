@@ -99,3 +99,23 @@ def test_shipped_follow_family_keeps_the_chain():
             learnt = evaluation.evaluate(policy, "follow", episodes=1, seed=0, env_kwargs={"preset": preset})
             assert learnt["lengths"] == [300] and learnt["terminated"] == 0, (member, preset)
             assert learnt["mean_rms_error"] < 0.25, (member, preset, learnt["mean_rms_error"])
+
+
+@pytest.mark.parametrize("task, file, labels", [
+    ("transport", "compare_transport.toml", {"s000_paper": 1, "s000_tuned": 1, "s000_tuned_obs": 1,
+                                             "ppo_nominal": 3, "ppo_randomized": 3}),
+    ("follow", "compare_follow.toml", {"s001_lpsi_paper": 1, "s001_lpsi_tuned": 1, "s001_lpsi_tuned_obs": 1,
+                                       "ppo_follow": 3}),
+])
+def test_the_readmes_policy_files_resolve(task, file, labels):
+    """The README's comparisons: the paper's and the tuned sets (shipped), the learned
+    families with their seeds."""
+    from formation_mj.resources import ASSETS_DIR
+    from formation_mj.rl.contestants import group, load_policy_file, resolve_all
+
+    refs = resolve_all(load_policy_file(ASSETS_DIR.parent / "baselines" / file), task)
+    rows = group(refs)
+    assert {label: len(members) for label, members in rows.items()} == labels
+    assert {r.observe for r in rows[list(labels)[2]]} == {"observations"}
+    tuned = rows[list(labels)[1]][0]
+    assert tuned.param_set and tuned.params
