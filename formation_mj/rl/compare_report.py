@@ -413,20 +413,25 @@ def _absolute_heatmap(path: Path, comparison, index, metric, extra, where: str) 
                                                       max(2.6, 1.3 + 0.75 * rows)),
                              squeeze=False, constrained_layout=True)
     cmap = plt.get_cmap("viridis_r" if metric.lower_is_better else "viridis")
+    from matplotlib.colors import LogNorm, Normalize
+
+    # values over more than a decade and a half: a log scale, so small ones stay apart
+    norm = LogNorm(low, high) if not metric.binary and low > 0 and high / low > 30 else Normalize(low, high)
     image = None
     for ax, label, d in zip(axes[0], labels, data):
-        image = ax.imshow(d["mean"], cmap=cmap, vmin=low, vmax=high, aspect="auto")
+        image = ax.imshow(d["mean"], cmap=cmap, norm=norm, aspect="auto")
         for (i, j), v in np.ndenumerate(d["mean"]):
             n = d["n"][i, j]
             digits = 2 if metric.binary else 3
             text = (f"{_fmt(float(v), digits)}\n[{_fmt(float(d['low'][i, j]), 2)}, {_fmt(float(d['high'][i, j]), 2)}]"
                     f"\nn={0 if not np.isfinite(n) else int(n)}")
-            color = _text_color(cmap((v - low) / (high - low))) if np.isfinite(v) else "black"
+            color = _text_color(cmap(float(norm(v)))) if np.isfinite(v) else "black"
             ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color=color, linespacing=1.1)
         _axes_labels(ax, comparison)
         ax.set_title(f"{names[label]} {label}", fontsize=8)
     unit = f" [{metric.unit}]" if metric.unit else ""
-    fig.colorbar(image, ax=axes[0].tolist(), label=f"{metric.name}{unit}", shrink=0.9)
+    fig.colorbar(image, ax=axes[0].tolist(), label=f"{metric.name}{unit}" + (" (log)" if isinstance(norm, LogNorm) else ""),
+                 shrink=0.9)
     fig.suptitle(f"{metric.name}{unit}{where} (mean, 95 % interval, n)", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -533,7 +538,15 @@ def _learning_curves(path: Path, comparison) -> bool:
     for ax, (tag, label, runs) in zip(axes[0], curves):
         top = min(max(x for x, _ in run) for run in runs)
         grid = np.linspace(0.0, top, 200)
-        values = np.array([np.interp(grid, [x for x, _ in run], [y for _, y in run]) for run in runs])
+
+        def smooth(ys, k: int = 9):  # a running mean over k rollouts: the trend, not the noise
+            ys = np.asarray(ys, dtype=float)
+            if len(ys) < k:
+                return ys
+            kernel = np.ones(k) / k
+            return np.convolve(np.pad(ys, (k // 2, k - 1 - k // 2), mode="edge"), kernel, mode="valid")
+
+        values = np.array([np.interp(grid, [x for x, _ in run], smooth([y for _, y in run])) for run in runs])
         for run in values:
             ax.plot(grid / 1e6, run, lw=0.6, alpha=0.4, color="gray")
         ax.plot(grid / 1e6, values.mean(axis=0), lw=1.6, color="C0", label="mean over seeds")
@@ -542,7 +555,7 @@ def _learning_curves(path: Path, comparison) -> bool:
                             label="min–max over seeds")
         ax.set_title(f"{tag} {label} ({len(runs)} seed{'s' if len(runs) > 1 else ''})", fontsize=8)
         ax.set_xlabel("timesteps [M]")
-        ax.set_ylabel("mean episode return")
+        ax.set_ylabel("mean episode return (running mean of 9 rollouts)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.savefig(path, dpi=110)
