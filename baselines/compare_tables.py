@@ -57,8 +57,10 @@ def _marks(pairs, cell: str, metric: str, label: str, short) -> str:
             continue
         if p["policy"] == label and p["verdict"] in MARK:
             out.append(MARK[p["verdict"]] + short[p["other"]])
-        elif p["other"] == label and p["verdict"] in ("better", "worse"):
-            out.append(MARK["worse" if p["verdict"] == "better" else "better"] + short[p["policy"]])
+        elif p["other"] == label:
+            seen = {"better": "worse", "worse": "better", "worse_withheld": "withheld"}.get(p["verdict"])
+            if seen is not None:
+                out.append(MARK[seen] + short[p["policy"]])
     return "".join(f" {m}" for m in out)
 
 

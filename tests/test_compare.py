@@ -128,7 +128,7 @@ def test_grid_shape_columns_and_paired_seeds(tmp_path, transport_model):
     pairs = _read_csv(out / "comparisons.csv")
     rms = [r for r in pairs if r["metric"] == "rms_error"]
     assert len(rms) == 4 and all(r["policy"] == "ppo" and r["other"] == "s000_saturated_tracking" for r in rms)
-    assert {r["verdict"] for r in pairs} <= {"better", "worse", "same", "withheld"}
+    assert {r["verdict"] for r in pairs} <= {"better", "worse", "same", "withheld", "worse_withheld"}
     report = (out / "report.md").read_text()
     assert "## rms_error [m]" in report and "| floor_friction \\ voltage_scale |" in report
     assert "## Contestants" in report and "| L1 | `ppo` | learned" in report and "| A1 |" in report

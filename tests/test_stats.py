@@ -182,3 +182,18 @@ def test_wilson_and_mcnemar_edges():
     assert stats.mean_interval([]).n == 0 and math.isnan(stats.mean_interval([]).mean)
     one = stats.mean_interval([0.3])
     assert one.mean == 0.3 and math.isnan(one.low)
+
+
+def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
+    """The second policy of a pair fails more and has the lower error: the verdict reads
+    worse_withheld for the first, and the report marks (✓) on the second, nothing on the first."""
+    from formation_mj.rl.compare_report import _marks
+
+    metric = METRIC_BY_NAME["rms_error"]
+    a = _rows(np.full(10, 0.2) + np.linspace(0, 0.01, 10))
+    l1 = _rows(np.full(10, 0.02) + np.linspace(0, 0.001, 10), successes=[[1, 1, 1, 0, 0, 0, 0, 0, 0, 0]])
+    verdicts = CellVerdicts({"L1": a, "L2": l1}, ["L1", "L2"], {"L1": True, "L2": True}, 10)
+    (pair,) = verdicts.pair_verdicts(metric)
+    assert pair["policy"] == "L1" and pair["verdict"] == "worse_withheld"
+    names = {"L1": "L1", "L2": "L2"}
+    assert _marks("L2", [pair], names) == "(✓)L1" and _marks("L1", [pair], names) == ""

@@ -9,7 +9,8 @@
   `formation_mj.rl.verdicts`;
 - ``comparisons.csv``: one row per cell × metric × compared pair (learned vs analytical,
   learned vs learned): the paired difference, its interval, p, Holm-adjusted p and the
-  verdict (``better``/``worse`` for the first policy, ``same``, ``withheld``);
+  verdict for the first policy (``better``, ``worse``, ``same``; ``withheld`` /
+  ``worse_withheld``: it / the other was better but fails more often, so not marked);
 - ``report.md``: who was compared and what each saw, what was held fixed, how to read it,
   the verdicts in brief, a table per metric (the first grid axis down, the second across;
   further axes: one table per combination), the end reasons, the learning curves;
@@ -180,19 +181,23 @@ def _pair_index(pairs: Sequence[Mapping[str, Any]]) -> dict[tuple[int, str], lis
     return out
 
 
+# a verdict seen from the pair's second policy
+FLIPPED = {"better": "worse", "worse": "better", "withheld": "worse_withheld", "worse_withheld": "withheld",
+           "same": "same"}
+
+
 def _marks(label: str, judged: Sequence[Mapping[str, Any]], names: Mapping[str, str]) -> str:
-    """The marks of ``label`` in one cell: ✓X better than X, ✗X worse, (✓X) withheld."""
+    """The marks of ``label`` in one cell: ✓X better than X, ✗X worse, (✓X) better but
+    withheld (it fails more than X)."""
     out = []
     for p in judged:
-        verdict, other = p["verdict"], None
         if p["policy"] == label:
-            other = p["other"]
+            verdict, other = p["verdict"], p["other"]
         elif p["other"] == label:
-            other = p["policy"]
-            verdict = {"better": "worse", "worse": "better"}.get(verdict, verdict)
-            if verdict == "withheld":
-                continue  # shown on the side it was withheld from
-        if other is not None and verdict in MARKS:
+            verdict, other = FLIPPED[p["verdict"]], p["policy"]
+        else:
+            continue
+        if verdict in MARKS:
             out.append(MARKS[verdict] + names[other])
     return " ".join(out)
 
@@ -249,13 +254,15 @@ def _brief(comparison, pairs, names) -> list[str]:
     counts: dict[tuple[str, str, str], Counter] = {}
     for p in pairs:
         if p["metric"] in HEADLINE_METRICS:
-            counts.setdefault((p["metric"], p["policy"], p["other"]), Counter())[p["verdict"]] += 1
+            verdict = "withheld" if p["verdict"] == "worse_withheld" else p["verdict"]
+            counts.setdefault((p["metric"], p["policy"], p["other"]), Counter())[verdict] += 1
     if not counts:
         return []
     cells = len(comparison.cells)
     lines = ["## Verdicts in brief", "",
              f"Of the {cells} cells, where the first policy of each pair is better / worse beyond "
-             "chance (Holm-adjusted), better but withheld (it fails more often), or no difference shown:",
+             "chance (Holm-adjusted), where the better one's mark was withheld (it fails more often), "
+             "or no difference was shown:",
              "", "| metric | pair | better | worse | withheld | no difference shown |",
              "| --- | --- | --- | --- | --- | --- |"]
     for metric in HEADLINE_METRICS:

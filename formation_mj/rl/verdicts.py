@@ -8,12 +8,13 @@ Given the episode rows of a comparison (`formation_mj.rl.compare`), for every ce
 - **pairwise verdicts** (`pair_verdicts`): each learned policy against each analytical one,
   and learned against learned (all pairs when there is no learned policy), by the paired
   difference over the episodes both have a value for (common random numbers), its p-value
-  Holm-adjusted over the comparisons the cell makes for that metric. A pair's verdict is
-  ``better`` / ``worse`` (for the first policy) when the adjusted p < 0.05, else ``same``
-  ("no difference shown"); a ``better`` on any metric but success itself is **withheld**
-  (``withheld``) when the policy's success rate is below the other's beyond chance
-  (unadjusted paired test, `formation_mj.rl.stats.rate_difference`): a policy that fails more
-  is not better, whatever its error over the episodes it finished;
+  Holm-adjusted over the comparisons the cell makes for that metric. A pair's verdict, for
+  its first policy, is ``better`` / ``worse`` when the adjusted p < 0.05, else ``same`` ("no
+  difference shown"); on any metric but success itself the better one's mark is **withheld**
+  when its success rate is below the other's beyond chance (unadjusted paired test,
+  `formation_mj.rl.stats.rate_difference`) — ``withheld`` when the first policy was the
+  better one, ``worse_withheld`` when the second was: a policy that fails more is not better,
+  whatever its error over the episodes it finished;
 - **best** (`best_policies`): the policy with the best mean that is better than every other
   one beyond chance (Holm over its comparisons), and whose success rate is below no other's
   beyond chance.
@@ -173,7 +174,7 @@ class CellVerdicts:
                 a_better = (d.mean < 0) == metric.lower_is_better
                 winner, loser = (a, b) if a_better else (b, a)
                 if metric.name != "success" and self.fails_more[(winner, loser)]:
-                    verdict = "withheld"
+                    verdict = "withheld" if a_better else "worse_withheld"
                 else:
                     verdict = "better" if a_better else "worse"
             out.append({"policy": a, "other": b, "n": d.n, "diff_mean": d.mean, "diff_low": d.low,
