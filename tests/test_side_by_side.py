@@ -19,8 +19,9 @@ SCENE = (slice(120, H), slice(2, W - 2))  # of a half, below the overlay, off th
 
 @pytest.fixture(scope="module")
 def untrained_model(tmp_path_factory):
-    """An untrained PPO for transport_v0's spaces, saved as a model.zip: it acts, and not like
-    the controller (training one is not what is tested here)."""
+    """An untrained PPO for transport_v0's spaces, saved as a model.zip with the safe format
+    beside it (what loads): it acts, and not like the controller (training one is not what
+    is tested here)."""
     from stable_baselines3 import PPO
 
     from formation_mj.envs import transport_v0
@@ -31,8 +32,12 @@ def untrained_model(tmp_path_factory):
         observation_space = env.observation_space("robot_0")
         action_space = env.action_space("robot_0")
 
+    from formation_mj.rl.policy_files import save_safe
+
     path = tmp_path_factory.mktemp("model") / "model.zip"
-    PPO("MlpPolicy", Spaces(), n_steps=64, batch_size=64, seed=0, device="cpu").save(path)
+    model = PPO("MlpPolicy", Spaces(), n_steps=64, batch_size=64, seed=0, device="cpu")
+    model.save(path)
+    save_safe(model, path.parent, config={"env_name": "transport", "env_kwargs": {}})  # what is loaded
     return path
 
 

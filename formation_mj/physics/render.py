@@ -51,7 +51,7 @@ import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import imageio_ffmpeg
 import mujoco
@@ -256,6 +256,9 @@ def draw_text(frame: np.ndarray, lines: Sequence[str], origin: tuple[int, int] =
     return frame
 
 
+PAYLOAD_ALPHA = 0.35  # the box as a run's video draws it: the robots under it stay visible
+
+
 class FrameRenderer:
     """Renders ``uint8 [height, width, 3]`` frames of a simulator's current state.
 
@@ -278,12 +281,14 @@ class FrameRenderer:
         payload_alpha: opacity of the payload box in the picture (e.g. 0.3 lets a camera
             from above see the robots under it); None draws it as the model says. Only
             the rendered scene changes, never the model.
+        elevation: [deg] of the camera that follows the formation (−40 by default).
     """
 
     def __init__(self, sim: Simulator, width: int = 640, height: int = 480,
                  distance: float | None = None, *, offsamples: int = OFFSAMPLES,
                  shadows: bool = False, reflections: bool = False,
-                 view: CameraView | None = None, payload_alpha: float | None = None):
+                 view: CameraView | None = None, payload_alpha: float | None = None,
+                 elevation: float = -40.0):
         self.sim = sim
         model = getattr(sim, "model", None)
         if model is not None:
@@ -307,7 +312,7 @@ class FrameRenderer:
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.azimuth = 120.0
-        self.camera.elevation = -40.0
+        self.camera.elevation = elevation
         self._fixed_distance = distance
         self.view = view
         if view is not None:
@@ -549,21 +554,31 @@ class VideoWriter(_CloseOrDiscard):
 
     Args:
         sim, path, fps, width, height: what to film, where, how often, how big.
-        offsamples, shadows, reflections: see `FrameRenderer`.
+        offsamples, shadows, reflections: see `FrameRenderer` (a world with a payload is
+            filmed from higher, −65°, with the box at `PAYLOAD_ALPHA`: every carrier shows).
         preset, crf, pix_fmt, pipelined: see `Mp4Writer`.
+        overlay: called for every frame; the lines it returns are written on it (the
+            run's name, its time, its conditions).
     """
 
     def __init__(self, sim: Simulator, path: str | Path, fps: int = 30, width: int = 640,
                  height: int = 480, *, offsamples: int = OFFSAMPLES, shadows: bool = False,
                  reflections: bool = False, preset: str = X264_PRESET, crf: int = X264_CRF,
-                 pix_fmt: str = PIX_FMT, pipelined: bool = PIPELINED):
+                 pix_fmt: str = PIX_FMT, pipelined: bool = PIPELINED,
+                 overlay: Callable[[], Sequence[str]] | None = None):
         self.sim = sim
         self.fps = fps
         self._mp4 = Mp4Writer(path, (width, height), fps, preset=preset, crf=crf,
                               pix_fmt=pix_fmt, pipelined=pipelined)
         self.path, self.partial = self._mp4.path, self._mp4.partial
+        # with a box: seen from higher and drawn translucent, so that every carrier shows
+        carrying = getattr(sim, "payload_pose", lambda: None)() is not None
         self._frame_renderer = FrameRenderer(sim, width, height, offsamples=offsamples,
-                                             shadows=shadows, reflections=reflections)
+                                             shadows=shadows, reflections=reflections,
+                                             payload_alpha=PAYLOAD_ALPHA if carrying else None,
+                                             elevation=-65.0 if carrying else -40.0)
+        self._overlay = overlay
+        self._notes: list[str] = []
         self._open = True
 
     @property
@@ -574,8 +589,16 @@ class VideoWriter(_CloseOrDiscard):
         """Append a frame if one is due; returns whether it did."""
         if self.sim.time + 1e-9 < self.frames / self.fps:
             return False
-        self._mp4.write(self._frame_renderer.render())
+        frame = self._frame_renderer.render()
+        lines = list(self._overlay()) if self._overlay is not None else []
+        if lines or self._notes:
+            draw_text(frame, lines + self._notes)
+        self._mp4.write(frame)
         return True
+
+    def note(self, lines: Sequence[str]) -> None:
+        """Lines written on the next frames (after the overlay's), e.g. the place error now."""
+        self._notes = list(lines)
 
     def _finish(self, close: bool) -> int:
         if not self._open:

@@ -359,6 +359,9 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
             sim.step(cmd.copy(), "unicycle")
             perception.sense()
             rec.put_all(read_motors(sim))
+            if writer is not None:
+                gap = poses[:, :2] - target
+                writer.note([f"t = {t + dt:.1f} s", f"mean place error {float(np.hypot(gap[:, 0], gap[:, 1]).mean()):.3f} m"])
             if writer is not None and writer.capture() and bar is not None \
                     and bar.unit == "frame":
                 bar.update(1)
@@ -559,7 +562,7 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
                     print(video_text, file=stream, flush=True)
             rec, contacts = Recorder(), CollisionLog()
             with _progress_bar(setup.scenario, progress, video_text) as bar, \
-                    _video(setup.sim, staging, video) as writer:
+                    _video(setup.sim, staging, video, setup.scenario) as writer:
                 outcome = _loop(setup, rec, contacts, writer, stop, bar)
             result = _finish(setup, rec, contacts, outcome,
                              writer.frames if writer is not None else None, stop.received)
@@ -608,15 +611,21 @@ def _progress_bar(scenario: Scenario, progress: bool, video_text: str | None = N
         yield bar
 
 
-def _video(sim, staging: Path | None, video: bool):
+def _video(sim, staging: Path | None, video: bool, scenario=None):
     """The run's `VideoWriter` into the staging folder (closed when the loop ends,
-    discarded on an error), or a null context."""
+    discarded on an error), or a null context. Its frames carry the scenario's name and
+    conditions, the time and the mean place error (the loop's notes)."""
     if not video:
         return nullcontext()
     from formation_mj.physics.render import VideoWriter
 
+    caption = []
+    if scenario is not None:
+        c = scenario.conditions
+        caption = [scenario.name, f"μ = {c.floor_friction:g}, battery {c.voltage_scale:.0%}"
+                   + (f", box {c.payload_mass:g} kg" if scenario.payload is not None else "")]
     return VideoWriter(sim, staging / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
-                       height=VIDEO_SIZE[1])
+                       height=VIDEO_SIZE[1], overlay=lambda: caption)
 
 
 # --- the summary ------------------------------------------------------------------------
