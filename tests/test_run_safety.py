@@ -393,8 +393,8 @@ def test_kinematic_transport_claims_no_payload_and_names_its_settling_band(tmp_p
     assert m["time_to_5cm"] is None and m["settling_time"] is not None
     band = m["settling_band"]
     assert band > 0.1
-    assert f"time to 5 cm: never; time into the final band (<= {band:.3f} m): " \
-           f"{m['settling_time']:.2f} s" in text
+    assert f"not within 5 cm at the end (the law's steady band is {band:.3f} m); it settled into its " \
+           f"final band of {band:.3f} m after {m['settling_time']:.2f} s" in text
 
 
 @pytest.mark.slow

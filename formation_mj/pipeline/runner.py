@@ -662,9 +662,13 @@ def _summary(result: RunResult, stream: TextIO) -> None:
         band, settle, near = m["settling_band"], m["settling_time"], m["time_to_5cm"]
         print(f"max error (last half) {m['max_error']:.4f} m, rms {m['rms_error']:.4f} m, "
               f"saturated {100 * m['saturated_fraction']:.1f}% of steps", file=stream)
-        print(f"time to 5 cm: {'never' if near is None else f'{near:.2f} s'}; time into "
-              f"the final band (<= {band:.3f} m): "
-              f"{'never' if settle is None else f'{settle:.2f} s'}", file=stream)
+        if settle is None:
+            settled = "the error still grows at the end: no final band"
+        else:
+            settled = f"it settled into its final band of {band:.3f} m after {settle:.2f} s"
+        near_text = (f"every robot within 5 cm for good after {near:.2f} s" if near is not None else
+                     f"not within 5 cm at the end (the law's steady band is {band:.3f} m)")
+        print(f"{near_text}; {settled}", file=stream)
     print(_collision_text(result.collisions), file=stream)
     if m.get("payload_simulated") is False:
         print(f"payload: not simulated on the {result.backend} backend (no contact physics)",
