@@ -59,3 +59,12 @@ def test_the_supersuit_block_imports_what_it_uses():
     block = _block("import supersuit as ss")
     assert "from formation_mj.envs import transport_v0" in block
     compile(block, "README", "exec")  # (tests/test_supersuit.py trains it)
+
+
+def test_every_python_block_runs():
+    """Every README python block executes as written (the SuperSuit block trains PPO for 100k
+    steps: tests/test_supersuit.py runs that path; here it is compiled, above)."""
+    for block in BLOCKS:
+        if "import supersuit" in block:
+            continue
+        exec(compile(block, "README", "exec"), {})
