@@ -68,3 +68,16 @@ def test_every_python_block_runs():
         if "import supersuit" in block:
             continue
         exec(compile(block, "README", "exec"), {})
+
+
+def test_the_effects_fragment_is_valid_in_a_scenario():
+    """The README's real-robot effects block (the second toml block) is valid in the first
+    block's scenario."""
+    import tomllib
+
+    from formation_mj.pipeline.scenario import scenario_from_dict
+
+    first, fragment = (tomllib.loads(b) for b in re.findall(r"```toml\n(.*?)```", README, flags=re.S)[:2])
+    data = {**first, **fragment, "conditions": {**first.get("conditions", {}), **fragment["conditions"]}}
+    scenario = scenario_from_dict(data)
+    assert scenario.effects.encoders is not None and scenario.conditions.wheel_stiction == 0.2
