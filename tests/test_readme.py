@@ -81,3 +81,31 @@ def test_the_effects_fragment_is_valid_in_a_scenario():
     data = {**first, **fragment, "conditions": {**first.get("conditions", {}), **fragment["conditions"]}}
     scenario = scenario_from_dict(data)
     assert scenario.effects.encoders is not None and scenario.conditions.wheel_stiction == 0.2
+
+
+def _commands():
+    """Every `formation-mj ...` command of the README's sh blocks (continuations joined,
+    comments cut; those with a ... placeholder left out)."""
+    import shlex
+
+    for block in re.findall(r"```sh\n(.*?)```", README, flags=re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = line.split("  #")[0].split(" # ")[0].strip()
+            if line.startswith("formation-mj ") and "..." not in line and "[--" not in line:  # (synopses)
+                yield shlex.split(line)[1:]
+
+
+def test_every_formation_mj_command_in_the_readme_parses():
+    """The README's commands use options the CLI has (run for real in the tests of each
+    command; here: that none has drifted from the parser)."""
+    from formation_mj import cli
+    from formation_mj.pipeline import gap
+
+    commands = list(_commands())
+    assert len(commands) >= 10
+    for args in commands:
+        parser = gap._parser() if args[0] == "gap" else cli._parser()
+        try:
+            parser.parse_args(args[1:] if args[0] == "gap" else args)
+        except SystemExit as stop:
+            raise AssertionError(f"formation-mj {' '.join(args)}: refused by the parser") from stop
