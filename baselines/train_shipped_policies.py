@@ -63,7 +63,7 @@ POLICIES = {
                                   env_kwargs={}, ppo_kwargs=PPO),
     "ppo_transport_randomized": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=3_000_000,
                                      env_kwargs={"randomize": RANDOMIZE_TRANSPORT}, ppo_kwargs=PPO),
-    "ppo_follow_randomized": dict(env_name="follow", n_envs=16, n_workers=0, total_timesteps=2_400_000,
+    "ppo_follow_randomized": dict(env_name="follow", n_envs=16, n_workers=0, total_timesteps=1_200_000,
                                   env_kwargs={"randomize": {"floor_friction": [0.05, 1.0],
                                                             "voltage_scale": [0.35, 1.0]}},
                                   ppo_kwargs={"n_steps": 128, "batch_size": 256}),

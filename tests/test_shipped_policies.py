@@ -103,7 +103,7 @@ def test_shipped_follow_family_keeps_the_chain():
 
 @pytest.mark.parametrize("task, file, labels", [
     ("transport", "compare_transport.toml", {"s000_paper": 1, "s000_tuned": 1, "s000_tuned_obs": 1,
-                                             "ppo_nominal": 3, "ppo_randomized": 3}),
+                                             "ppo_nominal": 5, "ppo_randomized": 3}),
     ("follow", "compare_follow.toml", {"s001_lpsi_paper": 1, "s001_lpsi_tuned": 1, "s001_lpsi_tuned_obs": 1,
                                        "ppo_follow": 3}),
 ])

@@ -734,9 +734,9 @@ class Comparison:
                 if all(isinstance(x, (int, float)) for x in steps):
                     env_steps = sum(s / max(int(a or 1), 1) for s, a in zip(steps, agents))
                     text = (f"- `{label}`: trained with {len(members)} seed(s) × {steps[0] / 1e6:.3g} M agent timesteps "
-                            f"= {env_steps / 1e6:.3g} M env steps")
+                            f"({env_steps / len(members) / 1e6:.3g} M env steps each, {env_steps / 1e6:.3g} M in all)")
                     if all(isinstance(w, (int, float)) for w in walls):
-                        text += f" ({sum(walls) / 60:.0f} min on 2 cores)"
+                        text += f", {sum(walls) / 60:.0f} min of training wall time in all"
                     lines.append(text)
         return (["Effort spent on each side:", "", *lines]) if lines else []
 
