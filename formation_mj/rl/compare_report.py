@@ -562,7 +562,7 @@ def _learning_curves(path: Path, comparison) -> bool:
                             label="min–max over seeds")
         ax.set_title(f"{tag} {label} ({len(runs)} seed{'s' if len(runs) > 1 else ''})", fontsize=8)
         ax.set_xlabel("timesteps [M]")
-        ax.set_ylabel("mean episode return (running mean of 9 rollouts)")
+        ax.set_ylabel("episode return\n(running mean of 9 rollouts)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     fig.savefig(path, dpi=110)

@@ -49,6 +49,7 @@ fewer than two values an interval is NaN (nothing can be said), with n = 0 every
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -118,7 +119,8 @@ def _seed_components(matrix: np.ndarray) -> list[tuple[float, float]]:
     s = len(used)
     if s < 2:
         return []
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():  # an episode no seed completed is a NaN column: expected
+        warnings.simplefilter("ignore", RuntimeWarning)
         seed_means = np.nanmean(used, axis=1)
         episode_means = np.nanmean(used, axis=0)
     grand = float(np.nanmean(used))
