@@ -61,9 +61,9 @@ from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenarios
 
 DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
-# demo --compare: the seed 000 controller against the shipped randomized policy, side by
-# side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
-DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_randomized", seconds=20.0,
+# demo --compare: the seed 000 controller against the shipped nominal policy (its seed 0), side
+# by side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
+DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_nominal", seconds=20.0,
                     preset="slippery", seed=0)
 ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and loading one "
                      "runs whatever code it carries (only for files you trust; run folders in the safe "

@@ -19,13 +19,13 @@ motion between states (at most a couple of pixels: the leader moves 6 mm per ste
 show as judder. Each state is rendered once, however many frames repeat it.
 
 Policies are named as on the command line: a registered controller
-(``s000_saturated_tracking``), a shipped policy (``<name>/model.zip`` in
-`formation_mj.resources`' policy folders or ``assets/policies/``), or the path of an SB3
+(``s000_saturated_tracking``), a shipped policy by name (of a family, its first seed:
+`formation_mj.resources.shipped_policy_members`), or the path of an SB3
 ``model.zip`` or of a training run folder (`formation_mj.rl.training.load_policy`). Bad input
 raises `ConfigError` before anything is written; ``main`` prints it as one line and exits 2.
 
     python -m formation_mj.rl.side_by_side --left s000_saturated_tracking \\
-        --right ppo_transport_randomized --out runs/demo_compare/video.mp4 --seconds 30
+        --right ppo_transport_nominal --out runs/demo_compare/video.mp4 --seconds 30
 """
 
 from __future__ import annotations
@@ -87,13 +87,14 @@ class PolicySpec:
         return from_sb3(self.model, env, deterministic=True)
 
 
-def _shipped_model(name: str) -> Path | None:
-    finder = getattr(resources, "shipped_policy_path", None)
-    path = finder(name) if finder is not None else None
-    if path is None and name and "/" not in name and "\\" not in name and not name.startswith("."):
-        candidate = resources.ASSETS_DIR / "policies" / name / "model.zip"
-        path = candidate if candidate.is_file() else None
-    return path
+def _shipped_model(name: str) -> tuple[Path, str] | None:
+    """A shipped policy's model file and what the frame calls it: of a family, its first
+    seed (``ppo_transport_nominal seed 0``)."""
+    members = resources.shipped_policy_members(name)
+    if not members:
+        return None
+    folder = members[0].parent
+    return members[0], (f"{name} {folder.name.replace('_', ' ')}" if folder.name.startswith("seed_") else name)
 
 
 def resolve_policy(name: str, label: str | None = None) -> PolicySpec:
@@ -103,9 +104,10 @@ def resolve_policy(name: str, label: str | None = None) -> PolicySpec:
     name = str(name)
     if name in CONTROLLERS:
         return PolicySpec(name, label or name, controller=name)
-    path = _shipped_model(name)
-    shown = name
-    if path is None:
+    shipped = _shipped_model(name)
+    if shipped is not None:
+        path, shown = shipped
+    else:
         given = Path(name)
         if not (given.exists() or given.with_suffix(".zip").exists()):
             raise ConfigError("policy", f"{name!r} is neither a controller ({', '.join(CONTROLLERS)}), "
