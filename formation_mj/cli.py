@@ -364,7 +364,8 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--parallel", type=int, default=0, metavar="N",
                        help="--seeds on N local processes")
     train.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
-                       help="--seeds as Ray tasks: a local Ray (no ADDRESS) or a cluster")
+                       help="run the --seeds as Ray tasks: --ray alone (or 'auto') on a local Ray, "
+                            "--ray ADDRESS on a cluster")
     train.add_argument("--resume", action="store_true",
                        help="continue from the latest checkpoint in --out")
     train.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
@@ -547,7 +548,8 @@ def _add_compare_parser(sub) -> None:
     compare.add_argument("--workers", type=int, default=0,
                          help="worker processes (0: in this process)")
     compare.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
-                         help="run the tasks on Ray: 'auto' (a local Ray) or a cluster address")
+                         help="run the tasks as Ray tasks: --ray alone (or 'auto') on a local Ray, "
+                              "--ray ADDRESS on a cluster")
     compare.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
                          help="simulator backend under the grid (default: the env's, mujoco)")
     compare.add_argument("--preset", default=None, help="condition preset under the grid")

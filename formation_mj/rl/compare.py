@@ -533,11 +533,11 @@ class Comparison:
             if old != new:
                 keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
                 raise ConfigError("--out", f"{out} holds a comparison with other arguments "
-                                           f"(different: {', '.join(keys)}); give another --out "
-                                           f"or delete that folder to start over")
+                                           f"(different: {', '.join(keys)}); choose another folder, or the same "
+                                           f"arguments to resume it")
         elif out.is_dir() and any(out.iterdir()):
             raise ConfigError("--out", f"{out} is not empty and holds no comparison "
-                                       f"({MANIFEST_FILE}); give a new or empty folder")
+                                       f"({MANIFEST_FILE}); choose a new or empty folder")
 
     def done(self) -> set[str]:
         """Ids of the tasks whose result file holds a valid result (this task's id, its rows

@@ -337,8 +337,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             # the run goes on in the environment it started in; given keywords override
             env_kwargs = dict(saved.get("env_kwargs", {}), **env_kwargs)
     elif latest_checkpoint(out_dir) is not None:
-        raise ConfigError("out_dir", f"{out_dir} already holds a run; use resume (--resume) "
-                                     f"or another folder")
+        raise ConfigError("out_dir", f"{out_dir} holds an earlier training run; choose another "
+                                     f"folder or add --resume (resume=True) to continue it")
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
 

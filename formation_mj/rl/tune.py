@@ -94,7 +94,7 @@ def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", f"{out} is not a folder")
     if out.is_dir() and any(out.iterdir()):
-        raise ConfigError("--out", f"{out} is not empty; give a new or empty folder")
+        raise ConfigError("--out", f"{out} is not empty; choose a new or empty folder")
 
 
 def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episodes: int = 2,
