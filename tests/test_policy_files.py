@@ -123,6 +123,7 @@ def test_the_safe_format_never_touches_the_pickles_beside_it(tmp_path, capsys, r
     assert not marker.exists() and (tmp_path / "e.json").is_file()
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # the payload is a protocol-4 pickle, refused
 def test_a_payload_in_the_safe_files_runs_nothing(tmp_path, capsys, run):
     """The weights file replaced by a pickle payload (torch.load's restricted loader refuses
     it), and code in the JSON (read as data): one line, exit 2, no marker."""
