@@ -5,7 +5,7 @@ formation_mj.rl.verdicts), against nominal 95 % / 5 %.
 Figures at the seeds below (printed with -s): Hall-corrected t on gamma(2) data 0.937 (n = 5)
 and 0.943 (n = 10), normal 0.95; the percentile bootstrap the comparison used before 0.83 on
 normal data at n = 5; a family of 3 seeds × 10 episodes 0.94-0.96, the stratified (seeds,
-then episodes) bootstrap 0.77; three equal policies: a false mark in 4.0 % of cells (2.7 %
+then episodes) bootstrap 0.77; three equal policies: a false mark in 4.0 % of cells (2.9 %
 with two of them families of 3 seeds).
 """
 
@@ -197,3 +197,16 @@ def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
     assert pair["policy"] == "L1" and pair["verdict"] == "worse_withheld"
     names = {"L1": "L1", "L2": "L2"}
     assert _marks("L2", [pair], names) == "(✓)L1" and _marks("L1", [pair], names) == ""
+
+
+def test_a_family_whose_seed_parts_nearly_cancel_keeps_a_sane_interval():
+    """Energy [J] of three seeds on one cell of the README's comparison: the seed part of the
+    variance is positive but almost cancelled by the residual correction, where
+    Satterthwaite's df alone fell to 0.31 and gave [−324, 344] J around a mean of 10.1 J. The
+    df is never below its positive parts' smallest (here the seeds' 2)."""
+    energy = [[9.97, 9.83, 10.23, 10.4, 10.23, 10.14, 10.17, 10.07, 10.15, 9.85],
+              [9.82, 9.47, 10.01, 9.63, 10.0, 9.98, 10.08, 9.86, 9.19, 10.56],
+              [10.73, 12.17, 10.08, 9.58, 9.96, 10.14, 9.81, 10.13, 10.53, 9.59]]
+    est = stats.mean_interval(energy)
+    assert est.df >= 2.0
+    assert 9.5 < est.low < est.mean < est.high < 10.7

@@ -25,14 +25,16 @@ hold at those counts. What is used, and why (each measured by simulation in
   The grand mean's variance is σ_seed²/S + (σ_episode² + σ_residual²/S)/K; it is estimated by
   the variance of the per-episode means over seeds (the episode part) plus the seed part
   var(seed means)/S − MS_residual/(KS) of the two-way layout (dropped when not positive),
-  with Satterthwaite's degrees of freedom over the three terms (no skewness correction) —
+  with Satterthwaite's degrees of freedom over the three terms (no skewness correction; never
+  fewer than the smallest df of its positive terms: with the negative residual term the
+  approximation can collapse towards 0 when the parts nearly cancel) —
   but never more than the seeds' S − 1 when the seed part is the larger: estimated from
   three seeds it is itself uncertain, and Satterthwaite alone covered 92 % at a seed sd twice
   the episode sd. With S = 1 this is exactly the paired/one-sample t. Measured at S = 3,
   K = 10 (episode sd 1, residual sd 0.5), seed sd 0 / 0.25 / 0.5 / 1 / 2: 95 / 95 / 96 / 95 /
   95 %. A difference involving a family takes the seeds' degrees of freedom whenever a seed
   part shows (equal policies, two of them families: 5.2 % of cells with a false mark with the rule
-  above, 2.7 % with this one). rliable's and marl-eval's stratified bootstrap (seeds, then episodes within a seed)
+  above, 2.9 % with this one). rliable's and marl-eval's stratified bootstrap (seeds, then episodes within a seed)
   covers 77 % at seed sd 1 (measured in the test).
 - **Rates** — `rate_interval`: Wilson's score interval (inside [0, 1], not degenerate at 0
   or K successes); for a family, at the effective sample size N/deff, the design effect
@@ -173,6 +175,10 @@ def _parts(episode_values: np.ndarray, seed_terms: Sequence[tuple[float, float]]
     components = [episode_term, *seed_terms]
     se = math.sqrt(sum(c for c, _ in components))
     df = min(_satterthwaite(components), 1e6) if se > 0 else float(k - 1)
+    # Satterthwaite's df of a sum with a negative part (the residual correction) can fall far
+    # below every part's own df when the parts nearly cancel (0.3 seen: a ±30× interval for a
+    # mean known to 1 %); a sum of positive parts never has fewer than the smallest of theirs.
+    df = max(df, min(d for c, d in components if c > 0)) if se > 0 else df
     seed_part = sum(c for c, _ in seed_terms)
     if seed_terms and (seed_df or seed_part >= episode_term[0]):  # the seeds' own few degrees of freedom
         df = min(df, min(d for c, d in seed_terms if c > 0))

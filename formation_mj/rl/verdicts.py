@@ -107,15 +107,23 @@ def matrix(rows: Sequence[Mapping[str, Any]], metric: Metric, episodes: int) -> 
     return out
 
 
+# metrics that are fractions of steps or normalized squares: never above 1
+AT_MOST_ONE = {"saturated_fraction", "control_effort"}
+
+
 def estimate(values: np.ndarray, metric: Metric) -> stats.Estimate:
     """The mean (rate) and interval of ``metric``'s values; the interval of a metric that
-    cannot be negative is cut at 0 (which only adds coverage)."""
+    cannot be negative is cut at 0, of one that cannot exceed 1 (`AT_MOST_ONE`) at 1 (which
+    only adds coverage)."""
     if metric.binary:
         return stats.rate_interval(values)
     est = stats.mean_interval(values)
-    if metric.name != "return" and math.isfinite(est.low) and est.low < 0.0:
-        est = stats.Estimate(est.mean, 0.0, est.high, est.n, est.seeds, est.p, est.df)
-    return est
+    low, high = est.low, est.high
+    if metric.name != "return" and math.isfinite(low):
+        low = max(low, 0.0)
+    if metric.name in AT_MOST_ONE and math.isfinite(high):
+        high = min(high, 1.0)
+    return stats.Estimate(est.mean, low, high, est.n, est.seeds, est.p, est.df)
 
 
 def seed_spread(values: np.ndarray) -> tuple[float | None, float | None]:
