@@ -17,7 +17,6 @@ from formation_mj.rl.training import load_policy
 
 SEEDS = {"ppo_transport_nominal": 3, "ppo_transport_randomized": 3, "ppo_follow_randomized": 3,
          "ppo_tracking": 1, "ppo_follow_study_c": 1}
-KINEMATIC = {"ppo_follow_study_c"}  # seed 004 Study C runs on the unicycle: no physics step, no motor energy
 
 
 def _curve(folder):
@@ -41,10 +40,7 @@ def test_each_shipped_family_has_its_seeds_in_the_safe_format(name):
         config = json.loads((folder / "train_config.json").read_text())
         assert manifest["command"].startswith(f"python baselines/train_shipped_policies.py {name}")
         assert manifest["seed"] == config["seed"] and folder.name == f"seed_{config['seed']}"
-        if name in KINEMATIC:  # trained before the 10 ms envs; its manifest says so
-            assert "kinematic" in manifest["note"] and "physics_timestep" not in config
-        else:
-            assert config["physics_timestep"] == 0.01
+        assert config["physics_timestep"] == 0.01
         assert manifest["wall_time_s"] > 0
         assert set(manifest["versions"]) >= {"mujoco", "stable_baselines3", "torch"}
         steps, returns, lengths = _curve(folder)
@@ -136,7 +132,7 @@ def test_the_study_c_follower_scores_better_but_does_not_get_round_the_corner():
     """Seed 004 Study C (README "A learned follower in Study C"): on the same episode the
     shipped PPO follower and the analytical s004_fov both run the corridor's 648 steps
     without a collision; PPO's RMS place error is less than half of s004_fov's (measured
-    1.08 m against 2.93 m) — by parking where the leader is ρ_d ahead through the wall,
+    1.11 m against 2.93 m) — by parking where the leader is ρ_d ahead through the wall,
     still more than 0.5 m from its place: the reward gap the README describes."""
     kwargs = {"controller": "s004_fov"}
     analytical = evaluation.evaluate("s004_fov", "follow", episodes=1, seed=0, env_kwargs=kwargs)
