@@ -115,3 +115,17 @@ def test_demo_compare_needs_its_shipped_policy(tmp_path, monkeypatch, capsys):
     assert cli.main(["demo", "--out", str(tmp_path / "demo"), "--compare", "--no-progress"]) == 2
     assert "no_such_policy" in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()
+
+
+def test_each_half_says_its_conditions():
+    """The overlay names the floor and the battery the episode runs on (issue 18: "μ = 0.05"
+    on the side-by-side's frames)."""
+    from formation_mj.envs import transport_v0
+    from formation_mj.rl.side_by_side import _Side, resolve_policy
+
+    spec = resolve_policy("s000_saturated_tracking")
+    env = transport_v0.parallel_env(preset="slippery", conditions={"voltage_scale": 0.5})
+    side = _Side(spec, env, spec.bind(env))
+    side.start(0)
+    lines, colors = side.lines()
+    assert lines[:2] == ["s000_saturated_tracking", "μ = 0.05, battery 50 %"] and len(colors) == len(lines)

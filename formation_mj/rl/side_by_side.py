@@ -166,9 +166,14 @@ class _Side:
         elif any(truncs.values()):
             self.done = True
 
+    def conditions(self) -> str:
+        """The episode's floor friction and battery, e.g. "μ = 0.05, battery 100 %"."""
+        physics = self.env.episode.physics
+        return f"μ = {physics.floor_friction:g}, battery {100 * physics.voltage_scale:.0f} %"
+
     def lines(self) -> tuple[list[str], list[tuple]]:
-        lines = [self.spec.label, f"t = {self.t:.1f} s", f"mean place error {self.error:.3f} m"]
-        colors = [OK_COLOR] * 3
+        lines = [self.spec.label, self.conditions(), f"t = {self.t:.1f} s", f"mean place error {self.error:.3f} m"]
+        colors = [OK_COLOR] * 4
         if self.end is not None:
             lines.append(self.end)
             colors.append(END_COLOR)
