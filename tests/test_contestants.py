@@ -173,7 +173,7 @@ def test_observation_controller_equals_truth_without_noise():
     ('[[policy]]\nmodel = "ppo_transport_nominal"\nobserve = "truth"\n', "policy[0].observe",
      "own observations"),
     ('[[policy]]\nlabel = "x"\n', "policy[0]", "exactly one of controller"),
-    ('[[policy]]\ncontroller = "s001_lpsi"\n', "policy s001_lpsi", "does not apply"),
+    ('[[policy]]\ncontroller = "s001_lpsi"\n', "p.toml: policy[0]", "does not apply"),
     ('[[polcy]]\ncontroller = "s001_lpsi"\n', "polcy", "unknown key"),
     ("not toml = = 1", "--policy-file", "not TOML"),
 ])
@@ -251,7 +251,7 @@ def test_tune_writes_a_parameter_set_that_compare_takes(tmp_path, capsys):
     (["no_such_controller", "--task", "transport"], "CONTROLLER"),
     (["s000_saturated_tracking", "--task", "transport", "--params", "eta_vv"], "--params"),
     (["s000_saturated_tracking", "--task", "transport", "--trials", "0"], "--trials"),
-    (["s001_lpsi", "--task", "transport"], "policy s001_lpsi"),
+    (["s001_lpsi", "--task", "transport"], "CONTROLLER"),
     (["s000_saturated_tracking", "--task", "transport", "--grid", "floor_friction=9"], "--grid floor_friction"),
 ])
 def test_tune_bad_input(tmp_path, capsys, args, field):

@@ -69,7 +69,7 @@ from formation_mj.physics.conditions import Conditions
 from formation_mj.rl import compare_report
 from formation_mj.rl.compare_report import atomic_write
 from formation_mj.rl.contestants import (PolicyRef, group, load_policy_file, parse_policy_names,
-                                         resolve_all)
+                                         resolve_with_origins)
 from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
 from formation_mj.rl.tasks import run_tasks
 from formation_mj.rl.verdicts import METRICS, cell_statistics
@@ -900,13 +900,14 @@ def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable
         entries += load_policy_file(policy_file)
     if not entries:
         raise ConfigError("--policies", "no policy given (--policies or --policy-file)")
-    refs = resolve_all(entries, task, allow_pickle)
+    refs, origins = resolve_with_origins(entries, task, allow_pickle)
     checked = set()
     for ref in refs:  # every policy and every seed of a family loads and acts in the task's env
         key = (ref.label, ref.kind, ref.target, json.dumps(dict(ref.env_kwargs), sort_keys=True))
         if key not in checked:
             checked.add(key)
-            _check_applies(ref, task, env_kwargs, f"policy {ref.member}")
+            where = origins[ref.label] + (f" ({ref.member})" if ref.member != ref.label else "")
+            _check_applies(ref, task, env_kwargs, where)
     labels = list(group(refs))
     if baseline is None:
         baseline = next((r.label for r in refs if r.kind == "controller"), refs[0].label)

@@ -393,6 +393,13 @@ def _controller_ref(entry, controller: str, observe: str | None, task: str, wher
 
 def resolve_all(entries: Sequence[Mapping[str, Any]], task: str, allow_pickle: bool = False) -> list[PolicyRef]:
     """Every entry resolved; labels must be distinct (`ConfigError` otherwise)."""
+    return resolve_with_origins(entries, task, allow_pickle)[0]
+
+
+def resolve_with_origins(entries: Sequence[Mapping[str, Any]], task: str,
+                         allow_pickle: bool = False) -> tuple[list[PolicyRef], dict[str, str]]:
+    """`resolve_all`, and for each label where it was given (``FILE: policy[k]`` or
+    ``--policies NAME``), for messages about it."""
     refs: list[PolicyRef] = []
     seen: dict[str, str] = {}
     for entry in entries:
@@ -403,7 +410,7 @@ def resolve_all(entries: Sequence[Mapping[str, Any]], task: str, allow_pickle: b
                                               f"this one a label (LABEL=NAME, or label = ... in a policy file)")
         seen[label] = entry["where"]
         refs.extend(members)
-    return refs
+    return refs, seen
 
 
 def group(refs: Sequence[PolicyRef]) -> dict[str, list[PolicyRef]]:

@@ -127,8 +127,13 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     _check_out(out)
     grid = make_grid(TUNE_GRID if grid is None else grid, where="--grid ")
     # the comparison machinery checks the controller against the task and the grid's cells
-    comparison = prepare(task, [controller], grid, out=out, episodes=episodes, seed=seed,
-                         max_steps=max_steps, env_kwargs=env_kwargs)
+    try:
+        comparison = prepare(task, [controller], grid, out=out, episodes=episodes, seed=seed,
+                             max_steps=max_steps, env_kwargs=env_kwargs)
+    except ConfigError as err:
+        if err.field == f"--policies {controller}":  # the controller is tune's CONTROLLER, not --policies
+            raise ConfigError("CONTROLLER", f"{controller}: {err.message}") from None
+        raise
     base_ref = comparison.policies[0]
     paper_params, paper_guarantee = comparison.controller_facts(base_ref)
     records: list[dict[str, Any]] = []
