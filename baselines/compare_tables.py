@@ -38,7 +38,6 @@ HELD_OUT = {  # name -> (grid axes, env keywords)
 }
 METRICS = (("rms_error", "RMS place error [m]", 3), ("success", "success rate", 2),
            ("energy", "energy [J]", 3), ("saturated_fraction", "saturated fraction", 2))
-MARK = {"better": "✓", "worse": "✗", "withheld": "(✓)"}
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -51,17 +50,11 @@ def _num(text: str, digits: int) -> str:
 
 
 def _marks(pairs, cell: str, metric: str, label: str, short) -> str:
-    out = []
-    for p in pairs:
-        if p["cell"] != cell or p["metric"] != metric:
-            continue
-        if p["policy"] == label and p["verdict"] in MARK:
-            out.append(MARK[p["verdict"]] + short[p["other"]])
-        elif p["other"] == label:
-            seen = {"better": "worse", "worse": "better", "worse_withheld": "withheld"}.get(p["verdict"])
-            if seen is not None:
-                out.append(MARK[seen] + short[p["policy"]])
-    return "".join(f" {m}" for m in out)
+    """``label``'s marks in one cell, as the report writes them (`compare_report.cell_marks`)."""
+    from formation_mj.rl.compare_report import cell_marks
+
+    marks = cell_marks(label, [p for p in pairs if p["cell"] == cell and p["metric"] == metric], short)
+    return f" {marks}" if marks else ""
 
 
 def _short_names(folder: Path) -> dict[str, str]:

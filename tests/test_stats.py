@@ -187,7 +187,7 @@ def test_wilson_and_mcnemar_edges():
 def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
     """The second policy of a pair fails more and has the lower error: the verdict reads
     worse_withheld for the first, and the report marks (✓) on the second, nothing on the first."""
-    from formation_mj.rl.compare_report import _marks
+    from formation_mj.rl.compare_report import cell_marks
 
     metric = METRIC_BY_NAME["rms_error"]
     a = _rows(np.full(10, 0.2) + np.linspace(0, 0.01, 10))
@@ -196,7 +196,7 @@ def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
     (pair,) = verdicts.pair_verdicts(metric)
     assert pair["policy"] == "L1" and pair["verdict"] == "worse_withheld"
     names = {"L1": "L1", "L2": "L2"}
-    assert _marks("L2", [pair], names) == "(✓)L1" and _marks("L1", [pair], names) == ""
+    assert cell_marks("L2", [pair], names) == "(✓)L1" and cell_marks("L1", [pair], names) == ""
 
 
 def test_a_family_whose_seed_parts_nearly_cancel_keeps_a_sane_interval():

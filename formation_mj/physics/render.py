@@ -259,6 +259,13 @@ def draw_text(frame: np.ndarray, lines: Sequence[str], origin: tuple[int, int] =
 PAYLOAD_ALPHA = 0.35  # the box as a run's video draws it: the robots under it stay visible
 
 
+def conditions_caption(conditions, payload: bool = False) -> str:
+    """A video's line for the physical conditions `formation_mj.physics.conditions.Conditions`,
+    e.g. "μ = 0.05, battery 100 %" (", box 3 kg" with ``payload``)."""
+    text = f"μ = {conditions.floor_friction:g}, battery {100 * conditions.voltage_scale:.0f} %"
+    return text + (f", box {conditions.payload_mass:g} kg" if payload else "")
+
+
 class FrameRenderer:
     """Renders ``uint8 [height, width, 3]`` frames of a simulator's current state.
 
@@ -585,9 +592,13 @@ class VideoWriter(_CloseOrDiscard):
     def frames(self) -> int:
         return self._mp4.frames
 
+    def due(self) -> bool:
+        """Whether the simulator's time has reached the next frame."""
+        return self.sim.time + 1e-9 >= self.frames / self.fps
+
     def capture(self) -> bool:
         """Append a frame if one is due; returns whether it did."""
-        if self.sim.time + 1e-9 < self.frames / self.fps:
+        if not self.due():
             return False
         frame = self._frame_renderer.render()
         lines = list(self._overlay()) if self._overlay is not None else []

@@ -359,7 +359,7 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
             sim.step(cmd.copy(), "unicycle")
             perception.sense()
             rec.put_all(read_motors(sim))
-            if writer is not None:
+            if writer is not None and writer.due():  # the frame's notes, only when one is written
                 gap = poses[:, :2] - target
                 writer.note([f"t = {t + dt:.1f} s", f"mean place error {float(np.hypot(gap[:, 0], gap[:, 1]).mean()):.3f} m"])
             if writer is not None and writer.capture() and bar is not None \
@@ -617,13 +617,10 @@ def _video(sim, staging: Path | None, video: bool, scenario=None):
     conditions, the time and the mean place error (the loop's notes)."""
     if not video:
         return nullcontext()
-    from formation_mj.physics.render import VideoWriter
+    from formation_mj.physics.render import VideoWriter, conditions_caption
 
-    caption = []
-    if scenario is not None:
-        c = scenario.conditions
-        caption = [scenario.name, f"μ = {c.floor_friction:g}, battery {c.voltage_scale:.0%}"
-                   + (f", box {c.payload_mass:g} kg" if scenario.payload is not None else "")]
+    caption = [] if scenario is None else \
+        [scenario.name, conditions_caption(scenario.conditions, payload=scenario.payload is not None)]
     return VideoWriter(sim, staging / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
                        height=VIDEO_SIZE[1], overlay=lambda: caption)
 

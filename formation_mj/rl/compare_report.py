@@ -186,7 +186,7 @@ FLIPPED = {"better": "worse", "worse": "better", "withheld": "worse_withheld", "
            "same": "same"}
 
 
-def _marks(label: str, judged: Sequence[Mapping[str, Any]], names: Mapping[str, str]) -> str:
+def cell_marks(label: str, judged: Sequence[Mapping[str, Any]], names: Mapping[str, str]) -> str:
     """The marks of ``label`` in one cell: ✓X better than X, ✗X worse, (✓X) better but
     withheld (it fails more than X)."""
     out = []
@@ -216,7 +216,7 @@ def _entry(comparison, metric, ci: int, index, pair_index, names) -> str:
             figure += f" (seeds {_fmt(entry['seed_mean_min'])}–{_fmt(entry['seed_mean_max'])})"
         if 0 < n < SMALL_N and not metric.binary:
             figure += " ⚠"
-        marks = _marks(label, pair_index.get((ci, metric.name), []), names)
+        marks = cell_marks(label, pair_index.get((ci, metric.name), []), names)
         text = f"{names[label]} {figure}" + (f" {marks}" if marks else "")
         parts.append(f"**{text}**" if entry["best"] else text)
     return "<br>".join(parts)

@@ -43,8 +43,8 @@ import numpy as np
 from formation_mj import resources
 from formation_mj.control.controllers import CONTROLLERS
 from formation_mj.errors import ConfigError
-from formation_mj.physics.render import (FrameRenderer, Markers, Mp4Writer, Polyline, draw_text,
-                                         overview_view)
+from formation_mj.physics.render import (FrameRenderer, Markers, Mp4Writer, Polyline, conditions_caption,
+                                         draw_text, overview_view)
 from formation_mj.rl.policies import Policy, from_sb3, make
 
 __all__ = ["HALF_SIZE", "PolicySpec", "main", "resolve_policy", "side_by_side_video"]
@@ -168,8 +168,7 @@ class _Side:
 
     def conditions(self) -> str:
         """The episode's floor friction and battery, e.g. "μ = 0.05, battery 100 %"."""
-        physics = self.env.episode.physics
-        return f"μ = {physics.floor_friction:g}, battery {100 * physics.voltage_scale:.0f} %"
+        return conditions_caption(self.env.episode.physics)
 
     def lines(self) -> tuple[list[str], list[tuple]]:
         lines = [self.spec.label, self.conditions(), f"t = {self.t:.1f} s", f"mean place error {self.error:.3f} m"]

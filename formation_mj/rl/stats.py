@@ -174,11 +174,11 @@ def _parts(episode_values: np.ndarray, seed_terms: Sequence[tuple[float, float]]
     episode_term = (float(np.var(episode_values, ddof=1)) / k, float(k - 1))
     components = [episode_term, *seed_terms]
     se = math.sqrt(sum(c for c, _ in components))
-    df = min(_satterthwaite(components), 1e6) if se > 0 else float(k - 1)
     # Satterthwaite's df of a sum with a negative part (the residual correction) can fall far
     # below every part's own df when the parts nearly cancel (0.3 seen: a ±30× interval for a
     # mean known to 1 %); a sum of positive parts never has fewer than the smallest of theirs.
-    df = max(df, min(d for c, d in components if c > 0)) if se > 0 else df
+    df = max(min(_satterthwaite(components), 1e6), min(d for c, d in components if c > 0)) if se > 0 \
+        else float(k - 1)
     seed_part = sum(c for c, _ in seed_terms)
     if seed_terms and (seed_df or seed_part >= episode_term[0]):  # the seeds' own few degrees of freedom
         df = min(df, min(d for c, d in seed_terms if c > 0))
