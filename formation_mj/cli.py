@@ -11,7 +11,7 @@
                        [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
     formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
                           [--out FILE] [--video FILE.mp4] [--allow-pickle]
-    formation-mj gap [--out DIR] [--workers N] [--duration S] [SCENARIO ...]
+    formation-mj gap --out DIR [--overwrite] [--workers N] [--duration S] [SCENARIO ...]
     formation-mj compare --task {transport,tracking,follow} [--policies P1,P2] [--policy-file FILE]
                          [--grid FIELD=V1,V2 ...] [--grid-file FILE] [--episodes K] [--seed S]
                          [--max-steps N] [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
@@ -52,6 +52,8 @@ Exit status of ``run`` and ``demo``:
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import signal
 import sys
 from pathlib import Path
@@ -492,9 +494,12 @@ def _evaluate(args) -> int:
                           video=args.video)
     path = _evaluation_file(args, result)
     try:
+        from formation_mj.pipeline.output import written_aside
+
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=2, default=lambda o: o.tolist()
-                                   if hasattr(o, "tolist") else str(o)) + "\n")
+        with written_aside(path) as partial:  # whole or not at all
+            partial.write_text(json.dumps(result, indent=2, default=lambda o: o.tolist()
+                                          if hasattr(o, "tolist") else str(o)) + "\n")
     except OSError as err:
         raise ConfigError("--out", f"{path}: cannot write ({err.strerror})") from None
     rows = [("episodes", result["episodes"]), ("mean return", result["mean_return"]),
@@ -705,6 +710,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"error: {args.command} needs {err.name}, which is in the {extra!r} extra: "
               f"pip install 'formation-mj[{extra}]' (torch first: pip install torch==2.13.0)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BrokenPipeError:  # `formation-mj list | head`: the reader left, as for any tool
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit's flush
+        return EXIT_SIGNAL_BASE + signal.SIGPIPE
+    except OSError as err:
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        # a full disk under a writer that keeps nothing half-made (a video, an evaluation)
+        print(f"error: {err.filename or 'output'}: cannot write there ({err.strerror}); nothing of it "
+              f"was kept", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:  # Ctrl-C outside a run's loop (loading, building): no traceback
         print("interrupted", file=sys.stderr)

@@ -9,6 +9,13 @@ which it was detected and why, so a NaN or a robot at 1000 m/s never leaves the 
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
+
+# a writer failing with less than this free beside its file is taken for a full disk
+DISK_FULL_BYTES = 1 << 20
+
 
 class ConfigError(ValueError):
     """Invalid configuration value.
@@ -49,3 +56,14 @@ class SimulationDiverged(RuntimeError):
         self.time = time
         self.reason = reason
         super().__init__(f"physics diverged at step {step} (t = {time:.4f} s): {reason}")
+
+
+def as_disk_full(err: BaseException, path) -> BaseException:
+    """``err`` — what a writer that does not say why raised (ffmpeg's broken pipe, torch's
+    ``RuntimeError``) while writing ``path`` — as ``OSError(ENOSPC)`` naming ``path`` when the
+    disk there has less than `DISK_FULL_BYTES` free; else ``err`` itself."""
+    try:
+        full = shutil.disk_usage(os.path.dirname(os.path.abspath(path))).free < DISK_FULL_BYTES
+    except OSError:
+        full = False
+    return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) if full else err

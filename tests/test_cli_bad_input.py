@@ -129,3 +129,15 @@ def test_every_option_has_help():
     missing = [(name, a.option_strings or a.dest) for action in parser._subparsers._group_actions
                for name, sub in action.choices.items() for a in sub._actions if a.help is None and a.dest != "help"]
     assert not missing, missing
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path):
+    """``formation-mj list | head -1``: the pipe closes under the writer (here before it
+    writes at all, so that it always does); it stops quietly with the shell's 128 + SIGPIPE,
+    as other tools do."""
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "formation_mj.cli", "list"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # the reader is gone
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141 and err == "", err

@@ -122,16 +122,23 @@ def test_files_are_written_and_read_back(tmp_path):
     assert "physics diverged at step 250" in md  # the notes
 
 
-def test_an_earlier_table_is_replaced_whole_and_nothing_else_is_touched(tmp_path):
+def test_an_earlier_table_is_replaced_whole_with_overwrite_only_and_nothing_else_is_touched(tmp_path):
+    """As a run folder: an earlier table is refused without --overwrite (the same words as
+    ``run``), replaced whole with it; a folder holding anything else is never touched."""
     out = tmp_path / "gap"
     gap.write_gap(_synthetic(), out)
     rows = _synthetic()[:2]
-    gap.write_gap(rows, out)
+    before = (out / "gap.csv").read_text()
+    with pytest.raises(ConfigError, match="--out.*holds an earlier gap table; choose another folder or "
+                                          "add --overwrite to replace it"):
+        gap.write_gap(rows, out)
+    assert (out / "gap.csv").read_text() == before
+    gap.write_gap(rows, out, overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == ["gap.csv", "gap.md"]  # no partial files
     assert len((out / "gap.csv").read_text().splitlines()) == 1 + 2
     (out / "other.txt").write_text("mine")
     with pytest.raises(ConfigError, match="--out.*not empty and holds no gap table"):
-        gap.write_gap(rows, out)
+        gap.write_gap(rows, out, overwrite=True)
     assert len((out / "gap.csv").read_text().splitlines()) == 1 + 2
 
 
@@ -165,8 +172,11 @@ def test_a_bad_out_folder_is_refused_before_any_run(tmp_path, capsys):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
+    earlier = tmp_path / "earlier"
+    gap.write_gap(_synthetic(), earlier)
     for out, message in ((a_file, "is a file, not a folder"), (a_file / "sub", "is a file"),
-                         (busy, "not empty and holds no gap table")):
+                         (busy, "not empty and holds no gap table"),
+                         (earlier, "holds an earlier gap table; choose another folder or add --overwrite")):
         assert gap.main(["--out", str(out), "--duration", "1"]) == 2
         err = capsys.readouterr().err.splitlines()
         assert len(err) == 1 and err[0].startswith("error: --out: ") and message in err[0], err

@@ -57,6 +57,7 @@ import imageio_ffmpeg
 import mujoco
 import numpy as np
 
+from formation_mj.errors import as_disk_full
 from formation_mj.physics.simulator import Simulator
 from formation_mj.physics.scene import PAYLOAD_PREFIX, build_scene, robot_prefix
 
@@ -490,7 +491,7 @@ class Mp4Writer(_CloseOrDiscard):
         # macro_block_size 16: a size not divisible by 16 is scaled up, as players want
         ffmpeg = imageio_ffmpeg.write_frames(
             str(self.partial), self.size, fps=self.fps, codec="libx264", pix_fmt_out=pix_fmt,
-            quality=None, macro_block_size=16,
+            quality=None, macro_block_size=16, ffmpeg_log_level="fatal",
             output_params=["-preset", preset, "-crf", str(crf)])
         ffmpeg.send(None)  # runs ffmpeg
         self._ffmpeg = ffmpeg
@@ -504,13 +505,21 @@ class Mp4Writer(_CloseOrDiscard):
         if frame.shape != (self.size[1], self.size[0], 3) or frame.dtype != np.uint8:
             raise ValueError(f"expected a uint8 frame of shape {(self.size[1], self.size[0], 3)}, "
                              f"got {frame.dtype} {frame.shape}")
-        if self._ffmpeg is None:
-            self._start(**self._encoding)
-        if self._encoder is not None:
-            self._encoder.put(frame)
-        else:
-            self._ffmpeg.send(frame)
+        try:
+            if self._ffmpeg is None:
+                self._start(**self._encoding)
+            if self._encoder is not None:
+                self._encoder.put(frame)
+            else:
+                self._ffmpeg.send(frame)
+        except (OSError, RuntimeError) as err:
+            raise self._failure(err) from err
         self.frames += 1
+
+    def _failure(self, err: BaseException) -> BaseException:
+        """ffmpeg's failure (it leaves the writer a broken pipe or a non-zero exit), named
+        as a full disk where it is one (`formation_mj.errors.as_disk_full`)."""
+        return as_disk_full(err, self.path)
 
     def _stop(self, drop: bool = False) -> None:
         if not self._open:
@@ -534,9 +543,12 @@ class Mp4Writer(_CloseOrDiscard):
             return 0
         try:
             self._stop()
-        except BaseException:
+        except BaseException as err:
+            failure = self._failure(err) if isinstance(err, (OSError, RuntimeError)) else err
             self.partial.unlink(missing_ok=True)
-            raise
+            if failure is err:
+                raise
+            raise failure from err
         self.partial.replace(self.path)
         return self.frames
 

@@ -8,7 +8,7 @@ ordinary run loop (`formation_mj.pipeline.runner.run`, nothing written per run),
 one row per scenario × backend; `write_gap` writes the rows as ``gap.csv`` and ``gap.md``.
 From the command line (exit 2 with one ``error: …`` line on bad input, nothing written)::
 
-    python -m formation_mj.pipeline.gap --out runs/gap --workers 2 [--duration S] [SCENARIO ...]
+    python -m formation_mj.pipeline.gap --out runs/gap [--overwrite] --workers 2 [--duration S] [SCENARIO ...]
 
 Row fields (units in the names; `COLUMNS` in order; None — an empty CSV cell — where a
 figure does not exist: a run that could not start has none, ``time_to_5cm_s`` is None when
@@ -444,12 +444,16 @@ def _earlier_table(path: Path) -> bool:
     return bool(names) and names <= set(GAP_FILES)
 
 
-def check_out_dir(out_dir: str | Path) -> None:
+def check_out_dir(out_dir: str | Path, overwrite: bool = False) -> None:
     """`ConfigError` (field ``--out``) unless ``out_dir`` can take the table: a new or empty
-    folder (checked like a run folder, `formation_mj.pipeline.output.RunFolder`), or one
-    holding an earlier gap table only, which is then replaced. Creates nothing."""
+    folder (checked like a run folder, `formation_mj.pipeline.output.RunFolder`), or — with
+    ``overwrite`` — one holding an earlier gap table only, which is then replaced. Creates
+    nothing."""
     path = Path(os.path.abspath(os.fspath(out_dir)))
     if _earlier_table(path):
+        if not overwrite:
+            raise ConfigError("--out", f"{out_dir}: holds an earlier gap table; choose another folder or "
+                                       f"add --overwrite to replace it")
         if not os.access(path, os.W_OK | os.X_OK):
             raise ConfigError("--out", f"{out_dir}: cannot write there (permission denied)")
         return
@@ -459,7 +463,7 @@ def check_out_dir(out_dir: str | Path) -> None:
     RunFolder(path, field="--out")
 
 
-def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> dict[str, Path]:
+def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path, overwrite: bool = False) -> dict[str, Path]:
     """Write ``gap.csv`` (every column of `COLUMNS`, full precision, None as an empty cell)
     and ``gap.md`` (the Markdown table with units, the durations and the notes) into
     ``out_dir``; returns their paths by name.
@@ -473,7 +477,7 @@ def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> dict[str, 
     if not rows:
         raise ConfigError("rows", "no rows to write")
     contents = {"gap.csv": _csv(rows), "gap.md": _markdown(rows)}
-    check_out_dir(out_dir)
+    check_out_dir(out_dir, overwrite)
     path = Path(os.path.abspath(os.fspath(out_dir)))
     try:
         if _earlier_table(path):
@@ -514,7 +518,9 @@ def _parser(prog: str = "formation-mj gap") -> argparse.ArgumentParser:
     parser.add_argument("scenarios", nargs="*", metavar="SCENARIO",
                         help="scenario files or shipped names (default: all shipped)")
     parser.add_argument("--out", metavar="DIR", required=True,
-                        help="output folder: new, empty, or holding an earlier gap table")
+                        help="output folder: new or empty (or holding an earlier gap table, with --overwrite)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an earlier gap table in DIR")
     parser.add_argument("--workers", type=int, default=0, metavar="N",
                         help="worker processes (default 0: run in this process)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -535,9 +541,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check_workers(args.workers)
         _check_duration(args.duration)
-        check_out_dir(args.out)
+        check_out_dir(args.out, args.overwrite)
         rows = gap_table(args.scenarios or None, args.duration, args.workers, log=sys.stderr)
-        files = write_gap(rows, args.out)
+        files = write_gap(rows, args.out, args.overwrite)
     except ConfigError as err:
         print("error: " + " ".join(str(err).splitlines()), file=sys.stderr)
         return EXIT_BAD_INPUT

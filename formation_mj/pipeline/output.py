@@ -26,8 +26,10 @@ A run folder holds the files of exactly one run. `RunFolder` enforces that:
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 from formation_mj.errors import ConfigError
@@ -38,6 +40,80 @@ ASIDE_TAG = ".old-"
 STAGING_NAME_CHARS = 64  # of the target's name kept in the staging folder's name
 LONGEST_INSIDE = 64  # bytes a run adds below its folder (e.g. "/plots/velocities.png")
 SHOWN_CHARS = 160  # of the folder's name in an error message
+LOCK_FILE = ".formation_mj.lock"  # FolderLock's file, there while a writer holds it
+
+
+@contextmanager
+def written_aside(path: str | Path):
+    """A temporary name beside ``path`` (``.<stem>.partial-<pid><suffix>``: the suffix kept,
+    for writers that add their own) to write the file under; renamed onto ``path`` when the
+    block ends, removed when it raises — so ``path`` is the earlier file or the whole new
+    one, never a truncated one (a full disk, a crash)."""
+    path = Path(path)
+    partial = path.with_name(f".{path.stem}{STAGING_TAG}{os.getpid()}{path.suffix}")
+    try:
+        yield partial
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+class FolderLock:
+    """One writer at a time in a folder that is written in place (a training run, a
+    comparison): an exclusive ``flock`` on ``folder/.formation_mj.lock``, which the kernel
+    releases when the holder ends, even by SIGKILL. A second process asking for it gets a
+    one-line `ConfigError` (``field``) naming the holder's pid, at once, before it writes.
+    `release` removes the file (a lock taken on a file that was removed meanwhile is not
+    kept: `acquire` checks that it holds the file the folder names).
+
+    Used as ``with FolderLock(folder, field, "training"):``, or `acquire` / `release`.
+    """
+
+    def __init__(self, folder: str | Path, field: str, what: str):
+        self.folder, self.field, self.what = Path(folder), field, what
+        self.path = self.folder / LOCK_FILE
+        self._fd: int | None = None
+
+    def acquire(self) -> "FolderLock":
+        while True:
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as err:
+                raise ConfigError(self.field, f"{self.folder}: cannot write there ({err.strerror or err})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise ConfigError(self.field, f"{self.folder}: another {self.what} (pid {holder}) is "
+                                              f"writing there; wait for it to end or choose another folder") from None
+            try:
+                current = os.stat(self.path).st_ino
+            except FileNotFoundError:
+                current = None
+            if current == os.fstat(fd).st_ino:
+                break
+            os.close(fd)  # the holder removed it as we took it: take the new one
+        try:  # who holds it, for the message above (a full disk may refuse even this)
+            os.ftruncate(fd, 0)  # a file a killed holder left names its pid
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:
+            pass
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # before the flock drops: see acquire
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "FolderLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def is_run_folder(path: Path) -> bool:

@@ -512,13 +512,19 @@ def _write(folder: RunFolder, result: RunResult) -> dict[str, Path]:
             json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n")
         names.append("metrics.json")
     except OSError as err:  # e.g. the disk filled up
-        raise ConfigError(folder.field, f"{folder.shown}: cannot write there "
-                          f"({err.strerror or err})") from None
+        raise _unwritable(folder, err) from None
     if result.frames:
         names.append("video.mp4")
     out = folder.commit()
     return {(f"plot_{Path(name).stem}" if name.startswith("plots/") else Path(name).stem):
             out / name for name in names}
+
+
+def _unwritable(folder: RunFolder, err: OSError) -> ConfigError:
+    """The one-line error for a run whose files could not be written (a full disk: ENOSPC):
+    nothing of it is left, an earlier run in the folder is as it was."""
+    return ConfigError(folder.field, f"{folder.shown}: cannot write there ({err.strerror or err}); "
+                                     f"nothing of this run was kept")
 
 
 # --- the entry point --------------------------------------------------------------------
@@ -568,6 +574,10 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
                              writer.frames if writer is not None else None, stop.received)
             if folder is not None:
                 result.files = _write(folder, result)
+        except OSError as err:  # the video's or the files' disk filled up, or failed
+            if folder is None:
+                raise
+            raise _unwritable(folder, err) from None
         finally:
             if folder is not None:
                 folder.discard()  # what is left after an error; nothing after a commit

@@ -52,6 +52,7 @@ analytical controller) and what it ``observe``-d.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -66,6 +67,7 @@ import numpy as np
 from formation_mj.envs.presets import CHANNEL_FIELDS, PRESETS, RANDOMIZABLE, ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
+from formation_mj.pipeline.output import LOCK_FILE, FolderLock
 from formation_mj.rl import compare_report
 from formation_mj.rl.compare_report import atomic_write
 from formation_mj.rl.contestants import (PolicyRef, group, load_policy_file, parse_policy_names,
@@ -535,7 +537,7 @@ class Comparison:
                 raise ConfigError("--out", f"{out} holds a comparison with other arguments "
                                            f"(different: {', '.join(keys)}); choose another folder, or the same "
                                            f"arguments to resume it")
-        elif out.is_dir() and any(out.iterdir()):
+        elif out.is_dir() and any(e.name != LOCK_FILE for e in out.iterdir()):
             raise ConfigError("--out", f"{out} is not empty and holds no comparison "
                                        f"({MANIFEST_FILE}); choose a new or empty folder")
 
@@ -576,13 +578,24 @@ class Comparison:
         ``ray`` = "auto"/"local" or an address), then write episodes.csv, cells.csv,
         comparisons.csv, report.md and the figures (`formation_mj.rl.compare_report`)."""
         self._check_out()
+        specs = self.task_specs()
+        computed: list[str] = []
+        try:
+            with FolderLock(self.out, "--out", "comparison"):
+                self._check_out()  # again, now that no one else writes here
+                return self._run(specs, computed, workers, ray, progress, ray_init)
+        except OSError as err:  # the disk filled up (or failed) under the folder
+            kept = len(self.done()) if self.tasks_dir.is_dir() else 0
+            raise ConfigError("--out", f"{self.out}: cannot write there ({err.strerror or err}); kept the "
+                                       f"{kept} of {len(specs)} tasks finished ({TASKS_DIR}/), no report: "
+                                       f"make room and run the same command to resume") from None
+
+    def _run(self, specs, computed, workers, ray, progress, ray_init) -> "CompareResult":
         self.tasks_dir.mkdir(parents=True, exist_ok=True)
         atomic_write(self.out / MANIFEST_FILE, json.dumps(self.manifest(), indent=2) + "\n")
         self._note_versions()
-        specs = self.task_specs()
         done = self.done()
         pending = [s for s in specs if s["id"] not in done]
-        computed: list[str] = []
         bar = _progress(len(specs), len(specs) - len(pending), progress)
         log = (self.out / LOG_FILE).open("a")
         try:
@@ -599,7 +612,8 @@ class Comparison:
                 run_tasks(run_task, pending, finish, workers=workers, ray=ray, ray_init=ray_init)
         finally:
             bar.close()
-            log.close()
+            with contextlib.suppress(OSError):  # a full disk: the error that said so is raised
+                log.close()
         rows = self.load_rows()
         cells, pairs = cell_statistics(self, rows)
         files = compare_report.write_all(self, rows, cells, pairs)

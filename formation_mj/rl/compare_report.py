@@ -29,14 +29,15 @@ import io
 import itertools
 import json
 import math
-import os
 import re
+import shutil
 from collections import Counter
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from formation_mj.pipeline.output import written_aside
 from formation_mj.rl.verdicts import METRIC_BY_NAME, METRICS
 
 HEATMAP_DIR = "heatmaps"
@@ -50,12 +51,8 @@ MARKS = {"better": "✓", "worse": "✗", "withheld": "(✓)"}
 def atomic_write(path: Path, text: str) -> None:
     """``text`` into ``path`` all at once (a temporary file renamed over it; removed again if
     the rename fails, so nothing half-written is left)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with written_aside(path) as partial:
+        partial.write_text(text)
 
 
 def rows_csv(columns: Sequence[str], rows) -> str:
@@ -609,17 +606,39 @@ def write_figures(comparison, cells, pairs) -> list[Path]:
                 path = folder / f"diff_{name}_{_safe(label)}{suffix}.png"
                 _diff_heatmap(path, comparison, pair_lookup, label, METRIC_BY_NAME[name], extra, where)
                 written.append(path)
-    if _pareto(out / "pareto.png", comparison, index):
-        written.append(out / "pareto.png")
-    if _learning_curves(out / "learning_curves.png", comparison):
-        written.append(out / "learning_curves.png")
+    pareto, curves = (out / name for name in FIGURE_FILES)
+    if _pareto(pareto, comparison, index):
+        written.append(pareto)
+    if _learning_curves(curves, comparison):
+        written.append(curves)
     return written
 
 
+REPORT_FILES = ("episodes.csv", "cells.csv", "comparisons.csv", "report.md")
+FIGURE_FILES = ("pareto.png", "learning_curves.png")  # beside the heatmaps' folder
+
+
 def write_all(comparison, rows, cells, pairs) -> list[Path]:
-    """Write every output into ``comparison.out``; returns the paths written."""
+    """Write every output into ``comparison.out``; returns the paths written. On an
+    `OSError` (a full disk) every output is removed again before it is raised: the folder
+    then holds what a resume needs (the task files), never half a report."""
+    try:
+        return _write_all(comparison, rows, cells, pairs)
+    except OSError:
+        remove_outputs(comparison.out)
+        raise
+
+
+def remove_outputs(out: Path) -> None:
+    """The report's files and figures in ``out`` (not the task files), where there."""
+    shutil.rmtree(out / HEATMAP_DIR, ignore_errors=True)
+    for name in REPORT_FILES + FIGURE_FILES:
+        (out / name).unlink(missing_ok=True)
+
+
+def _write_all(comparison, rows, cells, pairs) -> list[Path]:
     out = comparison.out
-    paths = [out / "episodes.csv", out / "cells.csv", out / "comparisons.csv", out / "report.md"]
+    paths = [out / name for name in REPORT_FILES]
     atomic_write(paths[0], rows_csv(comparison.row_columns, rows))
     cell_columns = (("policy", "cell") + comparison.grid.fields +
                     ("metric", "n", "seeds", "mean", "ci_low", "ci_high", "seed_mean_min", "seed_mean_max", "best"))

@@ -166,36 +166,42 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
         from formation_mj.physics.render import VideoWriter
 
         writer = VideoWriter(sim, video, fps=max(1, round(1.0 / task.dt)))
-        writer.capture()
     total, steps = 0.0, 0
     terminated = truncated = False
     last_info: Mapping[str, Any] = {}
-    while True:
-        t = task.time(infos)
-        rec.new_row()
-        rec.put("t", t)
-        rec.put("target", task.targets(t))
-        rec.put_all(_agent_rows(read_state(sim), task, sim.n_robots))
-        actions = policy.act(observations, infos)
-        sent = _actions_array(task, actions)
-        cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
-        observations, rewards, terms, truncs, infos = env.step(actions)
-        if task.multi_agent:
-            reward = float(np.mean([rewards[a] for a in task.agents]))
-            terminated, truncated = any(terms.values()), any(truncs.values())
-            last_info = infos[task.agents[0]]
-        else:
-            reward, terminated, truncated, last_info = float(rewards), bool(terms), bool(truncs), infos
-        rec.put("cmd", np.array(cmd, dtype=float))
-        rec.put("action", sent)
-        rec.put("reward", reward)
-        rec.put_all(_agent_rows(read_motors(sim), task, sim.n_robots))
+    try:
         if writer is not None:
             writer.capture()
-        total += reward
-        steps += 1
-        if terminated or truncated or (max_steps is not None and steps >= max_steps):
-            break
+        while True:
+            t = task.time(infos)
+            rec.new_row()
+            rec.put("t", t)
+            rec.put("target", task.targets(t))
+            rec.put_all(_agent_rows(read_state(sim), task, sim.n_robots))
+            actions = policy.act(observations, infos)
+            sent = _actions_array(task, actions)
+            cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
+            observations, rewards, terms, truncs, infos = env.step(actions)
+            if task.multi_agent:
+                reward = float(np.mean([rewards[a] for a in task.agents]))
+                terminated, truncated = any(terms.values()), any(truncs.values())
+                last_info = infos[task.agents[0]]
+            else:
+                reward, terminated, truncated, last_info = float(rewards), bool(terms), bool(truncs), infos
+            rec.put("cmd", np.array(cmd, dtype=float))
+            rec.put("action", sent)
+            rec.put("reward", reward)
+            rec.put_all(_agent_rows(read_motors(sim), task, sim.n_robots))
+            if writer is not None:
+                writer.capture()
+            total += reward
+            steps += 1
+            if terminated or truncated or (max_steps is not None and steps >= max_steps):
+                break
+    except BaseException:  # a full disk, a Ctrl-C: no half-written video is left
+        if writer is not None:
+            writer.discard()
+        raise
     if writer is not None:
         writer.close()
     diverged = last_info.get("diverged")

@@ -31,7 +31,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from formation_mj.errors import ConfigError
+from formation_mj.errors import ConfigError, as_disk_full
+from formation_mj.pipeline.output import written_aside
 from formation_mj.versions import package_versions
 
 FORMAT = "formation_mj.policy/1"
@@ -76,16 +77,28 @@ def save_safe(model, folder: str | Path, *, obs_rms=None, clip_obs: float | None
         "task": dict(config or {}).get("env_name"), "env_kwargs": dict(config or {}).get("env_kwargs", {}),
         "versions": package_versions(),
     }
+    # each file whole or not at all (written aside, renamed), the description last: a folder
+    # counts as a policy (`is_safe`) only once its weights are there
     paths = [folder / SAFE_FILE, folder / WEIGHTS_FILE]
-    paths[0].write_text(json.dumps(description, indent=2) + "\n")
-    torch.save({k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}, paths[1])
+    with written_aside(paths[1]) as partial:
+        try:
+            torch.save({k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}, partial)
+        except RuntimeError as err:  # torch's writer says "unexpected pos" on a full disk
+            failure = as_disk_full(err, partial)
+            if failure is err:
+                raise
+            raise failure from err
     stats = folder / STATS_FILE
     if obs_rms is not None:
-        np.savez(stats, mean=np.asarray(obs_rms.mean, dtype=np.float64), var=np.asarray(obs_rms.var, dtype=np.float64),
-                 clip_obs=np.float64(clip_obs), epsilon=np.float64(epsilon))
+        with written_aside(stats) as partial:
+            np.savez(partial, mean=np.asarray(obs_rms.mean, dtype=np.float64),
+                     var=np.asarray(obs_rms.var, dtype=np.float64),
+                     clip_obs=np.float64(clip_obs), epsilon=np.float64(epsilon))
         paths.append(stats)
     else:
         stats.unlink(missing_ok=True)
+    with written_aside(paths[0]) as partial:
+        partial.write_text(json.dumps(description, indent=2) + "\n")
     return paths
 
 

@@ -16,7 +16,10 @@ import csv
 import functools
 import json
 import math
+import os
+import pickle
 import re
+import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -24,6 +27,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from formation_mj.errors import ConfigError
+from formation_mj.pipeline.output import FolderLock, written_aside
 from formation_mj.rl.policy_files import NormalizedPolicy, ObservationStatistics  # noqa: F401 (re-exported)
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
@@ -321,28 +325,17 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("out_dir", f"{out_dir} exists and is not a folder")
     _check_ppo_kwargs(ppo_kwargs or {})
-    env_kwargs = dict(env_kwargs or {})
     config_path = out_dir / CONFIG_FILE
-    checkpoint = None
-    saved: dict = {}
-    if resume:
-        checkpoint = latest_checkpoint(out_dir)
-        if checkpoint is None:
-            raise ConfigError("resume", f"no checkpoint under {out_dir / CHECKPOINT_DIR}")
-        if config_path.exists():
-            saved = json.loads(config_path.read_text())
-            if saved.get("env_name") != env_name:
-                raise ConfigError("resume", f"{out_dir} holds a {saved.get('env_name')} run, "
-                                            f"not {env_name}")
-            # the run goes on in the environment it started in; given keywords override
-            env_kwargs = dict(saved.get("env_kwargs", {}), **env_kwargs)
-    elif latest_checkpoint(out_dir) is not None:
-        raise ConfigError("out_dir", f"{out_dir} holds an earlier training run; choose another "
-                                     f"folder or add --resume (resume=True) to continue it")
-    if torch_threads is not None:
-        torch.set_num_threads(torch_threads)
-
-    venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed, threads)
+    _starting_point(out_dir, env_name, resume, env_kwargs)  # bad input before anything is made
+    lock = FolderLock(out_dir, "out_dir", "training").acquire()
+    try:  # again under the lock: another training may have written here meanwhile
+        checkpoint, saved, env_kwargs = _starting_point(out_dir, env_name, resume, env_kwargs)
+        if torch_threads is not None:
+            torch.set_num_threads(torch_threads)
+        venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed, threads)
+    except BaseException:
+        lock.release()
+        raise
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / CHECKPOINT_DIR).mkdir(exist_ok=True)
@@ -378,7 +371,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             config["ppo_kwargs"] = saved.get("ppo_kwargs", {})  # a resumed model keeps its own
             config["resumed"] = saved.get("resumed", []) + [
                 {"from": checkpoint.name, "seed": seed, "n_envs": n_envs}]
-        config_path.write_text(json.dumps(config, indent=2, default=str) + "\n")
+        with written_aside(config_path) as partial:
+            partial.write_text(json.dumps(config, indent=2, default=str) + "\n")
 
         start = model.num_timesteps
         remaining = total_timesteps - start if checkpoint is not None else total_timesteps
@@ -395,20 +389,74 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
                         reset_num_timesteps=checkpoint is None, tb_log_name="PPO")
         final = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
-        model.save(str(final))
-        model.save(str(out_dir / MODEL_FILE))
+        saves = [(model, final), (model, out_dir / MODEL_FILE)]
         stats = {}
         if isinstance(venv, VecNormalize):
-            venv.save(str(_vecnormalize_of(final)))
-            venv.save(str(out_dir / VECNORM_FILE))
+            saves += [(venv, _vecnormalize_of(final)), (venv, out_dir / VECNORM_FILE)]
             if venv.norm_obs:
                 stats = {"obs_rms": venv.obs_rms, "clip_obs": venv.clip_obs, "epsilon": venv.epsilon}
+        for saved_object, path in saves:  # the VecNormalize of a checkpoint after its model
+            with written_aside(path) as partial:
+                saved_object.save(str(partial))
         from formation_mj.rl.policy_files import save_safe
 
         save_safe(model, out_dir, config=config, **stats)  # what is shared: no pickle
+    except OSError as err:  # a full disk: one line, and --resume finds a whole checkpoint
+        _drop_broken_checkpoints(out_dir)
+        last = latest_checkpoint(out_dir)
+        then = (f"the last whole checkpoint is {CHECKPOINT_DIR}/{last.name}: make room and continue with "
+                f"--resume" if last is not None else "no checkpoint was written: make room and start again")
+        raise ConfigError("out_dir", f"{out_dir}: cannot write there ({err.strerror or err}); {then}") from None
     finally:
         venv.close()
+        lock.release()
     return model
+
+
+def _starting_point(out_dir: Path, env_name: str, resume: bool, env_kwargs: Mapping[str, Any] | None):
+    """Where a run into ``out_dir`` starts: (the checkpoint to resume or None, the saved
+    train_config or {}, the env keywords — a resumed run's own, overridden by those given).
+    `ConfigError` for a resume without a checkpoint or of another task, and for a fresh run
+    into a folder that holds one."""
+    env_kwargs = dict(env_kwargs or {})
+    config_path = out_dir / CONFIG_FILE
+    if not resume:
+        if latest_checkpoint(out_dir) is not None:
+            raise ConfigError("out_dir", f"{out_dir} holds an earlier training run; choose another "
+                                         f"folder or add --resume (resume=True) to continue it")
+        return None, {}, env_kwargs
+    checkpoint = latest_checkpoint(out_dir)
+    if checkpoint is None:
+        raise ConfigError("resume", f"no checkpoint under {out_dir / CHECKPOINT_DIR}")
+    saved: dict = {}
+    if config_path.exists():
+        saved = json.loads(config_path.read_text())
+        if saved.get("env_name") != env_name:
+            raise ConfigError("resume", f"{out_dir} holds a {saved.get('env_name')} run, "
+                                        f"not {env_name}")
+        # the run goes on in the environment it started in; given keywords override
+        env_kwargs = dict(saved.get("env_kwargs", {}), **env_kwargs)
+    return checkpoint, saved, env_kwargs
+
+
+def _drop_broken_checkpoints(out_dir: Path) -> None:
+    """Remove the checkpoints a failed write (a full disk) left unfinished — a zip that does
+    not read whole, or a VecNormalize pickle that does not end in pickle's STOP opcode
+    (checked without unpickling) — each with its pair, so that `latest_checkpoint` is whole."""
+    for _, checkpoint in _checkpoints(out_dir):
+        stats = _vecnormalize_of(checkpoint)
+        try:
+            with zipfile.ZipFile(checkpoint) as archive:
+                whole = archive.testzip() is None
+            if whole and stats.exists():
+                with stats.open("rb") as f:
+                    f.seek(-1, os.SEEK_END)
+                    whole = f.read(1) == pickle.STOP
+        except (OSError, zipfile.BadZipFile, EOFError):
+            whole = False
+        if not whole:
+            checkpoint.unlink(missing_ok=True)
+            stats.unlink(missing_ok=True)
 
 
 # --- loading and evaluation ----------------------------------------------------------------
