@@ -1,11 +1,11 @@
 """A disk that fills up, and two writers given the same folder at once.
 
 The full disk is a real one: a small tmpfs, mounted in a private mount namespace
-(``unshare -rm``: no root needed where user namespaces are allowed; nothing outside the
-namespace sees it), filled by the real commands — a run with its video, a comparison, a
-training and ``evaluate --video``. Each must say so in one line (exit 2), leave no file
-half-written, keep what a second try needs (an earlier run, the finished tasks, the last
-whole checkpoint) and, once there is room again, finish from there.
+(``unshare -rm``, or ``-m`` as root: nothing outside the namespace sees it), filled by the
+real commands — a run with its video, a comparison, a training and ``evaluate --video``.
+Each must say so in one line (exit 2), leave no file half-written, keep what a second try
+needs (an earlier run, the finished tasks, the last whole checkpoint) and, once there is
+room again, finish from there.
 """
 
 from __future__ import annotations
@@ -30,15 +30,21 @@ CLI = f"{sys.executable} -m formation_mj.cli"
 NO_SPACE = "No space left on device"
 
 
-def _can_mount() -> bool:
+def _unshare() -> list[str] | None:
+    """How to get a private mount namespace here: as a user namespace's root (``-rm``, where
+    user namespaces are allowed) or as root itself (``-m``); None where neither works."""
     if shutil.which("unshare") is None:
-        return False
-    probe = subprocess.run(["unshare", "-rm", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
-                           capture_output=True)
-    return probe.returncode == 0
+        return None
+    for flags in (["-rm"], ["-m"]):
+        probe = subprocess.run(["unshare", *flags, "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
+                               capture_output=True)
+        if probe.returncode == 0:
+            return ["unshare", *flags]
+    return None
 
 
-small_disk = pytest.mark.skipif(not _can_mount(), reason="no private tmpfs mount here (unshare -rm)")
+UNSHARE = _unshare()
+small_disk = pytest.mark.skipif(UNSHARE is None, reason="no private tmpfs mount here (unshare -rm / -m)")
 
 
 def _on_small_disk(tmp_path: Path, size: str, script: str) -> Path:
@@ -55,7 +61,7 @@ def _on_small_disk(tmp_path: Path, size: str, script: str) -> Path:
             'cp -a "$DISK" "$KEPT/disk"\n')
     env = dict(os.environ, DISK=str(disk), KEPT=str(kept), MUJOCO_GL="egl",
                PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run(["unshare", "-rm", "sh", "-c", body], cwd=REPO, env=env,
+    proc = subprocess.run([*UNSHARE, "sh", "-c", body], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     return kept

@@ -299,6 +299,21 @@ def test_the_readme_holds_the_full_table():
     assert demo == ["demo", "demo"]
 
 
+@pytest.mark.slow
+def test_a_fresh_run_gives_the_readme_table_row_for_row():
+    """The README's table is what the pinned versions give today: every shipped scenario on
+    both backends, rendered as the command renders it (40 runs, about a minute on two
+    workers). Three rows made with mujoco 4.1 differed in a last digit under 4.2."""
+    readme = (REPO / "README.md").read_text()
+    start = readme.index("## The gap the papers' unicycle hides")
+    section = readme[start:readme.index("\n## ", start + 1)]
+    printed = [line for line in section.splitlines() if line.startswith("| `")]
+    fresh = [line for line in gap.markdown_table(gap.gap_table(None, workers=2)).splitlines()
+             if line.startswith("| `")]
+    assert len(fresh) == len(printed) == 40
+    assert [line for line in fresh if line not in printed] == []
+
+
 def test_formation_mj_gap_is_the_same_command(tmp_path):
     """``formation-mj gap`` hands its arguments to this module's main (bad input: exit 2)."""
     from formation_mj import cli
