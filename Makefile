@@ -3,6 +3,7 @@
 #   make test        same set-up, run the whole test suite
 #   make test-quick  the suite without the physics-heavy tests (-m "not slow")
 #   make bench       run every benchmarks/*.py
+#   make lint        ruff over the whole tree (the rules in pyproject.toml); CI runs it first
 #   make latest      a second venv (.venv-latest) with the newest releases: what moved, then the quick tests
 
 PYTHON ?= python3
@@ -14,8 +15,10 @@ STAMP := $(VENV)/.installed
 TORCH := torch==2.13.0
 TORCH_LINKS := $(if $(wildcard /opt/wheels/torch-*),--find-links /opt/wheels,)
 GL := MUJOCO_GL=egl
+# the suite runs on this many pytest-xdist workers (each test still runs alone in its worker)
+PYTEST_WORKERS ?= 2
 
-.PHONY: .venv demo test test-quick bench latest clean
+.PHONY: .venv demo test test-quick lint bench latest clean
 
 .venv: $(STAMP)
 
@@ -31,10 +34,13 @@ demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
 test: .venv
-	$(GL) $(VPY) -m pytest -q
+	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS)
 
 test-quick: .venv
-	$(GL) $(VPY) -m pytest -q -m "not slow"
+	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
+
+lint: .venv
+	$(VENV)/bin/ruff check .
 
 bench: .venv
 	@set -e; for f in benchmarks/*.py; do \
@@ -48,7 +54,7 @@ latest:
 	.venv-latest/bin/python -m pip install --upgrade -e '.[dev,rl,ray]'
 	.venv-latest/bin/python -m pip freeze --exclude-editable | sed 's/+cpu$$//' | sort > .venv-latest/freeze.txt
 	@echo "== moved from constraints.txt:"; grep -v '^#' constraints.txt | sort | comm -13 - .venv-latest/freeze.txt || true
-	$(GL) .venv-latest/bin/python -m pytest -q -m "not slow"
+	$(GL) .venv-latest/bin/python -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 clean:
 	rm -rf runs build *.egg-info .pytest_cache

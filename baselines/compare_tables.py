@@ -71,7 +71,8 @@ def _entry(cells, pairs, cell: str, metric: str, digits: int, short) -> str:
     rows = [r for r in cells if r["cell"] == cell and r["metric"] == metric]
     parts = []
     for r in rows:
-        text = f"{short[r['policy']]} {_num(r['mean'], digits)}" + _marks(pairs, cell, metric, r["policy"], short)
+        text = (f"{short[r['policy']]} {_num(r['mean'], digits)}"
+                + _marks(pairs, cell, metric, r["policy"], short))
         parts.append(f"**{text}**" if r["best"] == "1" else text)
     return " · ".join(parts)
 

@@ -41,11 +41,12 @@ import sys
 from pathlib import Path
 
 try:
-    import numpy as np
     import mujoco  # noqa: F401  (what the package needs: a Python without it is not the venv's)
+    import numpy as np
 except ModuleNotFoundError as err:
     raise SystemExit(f"{Path(__file__).name}: {err.name} is not installed for {sys.executable}; run it with "
-                     f"the project's venv: .venv/bin/python baselines/{Path(__file__).name} (make .venv makes it)")
+                     f"the project's venv: .venv/bin/python baselines/{Path(__file__).name} "
+                     "(make .venv makes it)") from err
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
@@ -153,7 +154,7 @@ def make_figures(run_dir: Path, scenario_path: Path | None = None,
     for i in range(pose.shape[1]):
         ax.plot(pose[:, i, 0], pose[:, i, 1], lw=1.0, label=f"robot {i}")
         ax.plot(*pose[0, i, :2], "o", color="k", ms=3)
-    for f, j in pairs:
+    for f, _j in pairs:
         lost = rec["info_visible"][:, f] == 0
         ax.plot(pose[lost, f, 0], pose[lost, f, 1], ".", color=LOST_COLOR, ms=2,
                 label=f"robot {f}: leader lost" if lost.any() else None)
@@ -173,7 +174,7 @@ def make_figures(run_dir: Path, scenario_path: Path | None = None,
         rho_true, _ = _true_rho_alpha(pose, f, j)
         ax.plot(t, rho_true, color="0.5", lw=0.7, label="true")
         ax.plot(t, np.where(vis, rec["info_rho"][:, f], np.nan), lw=1.2, label="camera")
-        for value, style, name in ((p["rho_min"], "--", "rho_min"), (p["rho_max"], "--", "rho_max"),
+        for value, style, _name in ((p["rho_min"], "--", "rho_min"), (p["rho_max"], "--", "rho_max"),
                                    (p["rho_d"], ":", "rho_d")):
             ax.axhline(value, ls=style, color="k", lw=0.8)
         _shade_losses(ax, t, rec["info_visible"][:, f])
@@ -221,7 +222,7 @@ def make_figures(run_dir: Path, scenario_path: Path | None = None,
 
     # --- obstacle distance and bearing (Figs. 12-13, 24-27)
     fig, axes = _figure(len(pairs))
-    for ax, (f, j) in zip(axes, pairs):
+    for ax, (f, _j) in zip(axes, pairs):
         p = params[f]
         known = rec["info_region"][:, f] != 0
         ax.plot(t, true_obstacle_distance(pose[:, f, :2], scenario.obstacles), lw=1.0,
@@ -241,7 +242,7 @@ def make_figures(run_dir: Path, scenario_path: Path | None = None,
     save(fig, "s004_obstacle_distance.png")
 
     fig, axes = _figure(len(pairs))
-    for ax, (f, j) in zip(axes, pairs):
+    for ax, (f, _j) in zip(axes, pairs):
         known = rec["info_region"][:, f] != 0
         ax.plot(t, np.degrees(np.where(known, rec["info_obstacle_bearing"][:, f], np.nan)), ".",
                 ms=2)

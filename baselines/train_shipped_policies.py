@@ -55,9 +55,9 @@ from formation_mj.rl.policy_files import is_safe  # noqa: E402
 from formation_mj.rl.training import convert_to_safe, latest_checkpoint, train_ppo  # noqa: E402
 
 PPO = {"n_steps": 64, "batch_size": 256}
-RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.0], "payload_mass": [1.0, 10.0],
-                       "castor_friction": [0.02, 0.5], "sensor_noise": [0.0, 0.05], "action_delay": [0, 3],
-                       "packet_loss": [0.0, 0.5]}
+RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.0],
+                       "payload_mass": [1.0, 10.0], "castor_friction": [0.02, 0.5],
+                       "sensor_noise": [0.0, 0.05], "action_delay": [0, 3], "packet_loss": [0.0, 0.5]}
 POLICIES = {
     "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=3_000_000,
                                   env_kwargs={}, ppo_kwargs=PPO),
@@ -116,7 +116,8 @@ def train_seed(name: str, seed: int, config: dict, dest: Path, command: str, fre
     manifest = {
         "name": name, "seed": seed, "command": command,
         "config": {k: v for k, v in config.items()}, "normalize": True,
-        "wall_time_s": round(earlier + wall, 1), "final_mean_return": _final_return(run / "learning_curve.csv"),
+        "wall_time_s": round(earlier + wall, 1),
+        "final_mean_return": _final_return(run / "learning_curve.csv"),
         "machine": f"{platform.machine()}, Python {platform.python_version()}",
         "versions": {p: version(p) for p in ("formation-mj", "mujoco", "gymnasium", "pettingzoo",
                                              "stable_baselines3", "torch", "numpy")},
@@ -130,7 +131,8 @@ def main(argv=None) -> int:
     parser.add_argument("name", choices=sorted(POLICIES))
     parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated (default: 0,1,2)")
     parser.add_argument("--timesteps", type=int, default=None, help="override the total (quick checks)")
-    parser.add_argument("--dest", default=None, help="where the shipped files go (default assets/policies/NAME)")
+    parser.add_argument("--dest", default=None,
+                        help="where the shipped files go (default assets/policies/NAME)")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming a checkpoint")
     parser.add_argument("--ship-only", action="store_true",
                         help="train nothing: copy the finished runs in runs/shipped/NAME/ into --dest")

@@ -1,4 +1,5 @@
-"""Speed of the batched kinematic twin against VMAS ``transport`` on CPU (prints figures; asserts nothing about time).
+"""Speed of the batched kinematic twin against VMAS ``transport`` on CPU (prints figures; asserts
+nothing about time).
 
 The figure is env-steps/s: copy-steps per second (B copies advanced one control step count B),
 at B = 1, 32, 1024, 4096 copies, 0.1 s control step on both sides (VMAS transport's default
@@ -108,7 +109,8 @@ class TwinEnvLoop:
         self.slots = formation(n_robots)[None]  # [1, N, 2]
         self.phase = self.rng.uniform(0.0, 2.0 * math.pi, (n_envs, 1))
         self.length = self.rng.integers(150, 251, n_envs) * DT  # episode lengths [s]
-        self.centre0 = self.TARGET_RADIUS * np.stack([np.cos(self.phase), np.sin(self.phase)], axis=-1)  # [B, 1, 2]
+        self.centre0 = self.TARGET_RADIUS * np.stack([np.cos(self.phase), np.sin(self.phase)],
+                                                     axis=-1)  # [B, 1, 2]
         self.n_envs = n_envs
         self.resets = 0
         self.reward = np.zeros(n_envs)
@@ -162,9 +164,11 @@ class VmasTransport:
     def __init__(self, vmas, torch, n_envs: int, threads: int, seed: int = 0):
         self.torch, self.threads = torch, threads
         torch.set_num_threads(threads)
-        self.env = vmas.make_env("transport", num_envs=n_envs, device="cpu", continuous_actions=True, seed=seed)
+        self.env = vmas.make_env("transport", num_envs=n_envs, device="cpu", continuous_actions=True,
+                                 seed=seed)
         self.env.reset()
-        self.actions = [[self.env.get_random_action(agent) for agent in self.env.agents] for _ in range(CYCLE)]
+        self.actions = [[self.env.get_random_action(agent) for agent in self.env.agents]
+                        for _ in range(CYCLE)]
         self.k = 0
         self.ends = 0
 
@@ -214,7 +218,7 @@ def measure(cases: dict, n_envs: int, rounds: int, round_s: float) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="3 rounds of 0.1 s")
     parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), help="numbers of copies B")
     parser.add_argument("--rounds", type=int, default=None)
@@ -225,18 +229,21 @@ def main() -> None:
     rounds = args.rounds or (3 if args.quick else 5)
     round_s = args.round_s or (0.1 if args.quick else 0.25)
     vmas, torch = import_vmas()
-    print(f"batched kinematic twin vs VMAS transport: Python {platform.python_version()}, numpy {np.__version__}, "
+    print(f"batched kinematic twin vs VMAS transport: Python {platform.python_version()}, "
+          f"numpy {np.__version__}, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; control step {DT:g} s; "
           f"best of {rounds} interleaved rounds of ~{round_s:g} s per case (median in parentheses)")
     threads: list[int] = []
     if vmas is None:
         print("VMAS is not installed (it is not a dependency of formation_mj): the comparison is skipped and "
-              "the twin is measured alone. Install it with `.venv/bin/pip install --no-deps vmas gym gym-notices six` "
+              "the twin is measured alone. Install it with "
+              "`.venv/bin/pip install --no-deps vmas gym gym-notices six` "
               "to compare.")
     else:
         threads = args.torch_threads or sorted({torch.get_num_threads(), 1}, reverse=True)
         print(f"VMAS {getattr(vmas, '__version__', '?')}, torch {torch.__version__}, measured with "
-              f"{' and '.join(str(k) for k in threads)} torch thread(s); ratios are against the faster VMAS row")
+              f"{' and '.join(str(k) for k in threads)} torch thread(s); "
+              "ratios are against the faster VMAS row")
     start = time.perf_counter()
     results = {}  # B -> (the best VMAS rate, our rates)
     for n_envs in args.sizes:
@@ -263,7 +270,8 @@ def main() -> None:
         vmas_rate, rates = results[1024]
         for name in ("twin N=4, random", "twin N=4, env loop"):
             ratio = rates[name][0] / vmas_rate
-            verdict = "met, 3x aim met" if ratio >= 3.0 else ("met, below the 3x aim" if ratio >= 1.0 else "NOT met")
+            verdict = ("met, 3x aim met" if ratio >= 3.0
+                       else ("met, below the 3x aim" if ratio >= 1.0 else "NOT met"))
             print(f"    {name:28s} {rates[name][0]:,.0f} vs VMAS {vmas_rate:,.0f} env-steps/s: "
                   f"ratio {ratio:.1f}x ({verdict})")
     elif vmas is None:

@@ -58,12 +58,14 @@ def speed() -> None:
         row = [f"{backend:9s}"]
         for fov in (45, 90, 180):
             half = math.radians(fov) / 2
-            row.append(f"nearest {fov}° {_per_call(lambda: sim.nearest_obstacle(2, -half, half, 3.0)):6.1f}")
-        row.append(f"line of sight {_per_call(lambda: sim.line_of_sight(0, 4)):5.1f}")
+            us = _per_call(lambda sim=sim, half=half: sim.nearest_obstacle(2, -half, half, 3.0))
+            row.append(f"nearest {fov}° {us:6.1f}")
+        row.append(f"line of sight {_per_call(lambda sim=sim: sim.line_of_sight(0, 4)):5.1f}")
         camera = Camera(CameraSpec(alpha_min=-math.pi / 4, alpha_max=math.pi / 4, obstacle_range=3.0),
                         sim, 0.02, np.random.default_rng(0), [-1, 0, 1, 2, 3])
         clock = iter(range(10**9))
-        row.append(f"camera sample {_per_call(lambda: camera.sample(0.02 * next(clock)), 200):6.1f}")
+        us = _per_call(lambda camera=camera, clock=clock: camera.sample(0.02 * next(clock)), 200)
+        row.append(f"camera sample {us:6.1f}")
         print("  " + ", ".join(row))
 
 
@@ -79,7 +81,8 @@ def agreement(trials: int = 100) -> None:
                     break
             pose = (x, y, math.atan2(obstacle.y - y, obstacle.x - x) + rng.uniform(-1.5, 1.5))
             half, reach = rng.uniform(0.2, 1.6), rng.uniform(1.0, 3.0)
-            (dk, bk), (dm, bm) = (make_simulator(b, [RobotPlacement(BURGER, *pose)], 0.02, obstacles=[obstacle])
+            (dk, bk), (dm, bm) = (make_simulator(b, [RobotPlacement(BURGER, *pose)], 0.02,
+                                                 obstacles=[obstacle])
                                   .nearest_obstacle(0, -half, half, reach) for b in ("kinematic", "mujoco"))
             if math.isfinite(dk) and math.isfinite(dm):
                 compared += 1

@@ -71,7 +71,8 @@ def run_one(changes: dict, seconds: float) -> dict:
         return dict(row, outcome="refused", why=str(err))
     controller, sim = build(scenario, "mujoco")
     sim.reset()
-    controller.reset(sim.n_robots, scenario.control_dt, Observation(0.0, sim.robot_poses(), sim.body_velocities()))
+    controller.reset(sim.n_robots, scenario.control_dt,
+                     Observation(0.0, sim.robot_poses(), sim.body_velocities()))
     d = sim.data
     peaks = dict(speed=0.0, wheel=0.0, z_min=np.inf, z_max=-np.inf, payload_rise=-np.inf)
     start = sim.payload_start_height
@@ -83,7 +84,8 @@ def run_one(changes: dict, seconds: float) -> dict:
             peaks["speed"] = max(peaks["speed"], float(np.linalg.norm(d.qvel[sim._linvel_idx], axis=1).max()))
             peaks["wheel"] = max(peaks["wheel"], float(np.abs(d.qvel[sim._wheel_dof]).max()))
             z = d.qpos[sim._pos_idx[:, 2]]
-            peaks["z_min"], peaks["z_max"] = min(peaks["z_min"], float(z.min())), max(peaks["z_max"], float(z.max()))
+            peaks["z_min"], peaks["z_max"] = (min(peaks["z_min"], float(z.min())),
+                                              max(peaks["z_max"], float(z.max())))
             peaks["payload_rise"] = max(peaks["payload_rise"], float(sim.payload_pose()[2] - start))
     except SimulationDiverged as err:
         return dict(row, outcome="flagged", why=str(err), wall=time.perf_counter() - t0)
@@ -102,10 +104,11 @@ def issue_grid() -> list[dict]:
 def fine_grid() -> list[dict]:
     rows = []
     for it, dt, cone, mu, imp in itertools.product((2, 3, 5, 10, 15, 20, 30, 50, 100),
-                                                   (0.001, 0.002, 0.005, 0.01, 0.02), ("pyramidal", "elliptic"),
-                                                   (0.05, 1.0, 2.0, 5.0), (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)):
-        rows.append(dict(solver_iterations=it, physics_timestep=dt, cone=cone, floor_friction=mu, impratio=imp,
-                         speed_loop_rate=min(100.0, 1.0 / dt)))
+                                                   (0.001, 0.002, 0.005, 0.01, 0.02),
+                                                   ("pyramidal", "elliptic"), (0.05, 1.0, 2.0, 5.0),
+                                                   (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)):
+        rows.append(dict(solver_iterations=it, physics_timestep=dt, cone=cone, floor_friction=mu,
+                         impratio=imp, speed_loop_rate=min(100.0, 1.0 / dt)))
     return rows
 
 
@@ -136,7 +139,8 @@ def corner_grid() -> list[dict]:
                         voltage_scale=_corner("voltage_scale", e, cone),
                         torque_scale=_corner("torque_scale", f, cone),
                         # slowest loop the 20 ms control step allows, or one loop per physics step
-                        speed_loop_rate=(min(NUMERIC_FIELDS["speed_loop_rate"][1], 1.0 / solver["physics_timestep"])
+                        speed_loop_rate=(min(NUMERIC_FIELDS["speed_loop_rate"][1],
+                                             1.0 / solver["physics_timestep"])
                                          if g else 1.0 / SCENE.control_dt))
             rows.append(dict(solver, **load))
     return rows
@@ -155,8 +159,10 @@ def main() -> None:
         rows.append(row)
         if row["outcome"] != "clean":
             print(f"{row['outcome']:<18} {json.dumps(changes)}: {row['why']}", flush=True)
-    counts = {k: sum(r["outcome"] == k for r in rows) for k in ("refused", "flagged", "unflagged blow-up", "clean")}
-    print(f"\n{args.grid}: {len(rows)} runs of {args.seconds:g} s: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    counts = {k: sum(r["outcome"] == k for r in rows)
+              for k in ("refused", "flagged", "unflagged blow-up", "clean")}
+    print(f"\n{args.grid}: {len(rows)} runs of {args.seconds:g} s: "
+          + ", ".join(f"{v} {k}" for k, v in counts.items()))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 

@@ -33,8 +33,8 @@
 (d) When ``vmas`` is importable: VMAS's ``transport`` scenario on CPU, 4 agents, num_envs=1,
     its default 0.1 s step (1 substep), actions from VMAS's own ``get_random_action``
     (pre-drawn, outside the timed region; a row with ``get_random_action`` inside the timed
-    loop, as a naive loop measures VMAS, is printed for reference), against ``transport_v0`` with n_robots=4 and
-    control_dt=0.1 under the protocols above, in interleaved rounds in one process.
+    loop, as a naive loop measures VMAS, is printed for reference), against ``transport_v0`` with
+    n_robots=4 and control_dt=0.1 under the protocols above, in interleaved rounds in one process.
     Step-only, resets excluded on both sides. VMAS's cost does not depend on the actions
     (dense tensor ops over all entity pairs); the like-for-like protocol is ``random``
     against ``random``; ``controller`` is the regime training spends its time in once a policy
@@ -114,7 +114,8 @@ class Actions:
         if self.protocol == "random":
             return as_dict(self.rng.uniform(-1.0, 1.0, (len(self.agents), 2)).astype(np.float32), self.agents)
         if self.protocol == "near-zero":
-            return as_dict(self.rng.uniform(-0.01, 0.01, (len(self.agents), 2)).astype(np.float32), self.agents)
+            return as_dict(self.rng.uniform(-0.01, 0.01, (len(self.agents), 2)).astype(np.float32),
+                           self.agents)
         return self.policy.act(observations, infos)
 
 
@@ -233,7 +234,8 @@ def single_env(args) -> None:
     print("\n(a) single env, transport_v0 (mujoco), step-only env steps/s; (c) where a step's time goes")
     loops = None
     rows = []
-    configs = [(n, None) for n in (5, 4)] + ([(n, v) for v in WHAT_IFS for n in (5, 4)] if args.what_if else [])
+    configs = [(n, None) for n in (5, 4)] + ([(n, v) for v in WHAT_IFS for n in (5, 4)]
+                                             if args.what_if else [])
     for n, variant in configs:
         runners = {}
         for p in protocols():
@@ -250,20 +252,23 @@ def single_env(args) -> None:
         for p in runners:
             rows.append((n, variant, p, summarize(results[p])))
     print(f"    one env step ({loops[3]:g} s) = {loops[0]} wheel-speed loops x {loops[1]} mj_step of "
-          f"{loops[2] * 1e3:g} ms (shipped); {args.rounds} rounds x {args.steps} steps per row, interleaved; steps/s of the best "
+          f"{loops[2] * 1e3:g} ms (shipped); {args.rounds} rounds x {args.steps} steps per row, "
+          f"interleaved; steps/s of the best "
           f"round (median of rounds); * = what-if")
-    print(f"    {'config':18s} {'protocol':10s} {'steps/s':>7s} {'(median)':>8s} {'w/ resets':>9s} {'ends':>5s} "
-          f"{'ms/reset':>8s}")
+    print(f"    {'config':18s} {'protocol':10s} {'steps/s':>7s} {'(median)':>8s} {'w/ resets':>9s} "
+          f"{'ends':>5s} {'ms/reset':>8s}")
     for n, variant, p, s in rows:
-        print(f"    {label(n, variant):18s} {p:10s} {s['sps']:7.0f} {'(' + format(s['median'], '.0f') + ')':>8s} "
+        print(f"    {label(n, variant):18s} {p:10s} {s['sps']:7.0f} "
+              f"{'(' + format(s['median'], '.0f') + ')':>8s} "
               f"{s['sps_with_resets']:9.0f} {s['ends']:5d} {s['reset_ms']:8.2f}")
     print(f"\n(c) per env step [us], best round of (a): env.step = mj_step + simulator Python + env Python "
           f"(timer cost {timer_cost_us():.2f} us/call, ~{2 * loops[0] + 2} calls/step)")
-    print(f"    {'config':18s} {'protocol':10s} {'env.step':>8s} {'mj_step':>8s} {'sim py':>7s} {'env py':>7s} "
-          f"{'env/phys':>8s} {'phys %':>6s}")
+    print(f"    {'config':18s} {'protocol':10s} {'env.step':>8s} {'mj_step':>8s} {'sim py':>7s} "
+          f"{'env py':>7s} {'env/phys':>8s} {'phys %':>6s}")
     for n, variant, p, s in rows:
         print(f"    {label(n, variant):18s} {p:10s} {s['env_us']:8.0f} {s['phys_us']:8.0f} "
-              f"{s['sim_us'] - s['phys_us']:7.0f} {s['env_us'] - s['sim_us']:7.0f} {s['env_us'] / s['phys_us']:8.3f} "
+              f"{s['sim_us'] - s['phys_us']:7.0f} {s['env_us'] - s['sim_us']:7.0f} "
+              f"{s['env_us'] / s['phys_us']:8.3f} "
               f"{100 * s['phys_us'] / s['env_us']:6.1f}")
 
 
@@ -424,8 +429,8 @@ def vectors(args) -> None:
     for p in [p for p in ("random", "controller") if p in protocols()]:
         cases.append((f"transport_v0 N=5 pipe workers, {p} (resets incl.)",
                       functools.partial(lambda k, p: PipeVec(k, {"n_robots": 5}, p, ctx), p=p)))
-    print(f"    CPUs idle (not used by other processes) just before (b): {idle_cpus():.2f} of {os.cpu_count()}"
-          " -- 2 workers can only reach 2x with 2 idle CPUs")
+    print(f"    CPUs idle (not used by other processes) just before (b): {idle_cpus():.2f} of "
+          f"{os.cpu_count()} -- 2 workers can only reach 2x with 2 idle CPUs")
     print("    CPU us per env step (main process + workers, all rounds): if 2 workers cost what 1 does, "
           "the ratio is bounded by free cores only")
     print(f"    in-process Tracking-v0 (gymnasium.make, resets incl.), random: "

@@ -27,13 +27,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from formation_mj.physics.world import PayloadSpec, RobotPlacement
-from formation_mj.physics.conditions import Conditions
 from formation_mj.control.controllers.base import Observation
+from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
 from formation_mj.pipeline.runner import build
 from formation_mj.pipeline.scenario import load_scenario
-from formation_mj.physics.mujoco_backend import MujocoSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
 TRANSPORT = ROOT / "envs" / "transport_pentagon.toml"
@@ -47,7 +47,8 @@ SETTINGS = {
     "5 ms elliptic (default)": dict(),
     "10 ms elliptic": dict(physics_timestep=0.01, cone="elliptic", solver_iterations=20, impratio=10.0),
     "5 ms pyramidal": dict(physics_timestep=0.005, cone="pyramidal", solver_iterations=20, impratio=1.0),
-    "5 ms elliptic, impratio 1": dict(physics_timestep=0.005, cone="elliptic", solver_iterations=20, impratio=1.0),
+    "5 ms elliptic, impratio 1": dict(physics_timestep=0.005, cone="elliptic", solver_iterations=20,
+                                      impratio=1.0),
     "5 ms elliptic, discrete loop 100 Hz": dict(speed_loop="discrete"),
 }
 
@@ -58,7 +59,8 @@ def _run_controller(scenario, on_step=None, before_step=None):
     Returns the simulator and the loop's wall time."""
     controller, sim = build(scenario, "mujoco")
     sim.reset()
-    controller.reset(sim.n_robots, scenario.control_dt, Observation(0.0, sim.robot_poses(), sim.body_velocities()))
+    controller.reset(sim.n_robots, scenario.control_dt,
+                     Observation(0.0, sim.robot_poses(), sim.body_velocities()))
     loop_start = time.perf_counter()
     for k in range(scenario.n_steps):
         out = controller.compute(Observation(sim.time, sim.robot_poses(), sim.body_velocities()))
@@ -186,7 +188,8 @@ def kinematic_rtf(seconds: float) -> tuple[float, float]:
     scenario = replace(load_scenario(PENTAGON), duration=seconds)
     controller, sim = build(scenario, "kinematic")
     sim.reset()
-    controller.reset(sim.n_robots, scenario.control_dt, Observation(0.0, sim.robot_poses(), sim.body_velocities()))
+    controller.reset(sim.n_robots, scenario.control_dt,
+                     Observation(0.0, sim.robot_poses(), sim.body_velocities()))
     commands = []
     t0 = time.perf_counter()
     for _ in range(scenario.n_steps):
@@ -241,8 +244,8 @@ def fidelity_table(scenario, seconds: float) -> list[str]:
         conditions = Conditions(**settings)
         figures = dict(speed=straight_line_speed(conditions), slip=slippery_slip(conditions),
                        drift=payload_drift(conditions))
-        timing = transport_loop(replace(scenario, conditions=scenario.conditions.replace(**settings)), seconds,
-                                repeats=2)
+        timing = transport_loop(replace(scenario, conditions=scenario.conditions.replace(**settings)),
+                                seconds, repeats=2)
         figures["cost"] = 1e3 / timing["physics_rtf"]  # ms of simulator time per simulated second
         ref = ref or figures
         rows.append(
@@ -264,14 +267,17 @@ def main() -> None:
     scenario = load_scenario(TRANSPORT)
     t = transport_loop(scenario, seconds)
     c = scenario.conditions
-    print(f"\n== transport_pentagon: 5 Burgers + 3 kg box, {seconds:g} s, physics {c.physics_timestep * 1e3:g} ms "
-          f"{c.cone}, speed loop {c.speed_loop if c.speed_loop == 'physics' else f'{c.speed_loop_rate:g} Hz'}, "
+    print(f"\n== transport_pentagon: 5 Burgers + 3 kg box, {seconds:g} s, "
+          f"physics {c.physics_timestep * 1e3:g} ms "
+          f"{c.cone}, speed loop "
+          f"{c.speed_loop if c.speed_loop == 'physics' else f'{c.speed_loop_rate:g} Hz'}, "
           f"control_dt {scenario.control_dt * 1e3:g} ms ==")
     print(f"mj_step                       {t['mj_step_us']:8.1f} µs/step, {t['contacts']:.1f} contacts/step")
     print(f"simulator per control step    {t['sim_step_ms']:8.3f} ms "
           f"({t['overhead'] * 100:+.1f}% over the raw physics it contains, measured interleaved; "
           f"target <= +10%; twin {'bit-identical' if t['twin_identical'] else 'DIVERGED'})")
-    print(f"  of which plausibility check {t['monitor_us']:8.1f} µs per control step ({t['monitor'] * 100:.1f}% of the raw physics)")
+    print(f"  of which plausibility check {t['monitor_us']:8.1f} µs per control step "
+          f"({t['monitor'] * 100:.1f}% of the raw physics)")
     print(f"real-time factor, whole loop  {t['rtf']:8.1f}x (controller + simulator; target >= 50x)")
     print(f"real-time factor, simulator   {t['physics_rtf']:8.1f}x")
     print(f"payload height at the end     {t['payload_z']:8.3f} m (still carried)")

@@ -238,7 +238,8 @@ def report(profiles: list[dict]) -> None:
     row("mj_step mean [µs]", ".1f", [p["mj_time"] / p["physics_steps"] * 1e6 for p in profiles])
     row("contacts per step (mean / max)", "s", [f"{p['ncon']:.1f} / {p['ncon_max']}" for p in profiles])
     row("constraint rows nefc per step", ".1f", [p["nefc"] for p in profiles])
-    row("solver iterations per step (mean/max)", "s", [f"{p['niter']:.2f} / {p['niter_max']}" for p in profiles])
+    row("solver iterations per step (mean/max)", "s",
+        [f"{p['niter']:.2f} / {p['niter_max']}" for p in profiles])
     row("  constraint islands per step", ".2f", [p["nisland"] for p in profiles])
     row("  iterations per island", ".2f", [p["niter_island"] for p in profiles])
     print("\nms of wall time per simulated second (instrumented pass):")

@@ -47,7 +47,8 @@ def _actions(kind: str, rng, shape, k: int) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, shape).astype(np.float32)
     if kind == "extreme":
         return rng.uniform(-1e6, 1e6, shape).astype(np.float32)
-    return np.where((np.arange(shape[-1]) + k) % 2 == 0, 1.0, -1.0).astype(np.float32) * np.ones(shape, np.float32)
+    return (np.where((np.arange(shape[-1]) + k) % 2 == 0, 1.0, -1.0).astype(np.float32)
+            * np.ones(shape, np.float32))
 
 
 def _parallel(make, steps: int, seed: int) -> dict:
@@ -104,7 +105,8 @@ def _vector(make, copies: int, steps: int, seed: int, shape_of) -> dict:
         k += 1
         out["steps"] += copies
         out["nan"] += int(not np.isfinite(obs).all()) + int(not np.isfinite(rewards).all())
-        ended = np.asarray(terms).reshape(copies, -1).any(axis=1) | np.asarray(truncs).reshape(copies, -1).any(axis=1)
+        ended = (np.asarray(terms).reshape(copies, -1).any(axis=1)
+                 | np.asarray(truncs).reshape(copies, -1).any(axis=1))
         out["episodes"] += int(ended.sum())
         diverged = infos.get("diverged")
         if diverged is not None:
@@ -122,12 +124,15 @@ def configurations():
     for backend in ("mujoco", "kinematic"):
         for preset in PRESETS:
             yield (f"transport_v0 {backend} {preset}", 1.0,
-                   lambda b=backend, p=preset: ("parallel", lambda: transport_v0.parallel_env(backend=b, preset=p)))
+                   lambda b=backend, p=preset: ("parallel",
+                                                lambda: transport_v0.parallel_env(backend=b, preset=p)))
             yield (f"follow_v0 {backend} {preset}", 1.0,
-                   lambda b=backend, p=preset: ("parallel", lambda: follow_v0.parallel_env(backend=b, preset=p)))
+                   lambda b=backend, p=preset: ("parallel",
+                                                lambda: follow_v0.parallel_env(backend=b, preset=p)))
             yield (f"Tracking-v0 {backend} {preset}", 0.5,
-                   lambda b=backend, p=preset: ("gym", lambda: gymnasium.make("formation_mj/Tracking-v0", backend=b,
-                                                                                preset=p)))
+                   lambda b=backend, p=preset: ("gym",
+                                                lambda: gymnasium.make("formation_mj/Tracking-v0", backend=b,
+                                                                       preset=p)))
     yield ("transport vector x16 mujoco randomized", 3.0,
            lambda: ("vector16", lambda: transport_v0.vector_env(
                num_envs=16, randomize={"floor_friction": (0.05, 1.0), "voltage_scale": (0.35, 1.0),
@@ -170,7 +175,8 @@ def main(argv=None) -> int:
         if start_rss is None:  # after the first configuration: MuJoCo, torch and the renderer loaded
             start_rss = _rss_mb()
         print(f"{name:45s} {out['steps']:>8,} steps {out['episodes']:>6,} episodes  NaN {out['nan']}  "
-              f"diverged {out['diverged']}  exceptions {out['exceptions']}  ({time.perf_counter() - t0:.0f} s, "
+              f"diverged {out['diverged']}  exceptions {out['exceptions']}  "
+              f"({time.perf_counter() - t0:.0f} s, "
               f"RSS {_rss_mb():.0f} MB)", flush=True)
     wall = time.perf_counter() - started
     print(f"total: {totals['steps']:,} env steps, {totals['episodes']:,} episodes, NaN {totals['nan']}, "

@@ -125,7 +125,8 @@ def main() -> None:
     rows = {}
     for loop in LOOPS:
         c = Conditions(speed_loop=loop)
-        rows[loop] = dict(speed=straight_line_speed(c), slip=slippery_slip(c), **demo_figures(loop, demo_seconds))
+        rows[loop] = dict(speed=straight_line_speed(c), slip=slippery_slip(c),
+                          **demo_figures(loop, demo_seconds))
     # cost: the two loops alternating, each control step's fastest time kept over the rounds
     scenario = replace(load_scenario(DEMO))
     timing = {loop: [] for loop in LOOPS}

@@ -43,7 +43,8 @@ def main() -> None:
     n = args.num_envs
     envs = {
         "make_vec (vector entry point)": gymnasium.make_vec(TRACKING_ID, num_envs=n,
-                                                            vectorization_mode="vector_entry_point", **kwargs),
+                                                            vectorization_mode="vector_entry_point",
+                                                            **kwargs),
         "SyncVectorEnv of gymnasium.make": gymnasium.make_vec(TRACKING_ID, num_envs=n,
                                                               vectorization_mode="sync", **kwargs),
     }

@@ -256,7 +256,8 @@ def main() -> None:
         if dt == "5 ms":
             line += f" ({verdict(step / phys, 1.10, False)})"
         if vmas_step is not None:
-            line += f"; {vmas_step / step:.2f}× VMAS" + (f" ({verdict(vmas_step / step, 1.5, True)})" if dt == "5 ms" else "")
+            line += f"; {vmas_step / step:.2f}× VMAS" + (f" ({verdict(vmas_step / step, 1.5, True)})"
+                                                         if dt == "5 ms" else "")
         print(line)
 
     print("\n(2) batched env, 32 copies: per copy-step time over the raw mj_step it contains; threads")
@@ -272,9 +273,10 @@ def main() -> None:
                 rounds[threads].append((seconds, phys))
         step1, phys1 = min(rounds[1])
         step2 = min(rounds[2])[0]
-        print(f"    {protocol:8s} 1 thread : {32 * max(steps // 4, 10) / step1:6.0f} copy-steps/s, ratio to mj_step "
-              f"{step1 / phys1:.3f}× ({verdict(step1 / phys1, 1.05, False)})")
-        print(f"    {protocol:8s} 2 threads: {step1 / step2:.2f}× one thread ({verdict(step1 / step2, 1.8, True)})")
+        print(f"    {protocol:8s} 1 thread : {32 * max(steps // 4, 10) / step1:6.0f} copy-steps/s, "
+              f"ratio to mj_step {step1 / phys1:.3f}× ({verdict(step1 / phys1, 1.05, False)})")
+        print(f"    {protocol:8s} 2 threads: {step1 / step2:.2f}× one thread "
+              f"({verdict(step1 / step2, 1.8, True)})")
         r.env.close()
     print("\n(3) the copies' physics alone, 32 copies x one 0.1 s control step (20 mj_steps): Python")
     print("    threads calling mj_step on each copy's own MjData (what ThreadedMujocoBatch does) against")

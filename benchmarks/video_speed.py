@@ -35,8 +35,7 @@ import mujoco
 import numpy as np
 
 from formation_mj.control.controllers.base import Observation
-from formation_mj.physics.render import (OFFSAMPLES, PIX_FMT, X264_CRF, X264_PRESET,
-                                         FrameRenderer, VideoWriter)
+from formation_mj.physics.render import OFFSAMPLES, PIX_FMT, X264_CRF, X264_PRESET, FrameRenderer, VideoWriter
 from formation_mj.pipeline.runner import VIDEO_FPS, VIDEO_SIZE, build
 from formation_mj.pipeline.scenario import load_scenario
 

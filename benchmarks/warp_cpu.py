@@ -263,7 +263,8 @@ def main() -> None:
     cmd = make_command(model, start, args.worlds, args.steps)
     ref, cpu_s, ncon, nefc = cpu_rollout(model, start, cmd)
     moved = position_error(model, ref, np.repeat(start.qpos[None], args.worlds, 0))
-    print(f"scene: nq={model.nq} nv={model.nv} nactuator={model.nactuator} nu={model.nu} na={model.na} ngeom={model.ngeom}; "
+    print(f"scene: nq={model.nq} nv={model.nv} nactuator={model.nactuator} nu={model.nu} na={model.na} "
+          f"ngeom={model.ngeom}; "
           f"timestep {model.opt.timestep} s; motor inputs "
           f"{'controller (pos vel voltage)' if uses_controller(model) else 'voltage'}")
     print(f"CPU MuJoCo {mujoco.__version__}: {args.worlds} worlds x {args.steps} steps, "

@@ -20,6 +20,7 @@ Importing the package registers the environment ids (``gymnasium.make(
 and stays light: MuJoCo is only imported by the modules that need it.
 """
 
+import importlib.metadata
 import os
 
 # Off-screen rendering by default on machines without a display (MuJoCo reads MUJOCO_GL when
@@ -27,10 +28,11 @@ import os
 if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-__version__ = "0.1.0"
+try:  # one version, pyproject.toml's, as the installed metadata gives it
+    __version__ = importlib.metadata.version("formation-mj")
+except importlib.metadata.PackageNotFoundError:  # a source tree on sys.path, never installed
+    __version__ = "0+unknown"
 
-from formation_mj.envs import register_envs  # noqa: E402 (after MUJOCO_GL is set)
-
-register_envs()
+import formation_mj.envs  # noqa: E402,F401 — registers the env ids (after MUJOCO_GL is set)
 
 __all__ = ["__version__"]

@@ -56,8 +56,8 @@ import errno
 import os
 import signal
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenarios
@@ -67,9 +67,9 @@ DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
 # by side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
 DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_nominal", seconds=20.0,
                     preset="slippery", seed=0)
-ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and loading one "
-                     "runs whatever code it carries (only for files you trust; run folders in the safe "
-                     "format, policy.json, need no such flag)")
+ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and "
+                     "loading one runs whatever code it carries (only for files you trust; run folders "
+                     "in the safe format, policy.json, need no such flag)")
 # module -> the optional extra (pyproject.toml) that installs it
 OPTIONAL_MODULES = {"stable_baselines3": "rl", "torch": "rl", "optuna": "rl", "supersuit": "rl",
                     "tensorboard": "rl", "ray": "ray", "mujoco_warp": "warp"}
@@ -318,8 +318,12 @@ def _list() -> int:
         print(f"  {path.stem:30s} {description}")
     import json
 
-    from formation_mj.resources import (PARAMS_DIR, shipped_param_sets, shipped_policies,
-                                        shipped_policy_members)
+    from formation_mj.resources import (
+        PARAMS_DIR,
+        shipped_param_sets,
+        shipped_policies,
+        shipped_policy_members,
+    )
 
     print("shipped policies (families of training seeds):")
     for name in shipped_policies():
@@ -633,11 +637,14 @@ def _add_tune_parser(sub) -> None:
                            "disjoint from compare's 0 ...)")
     tune.add_argument("--params", default=None, metavar="P1,P2",
                       help="the parameters to tune (default: every one with a search range)")
-    tune.add_argument("--error-metric", default="rms_error", choices=("rms_error", "max_error", "time_to_5cm"),
+    tune.add_argument("--error-metric", default="rms_error",
+                      choices=("rms_error", "max_error", "time_to_5cm"),
                       help="the objective's error term (default: rms_error)")
     tune.add_argument("--max-steps", type=int, default=None, help="shorter episodes (quick looks)")
-    tune.add_argument("--workers", type=int, default=0, help="worker processes per trial (0: in this process)")
-    tune.add_argument("--out", metavar="DIR", default=None, help="output folder (default: runs/tune_<controller>/)")
+    tune.add_argument("--workers", type=int, default=0,
+                      help="worker processes per trial (0: in this process)")
+    tune.add_argument("--out", metavar="DIR", default=None,
+                      help="output folder (default: runs/tune_<controller>/)")
     tune.add_argument("--backend", choices=("kinematic", "mujoco"), default=None,
                       help="simulator backend (default: the env's, mujoco)")
     tune.add_argument("--preset", default=None, help="condition preset under the grid")
@@ -709,7 +716,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if extra is None:
             raise
         print(f"error: {args.command} needs {err.name}, which is in the {extra!r} extra: "
-              f"pip install 'formation-mj[{extra}]' (torch first: pip install torch==2.13.0)", file=sys.stderr)
+              f"pip install 'formation-mj[{extra}]' (torch first: pip install torch==2.13.0)",
+              file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # `formation-mj list | head`: the reader left, as for any tool
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit's flush

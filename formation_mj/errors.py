@@ -36,7 +36,7 @@ class ConfigError(ValueError):
         where = f"{self.source}: " if self.source else ""
         return f"{where}{self.field}: {self.message}"
 
-    def with_source(self, source: str) -> "ConfigError":
+    def with_source(self, source: str) -> ConfigError:
         """Return a copy of this error that names the file the value came from."""
         return ConfigError(self.field, self.message, source)
 

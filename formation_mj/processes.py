@@ -18,16 +18,18 @@ import sys
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def die_with_parent(parent: int | None = None) -> None:
-    """In a worker: SIGTERM when the parent dies (Linux); exit now if ``parent`` (its pid,
-    when the caller knows it) is already gone."""
+def die_with_parent(parent: int | None = None, signum: int = signal.SIGTERM) -> None:
+    """In a worker: ``signum`` when the parent dies (Linux; SIGTERM lets the worker tidy up,
+    SIGKILL is for a worker whose own SIGTERM handler would only stop its current job and
+    then wait for the dead parent's next one); exit now if ``parent`` (its pid, when the
+    caller knows it) is already gone."""
     if not sys.platform.startswith("linux"):
         return
     import ctypes
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        libc.prctl(PR_SET_PDEATHSIG, int(signum), 0, 0, 0)
     except (OSError, AttributeError):  # no prctl: the worker lives as before
         return
     if parent is not None and os.getppid() != parent:

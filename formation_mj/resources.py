@@ -117,4 +117,5 @@ def shipped_param_set(name: str) -> Path | None:
 
 def shipped_param_sets() -> list[str]:
     """Names of the shipped parameter sets, sorted."""
-    return sorted(p.parent.name for p in PARAMS_DIR.glob(f"*/{PARAM_SET_FILE}")) if PARAMS_DIR.is_dir() else []
+    return (sorted(p.parent.name for p in PARAMS_DIR.glob(f"*/{PARAM_SET_FILE}"))
+            if PARAMS_DIR.is_dir() else [])

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 from formation_mj.errors import ConfigError
 
@@ -67,7 +68,8 @@ def read_toml_file(path, field: str, what: str, max_bytes: int = 1 << 20) -> dic
     except OSError as err:
         raise ConfigError(where, f"cannot read ({err.strerror or err})") from None
     except UnicodeDecodeError as err:
-        raise ConfigError(where, f"not UTF-8 text ({err.reason} at byte {err.start}); expected a {what}") from None
+        raise ConfigError(where,
+                          f"not UTF-8 text ({err.reason} at byte {err.start}); expected a {what}") from None
     try:
         return tomllib.loads(text)
     except RecursionError:

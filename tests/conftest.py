@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,24 @@ import pytest
 
 from formation_mj.errors import SimulationDiverged
 from formation_mj.physics.kinematic_backend import KinematicSimulator
+
+# Test files that import the `rl` extra (stable-baselines3, SuperSuit) at module level: a
+# suite installed with `pip install -e .[dev]` alone collects without them (`make test` and
+# CI install every extra and run them all). Tests elsewhere that need it importorskip it.
+NEEDS_RL = ["test_policy_files.py", "test_shipped_policies.py", "test_supersuit.py", "test_train_seeds.py",
+            "test_training.py"]
+
+
+def _installed(*modules: str) -> bool:
+    try:
+        for name in modules:
+            importlib.import_module(name)
+    except ImportError:
+        return False
+    return True
+
+
+collect_ignore = [] if _installed("stable_baselines3", "supersuit") else NEEDS_RL
 
 
 @pytest.fixture(autouse=True, scope="session")

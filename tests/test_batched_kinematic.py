@@ -18,6 +18,7 @@ from formation_mj.physics.world import WORLD_HALF_SIZE, RobotPlacement
 BURGER, SMALL, WAFFLE, MTRACKER = (ROBOTS[k] for k in ("burger", "s000_small", "waffle_pi", "mtracker"))
 PLACEMENTS = [RobotPlacement(BURGER, 0.0, 0.0, 0.3), RobotPlacement(SMALL, 1.0, -0.5, -2.0),
               RobotPlacement(WAFFLE, -1.5, 2.0, 3.1), RobotPlacement(MTRACKER, 0.5, 1.5, -3.1)]
+N_PLACED = len(PLACEMENTS)
 DT = 0.05
 # command scales per mode that sometimes exceed the wheel-speed limits (burger 6.7 rad/s, s000_small 52)
 SCALES = {"unicycle": np.array([0.6, 6.0]), "wheels": np.array([30.0, 30.0]), "voltage": np.array([9.0, 9.0])}
@@ -40,12 +41,14 @@ def assert_same_state(batched, reference):
     np.testing.assert_array_equal(batched.motor_saturated(), reference.motor_saturated())
     np.testing.assert_array_equal(batched.robot_tilts(), reference.robot_tilts())
     np.testing.assert_array_equal(batched.robot_contacts(), reference.robot_contacts())
-    np.testing.assert_array_equal(batched.wheel_angles(), np.stack([s.wheel_angles() for s in reference.sims]))
-    np.testing.assert_array_equal(batched.motor_voltages(), np.stack([s.motor_voltages() for s in reference.sims]))
+    np.testing.assert_array_equal(batched.wheel_angles(),
+                                  np.stack([s.wheel_angles() for s in reference.sims]))
+    np.testing.assert_array_equal(batched.motor_voltages(),
+                                  np.stack([s.motor_voltages() for s in reference.sims]))
     assert batched.payload_poses() is None and batched.payload_tilts() is None
 
 
-def random_commands(rng, mode, n_envs, n_robots=len(PLACEMENTS)):
+def random_commands(rng, mode, n_envs, n_robots=N_PLACED):
     return rng.uniform(-1.0, 1.0, (n_envs, n_robots, 2)) * SCALES[mode]
 
 
@@ -61,7 +64,8 @@ def test_rk4_closed_form_is_the_single_simulators_bit_for_bit():
     # and the closed form itself: straight line exact, θ⁺ = θ + τω
     x1, y1, th1 = rk4_unicycle_batch(np.array([1.0]), np.array([2.0]), np.array([0.7]), np.array([0.3]),
                                      np.array([0.0]), 10.0)
-    assert (x1[0], y1[0], th1[0]) == pytest.approx((1 + 3 * math.cos(0.7), 2 + 3 * math.sin(0.7), 0.7), abs=1e-14)
+    assert (x1[0], y1[0], th1[0]) == pytest.approx((1 + 3 * math.cos(0.7), 2 + 3 * math.sin(0.7), 0.7),
+                                                   abs=1e-14)
 
 
 @pytest.mark.parametrize("saturate", [False, True])
@@ -91,7 +95,7 @@ def test_modes_mixed_with_an_active_mask_match_and_inactive_copies_stand_still()
     batched, reference = make_pair(6, saturate=False, conditions=[Conditions(wheel_stiction=0.2)] * 2)
     rng = np.random.default_rng(7)
     modes = ["unicycle", "wheels", "voltage"]
-    for k in range(80):
+    for _ in range(80):
         mode = modes[int(rng.integers(3))]
         cmd = random_commands(rng, mode, 6)
         active = rng.random(6) < 0.6
@@ -216,8 +220,10 @@ def test_contacts_of_overlapping_body_discs():
     # burger body radius 0.125 m, s000_small 0.07 m: a burger–small pair touches below 0.195 m
     copies = [
         [RobotPlacement(BURGER, 0.0, 0.0), RobotPlacement(BURGER, 0.2, 0.1), RobotPlacement(SMALL, 3.0, 0.0)],
-        [RobotPlacement(BURGER, 0.0, 0.0), RobotPlacement(BURGER, 0.3, 0.0), RobotPlacement(SMALL, 0.0, 0.19)],
-        [RobotPlacement(BURGER, 0.0, 0.0), RobotPlacement(BURGER, 0.26, 0.0), RobotPlacement(SMALL, 0.0, -0.2)],
+        [RobotPlacement(BURGER, 0.0, 0.0), RobotPlacement(BURGER, 0.3, 0.0),
+         RobotPlacement(SMALL, 0.0, 0.19)],
+        [RobotPlacement(BURGER, 0.0, 0.0), RobotPlacement(BURGER, 0.26, 0.0),
+         RobotPlacement(SMALL, 0.0, -0.2)],
     ]
     batched = BatchedKinematicSimulator(copies, DT, 3)
     reference = SimulatorBatch([KinematicSimulator(c, DT) for c in copies])

@@ -34,7 +34,8 @@ def test_threaded_copies_equal_single_simulators_in_every_mode(threads):
     threaded = ThreadedMujocoBatch(_sims(3), threads=threads)
     reference = SimulatorBatch(_sims(3))
     rng = np.random.default_rng(0)
-    modes = ["unicycle"] * 4 + ["wheels"] * 3 + ["voltage"] * 2 + ["unicycle"] * 3 + ["wheels", "voltage", "unicycle"]
+    modes = (["unicycle"] * 4 + ["wheels"] * 3 + ["voltage"] * 2 + ["unicycle"] * 3
+             + ["wheels", "voltage", "unicycle"])
     scale = {"unicycle": [0.4, 5.0], "wheels": [12.0, 12.0], "voltage": [14.0, 14.0]}
     saturated = 0
     for k, mode in enumerate(modes):

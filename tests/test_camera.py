@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from formation_mj.control.camera import Camera, CameraSpec
-from formation_mj.control.controllers.base import ControlOutput, Controller
+from formation_mj.control.controllers.base import Controller, ControlOutput
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
 from formation_mj.physics.footprints import disc_obstacle_gap

@@ -100,8 +100,8 @@ def test_control_dt_not_a_multiple_of_the_loop_on_mujoco(tmp_path, control_dt, s
     path = tmp_path / "dt.toml"
     text = _edit("control_dt = 0.01", f"control_dt = {control_dt}")
     if speed_loop:
-        text = text.replace("[conditions]", f'[conditions]\nspeed_loop = "{speed_loop}"') if "[conditions]" in text \
-            else text + f'\n[conditions]\nspeed_loop = "{speed_loop}"\n'
+        text = text.replace("[conditions]", f'[conditions]\nspeed_loop = "{speed_loop}"') \
+            if "[conditions]" in text else text + f'\n[conditions]\nspeed_loop = "{speed_loop}"\n'
     path.write_text(text)
     out = tmp_path / "out"
     proc = _cli("run", str(path), "--backend", "mujoco", "--out", str(out), cwd=tmp_path)
@@ -127,7 +127,8 @@ def test_every_option_has_help():
 
     parser = _parser()
     missing = [(name, a.option_strings or a.dest) for action in parser._subparsers._group_actions
-               for name, sub in action.choices.items() for a in sub._actions if a.help is None and a.dest != "help"]
+               for name, sub in action.choices.items() for a in sub._actions
+               if a.help is None and a.dest != "help"]
     assert not missing, missing
 
 

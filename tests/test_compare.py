@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +33,8 @@ def _dummy_model(task: str, path: Path, env_kwargs=None) -> Path:
 
     env = make_env(task, backend="kinematic")
     if task == "transport":
-        obs_space, act_space = env.observation_space(env.possible_agents[0]), env.action_space(env.possible_agents[0])
+        obs_space, act_space = (env.observation_space(env.possible_agents[0]),
+                                env.action_space(env.possible_agents[0]))
     else:
         obs_space, act_space = env.observation_space, env.action_space
     env.close()
@@ -127,7 +127,8 @@ def test_grid_shape_columns_and_paired_seeds(tmp_path, transport_model):
     assert {r["best"] for r in cell_rows} <= {"0", "1"}
     pairs = _read_csv(out / "comparisons.csv")
     rms = [r for r in pairs if r["metric"] == "rms_error"]
-    assert len(rms) == 4 and all(r["policy"] == "ppo" and r["other"] == "s000_saturated_tracking" for r in rms)
+    assert len(rms) == 4 and all(r["policy"] == "ppo" and r["other"] == "s000_saturated_tracking"
+                                 for r in rms)
     assert {r["verdict"] for r in pairs} <= {"better", "worse", "same", "withheld", "worse_withheld"}
     report = (out / "report.md").read_text()
     assert "## rms_error [m]" in report and "| floor_friction \\ voltage_scale |" in report
@@ -207,6 +208,7 @@ def test_a_folder_of_other_files_is_refused(tmp_path):
 
 
 # --- workers and Ray -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_worker_processes_equal_in_process(tmp_path, transport_model):
     policies = ["s000_saturated_tracking", f"ppo={transport_model}"]
     grid = [("floor_friction", [1.0, 0.1])]
@@ -284,7 +286,8 @@ def test_shipped_policy_by_name(tmp_path, monkeypatch, transport_model):
     assert resources.shipped_policies() == ["ppo_transport"]
     for name in ("missing", "", "../policies/ppo_transport", ".hidden"):
         assert resources.shipped_policy_path(name) is None
-    (ref,) = contestants.resolve({"target": "ppo_transport", "where": "--policies ppo_transport"}, "transport")
+    (ref,) = contestants.resolve({"target": "ppo_transport", "where": "--policies ppo_transport"},
+                                 "transport")
     assert ref.kind == "model" and ref.label == "ppo_transport" and Path(ref.target) == shipped
 
 

@@ -43,7 +43,7 @@ def family(tmp_path_factory) -> Path:
             {"env_name": "transport", "seed": seed, "env_kwargs": {"backend": "kinematic"},
              "total_timesteps": 1000, "agents_per_episode": 5, "physics_timestep": 0.005}))
         (folder / "learning_curve.csv").write_text(
-            "timesteps,episodes,mean_return,mean_length\n500,1,10,20\n1000,1,%d,20\n" % (12 + seed))
+            f"timesteps,episodes,mean_return,mean_length\n500,1,10,20\n1000,1,{12 + seed},20\n")
     return root
 
 
@@ -79,8 +79,8 @@ def test_a_family_with_a_broken_seed_is_refused(tmp_path, capsys, family, fault)
         config = json.loads((root / "seed_1" / "train_config.json").read_text())
         (root / "seed_1" / "train_config.json").write_text(json.dumps({**config, "seed": 0}))
     out = tmp_path / "never"
-    code, _, err = _cli(["compare", "--task", "transport", "--policies", f"fam={root}", "--backend", "kinematic",
-                         "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
+    code, _, err = _cli(["compare", "--task", "transport", "--policies", f"fam={root}", "--backend",
+                         "kinematic", "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
     words = {"missing": "seed_1 of the family has no policy", "corrupt": "not a tensor file",
              "same seed": "repeat a training seed"}[fault]
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
@@ -181,8 +181,8 @@ def test_policy_file_bad_input(tmp_path, capsys, text, field, words):
     path = tmp_path / "p.toml"
     path.write_text(text)
     out = tmp_path / "never"
-    code, _, err = _cli(["compare", "--task", "transport", "--policy-file", str(path), "--backend", "kinematic",
-                         "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
+    code, _, err = _cli(["compare", "--task", "transport", "--policy-file", str(path), "--backend",
+                         "kinematic", "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
     assert code == 2 and err.startswith("error: ") and field in err and words in err, err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
@@ -204,9 +204,9 @@ def test_policy_file_of_binary_bytes(tmp_path, capsys):
 def test_video_cell_bad_input(tmp_path, capsys, video, extra, field):
     out = tmp_path / "never"
     code, _, err = _cli(["compare", "--task", "transport", "--policies", "s000_saturated_tracking,paper2="
-                         "s000_saturated_tracking", "--grid", "floor_friction=1.0,0.1", "--backend", "kinematic",
-                         "--episodes", "2", "--max-steps", "5", "--out", str(out), "--video", video, *extra,
-                         "--no-progress"], capsys)
+                         "s000_saturated_tracking", "--grid", "floor_friction=1.0,0.1", "--backend",
+                         "kinematic", "--episodes", "2", "--max-steps", "5", "--out", str(out), "--video",
+                         video, *extra, "--no-progress"], capsys)
     assert code == 2 and err.startswith(f"error: {field}:"), err
     assert not out.exists()
 
@@ -218,8 +218,8 @@ def test_video_of_one_cell(tmp_path, capsys):
 
     out = tmp_path / "cmp"
     code, stdout, err = _cli(["compare", "--task", "transport", "--policies", "s000_saturated_tracking,eta40="
-                              "s000_saturated_tracking", "--grid", "floor_friction=1.0,0.1", "--episodes", "1",
-                              "--max-steps", "20", "--out", str(out), "--video", "floor_friction=0.1",
+                              "s000_saturated_tracking", "--grid", "floor_friction=1.0,0.1", "--episodes",
+                              "1", "--max-steps", "20", "--out", str(out), "--video", "floor_friction=0.1",
                               "--no-progress"], capsys)
     assert code == 0, err
     video = out / "video_c001.mp4"
@@ -252,7 +252,8 @@ def test_tune_writes_a_parameter_set_that_compare_takes(tmp_path, capsys):
     (["s000_saturated_tracking", "--task", "transport", "--params", "eta_vv"], "--params"),
     (["s000_saturated_tracking", "--task", "transport", "--trials", "0"], "--trials"),
     (["s001_lpsi", "--task", "transport"], "CONTROLLER"),
-    (["s000_saturated_tracking", "--task", "transport", "--grid", "floor_friction=9"], "--grid floor_friction"),
+    (["s000_saturated_tracking", "--task", "transport", "--grid", "floor_friction=9"],
+     "--grid floor_friction"),
 ])
 def test_tune_bad_input(tmp_path, capsys, args, field):
     out = tmp_path / "never"
@@ -271,7 +272,8 @@ def test_a_shipped_parameter_set_by_name(tmp_path, monkeypatch):
                                         '[params]\neta_v = 20.0\n')
     monkeypatch.setattr(resources, "PARAMS_DIR", tmp_path / "params")
     monkeypatch.setattr(contestants, "shipped_param_set", resources.shipped_param_set)
-    (ref,) = contestants.resolve({"target": "s000_test_set", "where": "--policies s000_test_set"}, "transport")
+    (ref,) = contestants.resolve({"target": "s000_test_set", "where": "--policies s000_test_set"},
+                                 "transport")
     assert ref.kind == "controller" and ref.target == "s000_saturated_tracking"
     assert ref.params == {"eta_v": 20.0} and ref.param_set == "s000_test_set"
     with pytest.raises(ConfigError) as err:
@@ -304,8 +306,8 @@ def test_grid_files_get_the_guards_of_scenario_files(tmp_path, capsys, content, 
 
 def test_a_payload_axis_on_a_task_without_a_box_is_refused(tmp_path, capsys):
     out = tmp_path / "never"
-    code, _, err = _cli(["compare", "--task", "tracking", "--grid", "payload_mass=3,8", "--backend", "kinematic",
-                         "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
+    code, _, err = _cli(["compare", "--task", "tracking", "--grid", "payload_mass=3,8", "--backend",
+                         "kinematic", "--max-steps", "5", "--out", str(out), "--no-progress"], capsys)
     assert code == 2 and err.startswith("error: --grid payload_mass: tracking carries no payload"), err
     assert not out.exists()
 
@@ -368,39 +370,49 @@ def test_a_parameter_far_outside_any_value_is_refused_at_load(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text('[[policy]]\ncontroller = "s000_saturated_tracking"\nparams = {Omega_max = 1e308}\n')
     with pytest.raises(ConfigError) as err:
-        compare.prepare("transport", [], [("floor_friction", [1.0])], out=tmp_path / "never", policy_file=path,
-                        **QUICK)
+        compare.prepare("transport", [], [("floor_friction", [1.0])], out=tmp_path / "never",
+                        policy_file=path, **QUICK)
     assert err.value.field.endswith("policy[0].params.Omega_max") and "far outside" in err.value.message
 
 
+WORKER_POOLS = {
+    "compare": ["compare", "--task", "transport", "--grid", "floor_friction=1.0,0.3,0.1,0.05", "--episodes", "4",
+                "--workers", "2", "--out", "{out}", "--no-progress"],
+    "gap": ["gap", "--out", "{out}", "--workers", "2", "--duration", "30"],
+    "train --parallel": ["train", "tracking", "--seeds", "0,1", "--parallel", "2", "--timesteps", "200000",
+                         "--backend", "kinematic", "--out", "{out}", "--no-progress"],
+}
+
+
 @pytest.mark.slow
-def test_compare_workers_end_when_compare_is_killed(tmp_path):
-    """SIGKILL of `compare --workers 2`: its worker processes end too (no orphans)."""
+@pytest.mark.parametrize("command", sorted(WORKER_POOLS))
+def test_workers_end_when_their_parent_is_killed(tmp_path, command):
+    """SIGKILL of a command running worker processes: they end too, and so does
+    multiprocessing's resource tracker (no orphans reparented to init). The gap study's
+    workers once outlived it: the runner's SIGTERM handler ended their run, not them."""
     import signal
     import subprocess
     import sys
     import time
 
-    out = tmp_path / "cmp"
-    proc = subprocess.Popen([sys.executable, "-m", "formation_mj.cli", "compare", "--task", "transport",
-                             "--grid", "floor_friction=1.0,0.3,0.1,0.05", "--episodes", "4",
-                             "--workers", "2", "--out", str(out), "--no-progress"],
+    args = [a.replace("{out}", str(tmp_path / "out")) for a in WORKER_POOLS[command]]
+    proc = subprocess.Popen([sys.executable, "-m", "formation_mj.cli", *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     children: list[int] = []
     deadline = time.time() + 120
-    while time.time() < deadline and len(children) < 2:
+    while time.time() < deadline and len([c for c, a in children if "resource_tracker" not in a]) < 2:
         time.sleep(0.5)
         listed = subprocess.run(["ps", "--ppid", str(proc.pid), "-o", "pid=,args="], capture_output=True,
                                 text=True).stdout
-        children = [int(line.split()[0]) for line in listed.splitlines() if "multiprocessing" in line
-                    and "resource_tracker" not in line]
-    assert len(children) >= 2, "the workers did not start"
-    time.sleep(2.0)  # into their first tasks
+        children = [(int(line.split()[0]), line) for line in listed.splitlines() if "multiprocessing" in line]
+    assert len([c for c, a in children if "resource_tracker" not in a]) >= 2, "the workers did not start"
+    time.sleep(3.0)  # into their first jobs
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    deadline = time.time() + 20
-    alive = children
+    deadline = time.time() + 30
+    alive = [pid for pid, _ in children]
     while alive and time.time() < deadline:
         time.sleep(0.5)
-        alive = [pid for pid in alive if subprocess.run(["ps", "-p", str(pid)], capture_output=True).returncode == 0]
-    assert not alive, f"workers {alive} outlived their parent"
+        alive = [pid for pid in alive
+                 if subprocess.run(["ps", "-p", str(pid)], capture_output=True).returncode == 0]
+    assert not alive, f"processes {alive} outlived their parent"

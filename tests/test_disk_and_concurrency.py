@@ -55,7 +55,8 @@ def _on_small_disk(tmp_path: Path, size: str, script: str) -> Path:
     disk.mkdir()
     kept.mkdir()
     body = (f'mount -t tmpfs -o size={size} tmpfs "$DISK"\n'
-            'run() { name=$1; shift; "$@" >"$KEPT/$name.out" 2>"$KEPT/$name.err"; echo $? >"$KEPT/$name.rc"; }\n'
+            'run() { name=$1; shift; "$@" >"$KEPT/$name.out" 2>"$KEPT/$name.err"; '
+            'echo $? >"$KEPT/$name.rc"; }\n'
             'room() { mount -o remount,size=$1 "$DISK"; }\n'
             f'{script}\n'
             'cp -a "$DISK" "$KEPT/disk"\n')
@@ -136,7 +137,8 @@ def test_a_comparison_that_fills_the_disk_keeps_its_tasks_and_resumes(tmp_path):
     assert "kept the 2 of 2 tasks finished" in line and "run the same command to resume" in line
     after = kept / "after_full" / "cmp"
     assert sorted(p.name for p in (after / "tasks").iterdir()) == ["p00_c000.json", "p00_c001.json"]
-    assert not any((after / name).exists() for name in ("report.md", "episodes.csv", "heatmaps", "pareto.png"))
+    assert not any((after / name).exists()
+                   for name in ("report.md", "episodes.csv", "heatmaps", "pareto.png"))
     assert _hidden(after) == []  # no partial file, and the lock is gone
     assert "computed 0 tasks, reused 2" in _succeeded(kept, "again")
     assert (kept / "disk" / "cmp" / "report.md").is_file()
@@ -169,8 +171,10 @@ def test_a_training_that_fills_the_disk_leaves_whole_checkpoints_and_resumes(tmp
 
 @small_disk
 def test_an_evaluation_video_on_a_full_disk_leaves_nothing(tmp_path):
+    command = (f'{CLI} evaluate assets/policies/ppo_tracking/seed_0 --episodes 1 --video "$DISK/v.mp4" '
+               '--out "$DISK/e.json"')
     kept = _on_small_disk(tmp_path, "100k", f"""
-        run full {CLI} evaluate assets/policies/ppo_tracking/seed_0 --episodes 1 --video "$DISK/v.mp4" --out "$DISK/e.json"
+        run full {command}
     """)
     line = _failed_on_full_disk(kept, "full")
     assert line.startswith("error: ") and "/v.mp4: cannot write there" in line
@@ -179,7 +183,8 @@ def test_an_evaluation_video_on_a_full_disk_leaves_nothing(tmp_path):
 
 # --- two writers, one folder ---------------------------------------------------------------
 def _start(*args: str) -> subprocess.Popen:
-    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, MUJOCO_GL="egl",
+               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-m", "formation_mj.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -226,7 +231,8 @@ def test_folder_lock_is_exclusive_named_and_dropped_by_a_killed_holder(tmp_path)
     holder = subprocess.Popen([sys.executable, "-c", (
         "import sys, time; sys.path.insert(0, sys.argv[1]);"
         "from formation_mj.pipeline.output import FolderLock;"
-        "FolderLock(sys.argv[2], 'out_dir', 'training').acquire(); print('held', flush=True); time.sleep(60)"),
+        "FolderLock(sys.argv[2], 'out_dir', 'training').acquire(); print('held', flush=True); "
+        "time.sleep(60)"),
         str(REPO), str(folder)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.physics import make_simulator
-from formation_mj.physics.world import Obstacle, RobotPlacement
-from formation_mj.physics.conditions import Conditions
+from formation_mj.control.sensing import EncoderSpec, MessageChannel, Odometry
 from formation_mj.errors import ConfigError
+from formation_mj.physics import make_simulator
+from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.physics.world import Obstacle, RobotPlacement
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import scenario_from_dict
-from formation_mj.control.sensing import EncoderSpec, MessageChannel, Odometry
 
 ROOT = Path(__file__).resolve().parent.parent
 BURGER = ROBOTS["burger"]
@@ -166,7 +166,8 @@ def test_check_prints_the_report_and_fails_on_a_violated_condition():
 
 @pytest.mark.slow
 def test_run_on_both_backends_writes_metrics_side_by_side(tmp_path):
-    text = (ROOT / "envs" / "transport_pentagon.toml").read_text().replace("duration = 60.0", "duration = 2.0")
+    text = (ROOT / "envs" / "transport_pentagon.toml").read_text().replace("duration = 60.0",
+                                                                          "duration = 2.0")
     path = tmp_path / "short.toml"
     path.write_text(text)
     result = cli("run", str(path), "--backend", "both", "--out", str(tmp_path / "out"), "--no-progress")

@@ -206,9 +206,10 @@ def test_tracking_divergence_terminates_with_the_reason_and_resets_clean():
 
 
 def test_a_divergence_does_not_stop_the_training_vector():
+    import functools
+
     from formation_mj.rl.training import make_transport_env
     from formation_mj.rl.vec_env import make_parallel_vec_env
-    import functools
 
     venv = make_parallel_vec_env(functools.partial(make_transport_env, n_robots=3, max_cycles=40),
                                  n_copies=2, seed=0)

@@ -8,12 +8,11 @@ import pettingzoo
 import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import formation_mj.envs  # noqa: F401  (registers the ids)
 from formation_mj.envs import TRACKING_ID, TRANSPORT_ID, transport_v0
-from formation_mj.errors import ConfigError
 from formation_mj.envs.presets import PRESETS
+from formation_mj.errors import ConfigError
 
 
 def transport(**kwargs):
@@ -27,6 +26,7 @@ def random_actions(env, rng):
 # --- Tracking-v0 ---------------------------------------------------------------------------
 @pytest.mark.parametrize("backend", ["mujoco", "kinematic"])
 def test_tracking_passes_gymnasium_and_sb3_checkers(backend):
+    sb3_check_env = pytest.importorskip("stable_baselines3.common.env_checker").check_env  # the rl extra
     gymnasium_check_env(gymnasium.make(TRACKING_ID, backend=backend).unwrapped)
     sb3_check_env(gymnasium.make(TRACKING_ID, backend=backend))
 
@@ -35,14 +35,14 @@ def test_tracking_truncates_at_the_time_limit_and_reward_is_the_sum_of_its_parts
     env = gymnasium.make(TRACKING_ID, backend="kinematic", max_distance=50.0)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for step in range(1, 401):
+    for _step in range(1, 401):
         _, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2))
         parts = sum(v for k, v in info.items() if k.startswith("reward_"))
         assert reward == pytest.approx(parts, abs=1e-12)
         assert not terminated
         if truncated:
             break
-    assert step == 400 and truncated
+    assert _step == 400 and truncated
 
 
 def test_tracking_wheel_action_mode_scales_to_the_wheel_limit():
@@ -149,7 +149,7 @@ def test_consecutive_resets_differ():
 
 def test_team_reward_is_the_sum_of_its_parts():
     env = transport(max_cycles=50)
-    for obs, rewards, terms, truncs, infos in rollout(env, seed=0, steps=50):
+    for _obs, rewards, _terms, _truncs, infos in rollout(env, seed=0, steps=50):
         for agent, info in infos.items():
             parts = sum(v for k, v in info.items() if k.startswith("reward_"))
             assert rewards[agent] == pytest.approx(parts, abs=1e-12)
@@ -160,7 +160,7 @@ def test_truncation_is_never_a_termination():
     env = transport(max_cycles=30)
     env.reset(seed=0)
     zero = {a: np.zeros(2, np.float32) for a in env.agents}
-    for step in range(1, 31):
+    for _ in range(1, 31):
         _, _, terms, truncs, _ = env.step(zero)
         assert not any(terms.values())
     assert all(truncs.values()) and env.agents == []
@@ -273,7 +273,8 @@ def test_carrying_the_box_to_the_end_beats_ending_early():
     crash.reset(seed=0)
     total, steps = 0.0, 0
     while crash.agents:
-        actions = {a: np.array([1.0, 0.0]) if a in ("robot_0", "robot_1") else np.zeros(2) for a in crash.agents}
+        actions = {a: np.array([1.0, 0.0]) if a in ("robot_0", "robot_1") else np.zeros(2)
+                   for a in crash.agents}
         actions["robot_1"] = np.array([1.0, 1.0])
         _, rewards, terms, truncs, infos = crash.step(actions)
         total += rewards["robot_0"]

@@ -36,7 +36,8 @@ def test_each_family_places_the_follower_as_its_paper_defines():
         p = f.place(i, poses)
         rel = p - poses[0, :2]
         assert math.hypot(*rel) == pytest.approx(f.first[i])
-        assert math.remainder(math.atan2(rel[1], rel[0]) - poses[0, 2] - f.second[i], 2 * math.pi) == pytest.approx(0, abs=1e-12)
+        assert math.remainder(math.atan2(rel[1], rel[0]) - poses[0, 2] - f.second[i],
+                              2 * math.pi) == pytest.approx(0, abs=1e-12)
     # dphi, seed 002 (2): at its place the follower sees the robot it follows at (d, φ) in its OWN frame
     f = FollowFormation("dphi", (0, 1), (0.4, 0.6), (-math.pi / 3, 0.4))
     for i in range(2):
@@ -45,7 +46,9 @@ def test_each_family_places_the_follower_as_its_paper_defines():
         rel = lead[:2] - p
         c, s = math.cos(own), math.sin(own)
         body = (c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1])
-        np.testing.assert_allclose(body, f.first[i] * np.array([math.cos(f.second[i]), math.sin(f.second[i])]), atol=1e-12)
+        np.testing.assert_allclose(body,
+                                   f.first[i] * np.array([math.cos(f.second[i]), math.sin(f.second[i])]),
+                                   atol=1e-12)
     # offset, seed 003 (5): a global displacement, whatever the headings
     f = FollowFormation("offset", (0, 1), (1.0, 1.0), (0.2, 0.2))
     np.testing.assert_allclose(f.place(1, poses), poses[1, :2] - (1.0, 0.2))
@@ -89,7 +92,8 @@ def test_a_setup_starts_in_its_formation_and_observations_fit_their_space(name):
         else:  # seen through the camera, at (ρ_d, α_d)
             assert o[layout.index("leader_visible")] == 1.0
             assert o[layout.index("leader_bearing")] == pytest.approx(setup["phi_d"], abs=1e-6)
-    np.testing.assert_allclose([o[layout.index("leader_range")] for o in obs.values()], env.range_d, atol=1e-6)
+    np.testing.assert_allclose([o[layout.index("leader_range")] for o in obs.values()], env.range_d,
+                               atol=1e-6)
     if setup["family"] == "ll":
         assert obs["follower_1"][layout.index("leader2_range")] == pytest.approx(0.3, abs=1e-6)
 

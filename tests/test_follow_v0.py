@@ -162,7 +162,7 @@ def test_observation_fields_mean_what_they_say():
 
 def test_team_reward_is_the_sum_of_its_parts():
     env = follow(max_cycles=60)
-    for obs, rewards, terms, truncs, infos in rollout(env, seed=0, steps=60):
+    for _obs, rewards, _terms, _truncs, infos in rollout(env, seed=0, steps=60):
         for agent, info in infos.items():
             parts = sum(v for k, v in info.items() if k.startswith("reward_"))
             assert rewards[agent] == pytest.approx(parts, abs=1e-12)

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from formation_mj.errors import ConfigError
-from formation_mj.pipeline import gap
 from formation_mj.physics.robots import get_robot
+from formation_mj.pipeline import gap
 
 REPO = Path(__file__).resolve().parent.parent
 SHORT = 3.0  # s

@@ -198,8 +198,10 @@ def test_two_runs_into_the_same_out_at_once(tmp_path):
     mixed, nothing lost)."""
     out = tmp_path / "out"
     scenario = _long_scenario(tmp_path, "s000_ex1_ellipse", duration=20.0)
-    first = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress", cwd=tmp_path)
-    second = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress", cwd=tmp_path)
+    first = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress",
+                   cwd=tmp_path)
+    second = _start("run", str(scenario), "--backend", "kinematic", "--out", str(out), "--no-progress",
+                    cwd=tmp_path)
     results = [p.communicate(timeout=300) for p in (first, second)]
     codes = sorted(p.returncode for p in (first, second))
     assert codes == [0, 2], results

@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.physics import make_simulator
-from formation_mj.physics.world import RobotPlacement
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.maths import rk4_unicycle, wrap_angle
+from formation_mj.physics import make_simulator
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.physics.world import RobotPlacement
 
 SMALL = ROBOTS["s000_small"]
 BURGER = ROBOTS["burger"]
@@ -130,7 +130,8 @@ def test_no_saturation_by_default_and_clipping_on_request():
 
 
 def test_nan_command_raises_and_leaves_state_untouched():
-    sim = KinematicSimulator([RobotPlacement(SMALL, 1.0, 0.0, 0.0), RobotPlacement(SMALL, 0.0, 1.0, 0.0)], 0.01)
+    sim = KinematicSimulator([RobotPlacement(SMALL, 1.0, 0.0, 0.0), RobotPlacement(SMALL, 0.0, 1.0, 0.0)],
+                             0.01)
     run_constant(sim, [[0.1, 0.1], [0.1, 0.1]], 5)
     before = sim.robot_poses()
     with pytest.raises(SimulationDiverged) as err:

@@ -9,12 +9,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from formation_mj.physics.world import PayloadSpec, RobotPlacement
-from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import SimulationDiverged
+from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.scene import FLOOR_XML
-from formation_mj.physics.mujoco_backend import MujocoSimulator
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
 
 BURGER = ROBOTS["burger"]
 FULL = BURGER.motor.voltage

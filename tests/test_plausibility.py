@@ -45,7 +45,8 @@ def pentagon(conditions: Conditions | None = None) -> MujocoSimulator:
     (dict(physics_timestep=0.02, speed_loop_rate=50.0), "conditions.physics_timestep", "[0.0001, 0.01]"),
     (dict(cone="pyramidal", impratio=1.0, floor_friction=1.5), "conditions.floor_friction", "[0.05, 1]"),
     (dict(cone="pyramidal", impratio=1.0, castor_friction=0.0), "conditions.castor_friction", "[0.05, 1]"),
-    (dict(cone="pyramidal", impratio=1.0, payload_friction=0.001), "conditions.payload_friction", "[0.05, 1]"),
+    (dict(cone="pyramidal", impratio=1.0, payload_friction=0.001), "conditions.payload_friction",
+     "[0.05, 1]"),
     (dict(cone="pyramidal", impratio=10.0), "conditions.impratio", "[1, 3]"),
 ])
 def test_conditions_that_blew_up_are_refused_with_the_allowed_range(changes, field, allowed):
@@ -93,7 +94,8 @@ def test_a_robot_flung_at_50_m_per_s_is_stopped_naming_it():
 
 def test_a_robot_driving_off_the_floor_is_stopped():
     sim = MujocoSimulator([RobotPlacement(BURGER, ARENA_HALF_SIZE - 0.05, 0.0, 0.0)], 0.02)
-    with pytest.raises(SimulationDiverged, match=r"robot_0 left the arena: \(x, y\) = \(25\.00\d, 0\.000\) m"):
+    with pytest.raises(SimulationDiverged,
+                       match=r"robot_0 left the arena: \(x, y\) = \(25\.00\d, 0\.000\) m"):
         for _ in range(100):  # at 0.197 m/s it needs about 0.3 s
             sim.step(np.full((1, 2), FULL), "voltage")
     assert sim.time < 0.6
@@ -186,10 +188,11 @@ def peak_speed_ratio(sim, command, seconds, mode="voltage") -> float:
 @pytest.mark.slow
 @pytest.mark.parametrize("voltage_scale, timestep", [(1.0, 0.005), (2.0, 0.005), (2.0, 0.01)])
 def test_collisions_pushes_and_ice_stay_within_the_bounds(voltage_scale, timestep):
-    conditions = Conditions(voltage_scale=voltage_scale, torque_scale=voltage_scale, physics_timestep=timestep)
+    conditions = Conditions(voltage_scale=voltage_scale, torque_scale=voltage_scale,
+                            physics_timestep=timestep)
     full = FULL * voltage_scale
-    head_on = MujocoSimulator([RobotPlacement(BURGER, -0.5, 0, 0), RobotPlacement(BURGER, 0.5, 0, np.pi)], 0.02,
-                              conditions)
+    head_on = MujocoSimulator([RobotPlacement(BURGER, -0.5, 0, 0), RobotPlacement(BURGER, 0.5, 0, np.pi)],
+                              0.02, conditions)
     ratios = [peak_speed_ratio(head_on, np.full((2, 2), full), 3.0)]
     pushers = [RobotPlacement(BURGER)] + [RobotPlacement(BURGER, -0.3 - 0.27 * k) for k in range(4)]
     pushed = MujocoSimulator(pushers, 0.02, conditions)
@@ -224,7 +227,8 @@ def test_a_200_kg_box_on_five_burgers_sinks_but_passes():
 def test_mujoco_collisions_come_from_contacts_not_footprints():
     """Two Burgers 0.2 m apart in a line: their 0.125 m footprint circles overlap, their bodies
     do not touch; driven together they do. Same for a wall 6 cm ahead of the chassis."""
-    sim = MujocoSimulator([RobotPlacement(BURGER, 0.0, 0.0, 0.0), RobotPlacement(BURGER, 0.2, 0.0, 0.0)], 0.02)
+    sim = MujocoSimulator([RobotPlacement(BURGER, 0.0, 0.0, 0.0), RobotPlacement(BURGER, 0.2, 0.0, 0.0)],
+                          0.02)
     sim.step(np.zeros((2, 2)))
     assert sim.collisions().robots == ()
     seen = []
@@ -252,8 +256,8 @@ def test_carriers_under_one_box_do_not_collide():
 
 @pytest.mark.parametrize("backend", ["kinematic", "mujoco"])
 def test_two_robots_driven_into_each_other_collide_on_both_backends(backend):
-    sim = make_simulator(backend, [RobotPlacement(BURGER, -0.4, 0.0, 0.0), RobotPlacement(BURGER, 0.4, 0.0, np.pi)],
-                         0.02)
+    sim = make_simulator(backend, [RobotPlacement(BURGER, -0.4, 0.0, 0.0),
+                                   RobotPlacement(BURGER, 0.4, 0.0, np.pi)], 0.02)
     assert not sim.collisions()
     for _ in range(150):
         sim.step(np.array([[0.15, 0.0], [0.15, 0.0]]))
@@ -272,19 +276,24 @@ def test_a_robot_driven_into_a_wall_collides_on_both_backends(backend):
 
 # --- the arena on both backends -----------------------------------------------------------------
 def test_robots_placed_off_the_floor_are_refused_on_mujoco():
-    with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(30, 0\) m is off the floor; allowed \|x\|, \|y\| <= 25 m"):
+    with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(30, 0\) m is off the floor; "
+                                          r"allowed \|x\|, \|y\| <= 25 m"):
         make_simulator("mujoco", [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)
 
 
 def test_the_ideal_unicycle_needs_no_floor_but_stays_in_the_world():
-    make_simulator("kinematic", [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)  # open plane
-    with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(20000, 0\) m is outside the world; allowed \|x\|, \|y\| <= 10000 m"):
+    # open plane
+    make_simulator("kinematic", [RobotPlacement(BURGER), RobotPlacement(BURGER, 30.0, 0.0)], 0.02)
+    with pytest.raises(ConfigError, match=r"robots\[1\].pose: \(20000, 0\) m is outside the world; "
+                                          r"allowed \|x\|, \|y\| <= 10000 m"):
         make_simulator("kinematic", [RobotPlacement(BURGER), RobotPlacement(BURGER, 2.0e4, 0.0)], 0.02)
 
 
 def test_the_ideal_unicycle_leaving_the_world_is_stopped_with_its_state_kept():
-    sim = make_simulator("kinematic", [RobotPlacement(BURGER, 10.0, 0.0), RobotPlacement(BURGER, 9999.0, 0.0)], 0.1)
-    with pytest.raises(SimulationDiverged, match=r"robot_1 left the arena: \(x, y\) = \(10000\.050, 0\.000\) m, the world ends") as info:
+    sim = make_simulator("kinematic", [RobotPlacement(BURGER, 10.0, 0.0),
+                                       RobotPlacement(BURGER, 9999.0, 0.0)], 0.1)
+    with pytest.raises(SimulationDiverged, match=r"robot_1 left the arena: \(x, y\) = "
+                                                 r"\(10000\.050, 0\.000\) m, the world ends") as info:
         for _ in range(30):
             sim.step(np.array([[0.0, 0.0], [1.5, 0.0]]))
     assert info.value.step == 7 and sim.robot_poses()[1, 0] == pytest.approx(9999.9)  # the last step inside
@@ -323,7 +332,8 @@ def test_vectorised_footprints_agree_with_the_pairwise_geometry():
     layouts of six Burgers among a rotated box, a cylinder and a wall."""
     from formation_mj.physics.footprints import Footprints, disc_obstacle_gap
 
-    obstacles = [Obstacle("box", (0.3, 0.2, 0.2), 0.5, 0.5, 0.7), Obstacle("cylinder", (0.25, 0.2), -0.5, 0.3),
+    obstacles = [Obstacle("box", (0.3, 0.2, 0.2), 0.5, 0.5, 0.7),
+                 Obstacle("cylinder", (0.25, 0.2), -0.5, 0.3),
                  Obstacle("wall", (1.0, 0.02, 0.2), 0.0, -1.0, 0.2)]
     footprints = Footprints([BURGER] * 6, obstacles)
     rng = np.random.default_rng(3)

@@ -29,10 +29,10 @@ import gymnasium
 import numpy as np
 import pytest
 
-from formation_mj.rl import policies
 from formation_mj.envs import transport_v0
-from formation_mj.rl.evaluation import _episode_metrics, as_json, evaluate, make_env
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.rl import policies
+from formation_mj.rl.evaluation import _episode_metrics, as_json, evaluate, make_env
 
 CTRL = "s000_saturated_tracking"
 
@@ -207,7 +207,8 @@ def test_tracking_policy_beats_random_actions():
 @pytest.mark.slow
 def test_evaluation_is_bit_identical_for_the_same_seed():
     kw = {"max_cycles": 60,
-          "randomize": {"floor_friction": (0.3, 1.0), "payload_mass": (1.0, 4.0), "sensor_noise": (0.0, 0.01)}}
+          "randomize": {"floor_friction": (0.3, 1.0), "payload_mass": (1.0, 4.0),
+                        "sensor_noise": (0.0, 0.01)}}
     a = evaluate(CTRL, "transport", episodes=2, seed=7, env_kwargs=kw)
     b = evaluate(CTRL, "transport", episodes=2, seed=7, env_kwargs=kw)
     for ea, eb in zip(a["per_episode"], b["per_episode"]):

@@ -35,7 +35,8 @@ class Payload:
 def run(tmp_path_factory) -> Path:
     """A real (short) training run on Tracking-v0, kinematic, with VecNormalize."""
     out = tmp_path_factory.mktemp("train") / "ppo"
-    train_ppo("tracking", 512, out, n_envs=2, normalize=True, progress=False, env_kwargs={"backend": "kinematic"},
+    train_ppo("tracking", 512, out, n_envs=2, normalize=True, progress=False,
+              env_kwargs={"backend": "kinematic"},
               ppo_kwargs={"n_steps": 128, "batch_size": 64, "n_epochs": 1})
     return out
 
@@ -57,7 +58,8 @@ def test_train_writes_the_safe_format_and_it_acts_as_the_sb3_model(run):
     assert getattr(safe, "safe_format", False) and safe.train_config["env_name"] == "tracking"
     pickled = load_policy(run / "model.zip", allow_pickle=True)
     obs = np.random.default_rng(0).normal(0.0, 2.0, (256,) + safe.observation_space.shape).astype(np.float32)
-    assert np.array_equal(safe.predict(obs, deterministic=True)[0], pickled.predict(obs, deterministic=True)[0])
+    assert np.array_equal(safe.predict(obs, deterministic=True)[0],
+                          pickled.predict(obs, deterministic=True)[0])
 
 
 def test_an_sb3_zip_needs_allow_pickle(tmp_path, run):
@@ -131,7 +133,8 @@ def test_a_payload_in_the_safe_files_runs_nothing(tmp_path, capsys, run):
     marker = tmp_path / "marker"
     with (folder / WEIGHTS_FILE).open("wb") as f:
         pickle.dump(Payload(marker), f)
-    code = cli.main(["evaluate", str(folder), "--episodes", "1", "--allow-pickle", "--out", str(tmp_path / "e.json")])
+    code = cli.main(["evaluate", str(folder), "--episodes", "1", "--allow-pickle", "--out",
+                     str(tmp_path / "e.json")])
     err = capsys.readouterr().err
     assert code == 2 and "not a tensor file" in err and not marker.exists()
     other = _copy(run, tmp_path, "other")
@@ -168,7 +171,8 @@ def test_broken_safe_files_are_one_line(tmp_path, run, fault, words):
         weights["action_net.bias"] = torch.zeros(5)
         torch.save(weights, folder / WEIGHTS_FILE)
     elif fault == "stats wrong shape":
-        np.savez(folder / STATS_FILE, mean=np.zeros(3), var=np.ones(3), clip_obs=np.float64(10), epsilon=np.float64(1e-8))
+        np.savez(folder / STATS_FILE, mean=np.zeros(3), var=np.ones(3), clip_obs=np.float64(10),
+                 epsilon=np.float64(1e-8))
     elif fault == "stats missing":
         (folder / STATS_FILE).unlink()
     else:

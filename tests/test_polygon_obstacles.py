@@ -14,8 +14,14 @@ import pytest
 
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
-from formation_mj.physics.polygons import (check_polygon, convex_pieces, disc_polygon_gap,
-                                           is_convex, point_in_polygon, signed_area)
+from formation_mj.physics.polygons import (
+    check_polygon,
+    convex_pieces,
+    disc_polygon_gap,
+    is_convex,
+    point_in_polygon,
+    signed_area,
+)
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.scene import OBSTACLE_GROUP, build_scene
 from formation_mj.physics.world import Obstacle, RobotPlacement, check_obstacle
@@ -138,7 +144,8 @@ def test_a_star_is_decomposed_into_few_convex_pieces():
 
 
 def test_scene_builds_a_mesh_prism_per_convex_piece_in_the_obstacle_group():
-    obstacles = [Obstacle("polygon", (0.2,), 1.0, 0.0, 0.5, U), Obstacle("polygon", (0.1,), -1.0, 1.0, 0.0, HEX),
+    obstacles = [Obstacle("polygon", (0.2,), 1.0, 0.0, 0.5, U),
+                 Obstacle("polygon", (0.1,), -1.0, 1.0, 0.0, HEX),
                  Obstacle("box", (0.1, 0.1, 0.1), 3.0, 3.0)]
     scene = build_scene([RobotPlacement(BURGER)], obstacles=obstacles)
     m = scene.model

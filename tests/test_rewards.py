@@ -102,7 +102,8 @@ def test_tracking_reward_pays_for_staying_and_never_for_leaving():
     total, steps = 0.0, 0
     while True:
         obs, reward, term, trunc, info = env.step(policy.act(obs, info))
-        assert reward >= -1e-12 and reward == pytest.approx(sum(v for k, v in info.items() if k.startswith("reward_")))
+        assert reward >= -1e-12 and reward == pytest.approx(sum(v for k, v in info.items()
+                                                                if k.startswith("reward_")))
         total += reward
         steps += 1
         if term or trunc:
@@ -145,7 +146,8 @@ def test_10ms_physics_gives_the_5ms_result(preset):
         episode = result["per_episode"][0]
         records = episode["records"]
         motor = transport_v0.parallel_env().robot.motor
-        power = motor.electrical_power(records["voltage"], records["wheel_speed"], 0.5 if "saturated" in preset else 1.0)
+        power = motor.electrical_power(records["voltage"], records["wheel_speed"],
+                                       0.5 if "saturated" in preset else 1.0)
         results.append((episode["metrics"]["rms_error"], float(power.sum() * 0.1), episode["end"]))
     (rms5, energy5, end5), (rms10, energy10, end10) = results
     assert end5 == end10 == "truncated"

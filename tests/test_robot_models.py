@@ -14,10 +14,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from formation_mj.physics.world import RobotPlacement
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.robots import ASSETS_DIR, ROBOTS, RobotSpec
 from formation_mj.physics.scene import build_scene, robot_prefix
+from formation_mj.physics.world import RobotPlacement
 
 TOL = 1e-6
 NON_ROBOT_FOLDERS = {"arenas", "params", "payloads", "policies"}
@@ -127,7 +127,7 @@ def test_robot_file_has_no_sensors_and_runs_carry_only_the_ones_they_read(robot)
 
 def test_robot_file_has_no_option_and_scene_includes_floor(robot):
     text = xml_without_comments(robot.xml_path)
-    assert re.search(r'<mujoco\s+model="%s"' % re.escape(robot.name), text)
+    assert re.search(rf'<mujoco\s+model="{re.escape(robot.name)}"', text)
     assert "<option" not in text, "physics options belong in assets/arenas/floor.xml"
     includes = re.findall(r'<include\s+file="([^"]+)"', xml_without_comments(scene_path(robot.name)))
     assert includes == ["../arenas/floor.xml", f"{robot.name}.xml"]
@@ -240,7 +240,8 @@ def test_body_radius_contains_the_footprint(robot):
         size = model.geom_size[g]
         half = {mujoco.mjtGeom.mjGEOM_BOX: size,
                 mujoco.mjtGeom.mjGEOM_SPHERE: np.full(3, size[0]),
-                mujoco.mjtGeom.mjGEOM_CYLINDER: np.array([size[0], size[0], size[1]])}[mujoco.mjtGeom(int(model.geom_type[g]))]
+                mujoco.mjtGeom.mjGEOM_CYLINDER: np.array([size[0], size[0], size[1]]),
+                }[mujoco.mjtGeom(int(model.geom_type[g]))]
         corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * half
         points = data.geom_xpos[g] + corners @ data.geom_xmat[g].reshape(3, 3).T
         reach = max(reach, float(np.hypot(points[:, 0], points[:, 1]).max()))
@@ -303,7 +304,8 @@ def test_scene_steps_without_warning_and_stays_upright(robot, drive):
     elif drive == "full":
         # Positive voltage drives forward; without load the speed approaches r * omega_0.
         ratio = linvel[0] / robot.motor_speed_limit
-        assert 0.9 < ratio < 1.001, f"{robot.name}: {linvel[0]:.3f} m/s vs r*omega_0 {robot.motor_speed_limit:.3f}"
+        assert 0.9 < ratio < 1.001, (f"{robot.name}: {linvel[0]:.3f} m/s vs r*omega_0 "
+                                     f"{robot.motor_speed_limit:.3f}")
         assert abs(data.qpos[1]) < 0.01 and abs(yaw_rate) < 1e-2, "a straight run stays straight"
     else:
         # Right wheel forward, left backward: counter-clockwise at about 2 r omega_0 / L.

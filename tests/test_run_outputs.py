@@ -14,13 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DivergesAt
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
-
-from conftest import DivergesAt
 
 REPO = Path(__file__).resolve().parent.parent
 ENVS = REPO / "envs"

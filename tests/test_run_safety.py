@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DivergesAt
 
-from formation_mj.control.controllers.base import ControlOutput, Controller
+from formation_mj.control.controllers.base import Controller, ControlOutput
 from formation_mj.control.sensing import EncoderSpec
 from formation_mj.errors import ConfigError
 from formation_mj.physics.kinematic_backend import KinematicSimulator
@@ -28,8 +29,6 @@ from formation_mj.pipeline.plots import xy_figure
 from formation_mj.pipeline.recorder import CHUNK_ROWS, CollisionLog, Recorder
 from formation_mj.pipeline.runner import _significant, record_bytes, run
 from formation_mj.pipeline.scenario import load_scenario
-
-from conftest import DivergesAt
 
 REPO = Path(__file__).resolve().parent.parent
 ENVS = REPO / "envs"
@@ -424,12 +423,14 @@ def test_a_symlinked_out_writes_into_the_folder_it_links_to(tmp_path, capsys):
     folder.mkdir()
     link = tmp_path / "link"
     link.symlink_to(folder)
-    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(link), "--no-progress"])
+    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(link),
+                     "--no-progress"])
     assert code == 0 and link.is_symlink() and (folder / "metrics.json").is_file()
     dangling = tmp_path / "dangling"
     dangling.symlink_to(tmp_path / "nowhere")
     capsys.readouterr()
-    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(dangling), "--no-progress"])
+    code = cli.main(["run", "s000_ex1_ellipse", "--backend", "kinematic", "--out", str(dangling),
+                     "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2 and "is a symbolic link to" in err and "not a folder" in err
     assert not (tmp_path / "nowhere").exists()

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from formation_mj.control.controllers import CONTROLLERS, Observation, SaturatedTracking, make_controller
-from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.formation import CircularFormation, make_formation
-from formation_mj.physics.robots import ROBOTS
 from formation_mj.control.trajectories import Circle, Ellipse
+from formation_mj.errors import ConfigError
+from formation_mj.physics.robots import ROBOTS
 
 SMALL = ROBOTS["s000_small"]
 

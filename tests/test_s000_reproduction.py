@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.physics.world import RobotPlacement
 from formation_mj.control.controllers import Observation, SaturatedTracking
 from formation_mj.control.formation import CircularFormation
+from formation_mj.control.trajectories import Circle, Ellipse
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.physics.robots import ROBOTS
-from formation_mj.control.trajectories import Circle, Ellipse
+from formation_mj.physics.world import RobotPlacement
 
 SMALL = ROBOTS["s000_small"]
 TAU = 0.01

@@ -20,8 +20,8 @@ import pytest
 from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
 from formation_mj.control.controllers.s001_lpsi import l_psi, lpsi_law
 from formation_mj.control.controllers.s001_psd_avoid import PSDAvoidance, emergency_stop, switches
-from formation_mj.errors import ConfigError
 from formation_mj.control.leaders import make_leader
+from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import scenario_from_dict
@@ -234,6 +234,7 @@ def test_registry_table_and_missing_ranges():
 
 # --- scenarios, kinematic backend -------------------------------------------------------------
 
+@pytest.mark.slow
 def test_wall_keeps_the_minimum_distance_and_the_formation_returns():
     data = _toml("s001_avoid_wall")
     rec = _run(data)

@@ -15,13 +15,12 @@ import pytest
 
 from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
 from formation_mj.control.controllers.s001_cascade import CascadeFormation, slow_rate
-from formation_mj.maths import wrap_angle as wrap
 from formation_mj.control.controllers.s001_ll import desired_point, ll_law, ll_law_paper
-from formation_mj.control.controllers.s001_lpsi import (l_psi, lpsi_law, lpsi_law_paper, offset_point,
-                                                theorem2)
+from formation_mj.control.controllers.s001_lpsi import l_psi, lpsi_law, lpsi_law_paper, offset_point, theorem2
+from formation_mj.control.leaders import LeaderMotion, VirtualRobot, integrate_unicycle, make_leader
 from formation_mj.errors import ConfigError
 from formation_mj.maths import rk4_unicycle
-from formation_mj.control.leaders import LeaderMotion, VirtualRobot, integrate_unicycle, make_leader
+from formation_mj.maths import wrap_angle as wrap
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario, scenario_from_dict
@@ -136,6 +135,7 @@ def test_cascade_law_is_4_3_on_the_errors_4_5():
     assert ctrl.leaders_of(1) == ()
 
 
+@pytest.mark.slow
 def test_cascade_triangle_errors_vanish_and_the_triangle_forms():
     rec = _run(_toml("s001_cascade_triangle"))
     t, pose = rec["t"], rec["pose"]
@@ -162,7 +162,8 @@ def test_cascade_feasibility_reports_4_4_and_fails_on_a_straight_line():
     bad = CascadeFormation(make_leader(CASCADE["leader"], pose="required").motion, [0, -2, 0],
                            CASCADE["offsets"], c1=-1.0)
     assert not bad.feasibility()["seed 001 (4.3) c1"].holds
-    assert slow_rate(0.1, 0.05) == pytest.approx(0.05) and slow_rate(1.0, 0.05) == pytest.approx(0.0025, rel=0.01)
+    assert (slow_rate(0.1, 0.05) == pytest.approx(0.05)
+            and slow_rate(1.0, 0.05) == pytest.approx(0.0025, rel=0.01))
 
 
 def test_cascade_table_is_strict():
@@ -197,7 +198,8 @@ def test_psi_is_the_signed_bearing_of_the_offset_point():
 def test_lpsi_law_equals_4_9_4_10_and_gives_4_11():
     rng = np.random.default_rng(1)
     for _ in range(50):
-        leader = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3), rng.uniform(0, 0.3), rng.uniform(-1, 1)])
+        leader = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3), rng.uniform(0, 0.3),
+                           rng.uniform(-1, 1)])
         follower = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3)])
         c, l_d, psi_d = 0.1, 0.3, math.radians(rng.uniform(0, 360))
         l, psi = l_psi(leader[:3], follower, c)
@@ -232,7 +234,8 @@ def test_lpsi_two_followers_reach_0_3_m_at_210_and_150_degrees():
     for f, psi_d in ((1, 210.0), (2, 150.0)):
         b1, b2 = theorem2(0.1, 0.1, 0.3, math.radians(psi_d), 0.1)
         expected = math.radians(psi_d) - b2 + math.acos(0.1 / b1)
-        assert expected == pytest.approx(ctrl.steady_heading_offsets(0.1, 0.1, 0.3, math.radians(psi_d))[1] % (2 * math.pi))
+        assert expected == pytest.approx(ctrl.steady_heading_offsets(0.1, 0.1, 0.3, math.radians(psi_d))[1]
+                                         % (2 * math.pi))
         got = rec["pose"][-1, f, 2] - rec["pose"][-1, 0, 2]
         assert abs(math.remainder(got - expected, 2 * math.pi)) < 1e-6
 
@@ -266,7 +269,8 @@ def test_lpsi_line_arc_keeps_the_formation_through_the_arc():
     end = t >= 25.0
     assert np.max(np.abs(l[(t >= 8.0) & (t < 10.0), 1:] - 0.3)) < 5e-3
     assert np.max(np.abs(l[arc, 1:] - 0.3)) < 3e-3  # measured 2.4 mm
-    assert np.max(_angle_err_deg(psi[arc, 1], 150.0)) < 1.5 and np.max(_angle_err_deg(psi[arc, 2], 210.0)) < 1.5
+    assert (np.max(_angle_err_deg(psi[arc, 1], 150.0)) < 1.5
+            and np.max(_angle_err_deg(psi[arc, 2], 210.0)) < 1.5)
     assert np.max(np.abs(l[end, 1:] - 0.3)) < 5e-4
     # the leader ends 1 m along and 0.5 m to the left, turned by 180°
     np.testing.assert_allclose(rec["pose"][-1, 0, :2], [1.0, 0.5], atol=6e-3)
@@ -391,7 +395,8 @@ def test_ll_leaders_feasibility_and_table():
     assert report.ok and report["seed 001 §4.3.1 triangle"].lhs == pytest.approx(-0.3)
     curve = dict(s.controller_table, leader={"kind": "unicycle", "v": 0.1, "omega": 0.1})
     assert not make_controller(curve, None, None, s.robots).feasibility()["seed 001 Theorem 4 omega"].holds
-    for bad, field in (({"leaders": [0, 2]}, "controller.leaders"), ({"l_d": [0.05, 0.4]}, "controller.l_d[0]"),
+    for bad, field in (({"leaders": [0, 2]}, "controller.leaders"),
+                       ({"l_d": [0.05, 0.4]}, "controller.l_d[0]"),
                        ({"extra": 1}, "controller.extra")):
         with pytest.raises(ConfigError) as err:
             make_controller(dict(s.controller_table, **bad), None, None, s.robots)

@@ -69,6 +69,7 @@ def test_lpsi_on_a_curving_leader_tolerates_80_percent_loss_and_fails_at_90(seed
     assert rms[0.9] > 0.4  # beyond 80 %: the formation is lost
 
 
+@pytest.mark.slow
 def test_more_loss_slows_the_ll_formation():
     """Mean length error over the first 20 s, averaged over 4 seeds (measured: 0 % 0.021 m,
     25 % 0.021, 50 % 0.027, 75 % 1.5)."""
@@ -85,13 +86,15 @@ def test_more_loss_slows_the_ll_formation():
     assert mean_error[0.75] > 10 * mean_error[0.5]
 
 
+@pytest.mark.slow
 def test_missing_ticks_ruin_the_lpsi_formation_that_exact_encoders_keep():
     """Seed 001 Fig. 4.7: 10 % of the samples lose 1 tick (left) and 2 ticks (right). Measured
     with 1024 ticks per revolution: worst true place error over the last half 0.0008 m with
     exact encoders, 0.13 m with missing ticks (and growing), 0 on the truth."""
     exact = run(scenario("s001_lpsi", {"encoders": {"ticks_per_rev": 1024}}), progress=False, verbose=False)
     faulty = run(scenario("s001_lpsi", {"encoders": {"ticks_per_rev": 1024, "missing_rate": [0.1, 0.1],
-                                                      "missing_size": [1, 2]}}), progress=False, verbose=False)
+                                                      "missing_size": [1, 2]}}),
+                 progress=False, verbose=False)
     truth = run(scenario("s001_lpsi", {}), progress=False, verbose=False)
     t = truth.records["t"]
     late = t >= t[-1] / 2

@@ -8,13 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.physics.world import RobotPlacement
 from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
-from formation_mj.control.controllers.s002_consolini import (ConsoliniLeaderFollower, follower_curvature,
-                                                     k_bar, k_bar_exact)
+from formation_mj.control.controllers.s002_consolini import (
+    ConsoliniLeaderFollower,
+    follower_curvature,
+    k_bar,
+    k_bar_exact,
+)
 from formation_mj.errors import ConfigError
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.physics.world import RobotPlacement
 
 SMALL = ROBOTS["s000_small"]
 TAU = 0.01
@@ -265,7 +269,7 @@ def test_time_varying_leader_from_a_leader_table():
     sim = KinematicSimulator([RobotPlacement(SMALL, *R0), RobotPlacement(SMALL, *R1)], TAU)
     ctrl.reset(2, TAU)
     worst = 0.0
-    for k in range(1500):
+    for _ in range(1500):
         out = ctrl.compute(Observation(sim.time, sim.robot_poses(), sim.body_velocities()))
         assert 0 < out.cmd[1, 0] <= 4.0 and -2.0 <= out.info["curvature"][1] <= 3.0
         if sim.time > 8.0:

@@ -17,10 +17,17 @@ import numpy as np
 import pytest
 
 from formation_mj.control.controllers import CONTROLLERS, Observation
-from formation_mj.control.controllers.s003_apf_chain import (APFChain, apf_B, apf_dV_dl,
-                                                             apf_gradient, apf_V, chain_law,
-                                                             make_virtual_leader, minimum_speed,
-                                                             wheel_limited)
+from formation_mj.control.controllers.s003_apf_chain import (
+    APFChain,
+    apf_B,
+    apf_dV_dl,
+    apf_gradient,
+    apf_V,
+    chain_law,
+    make_virtual_leader,
+    minimum_speed,
+    wheel_limited,
+)
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario, scenario_from_dict
@@ -142,7 +149,6 @@ def test_assumption_2_freeze_holds_and_refreshes_every_t_u():
     poses = np.array([[3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.5, 0.0]])
     vel = np.array([[0.2, 0.1], [0.0, 0.0], [0.0, 0.0]])
     ctrl.reset(3, dt, Observation(0.0, poses, vel))
-    E0 = None
     for k in range(25):
         p = poses.copy()
         p[0, 0] = 3.0 + 0.02 * k                      # the predecessor moves on

@@ -14,12 +14,26 @@ import pytest
 
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.controllers import CONTROLLERS, Observation, make_controller
-from formation_mj.control.controllers.s004_fov import (AVOIDING, R_SB, R_SF, R_TB, R_TF,
-                                                       RECOVERING, STOPPED, TRACKING, FOVFollower,
-                                                       barrier, barrier_gradient, obstacle_barrier,
-                                                       obstacle_barrier_gradient, path_following,
-                                                       region_of, tracking_bounds, tracking_omega,
-                                                       tracking_u)
+from formation_mj.control.controllers.s004_fov import (
+    AVOIDING,
+    R_SB,
+    R_SF,
+    R_TB,
+    R_TF,
+    RECOVERING,
+    STOPPED,
+    TRACKING,
+    FOVFollower,
+    barrier,
+    barrier_gradient,
+    obstacle_barrier,
+    obstacle_barrier_gradient,
+    path_following,
+    region_of,
+    tracking_bounds,
+    tracking_omega,
+    tracking_u,
+)
 from formation_mj.control.leaders import SmoothTurnMotion, integrate_unicycle, make_leader
 from formation_mj.errors import ConfigError
 from formation_mj.maths import rk4_unicycle, wrap_angle
@@ -492,7 +506,8 @@ def test_table_reading_is_strict():
            ({"followers": [{"follower": 1, "leader": 0, "k_rhoo": 3.0}]}, "controller.followers[0].k_rhoo"),
            ({"followers": [{"follower": 1, "leader": 1}]}, "controller.followers[0].leader"),
            ({"followers": [{"follower": 1, "leader": 0, "k_rho": -1.0}]}, "controller.followers[0].k_rho"),
-           ({"followers": [{"follower": 1, "leader": 2}, {"follower": 2, "leader": 1}]}, "controller.followers"),
+           ({"followers": [{"follower": 1, "leader": 2}, {"follower": 2, "leader": 1}]},
+            "controller.followers"),
            ({"followers": [{"follower": 5, "leader": 0}]}, "controller.followers[0].follower"),
            ({"rho_d": 3.0}, "controller.rho_d"), ({"alpha_d": 0.7}, "controller.alpha_d"),
            ({"leader": {"kind": "sine_turn", "v": 0.2, "amplitude": 0.09}}, "controller.leader.frequency"),

@@ -35,14 +35,20 @@ import numpy as np
 import pytest
 
 from formation_mj.cli import main
-from formation_mj.control.controllers.s004_fov import FOVFollower, STOPPED, TRACKING
+from formation_mj.control.controllers.s004_fov import STOPPED, TRACKING, FOVFollower
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
-from formation_mj.pipeline.time_scale import (check_factor, load_time_scaled, param_multiplier,
-                                              scale_controller, scale_leader, time_exponent,
-                                              time_scale_dict)
+from formation_mj.pipeline.time_scale import (
+    check_factor,
+    load_time_scaled,
+    param_multiplier,
+    scale_controller,
+    scale_leader,
+    time_exponent,
+    time_scale_dict,
+)
 
 ENVS = Path(__file__).resolve().parent.parent / "envs"
 # the time-scale factor per study for MuJoCo (module docstring: why these)

@@ -18,8 +18,13 @@ import pytest
 from formation_mj.cli import main
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
-from formation_mj.pipeline.scenario import (MAX_CONTROL_STEPS, MAX_NAME_LENGTH, MAX_NESTING,
-                                            load_scenario, scenario_from_dict)
+from formation_mj.pipeline.scenario import (
+    MAX_CONTROL_STEPS,
+    MAX_NAME_LENGTH,
+    MAX_NESTING,
+    load_scenario,
+    scenario_from_dict,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 ENVS = REPO / "envs"

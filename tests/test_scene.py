@@ -10,15 +10,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from formation_mj.physics import make_simulator
-from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
-from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
+from formation_mj.physics import make_simulator
+from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
+from formation_mj.physics.scene import build_scene
+from formation_mj.physics.world import Obstacle, PayloadSpec, RobotPlacement
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
-from formation_mj.physics.scene import build_scene
-from formation_mj.physics.mujoco_backend import MujocoSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((ROOT / "envs").glob("*.toml"))
@@ -26,13 +26,14 @@ SCENARIOS = sorted((ROOT / "envs").glob("*.toml"))
 
 def test_mixed_robots_payload_on_chosen_carriers_and_obstacles():
     placements = [RobotPlacement(ROBOTS["burger"], 0.0, 0.0), RobotPlacement(ROBOTS["burger"], 0.0, 0.3),
-                  RobotPlacement(ROBOTS["waffle_pi"], 2.0, 0.0), RobotPlacement(ROBOTS["mtracker"], -2.0, 0.0)]
+                  RobotPlacement(ROBOTS["waffle_pi"], 2.0, 0.0),
+                  RobotPlacement(ROBOTS["mtracker"], -2.0, 0.0)]
     obstacles = [Obstacle("box", (0.1, 0.1, 0.2), 1.0, 1.0), Obstacle("cylinder", (0.1, 0.3), -1.0, 1.0),
                  Obstacle("wall", (1.0, 0.02, 0.25), 0.0, -1.0, np.pi / 4)]
     scene = build_scene(placements, Conditions(floor_friction=0.7, payload_mass=2.0),
                         payload=PayloadSpec((0.3, 0.5, 0.05), carriers=(0, 1)), obstacles=obstacles)
     m = scene.model
-    for i, spec in enumerate(placements):
+    for i, _spec in enumerate(placements):
         assert m.actuator(f"robot_{i}/left_wheel_motor").id >= 0
         assert m.body(f"robot_{i}/top_plate").id >= 0
     assert m.geom("floor").friction[0] == pytest.approx(0.7)

@@ -22,7 +22,8 @@ SEEDS = {"ppo_transport_nominal": 3, "ppo_transport_randomized": 3, "ppo_follow_
 def _curve(folder):
     with (folder / "learning_curve.csv").open() as f:
         rows = list(csv.DictReader(f))
-    return (np.array([float(r["timesteps"]) for r in rows]), np.array([float(r["mean_return"]) for r in rows]),
+    return (np.array([float(r["timesteps"]) for r in rows]),
+            np.array([float(r["mean_return"]) for r in rows]),
             np.array([float(r["mean_length"]) for r in rows]))
 
 
@@ -44,7 +45,8 @@ def test_each_shipped_family_has_its_seeds_in_the_safe_format(name):
         assert manifest["wall_time_s"] > 0
         assert set(manifest["versions"]) >= {"mujoco", "stable_baselines3", "torch"}
         steps, returns, lengths = _curve(folder)
-        assert steps[-1] >= 0.99 * manifest["config"]["total_timesteps"] and np.all(np.diff(steps) > 0)  # to the end, last rollout logged
+        # to the end, last rollout logged
+        assert steps[-1] >= 0.99 * manifest["config"]["total_timesteps"] and np.all(np.diff(steps) > 0)
         last = slice(-max(len(steps) // 10, 1), None)
         assert returns[last].mean() > returns[:3].mean() + 50.0  # it learnt
         assert manifest["final_mean_return"] == pytest.approx(returns[last].mean(), rel=0.01)
@@ -83,7 +85,8 @@ def test_the_nominal_family_meets_the_targets_on_the_nominal_cell():
     rms, energy, saturated = np.array(rms), np.array(energy), np.array(saturated)
     meets = (rms <= 0.05) & (energy <= 3.0 * controller_energy) & (saturated <= 0.3)
     assert meets.sum() >= 3, (rms, energy, controller_energy, saturated)
-    assert np.median(rms) <= 0.05 and np.median(energy) <= 3.0 * controller_energy and np.median(saturated) <= 0.3
+    assert (np.median(rms) <= 0.05 and np.median(energy) <= 3.0 * controller_energy
+            and np.median(saturated) <= 0.3)
     assert rms.max() < controller["metrics"]["rms_error"]  # even the bang-bang seed beats the paper's lag
 
 

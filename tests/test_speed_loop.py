@@ -13,14 +13,13 @@ import pickle
 import mujoco
 import numpy as np
 import pytest
+from conftest import load_benchmark
 
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.mujoco_backend import MujocoSimulator
 from formation_mj.physics.robots import ROBOTS
 from formation_mj.physics.world import RobotPlacement
-
-from conftest import load_benchmark
 
 BURGER = ROBOTS["burger"]
 
@@ -162,8 +161,8 @@ def test_begin_step_mj_step_end_step_is_step_bit_for_bit():
 
 # --- the discrete loop -------------------------------------------------------------------
 def test_discrete_loop_still_runs_at_its_rate(monkeypatch):
-    sim = MujocoSimulator([RobotPlacement(BURGER)], 0.01, Conditions(speed_loop="discrete", speed_loop_rate=500.0,
-                                                                      physics_timestep=0.001))
+    sim = MujocoSimulator([RobotPlacement(BURGER)], 0.01,
+                          Conditions(speed_loop="discrete", speed_loop_rate=500.0, physics_timestep=0.001))
     counter = CountingStep()
     monkeypatch.setattr(mujoco, "mj_step", counter)
     assert not sim.single_call
@@ -195,8 +194,8 @@ def test_saturation_and_voltages_are_reported(speed_loop):
         sim.step(np.array([[0.15, 0.0]]))
     assert not sim.motor_saturated().any()
     # at steady speed the voltage is about the back-EMF K·ω plus the little torque the drag needs
-    assert sim.motor_voltages()[0] == pytest.approx([BURGER.motor.motor_constant * 0.15 / BURGER.wheel_radius] * 2,
-                                                    rel=0.03)
+    assert sim.motor_voltages()[0] == pytest.approx(
+        [BURGER.motor.motor_constant * 0.15 / BURGER.wheel_radius] * 2, rel=0.03)
     for _ in range(100):  # 0.22 m/s is beyond what 11.1 V allows
         sim.step(np.array([[0.22, 0.0]]))
     assert sim.motor_saturated().all()

@@ -120,6 +120,7 @@ def _rows(values, successes=None, seeds=None):
     return rows
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("families", [False, True])
 def test_equal_policies_get_no_mark_in_at_least_95_percent_of_cells(families):
     """Three equal policies (two learned, one analytical: three comparisons a cell), common
@@ -171,7 +172,8 @@ def test_a_clearly_better_policy_is_marked():
 def test_holm_adjustment():
     assert stats.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     adjusted = stats.holm([0.2, math.nan, 0.01])
-    assert adjusted[0] == pytest.approx(0.2) and math.isnan(adjusted[1]) and adjusted[2] == pytest.approx(0.02)
+    assert (adjusted[0] == pytest.approx(0.2) and math.isnan(adjusted[1])
+            and adjusted[2] == pytest.approx(0.02))
 
 
 def test_wilson_and_mcnemar_edges():

@@ -9,7 +9,6 @@ import functools
 
 import numpy as np
 import pytest
-
 import supersuit  # the rl extra installs it
 
 from formation_mj.envs import transport_v0  # noqa: E402

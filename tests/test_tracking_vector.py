@@ -27,7 +27,8 @@ SHORT = {"max_distance": 0.4, "max_episode_steps": 30}  # episodes end within th
 
 
 def make_vec(num_envs, **kwargs):
-    return gymnasium.make_vec(TRACKING_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    return gymnasium.make_vec(TRACKING_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                              **kwargs)
 
 
 def assert_same(a, b, where):
@@ -79,7 +80,7 @@ def test_the_vector_env_passes_vector_api_checks():
     vec = make_vec(3, backend="kinematic", **SHORT)
     obs, info = vec.reset(seed=0)
     assert vec.observation_space.contains(obs) and isinstance(info, dict)
-    for k in range(40):
+    for _ in range(40):
         obs, rewards, terminated, truncated, info = vec.step(vec.action_space.sample())
         assert vec.observation_space.contains(obs)
         assert rewards.shape == (3,) and rewards.dtype == np.float64
@@ -96,7 +97,7 @@ def test_the_vector_env_passes_vector_api_checks():
         gymnasium.wrappers.vector.NormalizeObservation(make_vec(3, backend="kinematic", **SHORT)))
     wrapped.reset(seed=0)
     episodes = 0
-    for k in range(70):
+    for _ in range(70):
         _, _, terminated, truncated, info = wrapped.step(np.tile([1.0, 0.0], (3, 1)))
         episodes += int(info.get("_episode", np.zeros(3, bool)).sum())
     assert episodes >= 3  # full speed away from the reference: every copy ended at least once
@@ -109,7 +110,8 @@ def _compare_with_sync(kwargs, mode=AutoresetMode.NEXT_STEP, steps=75, seed=11, 
     seeded s + b, reset without a seed when it ends: the single env's generator goes on) with
     the same actions; every result must be equal. Returns (terminations, truncations)."""
     vec = make_vec(n, autoreset_mode=mode.value, **kwargs)
-    ref = SyncVectorEnv([lambda: gymnasium.make(TRACKING_ID, **kwargs) for _ in range(n)], autoreset_mode=mode)
+    ref = SyncVectorEnv([lambda: gymnasium.make(TRACKING_ID, **kwargs) for _ in range(n)],
+                        autoreset_mode=mode)
     assert_same(vec.reset(seed=seed), ref.reset(seed=seed), "reset")
     ends = np.zeros(2, int)
     table = actions_table(steps, n)
@@ -141,7 +143,8 @@ def test_mujoco_copies_are_the_single_env_bit_for_bit(conditions):
 
 @pytest.mark.parametrize("backend", ["kinematic", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_same_step_autoreset_is_the_single_env_bit_for_bit(backend):
-    terminated, truncated = _compare_with_sync({"backend": backend, **SHORT, **NOISY}, AutoresetMode.SAME_STEP)
+    terminated, truncated = _compare_with_sync({"backend": backend, **SHORT, **NOISY},
+                                               AutoresetMode.SAME_STEP)
     assert terminated >= 2 and truncated >= 2
 
 
@@ -210,8 +213,8 @@ def test_a_diverged_copy_terminates_alone_and_comes_back():
 SCRIPT = textwrap.dedent("""
     import hashlib, sys, numpy as np, gymnasium, formation_mj
     vec = gymnasium.make_vec("formation_mj/Tracking-v0", num_envs=3, vectorization_mode="vector_entry_point",
-                             backend=sys.argv[1], max_distance=0.5, max_episode_steps=30,
-                             preset="slippery", randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.4)})
+                             backend=sys.argv[1], max_distance=0.5, max_episode_steps=30, preset="slippery",
+                             randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.4)})
     digest = hashlib.sha256(vec.reset(seed=123)[0].tobytes())
     rng = np.random.default_rng(5)
     for _ in range(60):

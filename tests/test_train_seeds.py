@@ -21,6 +21,7 @@ def _fingerprint(folder):
     return (folder / "learning_curve.csv").read_text(), policy.predict(obs, deterministic=True)[0]
 
 
+@pytest.mark.slow
 def test_seeds_in_this_process_and_on_processes_are_the_same_runs(tmp_path):
     local = train_seeds("transport", 400, tmp_path / "local", [0, 1], **QUICK)
     spawned = train_seeds("transport", 400, tmp_path / "spawned", [0, 1], parallel=2, **QUICK)
@@ -32,7 +33,8 @@ def test_seeds_in_this_process_and_on_processes_are_the_same_runs(tmp_path):
     assert not np.array_equal(_fingerprint(tmp_path / "local" / "seed_0")[1],
                               _fingerprint(tmp_path / "local" / "seed_1")[1])
     summary = json.loads((tmp_path / "local" / "seeds.json").read_text())
-    assert [r["timesteps"] for r in summary] == [r["timesteps"] for r in local] and summary[0]["timesteps"] >= 400
+    assert ([r["timesteps"] for r in summary] == [r["timesteps"] for r in local]
+            and summary[0]["timesteps"] >= 400)
 
 
 @pytest.mark.slow

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.errors import ConfigError
 from formation_mj.control.trajectories import Circle, Ellipse, Trajectory, make_reference
+from formation_mj.errors import ConfigError
 
 TRAJECTORIES = [
     Ellipse((0.0, 0.0), (10.0, 6.0), 200.0),  # seed 000 Example 1

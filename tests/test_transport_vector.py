@@ -44,7 +44,8 @@ def assert_copies_equal_singles(kwargs, n_envs=3, steps=30, seed=7, threads=1):
             last = info["final_observation"][b] if done else obs[b]
             assert np.array_equal(last, _rows(o, agents))
             assert np.array_equal(rewards[b], _rows(r, agents))
-            assert np.array_equal(terms[b], _rows(te, agents)) and np.array_equal(truncs[b], _rows(tr, agents))
+            assert (np.array_equal(terms[b], _rows(te, agents))
+                    and np.array_equal(truncs[b], _rows(tr, agents)))
             for key in INFO_ARRAYS:
                 assert info[key][b] == inf["robot_0"][key], key
             for key in ("place_error", "action_clipped", "packet_lost"):
@@ -143,9 +144,10 @@ def test_bad_arguments_and_actions_are_refused():
 def test_sb3_adapter_matches_the_process_adapter():
     """BatchedVecEnv (batched copies) and ParallelVecEnv (parallel_env copies) give PPO the
     same observations, rewards, dones and terminal observations."""
+    import functools
+
     from formation_mj.rl.training import make_transport_env
     from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
-    import functools
 
     kwargs = dict(max_cycles=6, **RANDOMIZED)
     batched = BatchedVecEnv(transport_v0.vector_env(num_envs=2, **kwargs))
@@ -171,7 +173,8 @@ def test_sb3_adapter_matches_the_process_adapter():
 SCRIPT = """
 import hashlib, numpy as np
 from formation_mj.envs import transport_v0
-venv = transport_v0.vector_env(num_envs=3, backend="kinematic", max_cycles=5, randomize={"sensor_noise": (0, 0.1)})
+venv = transport_v0.vector_env(num_envs=3, backend="kinematic", max_cycles=5,
+                               randomize={"sensor_noise": (0, 0.1)})
 h = hashlib.sha256(venv.reset(seed=5)[0].tobytes())
 rng = np.random.default_rng(0)
 for _ in range(12):

@@ -31,9 +31,9 @@ import pytest
 
 pytest.importorskip("mujoco_warp")
 
-from formation_mj.physics.conditions import Conditions  # noqa: E402
-
 from conftest import load_benchmark  # noqa: E402
+
+from formation_mj.physics.conditions import Conditions  # noqa: E402
 
 # [m] (median over worlds, max), see the module docstring
 BOUNDS = {"discrete": (1e-5, 1e-4), "physics": (None, 1e-3), None: (None, 1e-3)}
@@ -63,4 +63,5 @@ def test_warp_cpu_matches_cpu_mujoco(speed_loop):
                           for w in range(NWORLD)])
     if median_bound is not None:
         assert np.median(per_world) < median_bound, f"median difference {np.median(per_world):.2e} m"
-    assert per_world.max() < max_bound, f"Warp (CPU) vs CPU MuJoCo: {per_world.max():.2e} m after {NSTEP} steps"
+    assert per_world.max() < max_bound, (f"Warp (CPU) vs CPU MuJoCo: {per_world.max():.2e} m "
+                                         f"after {NSTEP} steps")

@@ -3,7 +3,7 @@
   file for every number and its source. Frame: origin on the floor midway between the
   wheel contact points, x forward, z up.
   The motors here use the nominal values; formation_mj.scene rewrites them from
-  formation_mj/robots.py (with the voltage and torque scale of the run's conditions).
+  formation_mj/physics/robots.py (with the voltage and torque scale of the run's conditions).
 -->
 <mujoco model="burger">
   <compiler angle="radian" autolimits="true"/>

@@ -7,7 +7,7 @@
   the axle near the middle. Frame: origin on the floor midway between the wheel contact
   points, x forward, z up.
   The motors here use the nominal values; formation_mj.scene rewrites them from
-  formation_mj/robots.py (with the voltage and torque scale of the run's conditions).
+  formation_mj/physics/robots.py (with the voltage and torque scale of the run's conditions).
 -->
 <mujoco model="mtracker">
   <compiler angle="radian" autolimits="true"/>

@@ -6,7 +6,7 @@
   over its front edge when a full-speed command reverses). Frame: origin on the floor midway
   between the wheel contact points, x forward, z up.
   The motors here use the nominal values; formation_mj.scene rewrites them from
-  formation_mj/robots.py (with the voltage and torque scale of the run's conditions).
+  formation_mj/physics/robots.py (with the voltage and torque scale of the run's conditions).
 -->
 <mujoco model="s000_small">
   <compiler angle="radian" autolimits="true"/>

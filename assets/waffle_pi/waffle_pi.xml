@@ -4,7 +4,7 @@
   on the floor midway between the wheel contact points, x forward, z up. The drive wheels
   are near the front, the two ball castors at the rear.
   The motors here use the nominal values; formation_mj.scene rewrites them from
-  formation_mj/robots.py (with the voltage and torque scale of the run's conditions).
+  formation_mj/physics/robots.py (with the voltage and torque scale of the run's conditions).
 -->
 <mujoco model="waffle_pi">
   <compiler angle="radian" autolimits="true"/>

@@ -48,8 +48,9 @@ arrays of length N (one row per robot; a robot that watches nobody has ``target`
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -91,7 +92,7 @@ class CameraSpec:
     noise_alpha: float = 0.0
     dropout: float = 0.0
 
-    def validate(self, field: str = "camera") -> "CameraSpec":
+    def validate(self, field: str = "camera") -> CameraSpec:
         """This spec if every value is in range, else `ConfigError` naming
         ``<field>.<name>``: 0 <= rho_min < rho_max <= 100 m, -π <= alpha_min < 0 < alpha_max
         <= π rad, obstacle_range in (0, 100] m, rate in (0, 1e4] Hz or None, noise_rho in
@@ -121,7 +122,7 @@ class CameraSpec:
                               label=f"the camera period 1/{self.rate:g} s")
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], field: str = "sensors.camera") -> "CameraSpec":
+    def from_mapping(cls, table: Mapping[str, Any], field: str = "sensors.camera") -> CameraSpec:
         """A validated spec from a scenario's ``[sensors.camera]`` table (strict keys
         `CAMERA_KEYS`, defaults for those left out); `ConfigError` naming
         ``<field>.<key>``."""

@@ -42,7 +42,7 @@ class Condition:
 
     @classmethod
     def check(cls, name: str, equation: str, lhs: float, relation: str, rhs: float,
-              note: str = "") -> "Condition":
+              note: str = "") -> Condition:
         """Evaluate ``lhs relation rhs`` and build the condition."""
         if relation not in _RELATIONS:
             raise ValueError(f"relation must be one of {list(_RELATIONS)}")

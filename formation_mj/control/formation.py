@@ -30,7 +30,8 @@ leader is modelled using (1)", starts at [x_d(0), y_d(0), 1.57], and that the co
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

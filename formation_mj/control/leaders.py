@@ -50,8 +50,9 @@ every breakpoint, so the pose at any t is exact (no step-size error, no drift).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -15,8 +15,9 @@ All randomness comes from the generator passed in (the run's seed).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,6 @@ from formation_mj.errors import ConfigError
 from formation_mj.maths import TWO_PI, whole_multiple, wrap_angle
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.validation import check_keys, check_number
-
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ class Effects:
                               "the controller period", minimum=0)
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], field_name: str = "effects") -> "Effects":
+    def from_mapping(cls, table: Mapping[str, Any], field_name: str = "effects") -> Effects:
         check_keys(field_name, table, ("controller_rate", "channel", "encoders"))
         rate = table.get("controller_rate")
         if rate is not None:
@@ -116,15 +116,18 @@ def _encoders(table: Any, field_name: str) -> EncoderSpec:
         raise ConfigError(field_name, f"expected a table, got {table!r}")
     check_keys(field_name, table, ("ticks_per_rev", "noise", "missing_rate", "missing_size"))
     defaults = EncoderSpec()
-    ticks = check_number(f"{field_name}.ticks_per_rev", table.get("ticks_per_rev", defaults.ticks_per_rev), 1, 1e7)
+    ticks = check_number(f"{field_name}.ticks_per_rev",
+                         table.get("ticks_per_rev", defaults.ticks_per_rev), 1, 1e7)
     noise = check_number(f"{field_name}.noise", table.get("noise", defaults.noise), 0, 1e4)
     for name, value in (("ticks_per_rev", ticks), ("noise", noise)):
         if value != int(value):
             raise ConfigError(f"{field_name}.{name}", f"expected a whole number, got {value:g}")
     return EncoderSpec(
         ticks_per_rev=int(ticks), noise=int(noise),
-        missing_rate=_pair(f"{field_name}.missing_rate", table.get("missing_rate", defaults.missing_rate), 0.0, 1.0, False),
-        missing_size=_pair(f"{field_name}.missing_size", table.get("missing_size", defaults.missing_size), 0, 1e4, True))
+        missing_rate=_pair(f"{field_name}.missing_rate", table.get("missing_rate", defaults.missing_rate),
+                           0.0, 1.0, False),
+        missing_size=_pair(f"{field_name}.missing_size", table.get("missing_size", defaults.missing_size),
+                           0, 1e4, True))
 
 
 class Odometry:
@@ -205,7 +208,8 @@ class MessageChannel:
         if arriving is None:
             arrived = np.zeros((self.n, self.n), dtype=bool)
         else:
-            arrived = ~(self.rng.random((self.n, self.n)) < self.loss) if self.loss > 0 else np.ones((self.n, self.n), bool)
+            arrived = (~(self.rng.random((self.n, self.n)) < self.loss) if self.loss > 0
+                       else np.ones((self.n, self.n), bool))
             self.received[arrived] = np.broadcast_to(arriving, (self.n, self.n, 5))[arrived]
         self.received[self._own] = states
         self.fresh = arrived | self._own
@@ -248,7 +252,8 @@ class Perception:
         """(poses [N, 3], velocities [N, 2]) the robots measure of themselves."""
         if self.odometry is not None:
             return self.odometry.pose.copy(), self.odometry.velocity.copy()
-        return np.array(self.sim.robot_poses(), dtype=float), np.array(self.sim.body_velocities(), dtype=float)
+        return (np.array(self.sim.robot_poses(), dtype=float),
+                np.array(self.sim.body_velocities(), dtype=float))
 
     def _states(self) -> np.ndarray:
         poses, velocities = self.measured()

@@ -16,6 +16,7 @@ until an env is made.
 from __future__ import annotations
 
 TRACKING_ID = "formation_mj/Tracking-v0"
+TRACKING_MAX_EPISODE_STEPS = 400  # the TimeLimit the Tracking-v0 id is registered with
 TRANSPORT_ID = "formation_mj/Transport-v0"
 FOLLOW_ID = "formation_mj/Follow-v0"
 
@@ -28,7 +29,7 @@ def register_envs() -> None:
     if TRACKING_ID not in gymnasium.registry:
         gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking:env",
                            vector_entry_point="formation_mj.envs.tracking_vector:TrackingVectorEnv",
-                           max_episode_steps=400)
+                           max_episode_steps=TRACKING_MAX_EPISODE_STEPS)
     try:
         from pettingzoo.env_registry.registration import _get_registry, register
     except ImportError:  # PettingZoo releases before 1.27 have no registry

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -104,13 +105,15 @@ def arguments_table(spec: Sequence[Argument]) -> str:
 
 # Keywords both environments take, with the same meaning.
 CONDITION_ARGUMENTS = [
-    Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}", lambda f, v: check_choice(f, v, PRESETS)),
+    Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}",
+             lambda f, v: check_choice(f, v, PRESETS)),
     Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
     Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
 ]
 W_DIVERGED = Argument("w_diverged", 10.0, "penalty when the physics diverges (the episode then "
                       "terminates)", number_in(0.0, 1e6))
-RENDER_MODE = Argument("render_mode", None, "None, 'rgb_array' or 'human' (needs a display)", check_render_mode)
+RENDER_MODE = Argument("render_mode", None, "None, 'rgb_array' or 'human' (needs a display)",
+                       check_render_mode)
 
 
 # --- what a step costs the robots: energy and action changes ----------------------------------
@@ -137,7 +140,8 @@ def drawn_energy(motor, voltage: np.ndarray, wheel_speed: np.ndarray, torque_sca
     comparison's ``energy`` metric — with a braking motor's negative power counted as 0, so
     that a reward never pays for braking. 0 on the kinematic backend (V = K ω)."""
     scale = np.asarray(torque_scale, dtype=float).reshape(-1, 1, 1)
-    power = motor.electrical_power(np.asarray(voltage, dtype=float), np.asarray(wheel_speed, dtype=float), scale)
+    power = motor.electrical_power(np.asarray(voltage, dtype=float), np.asarray(wheel_speed, dtype=float),
+                                   scale)
     return np.maximum(power, 0.0).sum(axis=-1) * dt
 
 
@@ -345,7 +349,8 @@ def draw_episode(sampler, sim, rng: np.random.Generator):
 ENV_CONDITIONS = Conditions(physics_timestep=0.01)
 
 
-def condition_sampler(params: Mapping[str, Any], env_name: str, base: Conditions | None = None) -> ConditionSampler:
+def condition_sampler(params: Mapping[str, Any], env_name: str,
+                      base: Conditions | None = None) -> ConditionSampler:
     """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords in
     ``params`` on top of ``base`` (default `ENV_CONDITIONS`); a bad value raises
     `ConfigError` naming the env and the keyword."""

@@ -22,7 +22,8 @@ from __future__ import annotations
 import copy
 import functools
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -32,19 +33,37 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.camera import Camera, CameraSpec
 from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.envs.common import (
+    CONDITION_ARGUMENTS,
+    RENDER_MODE,
+    RENDER_MODES,
+    W_DIVERGED,
+    Argument,
+    CommandChannel,
+    FormationEnvBase,
+    ObservationField,
+    ObservationLayout,
+    action_array,
+    action_change,
+    action_rate_argument,
+    arguments_table,
+    check_finite,
+    clip_unit,
+    draw_episode,
+    drawn_energy,
+    energy_argument,
+    integer_in,
+    number_in,
+    numbers_in,
+    table,
+)
 from formation_mj.envs.follow_formations import FAMILIES, FollowFormation
-from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
-                                      Argument, CommandChannel, FormationEnvBase, ObservationField,
-                                      ObservationLayout, action_array, action_change, action_rate_argument,
-                                      arguments_table, check_finite, clip_unit, draw_episode,
-                                      drawn_energy, energy_argument, integer_in, number_in, numbers_in,
-                                      table)
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
+from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.robots import get_robot
-from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.world import Obstacle, RobotPlacement
 from formation_mj.validation import check_choice, check_number
 
@@ -263,7 +282,8 @@ ARGUMENTS = [
     action_rate_argument("mean over the followers"),
     Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
     W_DIVERGED,
-    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
+    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped",
+             number_in(0.0, 3.2, False)),
     RENDER_MODE,
 ]
 
@@ -283,42 +303,60 @@ def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool =
     ``obstacle_bearing``)."""
     s = float(sensing_range)
     second = [
-        ObservationField("leader2_range", 1, 0.0, 5.0, "m", "ll: distance to the other leader, robot k − 1 (0 for follower_0, which has none)"),
-        ObservationField("leader2_bearing", 1, -np.pi, np.pi, "rad", "ll: bearing of the other leader in the own frame"),
+        ObservationField("leader2_range", 1, 0.0, 5.0, "m",
+                         "ll: distance to the other leader, robot k − 1 (0 for follower_0, which has "
+                         "none)"),
+        ObservationField("leader2_bearing", 1, -np.pi, np.pi, "rad",
+                         "ll: bearing of the other leader in the own frame"),
     ] if second_leader else []
     if camera is None:
         sight = [
-            ObservationField("leader_range", 1, 0.0, 5.0, "m", "distance to the predecessor (the robot it follows)"),
-            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "bearing of the predecessor in the own frame"),
+            ObservationField("leader_range", 1, 0.0, 5.0, "m",
+                             "distance to the predecessor (the robot it follows)"),
+            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad",
+                             "bearing of the predecessor in the own frame"),
             *second,
-            ObservationField("leader_heading", 1, -np.pi, np.pi, "rad", "predecessor's heading minus own heading"),
+            ObservationField("leader_heading", 1, -np.pi, np.pi, "rad",
+                             "predecessor's heading minus own heading"),
         ]
-        place = [ObservationField("place_error", 2, -3.0, 3.0, "m", "desired place (the family's, from the predecessor) minus own position")]
+        place = [ObservationField("place_error", 2, -3.0, 3.0, "m",
+                                  "desired place (the family's, from the predecessor) minus own position")]
         obstacle = []
     else:
         sight = [
-            ObservationField("leader_visible", 1, 0.0, 1.0, "-", "camera: 1 while the predecessor is detected"),
-            ObservationField("leader_range", 1, 0.0, camera.rho_max, "m", "camera: ρ of the predecessor (0 while not visible)"),
-            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad", "camera: α of the predecessor (0 while not visible)"),
+            ObservationField("leader_visible", 1, 0.0, 1.0, "-",
+                             "camera: 1 while the predecessor is detected"),
+            ObservationField("leader_range", 1, 0.0, camera.rho_max, "m",
+                             "camera: ρ of the predecessor (0 while not visible)"),
+            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad",
+                             "camera: α of the predecessor (0 while not visible)"),
             *second,
         ]
         place = []
         obstacle = [
-            ObservationField("obstacle_seen", 1, 0.0, 1.0, "-", "camera: 1 when an obstacle point is within the field of view and obstacle_range"),
-            ObservationField("obstacle_distance", 1, 0.0, camera.obstacle_range, "m", "camera: ρ_o of the nearest obstacle point (obstacle_range when none)"),
-            ObservationField("obstacle_bearing", 1, -np.pi, np.pi, "rad", "camera: α_o of that point (0 when none)"),
+            ObservationField("obstacle_seen", 1, 0.0, 1.0, "-",
+                             "camera: 1 when an obstacle point is within the field of view and "
+                             "obstacle_range"),
+            ObservationField("obstacle_distance", 1, 0.0, camera.obstacle_range, "m",
+                             "camera: ρ_o of the nearest obstacle point (obstacle_range when none)"),
+            ObservationField("obstacle_bearing", 1, -np.pi, np.pi, "rad",
+                             "camera: α_o of that point (0 when none)"),
         ]
     return ObservationLayout([
         *sight,
-        ObservationField("leader_v", 1, -1.0, 1.0, "m/s", "predecessor's forward speed, as received over the channel"),
-        ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s", "predecessor's yaw rate, as received over the channel"),
+        ObservationField("leader_v", 1, -1.0, 1.0, "m/s",
+                         "predecessor's forward speed, as received over the channel"),
+        ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s",
+                         "predecessor's yaw rate, as received over the channel"),
         *place,
         *obstacle,
         ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
         ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
         ObservationField("neighbours", 2 * k, -s, s, "m",
-                         f"positions of the {k} nearest other robots, nearest first; (0, 0) beyond sensing_range"),
-        ObservationField("neighbour_seen", k, 0.0, 1.0, "-", "1 where that neighbour is within sensing_range"),
+                         f"positions of the {k} nearest other robots, nearest first; (0, 0) beyond "
+                         "sensing_range"),
+        ObservationField("neighbour_seen", k, 0.0, 1.0, "-",
+                         "1 where that neighbour is within sensing_range"),
         ObservationField("ranges", 3, 0.0, MAX_RANGE, "m", "range sensors (front, left, right)"),
     ])
 
@@ -327,7 +365,8 @@ def state_layout(n_robots: int) -> ObservationLayout:
     """Global state (world frame) for centralized critics and controllers; robot 0 is the leader."""
     n = n_robots
     return ObservationLayout([
-        ObservationField("robot_poses", 4 * n, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of every robot (leader first)"),
+        ObservationField("robot_poses", 4 * n, -1e3, 1e3, "m, -",
+                         "x, y, cos θ, sin θ of every robot (leader first)"),
         ObservationField("robot_velocities", 2 * n, -10.0, 10.0, "m/s, rad/s", "v, ω of every robot"),
         ObservationField("places", 2 * (n - 1), -1e3, 1e3, "m", "every follower's desired place"),
         ObservationField("reference", 4, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of the leader's reference"),
@@ -337,7 +376,8 @@ def state_layout(n_robots: int) -> ObservationLayout:
 
 REWARD_TERMS = [
     ("alive", "+w_alive every step"),
-    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i: the family's place from the actual poses)"),
+    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i: the family's place from the actual "
+                  "poses)"),
     ("heading", "−w_heading · mean_i |wrap(θ_pred(i) − θ_i)|"),
     ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
     ("energy", "−w_energy · mean_i E_i, E_i [J] the electrical energy follower i's motors drew in "
@@ -401,8 +441,6 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.robot = get_robot(p["robot"])
         self.formation = self._formation(p)
         self.formation.check(self.robot.body_radius, f"{NAME}.{p['family']}")
-        self.l_d = np.array(self.formation.first)  # the family's first parameter per follower
-        self.psi_d = np.array(self.formation.second)  # and its second (ψ for lpsi)
         self.follows = np.array(self.formation.follows)
         nominal = self.formation.nominal((0.0, 0.0, 0.0))
         gap = nominal[1:, :2] - nominal[self.follows, :2]
@@ -747,7 +785,9 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     ``controller=NAME`` sets the task up in that controller's terms, `CONTROLLER_SETUPS`
     (the other keywords override it):
 
-{table(["controller", "setup"], [(name, ", ".join(f"{k}={_short(v)}" for k, v in setup.items())) for name, setup in CONTROLLER_SETUPS.items()])}
+{table(["controller", "setup"],
+       [(name, ", ".join(f"{k}={_short(v)}" for k, v in setup.items()))
+        for name, setup in CONTROLLER_SETUPS.items()])}
 
     **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
     limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,
@@ -777,8 +817,8 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     included), a robot tilts more than ``flip_angle``, or the physics diverged
     (``infos[agent]["diverged"]``); they are *truncated* after ``max_cycles`` steps (never a
     termination). ``infos[agent]`` also carries ``t`` [s], ``place_error`` [m],
-    ``range_error`` [m] (distance to the followed robot minus its value at zero error), ``packet_lost``, ``collision``, ``flipped``; after reset
-    the episode's ``conditions``.
+    ``range_error`` [m] (distance to the followed robot minus its value at zero error),
+    ``packet_lost``, ``collision``, ``flipped``; after reset the episode's ``conditions``.
 
     **Arguments** (keywords; an unknown one raises ``ConfigError``):
 

@@ -23,13 +23,14 @@ robots collided; see tests/test_policies.py):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from formation_mj.physics.conditions import Conditions
 from formation_mj.errors import ConfigError
+from formation_mj.physics.conditions import Conditions
 from formation_mj.validation import check_choice, check_number
 
 PRESETS: dict[str, dict[str, float]] = {
@@ -94,7 +95,8 @@ class ConditionSampler:
                 raise ConfigError(f"conditions.{key}", f"unknown key; allowed: {', '.join(sorted(allowed))}")
         for key, bounds in self.randomize.items():
             if key not in RANDOMIZABLE:
-                raise ConfigError(f"randomize.{key}", f"cannot be randomized; allowed: {', '.join(RANDOMIZABLE)}")
+                raise ConfigError(f"randomize.{key}",
+                                  f"cannot be randomized; allowed: {', '.join(RANDOMIZABLE)}")
             if not (isinstance(bounds, (tuple, list)) and len(bounds) == 2):
                 raise ConfigError(f"randomize.{key}", f"expected (low, high), got {bounds!r}")
             low, high = (check_number(f"randomize.{key}[{i}]", b) for i, b in enumerate(bounds))

@@ -12,22 +12,39 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from formation_mj.physics import make_simulator
-from formation_mj.physics.world import RobotPlacement
-from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, RENDER_MODES, W_DIVERGED,
-                                      Argument, FormationEnvBase, ObservationField,
-                                      ObservationLayout, a_table, action_array, action_change,
-                                      action_rate_argument, arguments_table, draw_episode,
-                                      drawn_energy, energy_argument, number_in, numbers_in, table)
-from formation_mj.maths import to_body_frame, wrap_angle
-from formation_mj.physics.robots import get_robot
 from formation_mj.control.trajectories import make_reference
+from formation_mj.envs.common import (
+    CONDITION_ARGUMENTS,
+    RENDER_MODE,
+    RENDER_MODES,
+    W_DIVERGED,
+    Argument,
+    FormationEnvBase,
+    ObservationField,
+    ObservationLayout,
+    a_table,
+    action_array,
+    action_change,
+    action_rate_argument,
+    arguments_table,
+    draw_episode,
+    drawn_energy,
+    energy_argument,
+    number_in,
+    numbers_in,
+    table,
+)
+from formation_mj.maths import to_body_frame, wrap_angle
+from formation_mj.physics import make_simulator
+from formation_mj.physics.robots import get_robot
+from formation_mj.physics.world import RobotPlacement
 from formation_mj.validation import check_choice
 
 NAME = "Tracking-v0"
 
 ARGUMENTS = [
-    Argument("robot", "burger", "robot type (formation_mj.physics.robots.ROBOTS)", lambda f, v: get_robot(v, f).name),
+    Argument("robot", "burger", "robot type (formation_mj.physics.robots.ROBOTS)",
+             lambda f, v: get_robot(v, f).name),
     Argument("reference", {"kind": "ellipse", "semi_axes": [1.0, 0.7], "period": 120.0},
              "the reference, a formation_mj.control.trajectories table", a_table),
     Argument("action_mode", "unicycle", "'unicycle': (v, ω) scaled to v_max, ω_max; 'wheels': "
@@ -37,9 +54,11 @@ ARGUMENTS = [
     Argument("backend", "mujoco", "'mujoco' or 'kinematic'",
              lambda f, v: check_choice(f, v, ("mujoco", "kinematic"))),
     *CONDITION_ARGUMENTS,
-    Argument("start_noise", (0.3, 0.5), "uniform start offset from the reference (position [m], heading [rad])",
+    Argument("start_noise", (0.3, 0.5),
+             "uniform start offset from the reference (position [m], heading [rad])",
              numbers_in(("position [m]", "heading [rad]"), 0.0, 5.0)),
-    Argument("max_distance", 2.0, "farther than this from the reference [m] terminates", number_in(0.0, 100.0, False)),
+    Argument("max_distance", 2.0, "farther than this from the reference [m] terminates",
+             number_in(0.0, 100.0, False)),
     Argument("w_alive", 1.0, "reward for every step; the shaping costs of a step are capped at it, so a "
              "step is never worth less than 0 and ending early (max_distance) never pays",
              number_in(0.0, 1e6)),
@@ -115,7 +134,8 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
     def step(self, action):
         self._require_reset("step")
         if self.diverged is not None:
-            raise RuntimeError(f"{NAME}: the physics diverged in the last step ({self.diverged}); call reset()")
+            raise RuntimeError(f"{NAME}: the physics diverged in the last step ({self.diverged}); "
+                               "call reset()")
         raw = action_array(action, f"{NAME}: action").reshape(1, 2)
         clipped, n_clipped, lost = self._step_physics(raw, self.params["action_mode"])
         p = self.params
@@ -124,8 +144,9 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
             observation, distance, heading_error = self._observe()
             flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
             self._last = (observation, distance, heading_error)
-            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None], self.sim.wheel_speeds()[None],
-                                  self.episode.physics.torque_scale, p["control_dt"])[:, 0]
+            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None],
+                                  self.sim.wheel_speeds()[None], self.episode.physics.torque_scale,
+                                  p["control_dt"])[:, 0]
         else:  # the simulator's state means nothing now: the last good one stands in
             observation, distance, heading_error = self._last
             flipped = False
@@ -134,7 +155,8 @@ class TrackingEnv(FormationEnvBase, gymnasium.Env):
         self._previous_action = clipped
         parts, reward = reward_parts(p, np.array([distance]), np.array([heading_error]), clipped,
                                      np.array([diverged]), energy, rate)
-        terminated = bool(is_terminated(p, np.array([distance]), np.array([flipped]), np.array([diverged]))[0])
+        terminated = bool(is_terminated(p, np.array([distance]), np.array([flipped]),
+                                        np.array([diverged]))[0])
         info = {"t": self.t, "distance": distance, "heading_error": heading_error,
                 "action_clipped": int(n_clipped[0]), "packet_lost": bool(lost[0]), "flipped": flipped,
                 **self.divergence_info(), **{f"reward_{k}": float(v[0]) for k, v in parts.items()}}
@@ -196,7 +218,8 @@ def noisy_observations(raw: np.ndarray, noise: np.ndarray, rngs) -> np.ndarray:
 
 
 def reward_parts(params, distance: np.ndarray, heading_error: np.ndarray, clipped: np.ndarray,
-                 diverged: np.ndarray, energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                 diverged: np.ndarray, energy: np.ndarray,
+                 rate: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """The reward parts of `REWARD_TERMS`, each [B], and their sum [B], from the distances and
     heading errors [B], the clipped actions [B, 2], whether each copy diverged [B], the energy
     its motors drew [B] [J] (`formation_mj.envs.common.drawn_energy`) and its action change
@@ -236,7 +259,8 @@ def env(**kwargs: Any) -> TrackingEnv:
 env.metadata = {**TrackingEnv.metadata, "render_modes": ["rgb_array", "human"]}
 
 
-TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajectory (seed 000 Example 1 style).
+TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajectory \
+(seed 000 Example 1 style).
 
     The reference (x_d(t), y_d(t)) is an ellipse or circle with analytic derivatives
     (`formation_mj.control.trajectories`); the robot starts near the reference's start, offset at

@@ -10,7 +10,8 @@ computed with numpy over the copies by the same functions `TrackingEnv` calls wi
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -19,10 +20,19 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from formation_mj.control.trajectories import make_reference
-from formation_mj.envs import tracking
-from formation_mj.envs.common import (ENV_CONDITIONS, Argument, BatchedCommandChannel, action_change,
-                                      arguments_table, check_finite, clip_unit, drawn_energy,
-                                      integer_in, parse_arguments)
+from formation_mj.envs import TRACKING_MAX_EPISODE_STEPS, tracking
+from formation_mj.envs.common import (
+    ENV_CONDITIONS,
+    Argument,
+    BatchedCommandChannel,
+    action_change,
+    arguments_table,
+    check_finite,
+    clip_unit,
+    drawn_energy,
+    integer_in,
+    parse_arguments,
+)
 from formation_mj.envs.presets import ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
@@ -32,7 +42,7 @@ from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import RobotPlacement
 
 NAME = tracking.NAME
-MAX_EPISODE_STEPS = 400  # the registered TimeLimit (formation_mj.envs.register_envs)
+MAX_EPISODE_STEPS = TRACKING_MAX_EPISODE_STEPS  # the registered TimeLimit
 
 
 def _check_max_episode_steps(field: str, value: Any) -> int:
@@ -165,7 +175,8 @@ class TrackingVectorEnv(VectorEnv):
         if options is not None and "reset_mask" in options:
             mask = options["reset_mask"]
             if not (isinstance(mask, np.ndarray) and mask.shape == (n,) and mask.dtype == np.bool_):
-                raise ValueError(f"{NAME}: options['reset_mask'] must be a bool array of shape ({n},), got {mask!r}")
+                raise ValueError(f"{NAME}: options['reset_mask'] must be a bool array of shape ({n},), "
+                                 f"got {mask!r}")
             if not mask.any():
                 raise ValueError(f"{NAME}: options['reset_mask'] resets no copy")
         elif not self._started:
@@ -230,7 +241,8 @@ class TrackingVectorEnv(VectorEnv):
             raise RuntimeError(f"{NAME}: step() before reset(); call reset() first")
         actions = np.asarray(actions)
         if actions.dtype.kind not in "iuf":
-            raise ValueError(f"{NAME}: actions must be real numbers (int or float), got {actions.dtype} values")
+            raise ValueError(f"{NAME}: actions must be real numbers (int or float), "
+                             f"got {actions.dtype} values")
         if actions.shape != (n, 2):
             raise ValueError(f"{NAME}: actions must have shape (num_envs, 2) = ({n}, 2), got {actions.shape}")
         actions = actions.astype(float)
@@ -239,7 +251,8 @@ class TrackingVectorEnv(VectorEnv):
             check_finite(actions[bad], f"{NAME}: copies {bad}")  # raises, naming the copies
         if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
             raise RuntimeError(f"{NAME}: copies {np.flatnonzero(self._done).tolist()} ended; reset them "
-                               "(reset(options={'reset_mask': ...})) before stepping (autoreset_mode Disabled)")
+                               "(reset(options={'reset_mask': ...})) before stepping "
+                               "(autoreset_mode Disabled)")
         resetting = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
         stepping = ~resetting
         if resetting.any():  # NextStep: these copies' actions are ignored
@@ -311,7 +324,8 @@ class TrackingVectorEnv(VectorEnv):
         self.batch.close()
 
 
-TrackingVectorEnv.__doc__ = f"""B copies of ``formation_mj/Tracking-v0`` stepped together (a Gymnasium `VectorEnv`).
+TrackingVectorEnv.__doc__ = f"""B copies of ``formation_mj/Tracking-v0`` stepped together \
+(a Gymnasium `VectorEnv`).
 
     ``gymnasium.make_vec("formation_mj/Tracking-v0", num_envs=B, vectorization_mode="vector_entry_point",
     **kwargs)`` (or ``TrackingVectorEnv(num_envs=B, **kwargs)``) takes the keywords of

@@ -11,23 +11,36 @@ copy of the vector env equals the parallel env under the same seed bit for bit
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from formation_mj.physics import make_simulator
-from formation_mj.physics.world import PayloadSpec, RobotPlacement
-from formation_mj.envs.common import (CONDITION_ARGUMENTS, RENDER_MODE, W_DIVERGED, Argument,
-                                      ObservationField, ObservationLayout, a_table,
-                                      action_rate_argument, condition_sampler, energy_argument,
-                                      integer_in, number_in, numbers_in, parse_arguments)
+from formation_mj.control.formation import CircularFormation
+from formation_mj.control.trajectories import make_reference
+from formation_mj.envs.common import (
+    CONDITION_ARGUMENTS,
+    RENDER_MODE,
+    W_DIVERGED,
+    Argument,
+    ObservationField,
+    ObservationLayout,
+    a_table,
+    action_rate_argument,
+    condition_sampler,
+    energy_argument,
+    integer_in,
+    number_in,
+    numbers_in,
+    parse_arguments,
+)
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle, yaw_from_quat
-from formation_mj.control.formation import CircularFormation
+from formation_mj.physics import make_simulator
 from formation_mj.physics.robots import get_robot
-from formation_mj.control.trajectories import make_reference
+from formation_mj.physics.world import PayloadSpec, RobotPlacement
 from formation_mj.validation import check_choice
 
 NAME = "transport_v0"
@@ -69,7 +82,8 @@ ARGUMENTS = [
              "capped at it, so a step is never worth less than 0 and ending an episode early never pays",
              number_in(0.0, 1e6)),
     Argument("w_formation", 1.0, "weight of the mean place error [1/m]", number_in(0.0, 1e6)),
-    Argument("w_payload_slip", 1.0, "weight of the box's speed relative to its carriers [s/m]", number_in(0.0, 1e6)),
+    Argument("w_payload_slip", 1.0, "weight of the box's speed relative to its carriers [s/m]",
+             number_in(0.0, 1e6)),
     Argument("w_tilt", 1.0, "weight of the box's tilt [1/rad]", number_in(0.0, 1e6)),
     Argument("w_control", 0.01, "weight of the mean squared action", number_in(0.0, 1e6)),
     energy_argument(),
@@ -77,7 +91,8 @@ ARGUMENTS = [
     Argument("w_collision", 10.0, "penalty when robots touch", number_in(0.0, 1e6)),
     Argument("w_drop", 10.0, "penalty when the box drops", number_in(0.0, 1e6)),
     W_DIVERGED,
-    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped", number_in(0.0, 3.2, False)),
+    Argument("flip_angle", 1.0, "a robot tilted more than this [rad] has flipped",
+             number_in(0.0, 3.2, False)),
     RENDER_MODE,
 ]
 
@@ -143,7 +158,7 @@ class Snapshot:
     places: np.ndarray  # [B, N, 2]
     box: np.ndarray  # [B, 5] (x, y, z, yaw, tilt)
 
-    def where(self, keep: np.ndarray, other: "Snapshot") -> "Snapshot":
+    def where(self, keep: np.ndarray, other: Snapshot) -> Snapshot:
         """This snapshot for the copies ``keep`` (bool [B]), ``other``'s for the rest."""
         def pick(a, b):
             return np.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)), a, b)
@@ -353,7 +368,8 @@ class TransportTask:
         self.robot = get_robot(p["robot"])
         n = p["n_robots"]
         self.possible_agents = [f"robot_{i}" for i in range(n)]
-        self.reference = task.get("reference_object") or make_reference(p["reference"], field=f"{NAME}.reference")
+        self.reference = task.get("reference_object") or make_reference(p["reference"],
+                                                                        field=f"{NAME}.reference")
         angles = task.get("angles", 2.0 * np.pi * np.arange(n) / n)
         self.formation = CircularFormation(p["formation_radius"], angles, leader="reference")
         self.sampler = condition_sampler(p, NAME, base=task.get("base_conditions"))

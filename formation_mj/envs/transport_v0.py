@@ -9,7 +9,8 @@ keywords, so the tables cannot drift from the code.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -17,12 +18,33 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from formation_mj.envs.common import (RENDER_MODES, FormationEnvBase, action_array, action_change,
-                                      arguments_table, draw_episode, drawn_energy, table)
-from formation_mj.envs.transport_task import (ARGUMENTS, NAME, REWARD_TERMS, Snapshot, TransportTask,
-                                              box_offsets, finish_observations, global_state,
-                                              leader_poses, observation_layout, observe,
-                                              read_snapshot, score, start_poses, state_layout)
+from formation_mj.envs.common import (
+    RENDER_MODES,
+    FormationEnvBase,
+    action_array,
+    action_change,
+    arguments_table,
+    draw_episode,
+    drawn_energy,
+    table,
+)
+from formation_mj.envs.transport_task import (
+    ARGUMENTS,
+    NAME,
+    REWARD_TERMS,
+    Snapshot,
+    TransportTask,
+    box_offsets,
+    finish_observations,
+    global_state,
+    leader_poses,
+    observation_layout,
+    observe,
+    read_snapshot,
+    score,
+    start_poses,
+    state_layout,
+)
 from formation_mj.envs.transport_vector import TransportVectorEnv
 
 __all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "TransportEnv", "TransportVectorEnv", "env",
@@ -192,8 +214,8 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
 
     **Reward**: one team reward, the same for every agent, the sum of the parts reported as
     ``infos[agent]["reward_<part>"]``. Every step pays ``w_alive`` and its shaping costs
-    (formation, payload slip, tilt, control, energy, action rate) are capped at ``w_alive``, so a step is never
-    worth less than 0; a failure (drop, collision, flip, divergence) costs its weight on the
+    (formation, payload slip, tilt, control, energy, action rate) are capped at ``w_alive``, so a
+    step is never worth less than 0; a failure (drop, collision, flip, divergence) costs its weight on the
     step it happens and ends a sum that could only have grown. Carrying the box to the time
     limit is therefore the best return a policy can get. (With costs alone, ending early
     paid: the seed 000 controller scored about −54 over a full 300-step episode, a crash at

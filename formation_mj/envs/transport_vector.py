@@ -14,16 +14,31 @@ parallel env calls with B = 1 — so copy b equals ``parallel_env(**kwargs)`` re
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np
 
-from formation_mj.envs.common import (BatchedCommandChannel, action_change, check_finite, clip_unit,
-                                      drawn_energy)
-from formation_mj.envs.transport_task import (NAME, REWARD_TERMS, TransportTask, box_offsets,
-                                              finish_observations, global_state, observe,
-                                              read_snapshot, score, start_poses)
+from formation_mj.envs.common import (
+    BatchedCommandChannel,
+    action_change,
+    check_finite,
+    clip_unit,
+    drawn_energy,
+)
+from formation_mj.envs.transport_task import (
+    NAME,
+    REWARD_TERMS,
+    TransportTask,
+    box_offsets,
+    finish_observations,
+    global_state,
+    observe,
+    read_snapshot,
+    score,
+    start_poses,
+)
 from formation_mj.errors import ConfigError
 from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
 
@@ -113,7 +128,8 @@ class TransportVectorEnv:
         shape = (self.num_envs, self.n_agents)
         layout = self.observation_layout
         self.observation_space = gymnasium.spaces.Box(
-            np.broadcast_to(layout.low, shape + (layout.size,)), np.broadcast_to(layout.high, shape + (layout.size,)),
+            np.broadcast_to(layout.low, shape + (layout.size,)),
+            np.broadcast_to(layout.high, shape + (layout.size,)),
             dtype=np.float32)
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=shape + (2,), dtype=np.float32)
         self.batch = make_batch(task, self.num_envs, self.threads)

@@ -6,12 +6,13 @@ composition, ray casting and rendering.
 - `simulator`: the `Simulator` interface; `mujoco_backend` (contact physics) and
   `kinematic_backend` (the papers' ideal unicycle) implement it; `make_simulator` picks one.
 - `scene` composes the MuJoCo model, `raycast` the kinematic range sensors and camera
-  queries, `polygons` the polygonal obstacles' geometry, `render` frames and videos, `monitor` the plausibility checks that catch a blown-up physics state.
+  queries, `polygons` the polygonal obstacles' geometry, `render` frames and videos, `monitor` the
+  plausibility checks that catch a blown-up physics state.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.simulator import BACKENDS, Simulator

@@ -24,7 +24,7 @@ Implementations:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -112,7 +112,7 @@ class BatchedSimulator(ABC):
         """[B] [rad], or None without a payload."""
         return None
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - an optional hook: a backend without resources keeps this no-op
         """Release threads or other resources (the batch cannot step afterwards)."""
 
 
@@ -143,7 +143,8 @@ class SimulatorBatch(BatchedSimulator):
             raise ValueError("a batch needs at least one simulator")
         first = self.sims[0]
         for b, sim in enumerate(self.sims):
-            if [r.name for r in sim.robots] != [r.name for r in first.robots] or sim.control_dt != first.control_dt:
+            if ([r.name for r in sim.robots] != [r.name for r in first.robots]
+                    or sim.control_dt != first.control_dt):
                 raise ValueError(f"copy {b} has other robots or another control step than copy 0")
         self.robots = tuple(first.robots)
         self.control_dt = first.control_dt

@@ -41,7 +41,7 @@ robots in ``step`` or the readers, except to word the errors of copies that dive
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -299,7 +299,8 @@ class BatchedKinematicSimulator(BatchedSimulator):
             self._steps += 1
             return
         rows = advance[:, None]
-        for state, new in ((self._x, x), (self._y, y), (self._theta, theta), (self._v, v), (self._omega, omega)):
+        for state, new in ((self._x, x), (self._y, y), (self._theta, theta), (self._v, v),
+                           (self._omega, omega)):
             np.copyto(state, new, where=rows)
         np.copyto(self._trig_rows[:, 0], self._trig_rows[:, 2], where=rows)
         with np.errstate(over="ignore", invalid="ignore"):  # (v, ω) of the copies left behind

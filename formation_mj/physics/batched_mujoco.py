@@ -25,8 +25,8 @@ discrete loop of seed 001 (3.10), which needs Python between physics steps, is a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -35,6 +35,7 @@ from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
 from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_end, ramp_start, robots_may_touch
+
 
 class ThreadedMujocoBatch(SimulatorBatch):
     """B `MujocoSimulator` copies whose physics runs in ``threads`` C threads.

@@ -37,8 +37,9 @@ monitor (`formation_mj.physics.monitor`).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from formation_mj.errors import ConfigError
 from formation_mj.maths import whole_multiple
@@ -47,17 +48,26 @@ from formation_mj.validation import check_choice, check_keys, check_number
 # Field name -> (low, high, low_inclusive, high_inclusive, unit, meaning). One table so the
 # validation, the error messages and the documentation cannot drift apart.
 NUMERIC_FIELDS: dict[str, tuple[float, float, bool, bool, str, str]] = {
-    "floor_friction": (0.0, 5.0, False, True, "-", "sliding friction floor-wheel (and floor-chassis); low values make wheels slip"),
+    "floor_friction": (0.0, 5.0, False, True, "-",
+                       "sliding friction floor-wheel (and floor-chassis); low values make wheels slip"),
     "castor_friction": (0.0, 5.0, True, True, "-", "sliding friction of the castor ball on the floor (drag)"),
-    "wheel_stiction": (0.0, 5.0, True, True, "N·m", "static friction at each wheel (the slow start of seed 001 Fig. 5.1)"),
+    "wheel_stiction": (0.0, 5.0, True, True, "N·m",
+                       "static friction at each wheel (the slow start of seed 001 Fig. 5.1)"),
     "payload_mass": (0.0, 200.0, False, True, "kg", "mass of the carried box"),
     "payload_friction": (0.0, 5.0, False, True, "-", "sliding friction box-top plate"),
-    "voltage_scale": (0.0, 2.0, False, True, "-", "battery voltage as a fraction of the robot's nominal battery voltage"),
-    "torque_scale": (0.0, 2.0, False, True, "-", "motor stall torque as a fraction of the datasheet value (no-load speed kept)"),
-    "speed_loop_rate": (1.0, 5000.0, True, True, "Hz", "rate of the discrete wheel-speed PI loop (seed 001 sec. 3.2.4; speed_loop = 'discrete' only)"),
-    "physics_timestep": (1e-4, 0.01, True, True, "s", "MuJoCo integration step (above 10 ms MuJoCo softens the contacts)"),
-    "solver_iterations": (20, 1000, True, True, "-", "maximum constraint-solver iterations per physics step (fewer blew up)"),
-    "impratio": (1.0, 100.0, True, True, "-", "friction-to-normal impedance ratio of the friction cones (higher: less creep)"),
+    "voltage_scale": (0.0, 2.0, False, True, "-",
+                      "battery voltage as a fraction of the robot's nominal battery voltage"),
+    "torque_scale": (0.0, 2.0, False, True, "-",
+                     "motor stall torque as a fraction of the datasheet value (no-load speed kept)"),
+    "speed_loop_rate": (1.0, 5000.0, True, True, "Hz",
+                        "rate of the discrete wheel-speed PI loop (seed 001 sec. 3.2.4; "
+                        "speed_loop = 'discrete' only)"),
+    "physics_timestep": (1e-4, 0.01, True, True, "s",
+                         "MuJoCo integration step (above 10 ms MuJoCo softens the contacts)"),
+    "solver_iterations": (20, 1000, True, True, "-",
+                          "maximum constraint-solver iterations per physics step (fewer blew up)"),
+    "impratio": (1.0, 100.0, True, True, "-",
+                 "friction-to-normal impedance ratio of the friction cones (higher: less creep)"),
 }
 CONES = ("pyramidal", "elliptic")
 # Where the wheel-speed PI of seed 001 (3.10) runs: "physics" — inside MuJoCo's dcmotor
@@ -98,7 +108,8 @@ class Conditions:
         for name, (low, high, lo_inc, hi_inc, _, _) in NUMERIC_FIELDS.items():
             value = check_number(f"conditions.{name}", getattr(self, name), low, high, lo_inc, hi_inc)
             if name == "solver_iterations" and value != int(value):  # 20.5 must not become 20
-                raise ConfigError(f"conditions.{name}", f"expected a whole number of iterations, got {value:g}")
+                raise ConfigError(f"conditions.{name}",
+                                  f"expected a whole number of iterations, got {value:g}")
             object.__setattr__(self, name, int(value) if name == "solver_iterations" else value)
         check_choice("conditions.cone", self.cone, CONES)
         check_choice("conditions.speed_loop", self.speed_loop, SPEED_LOOPS)
@@ -123,12 +134,12 @@ class Conditions:
     def physics_steps_per_speed_loop(self) -> int:
         return int(round(self.speed_loop_period / self.physics_timestep))
 
-    def replace(self, **changes: Any) -> "Conditions":
+    def replace(self, **changes: Any) -> Conditions:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], field: str = "conditions") -> "Conditions":
+    def from_mapping(cls, table: Mapping[str, Any], field: str = "conditions") -> Conditions:
         """Build from a TOML table or keyword dict; unknown keys raise `ConfigError`."""
         check_keys(field, dict(table), [f.name for f in dataclasses.fields(cls)])
         return cls(**dict(table))

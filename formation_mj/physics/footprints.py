@@ -1,12 +1,12 @@
 """Planar footprints: robots as discs of their ``body_radius``, obstacles as rectangles
-(boxes, walls), discs (cylinders) or polygons (polygons, convex or not), seen from above. What the kinematic backend, which has
-no contact model, counts as a collision, and what the scenario check uses to refuse robots
-placed inside an obstacle."""
+(boxes, walls), discs (cylinders) or polygons (polygons, convex or not), seen from above.
+What the kinematic backend, which has no contact model, counts as a collision, and what the
+scenario check uses to refuse robots placed inside an obstacle."""
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -50,12 +50,14 @@ class Footprints:
         rects = [k for k, o in enumerate(self.obstacles) if o.kind in ("box", "wall")]
         discs = [k for k, o in enumerate(self.obstacles) if o.kind == "cylinder"]
         self._rect_index = np.array(rects, dtype=int)
-        self._rect_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in rects]).reshape(-1, 2)
+        self._rect_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y]
+                                      for k in rects]).reshape(-1, 2)
         yaw = np.array([self.obstacles[k].yaw for k in rects])
         self._rect_cos, self._rect_sin = np.cos(yaw), np.sin(yaw)
         self._rect_half = np.array([self.obstacles[k].size[:2] for k in rects]).reshape(-1, 2)
         self._disc_index = np.array(discs, dtype=int)
-        self._disc_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y] for k in discs]).reshape(-1, 2)
+        self._disc_centre = np.array([[self.obstacles[k].x, self.obstacles[k].y]
+                                      for k in discs]).reshape(-1, 2)
         self._disc_radius = np.array([self.obstacles[k].size[0] for k in discs])
         # polygons: every edge a→b of every outline, with the polygon it belongs to, so that
         # all robots meet all edges in one vectorised pass
@@ -63,7 +65,8 @@ class Footprints:
         outlines = [self.obstacles[k].outline() for k in polygons]
         self._poly_index = np.array(polygons, dtype=int)
         self._edge_a = np.concatenate(outlines) if outlines else np.zeros((0, 2))
-        self._edge_b = np.concatenate([np.roll(o, -1, axis=0) for o in outlines]) if outlines else np.zeros((0, 2))
+        self._edge_b = np.concatenate([np.roll(o, -1, axis=0) for o in outlines]) \
+            if outlines else np.zeros((0, 2))
         self._edge_owner = np.concatenate([np.full(len(o), p) for p, o in enumerate(outlines)]) \
             if outlines else np.zeros(0, dtype=int)
 

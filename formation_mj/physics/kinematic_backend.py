@@ -45,17 +45,16 @@ its robots off towards overflow: a step that takes a robot past the world's edge
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
+from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import wrap_angle
+from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.monitor import arena_violation, check_in_arena
 from formation_mj.physics.simulator import COMMAND_MODES, Simulator
-from formation_mj.physics.world import (WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement,
-                                        check_obstacles)
-from formation_mj.physics.conditions import Conditions
-from formation_mj.errors import SimulationDiverged
+from formation_mj.physics.world import WORLD_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement, check_obstacles
 from formation_mj.validation import check_choice, check_number
 
 _STAGES = np.array([[0.0], [0.5], [1.0]])  # RK4 stage times / h for θ

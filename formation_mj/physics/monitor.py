@@ -41,7 +41,7 @@ The bounds, per run (units m, m/s, rad/s):
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

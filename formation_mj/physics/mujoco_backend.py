@@ -50,19 +50,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
-from formation_mj.physics.monitor import StateMonitor, check_in_arena
-from formation_mj.physics.simulator import CommandMode, COMMAND_MODES, Simulator
-from formation_mj.physics.world import Collisions, Obstacle, PayloadSpec, RobotPlacement
+from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.maths import whole_multiple, yaw_from_quat
 from formation_mj.physics.conditions import Conditions
-from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.physics.monitor import StateMonitor, check_in_arena
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.scene import OBSTACLE_RAY_GROUPS, RANGE_SITES, build_scene, robot_prefix
+from formation_mj.physics.simulator import COMMAND_MODES, CommandMode, Simulator
+from formation_mj.physics.world import Collisions, Obstacle, PayloadSpec, RobotPlacement
 
 # Below this speed [m/s] both wheel and ground speed count as standing still (slip = 0).
 SLIP_SPEED_FLOOR = 1e-3
@@ -119,7 +119,8 @@ class WheelSpeedLoop:
         raw += self.integral_term
         if self.use_derivative:
             alpha = self.n_filter * self.period
-            self.derivative = (self.derivative + self.n_filter * (error - self.previous_error)) / (1.0 + alpha)
+            self.derivative = ((self.derivative + self.n_filter * (error - self.previous_error))
+                               / (1.0 + alpha))
             self.previous_error = error
             raw += self.kd * self.derivative
         voltage = np.minimum(raw, self.u_max)
@@ -315,7 +316,8 @@ class MujocoSimulator(Simulator):
         self._wheel_limit = self._per_wheel([r.wheel_speed_limit for r in self.robots])
         self._inv_radius = 1.0 / self._radius[:, None]
         self._turn_gain = (self._half_track / self._radius)[:, None] * np.array([-1.0, 1.0])
-        self._battery = self._per_wheel([r.motor.voltage * self.conditions.voltage_scale for r in self.robots])
+        self._battery = self._per_wheel([r.motor.voltage * self.conditions.voltage_scale
+                                         for r in self.robots])
         # geom id -> index of the robot it belongs to, -1 for the floor, payload, obstacles
         self._geom_robot = np.full(m.ngeom, -1, dtype=int)
         for i in range(n):
@@ -423,7 +425,8 @@ class MujocoSimulator(Simulator):
         payload, payload mass, battery voltage and motor torque scale — in place (for
         per-episode randomization; a rebuild costs tens of milliseconds). Solver and rate
         settings need a new simulator: changing them raises `ConfigError`."""
-        for name in ("physics_timestep", "speed_loop_rate", "speed_loop", "solver_iterations", "cone", "impratio"):
+        for name in ("physics_timestep", "speed_loop_rate", "speed_loop", "solver_iterations", "cone",
+                     "impratio"):
             if getattr(conditions, name) != getattr(self.conditions, name):
                 raise ConfigError(f"conditions.{name}", "cannot change on a built simulator; build a new one")
         m = self.model

@@ -14,7 +14,8 @@ mesh, so a non-convex prism is built from convex prisms.
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

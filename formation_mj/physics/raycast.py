@@ -16,20 +16,20 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
 from formation_mj.maths import TWO_PI, wrap_angle
 from formation_mj.physics.polygons import ray_edges
-from formation_mj.physics.world import Obstacle
 from formation_mj.physics.robots import RobotSpec
+from formation_mj.physics.world import Obstacle
 
 RANGE_SITES = ("range_front", "range_left", "range_right")
 MAX_RANGE = 0.8  # [m]: a reading with nothing within range reports this
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def sensor_geometry(robot: RobotSpec) -> tuple[np.ndarray, np.ndarray]:
     """(origins [3, 2] in the robot frame [m], directions [3] [rad]) of the range sites."""
     import mujoco
@@ -87,7 +87,7 @@ def _rays_circles(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray,
 
 
 @functools.lru_cache(maxsize=64)
-def obstacle_shapes(obstacles: tuple[Obstacle, ...]) -> "ObstacleShapes":
+def obstacle_shapes(obstacles: tuple[Obstacle, ...]) -> ObstacleShapes:
     """`ObstacleShapes` of a world's obstacles, built once (obstacles are frozen, hashable)."""
     return ObstacleShapes(obstacles)
 

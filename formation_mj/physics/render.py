@@ -49,17 +49,17 @@ import functools
 import math
 import queue
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import imageio_ffmpeg
 import mujoco
 import numpy as np
 
 from formation_mj.errors import as_disk_full
-from formation_mj.physics.simulator import Simulator
 from formation_mj.physics.scene import PAYLOAD_PREFIX, build_scene, robot_prefix
+from formation_mj.physics.simulator import Simulator
 
 OFFSAMPLES = 0
 X264_PRESET = "ultrafast"
@@ -211,8 +211,8 @@ class Markers:
 @functools.lru_cache(maxsize=8)
 def _font(size: int, bold: bool):
     """DejaVu Sans (shipped with matplotlib) at ``size`` px; Pillow's own font otherwise."""
-    from PIL import ImageFont
     import matplotlib
+    from PIL import ImageFont
 
     name = "DejaVuSans-Bold.ttf" if bold else "DejaVuSans.ttf"
     try:

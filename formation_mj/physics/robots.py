@@ -77,7 +77,7 @@ class SpeedLoopGains:
     kd: float = 0.0
     derivative_filter: float = 50.0
 
-    def physics_gains(self, motor: "MotorSpec", torque_scale: float = 1.0) -> tuple[float, float]:
+    def physics_gains(self, motor: MotorSpec, torque_scale: float = 1.0) -> tuple[float, float]:
         """The same PI as MuJoCo dcmotor controller gains ``(kp_t, kd_t)`` for
         ``Conditions.speed_loop = "physics"``.
 

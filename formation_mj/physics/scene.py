@@ -12,19 +12,18 @@ DC-motor parameters (voltage and torque scale), their wheel-speed controller whe
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import mujoco
 import numpy as np
 
-from formation_mj.physics.polygons import check_polygon, convex_pieces
-from formation_mj.physics.world import (ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement,
-                                        check_obstacle)
+from formation_mj.errors import ConfigError
 from formation_mj.maths import yaw_quat
 from formation_mj.physics.conditions import Conditions
-from formation_mj.errors import ConfigError
+from formation_mj.physics.polygons import check_polygon, convex_pieces
 from formation_mj.physics.robots import ASSETS_DIR
+from formation_mj.physics.world import ARENA_HALF_SIZE, Obstacle, PayloadSpec, RobotPlacement, check_obstacle
 
 FLOOR_XML = ASSETS_DIR / "arenas" / "floor.xml"
 PAYLOAD_XML = ASSETS_DIR / "payloads" / "box.xml"
@@ -127,7 +126,8 @@ def _add_payload(spec: mujoco.MjSpec, payload: PayloadSpec, placements: Sequence
     carriers = payload.carriers or tuple(range(len(placements)))
     for c in carriers:
         if not 0 <= c < len(placements):
-            raise ConfigError("payload.carriers", f"robot index {c} does not exist (0..{len(placements) - 1})")
+            raise ConfigError("payload.carriers",
+                              f"robot index {c} does not exist (0..{len(placements) - 1})")
     if any(s <= 0 for s in payload.size):
         raise ConfigError("payload.size", f"all sizes must be > 0, got {list(payload.size)}")
     xy = np.mean([[placements[c].x, placements[c].y] for c in carriers], axis=0)
@@ -200,7 +200,8 @@ def _add_range_sensors(spec: mujoco.MjSpec, n_robots: int, max_range: float) -> 
     """A rangefinder on each robot's range_front|left|right site (it measures along +z)."""
     for i in range(n_robots):
         for site in RANGE_SITES:
-            sensor = spec.add_sensor(name=f"{robot_prefix(i)}{site}", type=mujoco.mjtSensor.mjSENS_RANGEFINDER)
+            sensor = spec.add_sensor(name=f"{robot_prefix(i)}{site}",
+                                     type=mujoco.mjtSensor.mjSENS_RANGEFINDER)
             sensor.objtype = mujoco.mjtObj.mjOBJ_SITE
             sensor.objname = f"{robot_prefix(i)}{site}"
             sensor.intprm = [1, 0, 0]  # data = distance

@@ -14,13 +14,14 @@ quantities (left, right).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 
 from formation_mj.physics.conditions import Conditions
-from formation_mj.physics.robots import RobotSpec
 from formation_mj.physics.footprints import Footprints
+from formation_mj.physics.robots import RobotSpec
 from formation_mj.physics.world import Collisions, RobotPlacement
 
 CommandMode = Literal["unicycle", "wheels", "voltage"]

@@ -60,8 +60,9 @@ import re
 import signal
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence, TextIO
+from typing import Any, TextIO
 
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.output import RunFolder
@@ -253,10 +254,12 @@ def _cost(path: Path, backend: str, duration: float | None) -> float:
 def _worker_init(parent: int | None = None) -> None:
     """Workers ignore Ctrl-C between runs (the parent stops them); during a run the
     runner's own handler stops the run at its next step. They end with the parent, even
-    when it is killed outright (`formation_mj.processes.die_with_parent`)."""
+    when it is killed outright (`formation_mj.processes.die_with_parent`): by SIGKILL, since
+    the runner's SIGTERM handler would only end the run and leave the worker waiting for
+    the dead parent's next job (a gap run writes nothing, so nothing is left half-made)."""
     from formation_mj.processes import die_with_parent
 
-    die_with_parent(parent)
+    die_with_parent(parent, signal.SIGKILL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
@@ -463,7 +466,8 @@ def check_out_dir(out_dir: str | Path, overwrite: bool = False) -> None:
     RunFolder(path, field="--out")
 
 
-def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path, overwrite: bool = False) -> dict[str, Path]:
+def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path,
+              overwrite: bool = False) -> dict[str, Path]:
     """Write ``gap.csv`` (every column of `COLUMNS`, full precision, None as an empty cell)
     and ``gap.md`` (the Markdown table with units, the durations and the notes) into
     ``out_dir``; returns their paths by name.
@@ -518,7 +522,8 @@ def _parser(prog: str = "formation-mj gap") -> argparse.ArgumentParser:
     parser.add_argument("scenarios", nargs="*", metavar="SCENARIO",
                         help="scenario files or shipped names (default: all shipped)")
     parser.add_argument("--out", metavar="DIR", required=True,
-                        help="output folder: new or empty (or holding an earlier gap table, with --overwrite)")
+                        help="output folder: new or empty (or holding an earlier gap table, "
+                             "with --overwrite)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace an earlier gap table in DIR")
     parser.add_argument("--workers", type=int, default=0, metavar="N",

@@ -44,7 +44,8 @@ Payload (when the scenario carries one and the backend simulates it):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 

@@ -18,9 +18,10 @@ A run folder holds the files of exactly one run. `RunFolder` enforces that:
   overwritten run aside). A run that dies before — even by SIGKILL — leaves the target as
   it was: never a truncated ``trajectory.npz`` or ``metrics.json``, never files of two runs
   side by side. (A target that must stay in place — a mount point, the current folder —
-  gets the staged entries moved in one by one instead, the run marker last.) `discard` (or leaving the ``with`` block without a commit) removes the
-  staging folder and any parent folder ``open`` made; an abandoned staging folder of a dead
-  process is removed by the next run into the same target.
+  gets the staged entries moved in one by one instead, the run marker last.) `discard` (or
+  leaving the ``with`` block without a commit) removes the staging folder and any parent
+  folder ``open`` made; an abandoned staging folder of a dead process is removed by the next
+  run into the same target.
 """
 
 from __future__ import annotations
@@ -74,20 +75,22 @@ class FolderLock:
         self.path = self.folder / LOCK_FILE
         self._fd: int | None = None
 
-    def acquire(self) -> "FolderLock":
+    def acquire(self) -> FolderLock:
         while True:
             try:
                 self.folder.mkdir(parents=True, exist_ok=True)
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as err:
-                raise ConfigError(self.field, f"{self.folder}: cannot write there ({err.strerror or err})") from None
+                raise ConfigError(self.field,
+                                  f"{self.folder}: cannot write there ({err.strerror or err})") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
                 os.close(fd)
                 raise ConfigError(self.field, f"{self.folder}: another {self.what} (pid {holder}) is "
-                                              f"writing there; wait for it to end or choose another folder") from None
+                                              f"writing there; wait for it to end or choose another "
+                                              f"folder") from None
             try:
                 current = os.stat(self.path).st_ino
             except FileNotFoundError:
@@ -109,7 +112,7 @@ class FolderLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> "FolderLock":
+    def __enter__(self) -> FolderLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:
@@ -192,7 +195,7 @@ class RunFolder:
             self._place = target
         self._check()
 
-    def part(self, name: str) -> "RunFolder":
+    def part(self, name: str) -> RunFolder:
         """The run folder of one part of this run (``--backend both``: kinematic/,
         mujoco/): staged and put inside this folder's staging copy, so that it is committed
         with it, while it reports (``path``, messages) its final place ``path/name``."""
@@ -309,7 +312,7 @@ class RunFolder:
                     raise
         self._made = []
 
-    def __enter__(self) -> "RunFolder":
+    def __enter__(self) -> RunFolder:
         self.open()
         return self
 

@@ -18,8 +18,9 @@ the last one kept): a figure cannot show more, and matplotlib would hold every p
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -154,7 +155,7 @@ def plot_velocities(path: Path, t: np.ndarray, vel: np.ndarray, cmd: np.ndarray,
         ax_w.plot(t, cmd[:, i, 1], color=c, lw=0.6, alpha=0.6)
         ax_w.plot(t, vel[:, i, 1], color=c, lw=1.2)
     for ax, limits, name in ((ax_v, v_max, "v_max"), (ax_w, omega_max, "ω_max")):
-        for k, lim in enumerate(sorted(set(float(x) for x in limits))):
+        for _k, lim in enumerate(sorted(set(float(x) for x in limits))):
             label = f"±{name} = {lim:g}"
             ax.axhline(lim, color="r", ls="--", lw=1.0, label=label)
             ax.axhline(-lim, color="r", ls="--", lw=1.0)

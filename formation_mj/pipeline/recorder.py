@@ -16,7 +16,8 @@ One recorder serves scenario runs (`formation_mj.pipeline.runner`) and evaluatio
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 

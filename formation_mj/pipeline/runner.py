@@ -78,11 +78,11 @@ from typing import Any, TextIO
 import numpy as np
 
 from formation_mj.control.sensing import Perception
-from formation_mj.versions import package_versions
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.pipeline.output import RunFolder
 from formation_mj.pipeline.recorder import CollisionLog, Recorder, read_motors, read_state
 from formation_mj.pipeline.scenario import Scenario, load_scenario
+from formation_mj.versions import package_versions
 
 VIDEO_FPS = 30
 VIDEO_SIZE = (640, 480)
@@ -275,7 +275,7 @@ class _StopSignals:
         if self.received is None:
             self.received = signum
 
-    def __enter__(self) -> "_StopSignals":
+    def __enter__(self) -> _StopSignals:
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
                 self._previous[signum] = signal.signal(signum, self._note)
@@ -361,7 +361,8 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
             rec.put_all(read_motors(sim))
             if writer is not None and writer.due():  # the frame's notes, only when one is written
                 gap = poses[:, :2] - target
-                writer.note([f"t = {t + dt:.1f} s", f"mean place error {float(np.hypot(gap[:, 0], gap[:, 1]).mean()):.3f} m"])
+                writer.note([f"t = {t + dt:.1f} s",
+                             f"mean place error {float(np.hypot(gap[:, 0], gap[:, 1]).mean()):.3f} m"])
             if writer is not None and writer.capture() and bar is not None \
                     and bar.unit == "frame":
                 bar.update(1)
@@ -682,7 +683,7 @@ def _summary(result: RunResult, stream: TextIO) -> None:
               file=stream)
     elif "payload_dropped" in m:
         when = m["payload_drop_time"]
-        print(f"payload {'DROPPED at t = %.2f s' % when if m['payload_dropped'] else 'held'}, "
+        print(f"payload {f'DROPPED at t = {when:.2f} s' if m['payload_dropped'] else 'held'}, "
               f"max tilt {m['payload_max_tilt']:.3f} rad", file=stream)
     rtf = m.get("real_time_factor")
     if rtf is not None:

@@ -60,23 +60,31 @@ import dataclasses
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from formation_mj.physics.footprints import disc_obstacle_gap
-from formation_mj.physics.simulator import BACKENDS
-from formation_mj.physics.world import (MAX_OBSTACLE_SIZE, OBSTACLE_SIZES, WORLD_HALF_SIZE, Obstacle,
-                                        PayloadSpec, RobotPlacement, check_obstacle)
-from formation_mj.physics.conditions import Conditions
-from formation_mj.errors import ConfigError
-from formation_mj.resources import shipped_scenario, shipped_scenarios
-from formation_mj.physics.robots import RobotSpec, get_robot
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.sensing import Effects
+from formation_mj.errors import ConfigError
 from formation_mj.maths import whole_multiple
+from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.footprints import disc_obstacle_gap
+from formation_mj.physics.robots import RobotSpec, get_robot
+from formation_mj.physics.simulator import BACKENDS
+from formation_mj.physics.world import (
+    MAX_OBSTACLE_SIZE,
+    OBSTACLE_SIZES,
+    WORLD_HALF_SIZE,
+    Obstacle,
+    PayloadSpec,
+    RobotPlacement,
+    check_obstacle,
+)
+from formation_mj.resources import shipped_scenario, shipped_scenarios
 from formation_mj.validation import check_choice, check_keys, check_number
 
 TOP_LEVEL_KEYS = ("name", "description", "duration", "control_dt", "backend", "seed", "robots",
@@ -173,7 +181,7 @@ class Scenario:
         except ConfigError as err:
             raise _sourced(err, self.source) from None
 
-    def replace(self, **changes: Any) -> "Scenario":
+    def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed. Backend/control_dt consistency and the robots'
         start are re-checked, and the warnings recomputed (unless ``warnings`` is given)."""
         new = dataclasses.replace(self, **changes)
@@ -459,7 +467,7 @@ def _overlapping_pairs(placements: tuple[RobotPlacement, ...]
     return pairs
 
 
-def _warnings(scenario: "Scenario") -> tuple[str, ...]:
+def _warnings(scenario: Scenario) -> tuple[str, ...]:
     """What the loader accepts but a user should hear about, each "<field>: <message>"."""
     out = []
     pairs = _overlapping_pairs(scenario.placements)

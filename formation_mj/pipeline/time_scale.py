@@ -70,8 +70,9 @@ import copy
 import math
 import re
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from formation_mj.errors import ConfigError
 

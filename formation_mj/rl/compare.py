@@ -58,9 +58,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -70,8 +71,13 @@ from formation_mj.physics.conditions import Conditions
 from formation_mj.pipeline.output import LOCK_FILE, FolderLock
 from formation_mj.rl import compare_report
 from formation_mj.rl.compare_report import atomic_write
-from formation_mj.rl.contestants import (PolicyRef, group, load_policy_file, parse_policy_names,
-                                         resolve_with_origins)
+from formation_mj.rl.contestants import (
+    PolicyRef,
+    group,
+    load_policy_file,
+    parse_policy_names,
+    resolve_with_origins,
+)
 from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
 from formation_mj.rl.tasks import run_tasks
 from formation_mj.rl.verdicts import METRICS, cell_statistics
@@ -535,8 +541,8 @@ class Comparison:
             if old != new:
                 keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
                 raise ConfigError("--out", f"{out} holds a comparison with other arguments "
-                                           f"(different: {', '.join(keys)}); choose another folder, or the same "
-                                           f"arguments to resume it")
+                                           f"(different: {', '.join(keys)}); choose another folder, or "
+                                           f"the same arguments to resume it")
         elif out.is_dir() and any(e.name != LOCK_FILE for e in out.iterdir()):
             raise ConfigError("--out", f"{out} is not empty and holds no comparison "
                                        f"({MANIFEST_FILE}); choose a new or empty folder")
@@ -554,7 +560,8 @@ class Comparison:
             if path.stem not in expected:
                 continue
             if path.is_dir():
-                raise ConfigError("--out", f"{path} is a folder where a task's result file belongs; remove it")
+                raise ConfigError("--out",
+                                  f"{path} is a folder where a task's result file belongs; remove it")
             try:
                 result = json.loads(path.read_text())
                 rows = result["rows"]
@@ -573,7 +580,7 @@ class Comparison:
         return found
 
     def run(self, workers: int = 0, ray: str | None = None, progress: bool = True,
-            ray_init: Mapping[str, Any] | None = None) -> "CompareResult":
+            ray_init: Mapping[str, Any] | None = None) -> CompareResult:
         """Compute the missing tasks (in-process, on ``workers`` processes, or on Ray at
         ``ray`` = "auto"/"local" or an address), then write episodes.csv, cells.csv,
         comparisons.csv, report.md and the figures (`formation_mj.rl.compare_report`)."""
@@ -590,7 +597,7 @@ class Comparison:
                                        f"{kept} of {len(specs)} tasks finished ({TASKS_DIR}/), no report: "
                                        f"make room and run the same command to resume") from None
 
-    def _run(self, specs, computed, workers, ray, progress, ray_init) -> "CompareResult":
+    def _run(self, specs, computed, workers, ray, progress, ray_init) -> CompareResult:
         self.tasks_dir.mkdir(parents=True, exist_ok=True)
         atomic_write(self.out / MANIFEST_FILE, json.dumps(self.manifest(), indent=2) + "\n")
         self._note_versions()
@@ -664,8 +671,10 @@ class Comparison:
             try:
                 base = getattr(env, "unwrapped", env)
                 physics = base.sampler.fixed().physics
-                cached = {"physics_timestep": physics.physics_timestep, "control_dt": float(base.params["control_dt"]),
-                          "horizon": self.max_steps or env_horizon(env), "backend": base.params.get("backend"),
+                cached = {"physics_timestep": physics.physics_timestep,
+                          "control_dt": float(base.params["control_dt"]),
+                          "horizon": self.max_steps or env_horizon(env),
+                          "backend": base.params.get("backend"),
                           "robot": getattr(base.robot, "name", ""),
                           "robots": len(getattr(base, "possible_agents", [None])),
                           "conditions": physics}
@@ -732,9 +741,11 @@ class Comparison:
                 path = shipped_param_set(ref.param_set)
                 try:
                     record = json.loads((path.parent / "tuning.json").read_text())
-                    lines.append(f"- `{label}`: tuned with {record['trials']} trials × {record['episodes_per_trial']} "
-                                 f"episodes = {record['trials'] * record['episodes_per_trial']} episodes "
-                                 f"({record['episodes_per_trial'] * record['trials'] * record.get('steps_per_episode', 0) / 1e6:.3g} M "
+                    trials, episodes = record["trials"], record["episodes_per_trial"]
+                    tuned_steps = episodes * trials * record.get("steps_per_episode", 0)
+                    lines.append(f"- `{label}`: tuned with {trials} trials × {episodes} "
+                                 f"episodes = {trials * episodes} episodes "
+                                 f"({tuned_steps / 1e6:.3g} M "
                                  f"env steps, {record.get('wall_s', 0) / 60:.0f} min)")
                 except (OSError, ValueError, KeyError, TypeError, AttributeError):
                     lines.append(f"- `{label}`: tuned ({ref.param_set}; no readable tuning record)")
@@ -747,8 +758,10 @@ class Comparison:
                 walls = [r.get("manifest.json", {}).get("wall_time_s") for r in records]
                 if all(isinstance(x, (int, float)) for x in steps):
                     env_steps = sum(s / max(int(a or 1), 1) for s, a in zip(steps, agents))
-                    text = (f"- `{label}`: trained with {len(members)} seed(s) × {steps[0] / 1e6:.3g} M agent timesteps "
-                            f"({env_steps / len(members) / 1e6:.3g} M env steps each, {env_steps / 1e6:.3g} M in all)")
+                    text = (f"- `{label}`: trained with {len(members)} seed(s) × {steps[0] / 1e6:.3g} M "
+                            f"agent timesteps "
+                            f"({env_steps / len(members) / 1e6:.3g} M env steps each, "
+                            f"{env_steps / 1e6:.3g} M in all)")
                     if all(isinstance(w, (int, float)) for w in walls):
                         text += f", {sum(walls) / 60:.0f} min of training wall time in all"
                     lines.append(text)
@@ -760,7 +773,8 @@ class Comparison:
         policies (labels; a family by its first seed), the episode. `ConfigError` for a cell
         that is not in the grid, an unknown label, an episode outside the comparison."""
         if self.task != "transport":
-            raise ConfigError("--video", f"the side-by-side video films transport_v0; the task is {self.task}")
+            raise ConfigError("--video",
+                              f"the side-by-side video films transport_v0; the task is {self.task}")
         index = self.find_cell(cell)
         groups = group(self.policies)
         if policies is None:
@@ -776,7 +790,8 @@ class Comparison:
                 raise ConfigError("--video-policies", f"{label!r} is not one of the policies: "
                                                       f"{', '.join(groups)}")
         if isinstance(episode, bool) or not isinstance(episode, int) or not 0 <= episode < self.episodes:
-            raise ConfigError("--video-episode", f"expected an episode in 0-{self.episodes - 1}, got {episode!r}")
+            raise ConfigError("--video-episode",
+                              f"expected an episode in 0-{self.episodes - 1}, got {episode!r}")
         return {"cell": index, "policies": [groups[label][0] for label in chosen], "episode": episode,
                 "out": self.out / f"video_c{index:03d}.mp4"}
 
@@ -789,14 +804,15 @@ class Comparison:
         names = {label: tag for label, tag in zip(self.labels, compare_report.tags(self).values())}
         specs = []
         for ref in plan["policies"]:
-            shown = f"{names[ref.label]} {ref.label}" + ("" if ref.train_seed is None else f" (seed {ref.train_seed})")
+            shown = f"{names[ref.label]} {ref.label}" + ("" if ref.train_seed is None
+                                                         else f" (seed {ref.train_seed})")
             specs.append(PolicySpec(ref.member, shown, factory=lambda env, ref=ref: build_policy(ref, env),
                                     env_kwargs=dict(ref.env_kwargs)))
         kwargs = cell_env_kwargs(self.env_kwargs, cell)
         dt = float(kwargs.get("control_dt", self._facts()["control_dt"]))
         seconds = self._facts()["horizon"] * dt
-        return side_by_side_video(specs[0], specs[1], plan["out"], seconds=seconds, seed=self.seed + plan["episode"],
-                                  progress=progress, env_kwargs=kwargs)
+        return side_by_side_video(specs[0], specs[1], plan["out"], seconds=seconds,
+                                  seed=self.seed + plan["episode"], progress=progress, env_kwargs=kwargs)
 
     def find_cell(self, text: str) -> int:
         """The index of the cell ``text`` names: its index, or ``FIELD=VALUE`` pairs

@@ -32,8 +32,9 @@ import math
 import re
 import shutil
 from collections import Counter
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -136,13 +137,15 @@ def describe(comparison) -> list[dict[str, Any]]:
                       "the paper's set" + (" with overrides" if ref.params else ""))
             record.update(kind="analytical", what=f"`{ref.target}`, {origin}",
                           setup=params_json(full),
-                          guarantee=guarantee.replace("leaves the paper's guarantee", "**leaves the paper's guarantee**"))
+                          guarantee=guarantee.replace("leaves the paper's guarantee",
+                                                      "**leaves the paper's guarantee**"))
         else:
             records = [_run_records(m.target) for m in members]
             steps = [r.get("train_config.json", {}).get("total_timesteps") for r in records]
             walls = [r.get("manifest.json", {}).get("wall_time_s") for r in records]
             seeds = [m.train_seed for m in members]
-            train = f"{len(members)} seed{'s' if len(members) > 1 else ''} ({', '.join(str(s) for s in seeds)})"
+            train = (f"{len(members)} seed{'s' if len(members) > 1 else ''} "
+                     f"({', '.join(str(s) for s in seeds)})")
             if all(isinstance(s, (int, float)) for s in steps):
                 train += f", {_fmt(steps[0] / 1e6, 3)} M timesteps each"
             if all(isinstance(w, (int, float)) for w in walls):
@@ -279,16 +282,19 @@ def _end_reasons(comparison, rows) -> list[str]:
     lines = ["## End reasons", "", "Episodes over the whole grid (every seed of a family):", "",
              "| policy | " + " | ".join(reasons) + " |", "| --- |" + " --- |" * len(reasons)]
     for label in comparison.labels:
-        lines.append(f"| {names[label]} `{label}` | " + " | ".join(str(counts[label][k]) for k in reasons) + " |")
+        lines.append(f"| {names[label]} `{label}` | " + " | ".join(str(counts[label][k]) for k in reasons)
+                     + " |")
     return lines + [""]
 
 
 def _cautions(comparison, cells) -> list[str]:
     notes = []
-    small = sorted({(c["policy"], c["cell"]) for c in cells if c["metric"] == "rms_error" and 0 < c["n"] < SMALL_N})
+    small = sorted({(c["policy"], c["cell"]) for c in cells
+                    if c["metric"] == "rms_error" and 0 < c["n"] < SMALL_N})
     if small:
-        notes.append(f"- ⚠ marks a mean from fewer than {SMALL_N} completed episodes ({len(small)} policy-cell "
-                     f"pairs): its interval rests on the t approximation alone; read it as indicative.")
+        notes.append(f"- ⚠ marks a mean from fewer than {SMALL_N} completed episodes ({len(small)} "
+                     f"policy-cell pairs): its interval rests on the t approximation alone; read it as "
+                     f"indicative.")
     never = sorted({c["policy"] for c in cells if c["metric"] == "rms_error" and c["n"] == 0})
     if never:
         notes.append(f"- No completed episode in some cells for: {', '.join(f'`{p}`' for p in never)} "
@@ -320,10 +326,11 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]], cells: Sequen
     fixed = comparison.fixed_conditions()
     lines += ["", "## Set-up", "",
               f"Task `{comparison.task}`; held fixed under the grid: {fixed}. Grid: " +
-              " × ".join(f"`{f}` ∈ {{{', '.join(_value_text(v) for v in values)}}}" for f, values in grid.axes) +
-              f" ({len(comparison.cells)} cells). {comparison.episodes} episodes per cell, episode j seeded "
-              f"{comparison.seed} + j in every cell, for every policy and every seed of a family (paired: "
-              f"common random numbers). Horizon: {comparison.horizon_text()}.", "",
+              " × ".join(f"`{f}` ∈ {{{', '.join(_value_text(v) for v in values)}}}"
+                         for f, values in grid.axes) +
+              f" ({len(comparison.cells)} cells). {comparison.episodes} episodes per cell, episode j "
+              f"seeded {comparison.seed} + j in every cell, for every policy and every seed of a family "
+              f"(paired: common random numbers). Horizon: {comparison.horizon_text()}.", "",
               "## How to read it", "",
               "Each entry: per policy (tags above) the mean [95 % interval], n = episodes behind it "
               "(`/Ns`: over N training seeds, with the lowest–highest per-seed mean). Means: Student's t "
@@ -341,7 +348,8 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]], cells: Sequen
     versions = comparison.versions()
     if versions:
         shown = "; ".join(", ".join(f"{k} {v}" for k, v in sorted(entry.items())) for entry in versions)
-        lines += [f"Software (`versions.json`{', every run that computed tasks here' if len(versions) > 1 else ''}): "
+        lines += [f"Software (`versions.json`"
+                  f"{', every run that computed tasks here' if len(versions) > 1 else ''}): "
                   f"{shown}.", ""]
     lines += _cautions(comparison, cells)
     lines += _brief(comparison, pairs, names)
@@ -350,7 +358,8 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]], cells: Sequen
             continue  # a metric this task does not have (no payload: drops, tilt)
         unit = f" [{metric.unit}]" if metric.unit else ""
         better = {True: "lower is better", False: "higher is better", None: ""}[metric.lower_is_better]
-        lines += [f"## {metric.name}{unit}", "", f"{metric.description}" + (f" ({better})." if better else "."), ""]
+        lines += [f"## {metric.name}{unit}", "",
+                  f"{metric.description}" + (f" ({better})." if better else "."), ""]
         lines += _tables(comparison, metric, index, pair_index, names)
     lines += _end_reasons(comparison, rows)
     if figures:
@@ -382,7 +391,8 @@ def _matrix(comparison, index, label: str, metric: str, key: str, extra):
     out = {k: np.full(shape, np.nan) for k in ("mean", "low", "high", "n")}
     for i, d in enumerate(down):
         for j, c in enumerate(across):
-            k = (_value_text(d),) + ((_value_text(c),) if c is not None else ()) + tuple(_value_text(v) for v in extra)
+            k = ((_value_text(d),) + ((_value_text(c),) if c is not None else ())
+                 + tuple(_value_text(v) for v in extra))
             entry = index[key(label, cell_of[k], metric)]
             for name in out:
                 value = entry.get({"mean": "mean", "low": "ci_low", "high": "ci_high", "n": "n"}[name])
@@ -407,9 +417,11 @@ def _absolute_heatmap(path: Path, comparison, index, metric, extra, where: str) 
     plt = _plt()
     labels = comparison.labels
     names = tags(comparison)
-    data = [_matrix(comparison, index, label, metric.name, lambda a, b, c: (a, b, c), extra) for label in labels]
+    data = [_matrix(comparison, index, label, metric.name, lambda a, b, c: (a, b, c), extra)
+            for label in labels]
     finite = np.concatenate([d["mean"][np.isfinite(d["mean"])] for d in data])
-    low, high = (0.0, 1.0) if metric.binary else ((float(finite.min()), float(finite.max())) if finite.size else (0, 1))
+    low, high = (0.0, 1.0) if metric.binary else ((float(finite.min()), float(finite.max()))
+                                                  if finite.size else (0, 1))
     if high <= low:
         high = low + (abs(low) or 1.0) * 1e-3
     rows, cols = data[0]["mean"].shape
@@ -427,14 +439,16 @@ def _absolute_heatmap(path: Path, comparison, index, metric, extra, where: str) 
         for (i, j), v in np.ndenumerate(d["mean"]):
             n = d["n"][i, j]
             digits = 2 if metric.binary else 3
-            text = (f"{_fmt(float(v), digits)}\n[{_fmt(float(d['low'][i, j]), 2)}, {_fmt(float(d['high'][i, j]), 2)}]"
+            text = (f"{_fmt(float(v), digits)}\n[{_fmt(float(d['low'][i, j]), 2)}, "
+                    f"{_fmt(float(d['high'][i, j]), 2)}]"
                     f"\nn={0 if not np.isfinite(n) else int(n)}")
             color = _text_color(cmap(float(norm(v)))) if np.isfinite(v) else "black"
             ax.text(j, i, text, ha="center", va="center", fontsize=6.5, color=color, linespacing=1.1)
         _axes_labels(ax, comparison)
         ax.set_title(f"{names[label]} {label}", fontsize=8)
     unit = f" [{metric.unit}]" if metric.unit else ""
-    fig.colorbar(image, ax=axes[0].tolist(), label=f"{metric.name}{unit}" + (" (log)" if isinstance(norm, LogNorm) else ""),
+    fig.colorbar(image, ax=axes[0].tolist(),
+                 label=f"{metric.name}{unit}" + (" (log)" if isinstance(norm, LogNorm) else ""),
                  shrink=0.9)
     fig.suptitle(f"{metric.name}{unit}{where} (mean, 95 % interval, n)", fontsize=9)
     fig.savefig(path, dpi=110)
@@ -454,7 +468,8 @@ def _diff_heatmap(path: Path, comparison, pair_lookup, label: str, metric, extra
     limit = float(np.max(np.abs(finite))) if finite.size else 1.0
     limit = limit or 1.0
     rows, cols = d["mean"].shape
-    fig, ax = plt.subplots(figsize=(max(4.2, 1.9 + 1.35 * cols), max(2.8, 1.5 + 0.75 * rows)), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(4.2, 1.9 + 1.35 * cols), max(2.8, 1.5 + 0.75 * rows)),
+                           constrained_layout=True)
     cmap = plt.get_cmap("RdBu_r" if metric.lower_is_better else "RdBu")
     image = ax.imshow(d["mean"], cmap=cmap, vmin=-limit, vmax=limit, aspect="auto")
     for (i, j), v in np.ndenumerate(d["mean"]):
@@ -474,14 +489,15 @@ def _diff_heatmap(path: Path, comparison, pair_lookup, label: str, metric, extra
 
 def _pareto(path: Path, comparison, index) -> bool:
     """Error against energy per value of the first axis (points: the other axes' cells)."""
-    if all(index[(label, ci, "energy")]["n"] == 0 for label in comparison.labels for ci in range(len(comparison.cells))):
+    if all(index[(label, ci, "energy")]["n"] == 0
+           for label in comparison.labels for ci in range(len(comparison.cells))):
         return False
     plt = _plt()
     grid = comparison.grid
     down_field, down = grid.axes[0]
     names = tags(comparison)
-    fig, axes = plt.subplots(1, len(down), figsize=(3.2 * len(down), 3.2), squeeze=False, constrained_layout=True,
-                             sharey=True)
+    fig, axes = plt.subplots(1, len(down), figsize=(3.2 * len(down), 3.2), squeeze=False,
+                             constrained_layout=True, sharey=True)
     colors = plt.get_cmap("tab10")
     for k, d in enumerate(down):
         ax = axes[0][k]
@@ -498,8 +514,10 @@ def _pareto(path: Path, comparison, index) -> bool:
                 names_at.append(", ".join(_value_text(cell[f]) for f in grid.fields[1:]))
                 for err, entry in ((xerr, e), (yerr, r)):
                     low, high = entry["ci_low"], entry["ci_high"]
-                    err[0].append(max(entry["mean"] - low, 0) if low is not None and math.isfinite(low) else 0)
-                    err[1].append(max(high - entry["mean"], 0) if high is not None and math.isfinite(high) else 0)
+                    err[0].append(max(entry["mean"] - low, 0)
+                                  if low is not None and math.isfinite(low) else 0)
+                    err[1].append(max(high - entry["mean"], 0)
+                                  if high is not None and math.isfinite(high) else 0)
             if xs:
                 ax.errorbar(xs, ys, xerr=xerr, yerr=yerr, fmt="o", ms=4, capsize=2, lw=0.8,
                             color=colors(p % 10), label=f"{names[label]} {label}")
@@ -524,7 +542,8 @@ def _pareto(path: Path, comparison, index) -> bool:
     axes[0][0].set_ylabel("RMS place error [m], completed episodes")
     axes[0][-1].legend(fontsize=6, loc="best")
     others = ", ".join(f for f in grid.fields[1:])
-    fig.suptitle(f"error against energy, 95 % intervals; each point one cell{f' (labelled {others})' if others else ''}; "
+    fig.suptitle(f"error against energy, 95 % intervals; each point one cell"
+                 f"{f' (labelled {others})' if others else ''}; "
                  "lower left is better", fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -538,7 +557,8 @@ def _learning_curves(path: Path, comparison) -> bool:
     if not curves:
         return False
     plt = _plt()
-    fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.0), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.0), squeeze=False,
+                             constrained_layout=True)
     for ax, (tag, label, runs) in zip(axes[0], curves):
         top = min(max(x for x, _ in run) for run in runs)
         grid = np.linspace(0.0, top, 200)
@@ -576,7 +596,8 @@ def write_figures(comparison, cells, pairs) -> list[Path]:
     pair_lookup = {}
     for p in pairs:  # the differences to the baseline, as if they were cell records
         if p["other"] == comparison.baseline:
-            pair_lookup[(p["policy"], p["cell"], p["metric"])] = {"mean": p["diff_mean"], "ci_low": p["diff_low"],
+            pair_lookup[(p["policy"], p["cell"], p["metric"])] = {"mean": p["diff_mean"],
+                                                                  "ci_low": p["diff_low"],
                                                                   "ci_high": p["diff_high"], "n": p["n"]}
         elif p["policy"] == comparison.baseline:
             pair_lookup[(p["other"], p["cell"], p["metric"])] = {
@@ -587,7 +608,8 @@ def write_figures(comparison, cells, pairs) -> list[Path]:
     written = []
     for extra in itertools.product(*(v for _, v in rest)):
         suffix = "".join(f"_{_safe(f)}={_safe(_value_text(v))}" for (f, _), v in zip(rest, extra))
-        where = (", " + ", ".join(f"{f} = {_value_text(v)}" for (f, _), v in zip(rest, extra))) if rest else ""
+        where = ((", " + ", ".join(f"{f} = {_value_text(v)}" for (f, _), v in zip(rest, extra)))
+                 if rest else "")
         for name in HEATMAP_METRICS:
             metric = METRIC_BY_NAME[name]
             if all(index[(label, ci, name)]["n"] == 0 for label in comparison.labels
@@ -641,7 +663,8 @@ def _write_all(comparison, rows, cells, pairs) -> list[Path]:
     paths = [out / name for name in REPORT_FILES]
     atomic_write(paths[0], rows_csv(comparison.row_columns, rows))
     cell_columns = (("policy", "cell") + comparison.grid.fields +
-                    ("metric", "n", "seeds", "mean", "ci_low", "ci_high", "seed_mean_min", "seed_mean_max", "best"))
+                    ("metric", "n", "seeds", "mean", "ci_low", "ci_high", "seed_mean_min", "seed_mean_max",
+                     "best"))
     atomic_write(paths[1], rows_csv(cell_columns, cells))
     pair_columns = (("cell",) + comparison.grid.fields +
                     ("metric", "policy", "other", "n", "diff_mean", "diff_low", "diff_high", "p", "p_holm",

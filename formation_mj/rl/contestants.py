@@ -52,14 +52,20 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from formation_mj.errors import ConfigError
+from formation_mj.resources import (
+    PARAM_SET_FILE,
+    policy_file,
+    shipped_param_set,
+    shipped_param_sets,
+    shipped_policy_members,
+)
 from formation_mj.validation import read_toml_file
-from formation_mj.resources import (PARAM_SET_FILE, policy_file, shipped_param_set, shipped_param_sets,
-                                    shipped_policy_members)
 
 OBSERVE = ("truth", "observations")
 POLICY_KEYS = ("label", "controller", "model", "params", "observe")
@@ -269,7 +275,8 @@ def _policy_digest(path: Path) -> str:
     """sha256 of what the policy is made of: the safe format's three files, or the file."""
     from formation_mj.rl.policy_files import SAFE_FILE, SAFE_FILES
 
-    parts = [path.parent / n for n in SAFE_FILES if (path.parent / n).is_file()] if path.name == SAFE_FILE else [path]
+    parts = ([path.parent / n for n in SAFE_FILES if (path.parent / n).is_file()]
+             if path.name == SAFE_FILE else [path])
     digest = hashlib.sha256()
     for part in parts:
         digest.update(_sha256(part).encode())
@@ -355,8 +362,9 @@ def resolve(entry: Mapping[str, Any], task: str, allow_pickle: bool = False) -> 
         if len(files) > 1 and seed is None:
             raise ConfigError(where, f"{path.parent}: a family's seed folder names no training seed "
                                      f"in its train_config.json")
-        refs.append(PolicyRef(label, "model", str(path), _policy_digest(path), interface, observe="observations",
-                              train_seed=seed, physics_timestep=_trained_timestep(config),
+        refs.append(PolicyRef(label, "model", str(path), _policy_digest(path), interface,
+                              observe="observations", train_seed=seed,
+                              physics_timestep=_trained_timestep(config),
                               allow_pickle=path.suffix == ".zip"))
     seeds = [r.train_seed for r in refs]
     if len(refs) > 1 and len(set(seeds)) != len(seeds):
@@ -391,7 +399,8 @@ def _controller_ref(entry, controller: str, observe: str | None, task: str, wher
     return PolicyRef(label, "controller", name, params=params, param_set=param_set, observe=observe)
 
 
-def resolve_all(entries: Sequence[Mapping[str, Any]], task: str, allow_pickle: bool = False) -> list[PolicyRef]:
+def resolve_all(entries: Sequence[Mapping[str, Any]], task: str,
+                allow_pickle: bool = False) -> list[PolicyRef]:
     """Every entry resolved; labels must be distinct (`ConfigError` otherwise)."""
     return resolve_with_origins(entries, task, allow_pickle)[0]
 
@@ -407,7 +416,8 @@ def resolve_with_origins(entries: Sequence[Mapping[str, Any]], task: str,
         label = members[0].label
         if label in seen:
             raise ConfigError(entry["where"], f"the label {label!r} is taken by {seen[label]}; give "
-                                              f"this one a label (LABEL=NAME, or label = ... in a policy file)")
+                                              f"this one a label (LABEL=NAME, or label = ... in a policy "
+                                              f"file)")
         seen[label] = entry["where"]
         refs.extend(members)
     return refs, seen

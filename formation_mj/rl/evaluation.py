@@ -33,18 +33,19 @@ one), ``payload_dropped``, ``collision``, ``flipped``, ``max_distance`` (Trackin
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
+from formation_mj.envs import TRACKING_ID
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.metrics import compute_metrics, payload_metrics
 from formation_mj.pipeline.recorder import Recorder, read_motors, read_state
 from formation_mj.rl.policies import Policy, TaskView, from_sb3, make
 
-ENV_NAMES = ("transport", "tracking", "follow")
-TRACKING_ID = "formation_mj/Tracking-v0"
+ENV_NAMES = ("transport", "tracking", "follow")  # the tasks train, evaluate and compare know
 
 
 def make_env(env_name: str, **env_kwargs: Any):
@@ -180,7 +181,8 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
             rec.put_all(_agent_rows(read_state(sim), task, sim.n_robots))
             actions = policy.act(observations, infos)
             sent = _actions_array(task, actions)
-            cmd = policy.last_command if policy.last_command is not None else task.command_of(np.clip(sent, -1, 1))
+            cmd = (policy.last_command if policy.last_command is not None
+                   else task.command_of(np.clip(sent, -1, 1)))
             observations, rewards, terms, truncs, infos = env.step(actions)
             if task.multi_agent:
                 reward = float(np.mean([rewards[a] for a in task.agents]))

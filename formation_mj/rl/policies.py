@@ -67,7 +67,8 @@ and Table 1's v_max, ω_max for ``s000_small``). Any of them can be overridden b
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -469,7 +470,8 @@ class FollowControllerPolicy(Policy):
             obs = np.asarray(observations[agent], dtype=float)
             me, pred = i + 1, int(task.base.follows[i])
             r, bearing = obs[layout.index("leader_range")], obs[layout.index("leader_bearing")]
-            received[me, pred] = (r * np.cos(bearing), r * np.sin(bearing), obs[layout.index("leader_heading")],
+            received[me, pred] = (r * np.cos(bearing), r * np.sin(bearing),
+                                  obs[layout.index("leader_heading")],
                                   obs[layout.index("leader_v")], obs[layout.index("leader_omega")])
             velocities[me] = obs[layout.index("v")], obs[layout.index("omega")]
         return Observation(task.time(infos), poses, velocities, {"received": received})

@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +47,8 @@ ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "SiLU", "GELU")
 
 
 def _space_json(space) -> dict[str, Any]:
-    return {"low": np.asarray(space.low, dtype=float).tolist(), "high": np.asarray(space.high, dtype=float).tolist(),
+    return {"low": np.asarray(space.low, dtype=float).tolist(),
+            "high": np.asarray(space.high, dtype=float).tolist(),
             "shape": list(space.shape), "dtype": str(space.dtype)}
 
 
@@ -61,7 +63,8 @@ def save_safe(model, folder: str | Path, *, obs_rms=None, clip_obs: float | None
     params = policy._get_constructor_parameters()
     activation = params["activation_fn"].__name__
     if activation not in ACTIVATIONS:
-        raise ConfigError("policy", f"activation {activation} cannot be saved; allowed: {', '.join(ACTIVATIONS)}")
+        raise ConfigError("policy",
+                          f"activation {activation} cannot be saved; allowed: {', '.join(ACTIVATIONS)}")
     if params.get("use_sde") or params.get("squash_output"):
         raise ConfigError("policy", "gSDE / squashed policies are not in the safe format")
     folder = Path(folder)
@@ -141,7 +144,8 @@ def _space(table: Any, where: str):
     if not isinstance(table, dict):
         raise ConfigError(where, "expected an object with low, high, shape, dtype")
     shape = _field(table, "shape", list, where)
-    if not shape or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 10_000 for x in shape):
+    if not shape or not all(isinstance(x, int) and not isinstance(x, bool) and 0 < x <= 10_000
+                            for x in shape):
         raise ConfigError(f"{where}: shape", f"expected positive integers, got {shape!r}")
     if table.get("dtype") != "float32":
         raise ConfigError(f"{where}: dtype", f"expected 'float32', got {table.get('dtype')!r}")
@@ -181,10 +185,13 @@ def load_safe(folder: str | Path):
     arch = table.get("net_arch")
 
     def sizes(x) -> bool:
-        return isinstance(x, list) and all(isinstance(n, int) and not isinstance(n, bool) and 0 < n <= 4096 for n in x)
+        return isinstance(x, list) and all(isinstance(n, int) and not isinstance(n, bool) and 0 < n <= 4096
+                                           for n in x)
 
-    if not (sizes(arch) or (isinstance(arch, dict) and set(arch) == {"pi", "vf"} and all(map(sizes, arch.values())))):
-        raise ConfigError(f"{where}: net_arch", f"expected {{'pi': [sizes], 'vf': [sizes]}} or [sizes], got {arch!r}")
+    if not (sizes(arch) or (isinstance(arch, dict) and set(arch) == {"pi", "vf"}
+                            and all(map(sizes, arch.values())))):
+        raise ConfigError(f"{where}: net_arch",
+                          f"expected {{'pi': [sizes], 'vf': [sizes]}} or [sizes], got {arch!r}")
     log_std = _field(table, "log_std_init", (int, float), where)
     if not math.isfinite(log_std):
         raise ConfigError(f"{where}: log_std_init", "expected a finite number")
@@ -206,11 +213,13 @@ def load_safe(folder: str | Path):
                                              f"{str(err).splitlines()[0] if str(err) else ''})") from None
     expected = policy.state_dict()
     if not isinstance(weights, dict) or set(weights) != set(expected):
-        raise ConfigError(str(weights_path), f"expected the tensors {sorted(expected)}, got "
-                                             f"{sorted(weights) if isinstance(weights, dict) else type(weights).__name__}")
+        raise ConfigError(str(weights_path),
+                          f"expected the tensors {sorted(expected)}, got "
+                          f"{sorted(weights) if isinstance(weights, dict) else type(weights).__name__}")
     for key, value in weights.items():
         if not isinstance(value, torch.Tensor) or tuple(value.shape) != tuple(expected[key].shape):
-            raise ConfigError(f"{weights_path}: {key}", f"expected a tensor of shape {tuple(expected[key].shape)}")
+            raise ConfigError(f"{weights_path}: {key}",
+                              f"expected a tensor of shape {tuple(expected[key].shape)}")
         if not torch.isfinite(value).all():
             raise ConfigError(f"{weights_path}: {key}", "holds NaN or infinite values")
     policy.load_state_dict(weights, strict=True)

@@ -34,17 +34,25 @@ import argparse
 import math
 import sys
 import time as _time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from formation_mj import resources
 from formation_mj.control.controllers import CONTROLLERS
 from formation_mj.errors import ConfigError
-from formation_mj.physics.render import (FrameRenderer, Markers, Mp4Writer, Polyline, conditions_caption,
-                                         draw_text, overview_view)
+from formation_mj.physics.render import (
+    FrameRenderer,
+    Markers,
+    Mp4Writer,
+    Polyline,
+    conditions_caption,
+    draw_text,
+    overview_view,
+)
 from formation_mj.rl.policies import Policy, from_sb3, make
 
 __all__ = ["HALF_SIZE", "PolicySpec", "main", "resolve_policy", "side_by_side_video"]
@@ -94,7 +102,8 @@ def _shipped_model(name: str) -> tuple[Path, str] | None:
     if not members:
         return None
     folder = members[0].parent
-    return members[0], (f"{name} {folder.name.replace('_', ' ')}" if folder.name.startswith("seed_") else name)
+    return members[0], (f"{name} {folder.name.replace('_', ' ')}" if folder.name.startswith("seed_")
+                        else name)
 
 
 def resolve_policy(name: str, label: str | None = None) -> PolicySpec:
@@ -171,7 +180,8 @@ class _Side:
         return conditions_caption(self.env.episode.physics)
 
     def lines(self) -> tuple[list[str], list[tuple]]:
-        lines = [self.spec.label, self.conditions(), f"t = {self.t:.1f} s", f"mean place error {self.error:.3f} m"]
+        lines = [self.spec.label, self.conditions(), f"t = {self.t:.1f} s",
+                 f"mean place error {self.error:.3f} m"]
         colors = [OK_COLOR] * 4
         if self.end is not None:
             lines.append(self.end)
@@ -299,7 +309,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m formation_mj.rl.side_by_side --left A --right B --out video.mp4``; bad input:
     one line on stderr, exit 2, nothing written."""
     parser = _Parser(prog="side_by_side", description=__doc__.splitlines()[0])
-    parser.add_argument("--left", default="s000_saturated_tracking", help="controller, shipped policy or model")
+    parser.add_argument("--left", default="s000_saturated_tracking",
+                        help="controller, shipped policy or model")
     parser.add_argument("--right", required=True, help="controller, shipped policy or model")
     parser.add_argument("--out", default="runs/demo_compare/video.mp4", help="the mp4 to write")
     parser.add_argument("--seconds", type=float, default=30.0, help="simulated time [s]")

@@ -34,8 +34,8 @@ hold at those counts. What is used, and why (each measured by simulation in
   K = 10 (episode sd 1, residual sd 0.5), seed sd 0 / 0.25 / 0.5 / 1 / 2: 95 / 95 / 96 / 95 /
   95 %. A difference involving a family takes the seeds' degrees of freedom whenever a seed
   part shows (equal policies, two of them families: 5.2 % of cells with a false mark with the rule
-  above, 2.9 % with this one). rliable's and marl-eval's stratified bootstrap (seeds, then episodes within a seed)
-  covers 77 % at seed sd 1 (measured in the test).
+  above, 2.9 % with this one). rliable's and marl-eval's stratified bootstrap (seeds, then
+  episodes within a seed) covers 77 % at seed sd 1 (measured in the test).
 - **Rates** — `rate_interval`: Wilson's score interval (inside [0, 1], not degenerate at 0
   or K successes); for a family, at the effective sample size N/deff, the design effect
   deff ≥ 1 from the crossed design's variance. Paired rates of two single policies are
@@ -52,8 +52,8 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 from scipy import stats as _scipy
@@ -253,10 +253,12 @@ def difference(a, b, level: float = DEFAULT_LEVEL) -> Estimate:
         raise ValueError(f"paired samples differ in length: {ma.shape[1]} and {mb.shape[1]} episodes")
     both = np.isfinite(ma).any(axis=0) & np.isfinite(mb).any(axis=0)
     with np.errstate(all="ignore"):
-        diffs = (np.nanmean(ma[:, both], axis=0) - np.nanmean(mb[:, both], axis=0)) if both.any() else np.zeros(0)
+        diffs = ((np.nanmean(ma[:, both], axis=0) - np.nanmean(mb[:, both], axis=0)) if both.any()
+                 else np.zeros(0))
     seeds = int(np.isfinite(ma).any(axis=1).sum())
     n = int(both.sum())
-    parts = _parts(diffs, _seed_components(ma[:, both]) + _seed_components(mb[:, both]), n, seeds, seed_df=True)
+    parts = _parts(diffs, _seed_components(ma[:, both]) + _seed_components(mb[:, both]), n, seeds,
+                   seed_df=True)
     low, high = _hall_interval(parts, level)
     return Estimate(parts.mean, low, high, n, seeds, _p_value(parts), parts.df)
 

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 from formation_mj.errors import ConfigError
 from formation_mj.processes import die_with_parent

@@ -20,19 +20,20 @@ import os
 import pickle
 import re
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from formation_mj.envs import TRACKING_ID
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.output import FolderLock, written_aside
+from formation_mj.rl.evaluation import ENV_NAMES
 from formation_mj.rl.policy_files import NormalizedPolicy, ObservationStatistics  # noqa: F401 (re-exported)
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
-ENV_NAMES = ("transport", "tracking", "follow")
-TRACKING_ID = "formation_mj/Tracking-v0"
 CONFIG_FILE = "train_config.json"
 CURVE_FILE = "learning_curve.csv"
 MODEL_FILE = "model.zip"
@@ -273,7 +274,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
     Args:
         env_name: ``"transport"`` (PettingZoo, parameter sharing through `ParallelVecEnv`;
             SB3 timesteps are agent-steps, ``n_robots`` per environment step), ``"follow"``
-            (the same with ``n_followers`` agents) or ``"tracking"`` (Gymnasium ``formation_mj/Tracking-v0``, ``make_vec_env``).
+            (the same with ``n_followers`` agents) or ``"tracking"`` (Gymnasium
+            ``formation_mj/Tracking-v0``, ``make_vec_env``).
         total_timesteps: the run's total (SB3) timesteps. With ``resume=True`` the run
             continues from its latest checkpoint up to this total (nothing is trained if the
             checkpoint already has it).
@@ -406,7 +408,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         last = latest_checkpoint(out_dir)
         then = (f"the last whole checkpoint is {CHECKPOINT_DIR}/{last.name}: make room and continue with "
                 f"--resume" if last is not None else "no checkpoint was written: make room and start again")
-        raise ConfigError("out_dir", f"{out_dir}: cannot write there ({err.strerror or err}); {then}") from None
+        raise ConfigError("out_dir",
+                          f"{out_dir}: cannot write there ({err.strerror or err}); {then}") from None
     finally:
         venv.close()
         lock.release()
@@ -525,7 +528,8 @@ def resolve_model_path(path: str | Path) -> Path:
     if not path.exists() and path.suffix != ".zip" and path.with_suffix(".zip").exists():
         path = path.with_suffix(".zip")
     if not path.is_file():
-        raise ConfigError("MODEL", f"{path}: no such model file (a run folder holds policy.json or model.zip)")
+        raise ConfigError("MODEL",
+                          f"{path}: no such model file (a run folder holds policy.json or model.zip)")
     return path
 
 
@@ -594,9 +598,11 @@ def _load_pickled(path: Path, checkpoint: bool):
         try:
             with vn.open("rb") as f:
                 stats = pickle.load(f)
-            norm_obs, obs_rms, clip_obs, epsilon = stats.norm_obs, stats.obs_rms, stats.clip_obs, stats.epsilon
+            norm_obs, obs_rms, clip_obs, epsilon = (stats.norm_obs, stats.obs_rms, stats.clip_obs,
+                                                    stats.epsilon)
         except Exception as err:  # noqa: BLE001
-            raise ConfigError("MODEL", f"{vn}: not VecNormalize statistics ({type(err).__name__}: {err})") from None
+            raise ConfigError("MODEL",
+                              f"{vn}: not VecNormalize statistics ({type(err).__name__}: {err})") from None
         if norm_obs:
             policy = NormalizedPolicy(model, obs_rms, clip_obs, epsilon)
     policy.train_config = load_config(path)

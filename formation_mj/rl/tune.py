@@ -33,14 +33,15 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from formation_mj.errors import ConfigError
-from formation_mj.versions import package_versions
 from formation_mj.rl.compare_report import atomic_write, rows_csv
+from formation_mj.versions import package_versions
 
 TUNE_GRID: tuple[tuple[str, tuple], ...] = (("floor_friction", (1.0, 0.1)), ("voltage_scale", (1.0, 0.5)))
 TUNE_SEED = 10_000
@@ -111,7 +112,8 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     from formation_mj.rl.tasks import run_tasks
 
     if controller not in CONTROLLERS:
-        raise ConfigError("CONTROLLER", f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
+        raise ConfigError("CONTROLLER",
+                          f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
     if task not in TASKS:
         raise ConfigError("--task", f"{task!r} is not one of {', '.join(TASKS)}")
     for name, value in (("--trials", trials), ("--episodes", episodes)):
@@ -140,10 +142,12 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     started = time.perf_counter()
 
     def evaluate(values: Mapping[str, float]) -> dict[str, Any]:
-        ref = PolicyRef(base_ref.label, "controller", controller, params=dict(values), observe=base_ref.observe)
+        ref = PolicyRef(base_ref.label, "controller", controller, params=dict(values),
+                        observe=base_ref.observe)
         comparison.policies = [ref]
         rows: list[dict[str, Any]] = []
-        run_tasks(run_task, comparison.task_specs(), lambda result: rows.extend(result["rows"]), workers=workers)
+        run_tasks(run_task, comparison.task_specs(), lambda result: rows.extend(result["rows"]),
+                  workers=workers)
         return score(rows, error_metric)
 
     def objective(trial) -> float:
@@ -173,8 +177,10 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     full, guarantee = comparison.controller_facts(comparison.policies[0])
     steps = comparison._facts()["horizon"]
     record = {
-        "command": command, "controller": controller, "task": task, "trials": trials, "episodes_per_trial": episodes * len(grid.cells()),
-        "episodes_per_cell": episodes, "steps_per_episode": steps, "grid": grid.as_json(), "seeds": [seed, seed + episodes - 1],
+        "command": command, "controller": controller, "task": task, "trials": trials,
+        "episodes_per_trial": episodes * len(grid.cells()),
+        "episodes_per_cell": episodes, "steps_per_episode": steps, "grid": grid.as_json(),
+        "seeds": [seed, seed + episodes - 1],
         "env_kwargs": dict(env_kwargs or {}), "search": {k: list(v) for k, v in space.items()},
         "objective": f"{FAIL_WEIGHT:g}·(1 − success rate) + mean {error_metric} over completed episodes + "
                      f"{ENERGY_WEIGHT:g}·mean energy [J] (minimized)",
@@ -191,7 +197,8 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
                                            f"trials ({guarantee})", ensure_ascii=False),
              "", "[params]"] + [f"{k} = {v!r}" for k, v in best_params.items()]
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "trials.csv", rows_csv(["trial", *space, "success", "error", "energy", "score"], records))
+    atomic_write(out / "trials.csv",
+                 rows_csv(["trial", *space, "success", "error", "energy", "score"], records))
     atomic_write(out / "tuning.json", json.dumps(record, indent=2) + "\n")
     atomic_write(out / "params.toml", "\n".join(lines) + "\n")
     return record

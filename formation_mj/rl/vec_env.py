@@ -77,7 +77,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import traceback
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
@@ -314,7 +315,7 @@ class ParallelVecEnv(VecEnv):
         """Run a per-copy command on the given copies, in the order given."""
         unique = sorted(set(copies))
         results: dict[int, Any] = {}
-        for g, group in enumerate(self._groups):
+        for g, _group in enumerate(self._groups):
             local = [self._where[j][1] for j in unique if self._where[j][0] == g]
             if not local:
                 continue

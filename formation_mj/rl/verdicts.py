@@ -30,8 +30,9 @@ came there.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -62,7 +63,8 @@ METRICS: tuple[Metric, ...] = (
     Metric("max_error", "m", True, description="max place error over the second half of the horizon, "
                                                "completed episodes"),
     Metric("time_to_5cm", "s", True, description="time after which every robot stays within 5 cm "
-                                                 "(never: the horizon, a censored value), completed episodes"),
+                                                 "(never: the horizon, a censored value), completed "
+                                                 "episodes"),
     Metric("reached_5cm", "", False, True, description="came within 5 cm for good before the horizon, "
                                                        "completed episodes"),
     Metric("energy", "J", True, description="electrical energy ∫ V·I dt of all motors, completed episodes"),
@@ -178,7 +180,8 @@ class CellVerdicts:
         out = []
         for (a, b), d, p_holm in zip(pairs, diffs, adjusted):
             verdict = "same"
-            if metric.lower_is_better is not None and math.isfinite(p_holm) and p_holm < ALPHA and d.mean != 0:
+            if (metric.lower_is_better is not None and math.isfinite(p_holm) and p_holm < ALPHA
+                    and d.mean != 0):
                 a_better = (d.mean < 0) == metric.lower_is_better
                 winner, loser = (a, b) if a_better else (b, a)
                 if metric.name != "success" and self.fails_more[(winner, loser)]:

@@ -6,9 +6,10 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
-from formation_mj.control.controllers.base import ControlOutput, Controller, Observation
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation
 from formation_mj.control.controllers.s000_saturated import SaturatedTracking
 from formation_mj.control.controllers.s001_cascade import CascadeFormation
 from formation_mj.control.controllers.s001_ll import LLFormation

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -139,7 +140,7 @@ class Controller(ABC):
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> "Controller":
+                   field: str = "controller") -> Controller:
         """Build from a scenario's ``[controller]`` table (``name`` plus parameters, strict
         keys: an unknown or out-of-range parameter raises `ConfigError` naming
         ``<field>.<key>``), the reference trajectory, the formation (or None) and the robots'
@@ -154,7 +155,7 @@ class Controller(ABC):
     @classmethod
     @abstractmethod
     def build(cls, table: dict, params: dict[str, float], reference, formation, robots: list,
-              field: str) -> "Controller":
+              field: str) -> Controller:
         """The controller from its checked ``params`` and the table's ``TABLE_KEYS``
         (validated here, `ConfigError` naming ``<field>.<key>``)."""
 

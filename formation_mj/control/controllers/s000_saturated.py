@@ -40,12 +40,11 @@ Choices the slides leave open (documented, tested):
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
-                                                   checked_poses)
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.formation import CircularFormation, VirtualLeader
 from formation_mj.maths import wrap_angle
@@ -92,7 +91,7 @@ class SaturatedTracking(Controller):
         self._n: int | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "SaturatedTracking":
+    def build(cls, table, params, reference, formation, robots, field) -> SaturatedTracking:
         return cls(reference, formation, robots, **params)
 
     # --- Controller interface --------------------------------------------------------
@@ -175,7 +174,8 @@ class SaturatedTracking(Controller):
         e_theta = theta_d - theta
         eta_d = self.eta_v * dist
         v = self.v_max * np.cos(e_theta) * eta_d / (1.0 + eta_d)  # seed 000 (7) / (18)
-        omega = (self.omega_max - self.Omega_max) * np.tanh(self.eta_omega * e_theta) + theta_d_dot  # (8)/(19)
+        omega = ((self.omega_max - self.Omega_max) * np.tanh(self.eta_omega * e_theta)
+                 + theta_d_dot)  # (8)/(19)
 
         if lead:
             self._leader_cmd = (float(v[0]), float(omega[0]))

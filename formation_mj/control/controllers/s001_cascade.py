@@ -52,19 +52,17 @@ robot, in robot order), ``c1``, ``c2``, ``pe_window`` (δ of (4.4) used by the r
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
-                                                   checked_poses)
-from formation_mj.errors import ConfigError
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import Leader, LeaderMotion, make_leader
+from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.validation import check_number
-
 
 
 def slow_rate(c2: float, omega_r: float) -> float:
@@ -109,7 +107,7 @@ class CascadeFormation(Controller):
         self._n: int | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "CascadeFormation":
+    def build(cls, table, params, reference, formation, robots, field) -> CascadeFormation:
         if "leader" not in table:
             raise ConfigError(f"{field}.leader", "missing required key: the virtual reference "
                                                  "robot, e.g. {kind = \"unicycle\", v = 0.1, "

@@ -57,17 +57,23 @@ Table (``[controller]``)::
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
-                                                   checked_poses)
-from formation_mj.control.controllers.base import leader_motions, robot_index
+from formation_mj.control.controllers.base import (
+    ControlOutput,
+    LeaderRobots,
+    Observation,
+    Param,
+    checked_poses,
+    leader_motions,
+    robot_index,
+)
 from formation_mj.control.controllers.s001_lpsi import offset_point
-from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
+from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.validation import check_number
 
@@ -163,7 +169,7 @@ class LLFormation(LeaderRobots):
         self._pose0: np.ndarray | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "LLFormation":
+    def build(cls, table, params, reference, formation, robots, field) -> LLFormation:
         n = len(robots)
         if n < 3:
             raise ConfigError(field, f"the l-l controller needs at least 3 robots, got {n}")

@@ -80,16 +80,23 @@ every chain must end at a leader robot.
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
-                                                   check_chains, checked_poses, follower_pair,
-                                                   leader_motions)
-from formation_mj.errors import ConfigError
+from formation_mj.control.controllers.base import (
+    ControlOutput,
+    LeaderRobots,
+    Observation,
+    Param,
+    check_chains,
+    checked_poses,
+    follower_pair,
+    leader_motions,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
+from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.validation import check_keys, check_number
@@ -173,7 +180,7 @@ class LPsiFormation(LeaderRobots):
         self._pose0: np.ndarray | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "LPsiFormation":
+    def build(cls, table, params, reference, formation, robots, field) -> LPsiFormation:
         n = len(robots)
         raw = table.get("pairs")
         if not isinstance(raw, list) or not raw or not all(isinstance(p, dict) for p in raw):
@@ -260,7 +267,7 @@ class LPsiFormation(LeaderRobots):
             if motion is None:
                 continue  # the leader is itself a follower: its steady motion is not a given
             seen = set()
-            for start, end, K1, K2 in motion.constant_pieces():
+            for start, _end, K1, K2 in motion.constant_pieces():
                 if (K1, K2) in seen or (K1 == 0.0 and K2 == 0.0):
                     continue
                 seen.add((K1, K2))

@@ -136,17 +136,18 @@ have no avoidance: they drive (v_r(t), ω_r(t)).
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from formation_mj.control.controllers.base import ControlOutput, Observation, Param
 from formation_mj.control.controllers.s001_lpsi import LPsiFormation
-from formation_mj.errors import ConfigError
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
+from formation_mj.errors import ConfigError
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.robots import RobotSpec
+
 
 def _above(x: float, x0: float, band: float) -> bool:
     return x > x0 + band
@@ -250,7 +251,7 @@ class PSDAvoidance(LPsiFormation):
         self._psi_d: dict[int, float] = {}
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "PSDAvoidance":
+    def build(cls, table, params, reference, formation, robots, field) -> PSDAvoidance:
         problem = _crit_problem(params)
         if problem:
             raise ConfigError(f"{field}.{problem[0]}", problem[1])

@@ -119,14 +119,13 @@ Choices the paper leaves open (documented, tested):
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
-                                                   checked_poses)
-from formation_mj.errors import ConfigError
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
 from formation_mj.control.feasibility import Condition, FeasibilityReport
+from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
@@ -258,7 +257,7 @@ class ConsoliniLeaderFollower(Controller):
 
     # --- construction from a scenario table -----------------------------------------
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "ConsoliniLeaderFollower":
+    def build(cls, table, params, reference, formation, robots, field) -> ConsoliniLeaderFollower:
         """Besides the `PARAMS`: ``stabilize`` (bool) and ``leader`` (a
         `formation_mj.control.leaders.make_leader` table, instead of ``v0``/``omega0``). The
         reference trajectory is not used; a formation table is refused (d, φ are here)."""

@@ -106,12 +106,12 @@ Table (``[controller]``)::
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from formation_mj.control.controllers.base import (ControlOutput, Controller, Observation, Param,
-                                                   checked_poses)
+from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -328,7 +328,7 @@ class APFChain(Controller):
         self._dt = 0.0
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "APFChain":
+    def build(cls, table, params, reference, formation, robots, field) -> APFChain:
         if not params["R_bar"] > params["r_bar"]:
             raise ConfigError(f"{field}.R_bar", f"{params['R_bar']:g} m must exceed r_bar = "
                                                 f"{params['r_bar']:g} m (seed 003 sec. 3)")

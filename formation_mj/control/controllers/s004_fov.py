@@ -158,15 +158,23 @@ draws Figures 7-28 from a run folder.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from formation_mj.control.camera import CameraSpec
-from formation_mj.control.controllers.base import (ControlOutput, LeaderRobots, Observation, Param,
-                                                   check_chains, checked_poses, follower_pair,
-                                                   leader_motions)
+from formation_mj.control.controllers.base import (
+    ControlOutput,
+    LeaderRobots,
+    Observation,
+    Param,
+    check_chains,
+    checked_poses,
+    follower_pair,
+    leader_motions,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -438,7 +446,7 @@ class FOVFollower(LeaderRobots):
 
     # --- building ---------------------------------------------------------------------
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> "FOVFollower":
+    def build(cls, table, params, reference, formation, robots, field) -> FOVFollower:
         n = len(robots)
         raw = table.get("followers")
         overrides: dict[int, dict[str, float]] = {}
