@@ -286,6 +286,8 @@ def test_a_shipped_parameter_set_by_name(tmp_path, monkeypatch):
     (bytes(range(256)), "not UTF-8"),
     ("[grid]\n", "no grid axis"),
     ("\ufeff[grid]\nfloor_friction = [1.0]\n", None),  # a byte-order mark is fine
+    ("[grid]\nfloor_friction = [1.0]\n[other]\nx = 1\n", "other: unknown key beside [grid]"),  # strict keys
+    ("[grid]\nflor_friction = [1.0]\n", "grid.flor_friction: unknown grid field"),  # named in its file
 ])
 def test_grid_files_get_the_guards_of_scenario_files(tmp_path, capsys, content, words):
     if content == "/dev/zero":
@@ -343,13 +345,21 @@ def test_a_missing_extra_is_named_in_one_line(tmp_path, capsys, monkeypatch):
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "never").exists()
 
 
-@pytest.mark.parametrize("content", ["{}", "null", '{"id": "p00_c001", "rows": [[1, 2]]}', "[1, 2", "folder"])
+@pytest.mark.parametrize("content", ["{}", "null", '{"id": "p00_c001", "rows": [[1, 2]]}', "[1, 2", "folder",
+                                     "a metric not a number", "another episode's row", "an unknown end"])
 def test_resume_recomputes_a_task_file_that_does_not_validate(tmp_path, capsys, content):
     out = tmp_path / "cmp"
     grid = [("floor_friction", [1.0, 0.1])]
     first = compare.compare("transport", ["s000_saturated_tracking"], grid, out=out, **QUICK)
     episodes_csv = (out / "episodes.csv").read_text()
     task = out / "tasks" / "p00_c001.json"
+    result = json.loads(task.read_text())
+    edits = {"a metric not a number": ("rms_error", "abc"), "another episode's row": ("episode", 5),
+             "an unknown end": ("end_reason", "exploded")}
+    if content in edits:  # rows of the right shape whose values cannot be this task's
+        key, value = edits[content]
+        result["rows"][0][key] = value
+        content = json.dumps(result)
     task.unlink()
     if content == "folder":
         task.mkdir()
@@ -362,7 +372,7 @@ def test_resume_recomputes_a_task_file_that_does_not_validate(tmp_path, capsys, 
     assert second.computed == ["p00_c001"] and len(first.computed) == 2
     assert (out / "episodes.csv").read_text() == episodes_csv
     assert "does not hold a valid task result: recomputing it" in capsys.readouterr().err
-    assert not list((out / "tasks").glob(".*tmp*"))
+    assert not list((out / "tasks").glob(".*tmp*")) and not list((out / "tasks").glob(".*partial*"))
 
 
 def test_a_parameter_far_outside_any_value_is_refused_at_load(tmp_path):
@@ -376,8 +386,8 @@ def test_a_parameter_far_outside_any_value_is_refused_at_load(tmp_path):
 
 
 WORKER_POOLS = {
-    "compare": ["compare", "--task", "transport", "--grid", "floor_friction=1.0,0.3,0.1,0.05", "--episodes", "4",
-                "--workers", "2", "--out", "{out}", "--no-progress"],
+    "compare": ["compare", "--task", "transport", "--grid", "floor_friction=1.0,0.3,0.1,0.05",
+                "--episodes", "4", "--workers", "2", "--out", "{out}", "--no-progress"],
     "gap": ["gap", "--out", "{out}", "--workers", "2", "--duration", "30"],
     "train --parallel": ["train", "tracking", "--seeds", "0,1", "--parallel", "2", "--timesteps", "200000",
                          "--backend", "kinematic", "--out", "{out}", "--no-progress"],

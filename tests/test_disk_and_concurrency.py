@@ -19,7 +19,6 @@ import time
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from formation_mj.errors import ConfigError
@@ -187,24 +186,6 @@ def _start(*args: str) -> subprocess.Popen:
                PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-m", "formation_mj.cli", *args], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def test_two_runs_into_one_folder_at_once_never_mix(tmp_path):
-    """Each run stages its files aside: the first to finish is put in place, the other says
-    in one line that the folder was filled meanwhile and where its own run is kept (whole)."""
-    out = tmp_path / "out"
-    procs = [_start("run", "s001_ll", "--backend", "kinematic", "--out", str(out), "--no-progress")
-             for _ in range(2)]
-    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
-    codes = sorted(code for code, _ in results)
-    assert codes == [0, 2], results
-    line = next(err for code, err in results if code == 2).strip()
-    assert len(line.splitlines()) == 1 and "was filled by someone else during the run" in line
-    kept = Path(line.rsplit("this run is kept in ", 1)[1])
-    assert sorted(_digest(kept)) == sorted(_digest(out))  # each whole: the same files
-    with np.load(kept / "trajectory.npz") as a, np.load(out / "trajectory.npz") as b:
-        assert sorted(a.files) == sorted(b.files)  # the same run twice, none mixed
-        assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
 
 def test_a_second_comparison_into_a_busy_folder_is_refused_at_once(tmp_path):

@@ -125,7 +125,6 @@ def test_the_safe_format_never_touches_the_pickles_beside_it(tmp_path, capsys, r
     assert not marker.exists() and (tmp_path / "e.json").is_file()
 
 
-@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # the payload is a protocol-4 pickle, refused
 def test_a_payload_in_the_safe_files_runs_nothing(tmp_path, capsys, run):
     """The weights file replaced by a pickle payload (torch.load's restricted loader refuses
     it), and code in the JSON (read as data): one line, exit 2, no marker."""
@@ -137,6 +136,7 @@ def test_a_payload_in_the_safe_files_runs_nothing(tmp_path, capsys, run):
                      str(tmp_path / "e.json")])
     err = capsys.readouterr().err
     assert code == 2 and "not a tensor file" in err and not marker.exists()
+    assert len(err.strip().splitlines()) == 1, err  # torch's warning about the pickle is not shown
     other = _copy(run, tmp_path, "other")
     description = json.loads((other / SAFE_FILE).read_text())
     description["activation_fn"] = f"__import__('os').system('touch {marker}')"
@@ -155,6 +155,8 @@ def test_a_payload_in_the_safe_files_runs_nothing(tmp_path, capsys, run):
     ("stats wrong shape", "obs_normalization.npz: mean"),
     ("stats missing", "missing"),
     ("space", "observation_space"),
+    ("task not a name", "env_name: expected a task name"),
+    ("env keywords a list", "env_kwargs: expected a JSON object of env keywords"),
 ])
 def test_broken_safe_files_are_one_line(tmp_path, run, fault, words):
     import torch
@@ -177,7 +179,12 @@ def test_broken_safe_files_are_one_line(tmp_path, run, fault, words):
         (folder / STATS_FILE).unlink()
     else:
         description = json.loads((run / SAFE_FILE).read_text())
-        description["observation_space"]["shape"] = [-1]
+        if fault == "space":
+            description["observation_space"]["shape"] = [-1]
+        elif fault == "task not a name":
+            description["task"] = 5
+        else:
+            description["env_kwargs"] = [1]
         (folder / SAFE_FILE).write_text(json.dumps(description))
     with pytest.raises(ConfigError) as err:
         load_safe(folder)
@@ -215,3 +222,35 @@ def test_evaluate_renders_a_users_policy(tmp_path, capsys):
     frames = iio.imread(video)
     assert len(frames) > 300 and float(frames[len(frames) // 2].std()) > 5.0
     assert json.loads((tmp_path / "e.json").read_text())["video"] == str(video)
+
+
+@pytest.mark.parametrize("config, words", [
+    ('["tracking"]', "expected a JSON object"),
+    ('{"env_name": 5}', "env_name: expected a task name"),
+    ('{"env_name": "tracking", "env_kwargs": [1]}', "env_kwargs: expected a JSON object"),
+    ('{"env_name": "tra', "unreadable"),
+])
+def test_a_broken_train_config_is_one_line(tmp_path, capsys, run, config, words):
+    """``train_config.json`` beside a policy (what evaluate rebuilds the env from): any other
+    shape than an object with a task name and keywords is one line naming it, exit 2."""
+    folder = _copy(run, tmp_path)
+    (folder / "train_config.json").write_text(config)
+    code = cli.main(["evaluate", str(folder), "--episodes", "1", "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith(f"error: {folder / 'train_config.json'}") and words in err, err
+    assert not (tmp_path / "e.json").exists()
+
+
+def test_a_truncated_vecnormalize_pickle_is_one_line(tmp_path, capsys, run):
+    """With --allow-pickle, a pickle-only folder whose vecnormalize.pkl was cut short."""
+    folder = _copy(run, tmp_path)
+    for name in (SAFE_FILE, WEIGHTS_FILE, STATS_FILE):
+        (folder / name).unlink(missing_ok=True)
+    path = folder / "vecnormalize.pkl"
+    assert path.is_file()  # the run is trained with VecNormalize
+    path.write_bytes(path.read_bytes()[:50])
+    code = cli.main(["evaluate", str(folder), "--episodes", "1", "--allow-pickle",
+                     "--out", str(tmp_path / "e.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "not VecNormalize statistics" in err, err

@@ -247,7 +247,13 @@ def load_grid_file(path: str | Path) -> list[tuple[str, list]]:
     randomization ranges as ``[grid.randomize] payload_mass = [[1.0, 3.0], [1.0, 8.0]]`` or
     ``"randomize.payload_mass" = [[1.0, 3.0]]``."""
     table = read_toml_file(path, "--grid-file", "TOML file with a [grid] table")
-    table = table.get("grid", table)
+    if "grid" in table:
+        others = sorted(k for k in table if k != "grid")
+        if others:
+            raise ConfigError(f"--grid-file {path}: {others[0]}",
+                              "unknown key beside [grid]; a grid file holds one [grid] table of "
+                              "field = [values]")
+        table = table["grid"]
     if not isinstance(table, dict) or not table:
         raise ConfigError(f"--grid-file {path}", "no grid axis: give a [grid] table of field = [values]")
     out = []
@@ -256,6 +262,8 @@ def load_grid_file(path: str | Path) -> list[tuple[str, list]]:
             out.extend((RANDOMIZE_PREFIX + k, v) for k, v in values.items())
         else:
             out.append((name, values))
+    for name, _ in out:  # a misspelt field is named in the file it is in
+        _axis_kind(name, f"--grid-file {path}: grid.")
     return out
 
 
@@ -460,6 +468,25 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
             "seconds": time.perf_counter() - start}
 
 
+def _rows_of(spec: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether ``rows`` (a task file's, read back) can be the rows `run_task` makes for
+    ``spec``: episode j's identity as the spec gives it (policy, train seed, what it
+    observes, cell, episode, seed, the axes), a known end reason, and every metric a number
+    or empty."""
+    ref = PolicyRef(**spec["policy"])
+    for j, row in enumerate(rows):
+        identity = {"policy": ref.label, "train_seed": ref.train_seed, "observe": ref.observe,
+                    "cell": spec["cell"], "episode": j, "seed": spec["seed"] + j, **spec["axes"]}
+        if any(row[k] != v or type(row[k]) is not type(v) for k, v in identity.items()):
+            return False
+        if row["end_reason"] not in END_REASONS.values():
+            return False
+        metrics = (row[k] for k in ROW_TAIL if k != "end_reason")
+        if not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in metrics):
+            return False
+    return True
+
+
 # --- the comparison ------------------------------------------------------------------------
 def _normal(value):
     return json.loads(json.dumps(value))
@@ -567,7 +594,8 @@ class Comparison:
                 rows = result["rows"]
                 valid = (result.get("id") == path.stem and isinstance(rows, list)
                          and len(rows) == expected[path.stem]["episodes"]
-                         and all(isinstance(r, dict) and columns <= set(r) for r in rows))
+                         and all(isinstance(r, dict) and columns <= set(r) for r in rows)
+                         and _rows_of(expected[path.stem], rows))
             except (OSError, ValueError, TypeError, KeyError, AttributeError):
                 valid = False
             if valid:

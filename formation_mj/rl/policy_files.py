@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,6 +128,22 @@ def _read_json(path: Path) -> dict[str, Any]:
     return value
 
 
+def check_train_config(value: Any, where: str) -> dict[str, Any]:
+    """``value`` (a ``train_config.json``, or the task and keywords of a ``policy.json``) as
+    the dict the loaders use: a JSON object whose ``env_name`` (when given) is a task name
+    and whose ``env_kwargs`` (when given) is an object of keywords; `ConfigError` naming
+    ``where`` and the field otherwise."""
+    if not isinstance(value, dict):
+        raise ConfigError(where, "expected a JSON object with env_name and an env_kwargs object")
+    name = value.get("env_name")
+    if name is not None and not isinstance(name, str):
+        raise ConfigError(f"{where}: env_name", f"expected a task name (a string), got {name!r}")
+    kwargs = value.get("env_kwargs", {})
+    if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
+        raise ConfigError(f"{where}: env_kwargs", f"expected a JSON object of env keywords, got {kwargs!r}")
+    return value
+
+
 def _field(table: Mapping[str, Any], key: str, kinds, where: str):
     if key not in table:
         raise ConfigError(f"{where}: {key}", "missing")
@@ -205,7 +222,9 @@ def load_safe(folder: str | Path):
     try:
         if weights_path.stat().st_size > MAX_WEIGHTS:
             raise ConfigError(str(weights_path), f"larger than {MAX_WEIGHTS} bytes")
-        weights = torch.load(weights_path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a pickle in its place is refused below, in one line
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            weights = torch.load(weights_path, map_location="cpu", weights_only=True)
     except ConfigError:
         raise
     except Exception as err:  # noqa: BLE001 — torch's restricted loader refuses anything but tensors
@@ -229,7 +248,8 @@ def load_safe(folder: str | Path):
         stats = _read_stats(folder / STATS_FILE, observation_space.shape)
         out = NormalizedPolicy(policy, ObservationStatistics(stats["mean"], stats["var"]),
                                float(stats["clip_obs"]), float(stats["epsilon"]))
-    out.train_config = {"env_name": table.get("task"), "env_kwargs": table.get("env_kwargs") or {}}
+    task = {"env_name": table.get("task"), "env_kwargs": table.get("env_kwargs") or {}}
+    out.train_config = check_train_config(task, str(folder / SAFE_FILE))
     out.safe_format = True
     return out
 

@@ -31,7 +31,11 @@ from formation_mj.envs import TRACKING_ID
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.output import FolderLock, written_aside
 from formation_mj.rl.evaluation import ENV_NAMES
-from formation_mj.rl.policy_files import NormalizedPolicy, ObservationStatistics  # noqa: F401 (re-exported)
+from formation_mj.rl.policy_files import (  # noqa: F401 (NormalizedPolicy, ObservationStatistics re-exported)
+    NormalizedPolicy,
+    ObservationStatistics,
+    check_train_config,
+)
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
 
 CONFIG_FILE = "train_config.json"
@@ -542,9 +546,7 @@ def load_config(path: str | Path) -> dict:
         value = json.loads(config.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise ConfigError(str(config), f"unreadable ({err})") from None
-    if not isinstance(value, dict) or not isinstance(value.get("env_kwargs", {}), dict):
-        raise ConfigError(str(config), "expected a JSON object with env_name and an env_kwargs object")
-    return value
+    return check_train_config(value, str(config))
 
 
 PICKLE_WARNING = ("SB3 zips and VecNormalize .pkl files are pickles: loading one runs whatever code "
