@@ -24,6 +24,8 @@ import csv
 import sys
 from pathlib import Path
 
+import _needs_venv  # noqa: F401  (first: one line, not a traceback, under a Python without the package)
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout too
 

@@ -7,6 +7,8 @@
 import sys
 from pathlib import Path
 
+import _needs_venv  # noqa: F401  (first: one line, not a traceback, under a Python without the package)
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 
 from formation_mj.cli import main  # noqa: E402

@@ -40,13 +40,8 @@ import math
 import sys
 from pathlib import Path
 
-try:
-    import mujoco  # noqa: F401  (what the package needs: a Python without it is not the venv's)
-    import numpy as np
-except ModuleNotFoundError as err:
-    raise SystemExit(f"{Path(__file__).name}: {err.name} is not installed for {sys.executable}; run it with "
-                     f"the project's venv: .venv/bin/python baselines/{Path(__file__).name} "
-                     "(make .venv makes it)") from err
+import _needs_venv  # noqa: F401  (first: one line, not a traceback, under a Python without the package)
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout too
 

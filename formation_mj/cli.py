@@ -192,6 +192,8 @@ def _demo(args) -> int:
         from formation_mj.rl.side_by_side import resolve_policy
 
         sides = [resolve_policy(args.left), resolve_policy(args.right)]
+        for side in sides:  # one that cannot drive the transport is refused before the demo runs
+            side.check_applies({"preset": DEMO_COMPARE["preset"]})
     elif (args.left, args.right) != (DEMO_COMPARE["left"], DEMO_COMPARE["right"]):
         raise ConfigError("--left", "--left and --right choose the pair of --compare; add --compare")
     status = _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress, args.overwrite)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,10 @@ def _installed(*modules: str) -> bool:
 
 
 collect_ignore = [] if _installed("stable_baselines3", "supersuit") else NEEDS_RL
+
+# Tests load scripts of baselines/ as modules; those import their helper `_needs_venv` from
+# their own folder, which is on sys.path when a script runs as a script.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "baselines"))
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -142,3 +142,22 @@ def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path):
     proc.stdout.close()  # the reader is gone
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 141 and err == "", err
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "s001_ll", "--backend", "kinematic", "--no-progress"],
+    ["compare", "--task", "transport", "--policies", "s000_saturated_tracking", "--episodes", "1",
+     "--max-steps", "5", "--no-progress"],
+    ["train", "tracking", "--timesteps", "128", "--backend", "kinematic", "--no-progress"],
+])
+def test_an_out_that_is_a_dangling_link_is_named_so(tmp_path, command):
+    """run, compare and train write into the folder a linked --out names; a link to nothing
+    is one line saying so (not "File exists"), and nothing is made where it points."""
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "nowhere")
+    proc = _cli(*command, "--out", str(link), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    expected = f"{link}: is a symbolic link to {tmp_path / 'nowhere'}, which is not a folder"
+    assert len(lines) == 1 and expected in lines[0], proc.stderr
+    assert link.is_symlink() and not (tmp_path / "nowhere").exists()

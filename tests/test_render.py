@@ -180,3 +180,17 @@ def test_an_encoder_that_dies_is_an_error_and_cleans_up(tmp_path, live_children,
                 writer.capture()
     assert not _encoder_threads() and not _ffmpeg(live_children)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_video_into_a_folder_not_made_yet_makes_it(tmp_path):
+    """``evaluate --video runs/new/x.mp4``: the writer makes the missing folders, as writing
+    any file there would (it used to end in ffmpeg's broken pipe)."""
+    import numpy as np
+
+    from formation_mj.physics.render import Mp4Writer
+
+    path = tmp_path / "new" / "deeper" / "x.mp4"
+    with Mp4Writer(path, (64, 48), fps=10) as video:
+        for k in range(3):
+            video.write(np.full((48, 64, 3), 40 * k, dtype=np.uint8))
+    assert path.stat().st_size > 0 and sorted(p.name for p in path.parent.iterdir()) == ["x.mp4"]

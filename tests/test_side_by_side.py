@@ -117,6 +117,23 @@ def test_demo_compare_needs_its_shipped_policy(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "demo").exists()
 
 
+@pytest.mark.parametrize("right, words", [
+    ("s001_cascade", "no default gains"),  # a law of another task
+    ("ppo_tracking", "the model observes shape (9,), transport_v0 gives (15,)"),  # a policy of another task
+])
+def test_demo_compare_refuses_a_side_that_cannot_drive_the_transport_before_the_demo(tmp_path, capsys, right,
+                                                                                     words):
+    """``demo --compare --right NAME``: a name that resolves but cannot act in transport_v0 is
+    one line, exit 2, before the 60-s demo run (which used to run first, then fail)."""
+    from formation_mj import cli
+
+    code = cli.main(["demo", "--out", str(tmp_path / "demo"), "--compare", "--right", right, "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"{right}: does not act in transport_v0" in err and words in err, err
+    assert not (tmp_path / "demo").exists()
+
+
 def test_each_half_says_its_conditions():
     """The overlay names the floor and the battery the episode runs on (issue 18: "μ = 0.05"
     on the side-by-side's frames)."""

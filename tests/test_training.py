@@ -16,6 +16,7 @@ import pytest
 from pettingzoo import ParallelEnv
 
 from formation_mj import cli
+from formation_mj.errors import ConfigError
 from formation_mj.rl.training import latest_checkpoint, load_policy, make_transport_env, train_ppo
 from formation_mj.rl.vec_env import ParallelVecEnv, make_parallel_vec_env
 
@@ -372,3 +373,15 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
                      "--backend", "kinematic", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: out_dir:") and "--resume" in err
+
+
+def test_a_folder_of_other_files_is_refused_and_left_as_it_was(tmp_path):
+    """As for run, gap and compare: a non-empty folder that holds no training run is not
+    trained into (a run that never reached its first checkpoint, with its train_config.json,
+    starts again in place)."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="is not empty and holds no training run; choose a new"):
+        train_ppo("tracking", 128, out, n_envs=1, progress=False, env_kwargs={"backend": "kinematic"})
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]

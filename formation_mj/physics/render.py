@@ -488,6 +488,7 @@ class Mp4Writer(_CloseOrDiscard):
         self._open = True
 
     def _start(self, preset, crf, pix_fmt, pipelined) -> None:
+        self.partial.parent.mkdir(parents=True, exist_ok=True)  # as a file's writer would
         # macro_block_size 16: a size not divisible by 16 is scaled up, as players want
         ffmpeg = imageio_ffmpeg.write_frames(
             str(self.partial), self.size, fps=self.fps, codec="libx264", pix_fmt_out=pix_fmt,

@@ -161,6 +161,17 @@ def _move_entries(path: Path, staging: Path, aside: Path | None) -> None:
         os.rename(entry, path / entry.name)
 
 
+def linked_folder(path: Path, field: str, shown: str | None = None) -> Path:
+    """The folder that the symbolic link ``path`` names: what is written "into" the link goes
+    there, and the link stays. `ConfigError` (``field``) for a link to something that is not
+    a folder, or to nothing."""
+    target = Path(path).resolve()
+    if not target.is_dir():
+        raise ConfigError(field, f"{shown or path}: is a symbolic link to {target}, which is not a folder; "
+                                 f"link to a folder (the output goes into it) or give the folder itself")
+    return target
+
+
 def _is_link(path: Path) -> bool:
     try:
         return path.is_symlink()
@@ -188,11 +199,7 @@ class RunFolder:
         self._place = self.path  # where commit() puts the run (see part())
         self._made: list[Path] = []  # parents open() created, deepest last
         if _is_link(self.path):  # a link to a folder: the run goes into the folder it names
-            target = self.path.resolve()
-            if not target.is_dir():
-                raise self._error(f"is a symbolic link to {target}, which is not a folder; link to a "
-                                  f"folder (the run is written into it) or give the folder itself")
-            self._place = target
+            self._place = linked_folder(self.path, self.field, self.shown)
         self._check()
 
     def part(self, name: str) -> RunFolder:

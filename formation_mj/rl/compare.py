@@ -68,7 +68,7 @@ import numpy as np
 from formation_mj.envs.presets import CHANNEL_FIELDS, PRESETS, RANDOMIZABLE, ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
-from formation_mj.pipeline.output import LOCK_FILE, FolderLock
+from formation_mj.pipeline.output import LOCK_FILE, FolderLock, linked_folder
 from formation_mj.rl import compare_report
 from formation_mj.rl.compare_report import atomic_write
 from formation_mj.rl.contestants import (
@@ -554,6 +554,8 @@ class Comparison:
     def _check_out(self) -> None:
         """Refuse an --out that is a file, a folder of other things, or another comparison."""
         out = self.out
+        if out.is_symlink():  # written into the folder it links to (a dangling link is refused)
+            linked_folder(out, "--out")
         if out.exists() and not out.is_dir():
             raise ConfigError("--out", f"{out} is not a folder")
         manifest = out / MANIFEST_FILE

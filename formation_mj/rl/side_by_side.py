@@ -94,6 +94,20 @@ class PolicySpec:
                                         f"transport_v0 gives {tuple(want)}")
         return from_sb3(self.model, env, deterministic=True)
 
+    def check_applies(self, env_kwargs: Mapping[str, Any] | None = None) -> None:
+        """Bind to a transport_v0 env (the video's task) and drop it: a policy that cannot
+        act there is bad input (`ConfigError`) before anything runs."""
+        from formation_mj.envs import transport_v0
+
+        env = transport_v0.parallel_env(**{**dict(env_kwargs or {}), **dict(self.env_kwargs)})
+        try:
+            self.bind(env)
+        except ConfigError as err:
+            raise ConfigError("policy", f"{self.name}: does not act in transport_v0 "
+                                        f"({err.message})") from None
+        finally:
+            env.close()
+
 
 def _shipped_model(name: str) -> tuple[Path, str] | None:
     """A shipped policy's model file and what the frame calls it: of a family, its first

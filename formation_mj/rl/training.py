@@ -29,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from formation_mj.envs import TRACKING_ID
 from formation_mj.errors import ConfigError
-from formation_mj.pipeline.output import FolderLock, written_aside
+from formation_mj.pipeline.output import LOCK_FILE, FolderLock, linked_folder, written_aside
 from formation_mj.rl.evaluation import ENV_NAMES
 from formation_mj.rl.policy_files import (  # noqa: F401 (NormalizedPolicy, ObservationStatistics re-exported)
     NormalizedPolicy,
@@ -328,6 +328,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         raise ConfigError("n_workers", f"{n_workers} workers for {n_envs} environment copies; "
                                        f"use at most --n-envs")
     out_dir = Path(out_dir)
+    if out_dir.is_symlink():  # trained into the folder it links to (a dangling link is refused)
+        linked_folder(out_dir, "out_dir")
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("out_dir", f"{out_dir} exists and is not a folder")
     _check_ppo_kwargs(ppo_kwargs or {})
@@ -431,6 +433,12 @@ def _starting_point(out_dir: Path, env_name: str, resume: bool, env_kwargs: Mapp
         if latest_checkpoint(out_dir) is not None:
             raise ConfigError("out_dir", f"{out_dir} holds an earlier training run; choose another "
                                          f"folder or add --resume (resume=True) to continue it")
+        # a run that never reached its first checkpoint (its train_config.json is there) starts
+        # again in place; any other non-empty folder is not ours to write into
+        if out_dir.is_dir() and not config_path.is_file() and any(
+                e.name != LOCK_FILE for e in out_dir.iterdir()):
+            raise ConfigError("out_dir", f"{out_dir} is not empty and holds no training run; choose a new "
+                                         f"or empty folder")
         return None, {}, env_kwargs
     checkpoint = latest_checkpoint(out_dir)
     if checkpoint is None:
