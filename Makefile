@@ -10,6 +10,7 @@ PYTHON ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+RAY_STAMP := $(VENV)/.installed-ray
 # torch comes first and pinned (a CPU build; a local wheel folder is used when the machine has
 # one) so that stable-baselines3 never pulls a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -27,16 +28,21 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --upgrade pip
 	$(VPY) -m pip install $(TORCH_LINKS) $(TORCH)
-	$(VPY) -m pip install -c constraints.txt -e '.[dev,rl,ray]'
+	$(VPY) -m pip install -c constraints.txt -e '.[dev,rl]'
 	touch $(STAMP)
+
+# Ray (0.25 GB) only for `--ray` and its tests: the test targets add it, `make demo` does not
+$(RAY_STAMP): $(STAMP)
+	$(VPY) -m pip install -c constraints.txt -e '.[ray]'
+	touch $(RAY_STAMP)
 
 demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
-test: .venv
+test: $(RAY_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS)
 
-test-quick: .venv
+test-quick: $(RAY_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 lint: .venv
