@@ -41,6 +41,24 @@ def test_short_run_writes_a_readable_video(tmp_path):
         assert np.array_equal(result.records[name], values, equal_nan=True), name
 
 
+@pytest.mark.slow
+def test_the_run_video_draws_the_targets_and_the_reference_with_a_legend(tmp_path):
+    """The demo's video shows what the formation is asked to do: each robot's target place
+    as a red disc, the reference path as a blue line, and a legend saying so (issue 18:
+    the main video had neither)."""
+    from formation_mj.physics.render import LEGEND
+
+    scenario = replace(load_scenario(ROOT / "envs" / "transport_pentagon.toml"), duration=8.0)
+    run(scenario, out_dir=tmp_path, video=True, progress=False, verbose=False)
+    frame = iio.imread(tmp_path / "video.mp4", index=0).astype(int)
+    r, b = frame[..., 0], frame[..., 2]
+    # nothing else in the scene is reddish or bluish: grey floor, cream robots, olive box
+    red = (r - b > 80) & (r > 180)  # the discs, also seen through the translucent box
+    blue = b - r > 50  # the 8 s of path, under the box
+    assert red.sum() > 500 and blue.sum() > 50, (red.sum(), blue.sum())
+    assert "red discs" in LEGEND and "blue line" in LEGEND
+
+
 def test_kinematic_run_renders_in_the_same_scene():
     """The kinematic backend has no MuJoCo model of its own: its robots are posed in the
     composed scene, so the picture changes as they move."""

@@ -258,6 +258,8 @@ def draw_text(frame: np.ndarray, lines: Sequence[str], origin: tuple[int, int] =
 
 
 PAYLOAD_ALPHA = 0.35  # the box as a run's video draws it: the robots under it stay visible
+# what the videos draw beside the robots, in Markers' and Polyline's default colours
+LEGEND = "red discs: each robot's target place; blue line: the reference path"
 
 
 def conditions_caption(conditions, payload: bool = False) -> str:
@@ -579,14 +581,18 @@ class VideoWriter(_CloseOrDiscard):
         preset, crf, pix_fmt, pipelined: see `Mp4Writer`.
         overlay: called for every frame; the lines it returns are written on it (the
             run's name, its time, its conditions).
+        decorations: drawn in every frame (`Polyline`, `Markers`: e.g. the reference path);
+            `mark` adds those of the next frames (e.g. the targets now).
     """
 
     def __init__(self, sim: Simulator, path: str | Path, fps: int = 30, width: int = 640,
                  height: int = 480, *, offsamples: int = OFFSAMPLES, shadows: bool = False,
                  reflections: bool = False, preset: str = X264_PRESET, crf: int = X264_CRF,
                  pix_fmt: str = PIX_FMT, pipelined: bool = PIPELINED,
-                 overlay: Callable[[], Sequence[str]] | None = None):
+                 overlay: Callable[[], Sequence[str]] | None = None, decorations: Sequence = ()):
         self.sim = sim
+        self._decorations = list(decorations)
+        self._marks: list = []
         self.fps = fps
         self._mp4 = Mp4Writer(path, (width, height), fps, preset=preset, crf=crf,
                               pix_fmt=pix_fmt, pipelined=pipelined)
@@ -613,7 +619,7 @@ class VideoWriter(_CloseOrDiscard):
         """Append a frame if one is due; returns whether it did."""
         if not self.due():
             return False
-        frame = self._frame_renderer.render()
+        frame = self._frame_renderer.render(self._decorations + self._marks)
         lines = list(self._overlay()) if self._overlay is not None else []
         if lines or self._notes:
             draw_text(frame, lines + self._notes)
@@ -623,6 +629,10 @@ class VideoWriter(_CloseOrDiscard):
     def note(self, lines: Sequence[str]) -> None:
         """Lines written on the next frames (after the overlay's), e.g. the place error now."""
         self._notes = list(lines)
+
+    def mark(self, decorations: Sequence) -> None:
+        """Decorations drawn in the next frames (beside the fixed ones), e.g. the targets now."""
+        self._marks = list(decorations)
 
     def _finish(self, close: bool) -> int:
         if not self._open:

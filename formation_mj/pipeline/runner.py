@@ -363,6 +363,9 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
                 gap = poses[:, :2] - target
                 writer.note([f"t = {t + dt:.1f} s",
                              f"mean place error {float(np.hypot(gap[:, 0], gap[:, 1]).mean()):.3f} m"])
+                from formation_mj.physics.render import Markers  # loaded with the writer
+
+                writer.mark([Markers(target)])
             if writer is not None and writer.capture() and bar is not None \
                     and bar.unit == "frame":
                 bar.update(1)
@@ -628,12 +631,18 @@ def _video(sim, staging: Path | None, video: bool, scenario=None):
     conditions, the time and the mean place error (the loop's notes)."""
     if not video:
         return nullcontext()
-    from formation_mj.physics.render import VideoWriter, conditions_caption
+    from formation_mj.physics.render import LEGEND, Polyline, VideoWriter, conditions_caption
 
-    caption = [] if scenario is None else \
-        [scenario.name, conditions_caption(scenario.conditions, payload=scenario.payload is not None)]
+    caption, drawn = [], []
+    if scenario is not None:
+        carried = scenario.payload is not None
+        caption = [scenario.name, conditions_caption(scenario.conditions, payload=carried)]
+        reference = _reference_xy(scenario, scenario.n_steps * scenario.control_dt)
+        if reference is not None:
+            drawn.append(Polyline(reference))
+        caption.append(LEGEND if reference is not None else LEGEND.split(";")[0])
     return VideoWriter(sim, staging / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
-                       height=VIDEO_SIZE[1], overlay=lambda: caption)
+                       height=VIDEO_SIZE[1], overlay=lambda: caption, decorations=drawn)
 
 
 # --- the summary ------------------------------------------------------------------------

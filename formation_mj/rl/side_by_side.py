@@ -45,6 +45,7 @@ from formation_mj import resources
 from formation_mj.control.controllers import CONTROLLERS
 from formation_mj.errors import ConfigError
 from formation_mj.physics.render import (
+    LEGEND,
     FrameRenderer,
     Markers,
     Mp4Writer,
@@ -289,6 +290,7 @@ def side_by_side_video(left_policy: str | PolicySpec, right_policy: str | Policy
                     half = side.picture.copy()
                     lines, colors = side.lines()
                     draw_text(half, lines, colors=colors)
+                    draw_text(half, [LEGEND], (10, height - 30), size=14, bold_first=False)  # on both
                     halves.append(half)
                 frame = np.concatenate(halves, axis=1)
                 frame[:, width - 1:width + 1] = SEAM
