@@ -385,3 +385,14 @@ def test_a_folder_of_other_files_is_refused_and_left_as_it_was(tmp_path):
     with pytest.raises(ConfigError, match="is not empty and holds no training run; choose a new"):
         train_ppo("tracking", 128, out, n_envs=1, progress=False, env_kwargs={"backend": "kinematic"})
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
+@pytest.mark.parametrize("keywords, field", [
+    ({"env_kwargs": {"backend": "kinematic", "n_robots": 99}}, "transport_v0.n_robots"),
+    ({"env_kwargs": {"backend": "kinematic"}, "ppo_kwargs": {"n_steps": 0}}, "ppo_kwargs"),  # SB3's assert
+])
+def test_bad_keywords_leave_no_folder(tmp_path, keywords, field):
+    out = tmp_path / "never"
+    with pytest.raises(ConfigError) as err:
+        train_ppo("transport", 128, out, n_envs=1, progress=False, **keywords)
+    assert err.value.field == field and not out.exists()

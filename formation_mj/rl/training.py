@@ -12,6 +12,7 @@ checkpoints, resume, TensorBoard logs, a progress bar, seeds and a learning-curv
 from __future__ import annotations
 
 import collections
+import contextlib
 import csv
 import functools
 import json
@@ -334,17 +335,21 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         raise ConfigError("out_dir", f"{out_dir} exists and is not a folder")
     _check_ppo_kwargs(ppo_kwargs or {})
     config_path = out_dir / CONFIG_FILE
-    _starting_point(out_dir, env_name, resume, env_kwargs)  # bad input before anything is made
-    lock = FolderLock(out_dir, "out_dir", "training").acquire()
-    try:  # again under the lock: another training may have written here meanwhile
-        checkpoint, saved, env_kwargs = _starting_point(out_dir, env_name, resume, env_kwargs)
-        if torch_threads is not None:
-            torch.set_num_threads(torch_threads)
-        venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed, threads)
-    except BaseException:
-        lock.release()
-        raise
+    # bad input (the folder, the env keywords) before anything is made
+    checkpoint, saved, env_kwargs = _starting_point(out_dir, env_name, resume, env_kwargs)
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+    venv, agents_per_episode = _make_training_env(env_name, n_envs, n_workers, env_kwargs, seed, threads)
+    made = not out_dir.exists()  # removed again (if still empty) when the run fails
     try:
+        lock = FolderLock(out_dir, "out_dir", "training").acquire()
+    except BaseException:
+        venv.close()
+        raise
+    finished = False
+    try:
+        # again under the lock: another training may have written here meanwhile
+        _starting_point(out_dir, env_name, resume, env_kwargs)
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / CHECKPOINT_DIR).mkdir(exist_ok=True)
         if checkpoint is not None:
@@ -365,8 +370,11 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             if "n_steps" not in kwargs:  # ~2048 samples a rollout, a multiple of batch_size
                 q = kwargs["batch_size"] // math.gcd(kwargs["batch_size"], venv.num_envs)
                 kwargs["n_steps"] = max(q * math.ceil(2048 / venv.num_envs / q), q)
-            model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=verbose,
-                        tensorboard_log=str(out_dir / "tb"), **kwargs)
+            try:
+                model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=verbose,
+                            tensorboard_log=str(out_dir / "tb"), **kwargs)
+            except (AssertionError, ValueError) as err:  # SB3 checks its keywords with asserts
+                raise ConfigError("ppo_kwargs", f"PPO refuses them: {err}") from None
             (out_dir / CURVE_FILE).unlink(missing_ok=True)  # a fresh run, a fresh curve
         config = {
             "env_name": env_name, "env_kwargs": env_kwargs, "seed": seed, "n_envs": n_envs,
@@ -409,6 +417,7 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         from formation_mj.rl.policy_files import save_safe
 
         save_safe(model, out_dir, config=config, **stats)  # what is shared: no pickle
+        finished = True
     except OSError as err:  # a full disk: one line, and --resume finds a whole checkpoint
         _drop_broken_checkpoints(out_dir)
         last = latest_checkpoint(out_dir)
@@ -419,6 +428,10 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
     finally:
         venv.close()
         lock.release()
+        if made and not finished:
+            with contextlib.suppress(OSError):  # only if nothing was written into it
+                (out_dir / CHECKPOINT_DIR).rmdir()
+                out_dir.rmdir()
     return model
 
 
