@@ -84,9 +84,11 @@ class _DefaultsShown(argparse.HelpFormatter):
     def _get_help_string(self, action):
         text = action.help or ""
         default = action.default
-        if ("default" in text or default is None or default is False or default is argparse.SUPPRESS
+        if ("default" in text or default is False or default is argparse.SUPPRESS
                 or (isinstance(default, list) and not default) or action.required):
             return text
+        if default is None:  # an option that changes nothing unless given
+            return text if action.nargs == 0 else f"{text} (default: not set)"
         return f"{text} (default: {default})"
 
 
