@@ -159,13 +159,15 @@ def _room_left(scene: mujoco.MjvScene, n: int) -> None:
 @dataclass(frozen=True)
 class Polyline:
     """A path drawn as thin capsules between consecutive ``points`` ([K, 2] on the floor at
-    height ``z``, or [K, 3]); ``radius`` [m]. Drawn for the picture only (MuJoCo user geoms,
-    no physics)."""
+    height ``z``, or [K, 3]); ``radius`` [m] — or, with ``line_width`` [pixels], as lines,
+    which cost far less per frame on a software renderer (a run's video draws its whole path
+    so). Drawn for the picture only (MuJoCo user geoms, no physics)."""
 
     points: np.ndarray
     radius: float = 0.008
     rgba: tuple = (0.10, 0.45, 1.0, 1.0)
     z: float = 0.004
+    line_width: float | None = None
 
     def add_to(self, scene: mujoco.MjvScene) -> None:
         pts = np.asarray(self.points, dtype=float)
@@ -176,11 +178,12 @@ class Polyline:
             return
         _room_left(scene, n)
         rgba, size, mat = _rgba(self.rgba), np.zeros(3), np.eye(3).reshape(-1)
-        capsule = mujoco.mjtGeom.mjGEOM_CAPSULE
+        kind = mujoco.mjtGeom.mjGEOM_CAPSULE if self.line_width is None else mujoco.mjtGeom.mjGEOM_LINE
+        width = self.radius if self.line_width is None else self.line_width
         for a, b in zip(pts[:-1], pts[1:]):
             geom = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(geom, capsule, size, a, mat, rgba)
-            mujoco.mjv_connector(geom, capsule, self.radius, a, b)
+            mujoco.mjv_initGeom(geom, kind, size, a, mat, rgba)
+            mujoco.mjv_connector(geom, kind, width, a, b)
             scene.ngeom += 1
 
 
@@ -583,14 +586,17 @@ class VideoWriter(_CloseOrDiscard):
             run's name, its time, its conditions).
         decorations: drawn in every frame (`Polyline`, `Markers`: e.g. the reference path);
             `mark` adds those of the next frames (e.g. the targets now).
+        footer: a line written small at the bottom of every frame (e.g. `LEGEND`).
     """
 
     def __init__(self, sim: Simulator, path: str | Path, fps: int = 30, width: int = 640,
                  height: int = 480, *, offsamples: int = OFFSAMPLES, shadows: bool = False,
                  reflections: bool = False, preset: str = X264_PRESET, crf: int = X264_CRF,
                  pix_fmt: str = PIX_FMT, pipelined: bool = PIPELINED,
-                 overlay: Callable[[], Sequence[str]] | None = None, decorations: Sequence = ()):
+                 overlay: Callable[[], Sequence[str]] | None = None, decorations: Sequence = (),
+                 footer: str | None = None):
         self.sim = sim
+        self._footer = footer
         self._decorations = list(decorations)
         self._marks: list = []
         self.fps = fps
@@ -623,6 +629,8 @@ class VideoWriter(_CloseOrDiscard):
         lines = list(self._overlay()) if self._overlay is not None else []
         if lines or self._notes:
             draw_text(frame, lines + self._notes)
+        if self._footer:
+            draw_text(frame, [self._footer], (10, frame.shape[0] - 30), size=14, bold_first=False)
         self._mp4.write(frame)
         return True
 

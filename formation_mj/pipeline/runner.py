@@ -86,6 +86,7 @@ from formation_mj.versions import package_versions
 
 VIDEO_FPS = 30
 VIDEO_SIZE = (640, 480)
+VIDEO_PATH_SEGMENTS = 60  # the reference path in a run's video, drawn as lines (about +10 % of its time)
 PROGRESS_MIN_STEPS = 2000  # runs shorter than this show no progress bar
 # with a video the bar counts frames (rendering is most of such a run's time) from this many
 PROGRESS_MIN_FRAMES = 150
@@ -638,11 +639,12 @@ def _video(sim, staging: Path | None, video: bool, scenario=None):
         carried = scenario.payload is not None
         caption = [scenario.name, conditions_caption(scenario.conditions, payload=carried)]
         reference = _reference_xy(scenario, scenario.n_steps * scenario.control_dt)
-        if reference is not None:
-            drawn.append(Polyline(reference))
-        caption.append(LEGEND if reference is not None else LEGEND.split(";")[0])
+        if reference is not None:  # a few dozen segments draw it smoothly
+            step = max(1, len(reference) // VIDEO_PATH_SEGMENTS)
+            drawn.append(Polyline(np.vstack([reference[::step], reference[-1:]]), line_width=3.0))
+    footer = None if scenario is None else LEGEND if drawn else LEGEND.split(";")[0]
     return VideoWriter(sim, staging / "video.mp4", fps=VIDEO_FPS, width=VIDEO_SIZE[0],
-                       height=VIDEO_SIZE[1], overlay=lambda: caption, decorations=drawn)
+                       height=VIDEO_SIZE[1], overlay=lambda: caption, decorations=drawn, footer=footer)
 
 
 # --- the summary ------------------------------------------------------------------------
