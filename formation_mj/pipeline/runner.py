@@ -500,24 +500,21 @@ def _write(folder: RunFolder, result: RunResult) -> dict[str, Path]:
     from formation_mj.pipeline.plots import write_plots
 
     scenario, records, staging = result.scenario, result.records, folder.staging
-    names = []
-    try:
-        if len(records.get("t", ())):
-            np.savez_compressed(staging / "trajectory.npz", **records)
-            names.append("trajectory.npz")
-            v_max, omega_max = _limits(scenario)
-            carriers = scenario.payload.carriers if "payload_pose" in records else ()
-            plots = write_plots(staging / "plots", records,
-                                reference_xy=_reference_xy(scenario, float(records["t"][-1])),
-                                v_max=v_max, omega_max=omega_max, carriers=carriers,
-                                obstacles=scenario.obstacles, collisions=result.collisions,
-                                title=scenario.name)
-            names += [f"plots/{p.name}" for p in plots]
-        (staging / "metrics.json").write_text(
-            json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n")
-        names.append("metrics.json")
-    except OSError as err:  # e.g. the disk filled up
-        raise _unwritable(folder, err) from None
+    names = []  # an OSError here (a full disk) is run()'s to report
+    if len(records.get("t", ())):
+        np.savez_compressed(staging / "trajectory.npz", **records)
+        names.append("trajectory.npz")
+        v_max, omega_max = _limits(scenario)
+        carriers = scenario.payload.carriers if "payload_pose" in records else ()
+        plots = write_plots(staging / "plots", records,
+                            reference_xy=_reference_xy(scenario, float(records["t"][-1])),
+                            v_max=v_max, omega_max=omega_max, carriers=carriers,
+                            obstacles=scenario.obstacles, collisions=result.collisions,
+                            title=scenario.name)
+        names += [f"plots/{p.name}" for p in plots]
+    (staging / "metrics.json").write_text(
+        json.dumps(_json_safe(result.metrics), indent=2, allow_nan=False) + "\n")
+    names.append("metrics.json")
     if result.frames:
         names.append("video.mp4")
     out = folder.commit()

@@ -437,6 +437,13 @@ def env_horizon(env) -> int:
     return int(limit)
 
 
+def row_identity(ref: PolicyRef, spec: Mapping[str, Any], j: int) -> dict[str, Any]:
+    """The columns that say whose episode j of task ``spec`` a row is (`ROW_COLUMNS` and the
+    grid's axes); episode j is seeded ``seed + j``."""
+    return {"policy": ref.label, "train_seed": ref.train_seed, "observe": ref.observe,
+            "cell": spec["cell"], "episode": j, "seed": spec["seed"] + j, **spec["axes"]}
+
+
 def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
     """Run one (policy, cell) task: ``spec`` as made by `Comparison.task_specs` (plain
     data, so it pickles to worker processes and Ray). Episode j uses seed ``seed + j``.
@@ -457,8 +464,7 @@ def run_task(spec: Mapping[str, Any]) -> dict[str, Any]:
             # divergence: then the last recorded speed stands in)
             final_speed = None if episode["diverged"] is not None else \
                 np.array(policy.task.base.sim.wheel_speeds(), dtype=float)[policy.task.agent_robots]
-            row = {"policy": ref.label, "train_seed": ref.train_seed, "observe": ref.observe,
-                   "cell": spec["cell"], "episode": j, "seed": seed, **spec["axes"]}
+            row = row_identity(ref, spec, j)
             row.update(episode_row(episode, policy.task.robot.motor, conditions.torque_scale, horizon,
                                    policy.task.dt, final_speed))
             rows.append(row)
@@ -475,8 +481,7 @@ def _rows_of(spec: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]) -> bool
     or empty."""
     ref = PolicyRef(**spec["policy"])
     for j, row in enumerate(rows):
-        identity = {"policy": ref.label, "train_seed": ref.train_seed, "observe": ref.observe,
-                    "cell": spec["cell"], "episode": j, "seed": spec["seed"] + j, **spec["axes"]}
+        identity = row_identity(ref, spec, j)
         if any(row[k] != v or type(row[k]) is not type(v) for k, v in identity.items()):
             return False
         if row["end_reason"] not in END_REASONS.values():
