@@ -12,7 +12,7 @@ The demo scene (envs/transport_pentagon.toml: five Burgers and a box on MuJoCo, 
    frame, bytes per frame;
 3. end to end (simulate, render, encode, as ``run --video`` does) with the old path
    (multisampling 4, x264 ``medium`` crf 15, serial), the new one
-   (`formation_mj.physics.render` defaults: pipelined through the writer thread) and the
+   (`formation_mj.media.video` defaults: pipelined through the writer thread) and the
    new settings written serially (``pipelined=False``), in rounds
    that run all three, in turns, in the same process, so that the machine's load hits
    them alike; reported as frames/s and as ratios per round.
@@ -35,7 +35,8 @@ import mujoco
 import numpy as np
 
 from formation_mj.control.controllers.base import Observation
-from formation_mj.physics.render import OFFSAMPLES, PIX_FMT, X264_CRF, X264_PRESET, FrameRenderer, VideoWriter
+from formation_mj.media.video import PIX_FMT, X264_CRF, X264_PRESET, VideoWriter
+from formation_mj.physics.render import OFFSAMPLES, FrameRenderer
 from formation_mj.pipeline.runner import VIDEO_FPS, VIDEO_SIZE, build
 from formation_mj.pipeline.scenario import load_scenario
 
@@ -44,7 +45,7 @@ DEMO = ROOT / "envs" / "transport_pentagon.toml"
 WIDTH, HEIGHT = VIDEO_SIZE
 TARGET_FPS = 60.0
 OLD = dict(offsamples=4, preset="medium", crf=15, pipelined=False)  # before issue 8
-NEW = dict()  # the defaults of formation_mj.physics.render (pipelined)
+NEW = dict()  # the defaults of formation_mj.media.video (pipelined)
 SERIAL = dict(pipelined=False)  # the new settings, each frame piped before the next
 VARIANTS = {"old": OLD, "new": NEW, "serial": SERIAL}
 FLAG = mujoco.mjtRndFlag

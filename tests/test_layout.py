@@ -12,7 +12,7 @@ import formation_mj
 
 PACKAGE_DIR = Path(formation_mj.__file__).resolve().parent
 # Rooms from the bottom up: a module may import its own room and the rooms below it only.
-ROOMS = ["errors", "versions", "processes", "resources", "validation", "maths", "physics", "control",
+ROOMS = ["errors", "versions", "processes", "resources", "validation", "maths", "physics", "media", "control",
          "pipeline", "envs", "rl", "cli"]
 
 
@@ -94,7 +94,7 @@ def test_every_module_is_in_a_room():
 def test_controllers_and_formation_import_no_backend():
     graph = _imports()
     backends = {"formation_mj.physics.mujoco_backend", "formation_mj.physics.kinematic_backend",
-                "formation_mj.physics.scene", "formation_mj.physics.render"}
+                "formation_mj.physics.scene", "formation_mj.physics.render", "formation_mj.media.video"}
     offenders = [f"{m} -> {t}" for m, ts in graph.items() if m.startswith("formation_mj.control")
                  for t in ts & backends]
     assert not offenders, offenders

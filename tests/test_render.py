@@ -14,7 +14,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from formation_mj.physics.render import ENCODER_THREAD, FrameRenderer, VideoWriter, frames_due
+from formation_mj.media.video import ENCODER_THREAD, VideoWriter, frames_due
+from formation_mj.physics.render import FrameRenderer
 from formation_mj.pipeline.runner import run
 from formation_mj.pipeline.scenario import load_scenario
 
@@ -46,7 +47,7 @@ def test_the_run_video_draws_the_targets_and_the_reference_with_a_legend(tmp_pat
     """The demo's video shows what the formation is asked to do: each robot's target place
     as a red disc, the reference path as a blue line, and a legend saying so (issue 18:
     the main video had neither)."""
-    from formation_mj.physics.render import LEGEND
+    from formation_mj.media.overlay import LEGEND
 
     scenario = replace(load_scenario(ROOT / "envs" / "transport_pentagon.toml"), duration=8.0)
     run(scenario, out_dir=tmp_path, video=True, progress=False, verbose=False)
@@ -205,7 +206,7 @@ def test_a_video_into_a_folder_not_made_yet_makes_it(tmp_path):
     any file there would (it used to end in ffmpeg's broken pipe)."""
     import numpy as np
 
-    from formation_mj.physics.render import Mp4Writer
+    from formation_mj.media.video import Mp4Writer
 
     path = tmp_path / "new" / "deeper" / "x.mp4"
     with Mp4Writer(path, (64, 48), fps=10) as video:

@@ -589,7 +589,7 @@ def run(scenario: Scenario | str | Path, backend: str | None = None,
 
 
 def _frames_due(scenario: Scenario) -> int:
-    from formation_mj.physics.render import frames_due
+    from formation_mj.media.video import frames_due
 
     return frames_due(scenario.n_steps, scenario.control_dt, VIDEO_FPS)
 
@@ -629,7 +629,9 @@ def _video(sim, staging: Path | None, video: bool, scenario=None):
     conditions, the time and the mean place error (the loop's notes)."""
     if not video:
         return nullcontext()
-    from formation_mj.physics.render import LEGEND, Polyline, VideoWriter, conditions_caption
+    from formation_mj.media.overlay import LEGEND, conditions_caption
+    from formation_mj.media.video import VideoWriter
+    from formation_mj.physics.render import Polyline
 
     caption, drawn = [], []
     if scenario is not None:

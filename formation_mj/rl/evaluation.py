@@ -155,7 +155,7 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
                 keep_records: bool = True, video: str | Path | None = None) -> dict[str, Any]:
     """One episode of ``policy`` in its env, reset with ``seed``; see the module docstring.
     With ``video``, the episode is also saved as an mp4 there (one frame per env step, played
-    in real time) through the core's `formation_mj.physics.render.VideoWriter`."""
+    in real time) through the core's `formation_mj.media.video.VideoWriter`."""
     task = policy.task
     env = policy.env
     sim = task.base.sim
@@ -164,7 +164,7 @@ def run_episode(policy: Policy, seed: int | None, max_steps: int | None = None,
     rec = Recorder()  # the runner's recorder: the same arrays as a scenario run
     writer = None
     if video is not None:
-        from formation_mj.physics.render import VideoWriter
+        from formation_mj.media.video import VideoWriter
 
         writer = VideoWriter(sim, video, fps=max(1, round(1.0 / task.dt)))
     total, steps = 0.0, 0

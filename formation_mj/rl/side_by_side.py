@@ -44,16 +44,9 @@ import numpy as np
 from formation_mj import resources
 from formation_mj.control.controllers import CONTROLLERS
 from formation_mj.errors import ConfigError
-from formation_mj.physics.render import (
-    LEGEND,
-    FrameRenderer,
-    Markers,
-    Mp4Writer,
-    Polyline,
-    conditions_caption,
-    draw_text,
-    overview_view,
-)
+from formation_mj.media.overlay import LEGEND, conditions_caption, draw_text
+from formation_mj.media.video import Mp4Writer
+from formation_mj.physics.render import FrameRenderer, Markers, Polyline, overview_view
 from formation_mj.rl.policies import Policy, from_sb3, make
 
 __all__ = ["HALF_SIZE", "PolicySpec", "main", "resolve_policy", "side_by_side_video"]
