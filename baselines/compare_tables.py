@@ -52,8 +52,8 @@ def _num(text: str, digits: int) -> str:
 
 
 def _marks(pairs, cell: str, metric: str, label: str, short) -> str:
-    """``label``'s marks in one cell, as the report writes them (`compare_report.cell_marks`)."""
-    from formation_mj.rl.compare_report import cell_marks
+    """``label``'s marks in one cell, as the report writes them (`formation_mj.studies.report.cell_marks`)."""
+    from formation_mj.studies.report import cell_marks
 
     marks = cell_marks(label, [p for p in pairs if p["cell"] == cell and p["metric"] == metric], short)
     return f" {marks}" if marks else ""
@@ -104,7 +104,7 @@ def grid_tables(folder: Path) -> str:
 
 
 def held_out(task: str, policy_file: str, out: Path, episodes: int, workers: int) -> str:
-    from formation_mj.rl.compare import compare
+    from formation_mj.studies.compare import compare
 
     lines, short = [], None
     for name, (grid, env_kwargs) in HELD_OUT.items():

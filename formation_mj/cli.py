@@ -29,7 +29,7 @@ never mixes two runs' files (`formation_mj.pipeline.output`). ``demo`` runs
 DIR/mujoco/ and writes DIR/comparison.json with their metrics side by side (also printed).
 ``evaluate`` writes its JSON result to ``<run>/evaluation_<preset>_<seed>.json`` (or
 ``--out FILE``) and prints a short summary table. ``compare`` runs policies over a grid of
-conditions into DIR (default ``runs/compare_<task>/``; `formation_mj.rl.compare`), resuming
+conditions into DIR (default ``runs/compare_<task>/``; `formation_mj.studies.compare`), resuming
 an interrupted comparison; bad input exits 2 before anything is written.
 ``list`` prints the robot types, controllers, condition presets and shipped scenarios, one
 line each. ``check`` prints the controller's feasibility report without running (exit
@@ -64,7 +64,7 @@ from formation_mj.resources import shipped_scenarios
 
 DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
 # demo --compare: the seed 000 controller against the shipped nominal policy (its seed 0), side
-# by side on the slippery floor (formation_mj.rl.side_by_side), into DIR/compare.mp4
+# by side on the slippery floor (formation_mj.studies.side_by_side), into DIR/compare.mp4
 DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_nominal", seconds=20.0,
                     preset="slippery", seed=0)
 ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and "
@@ -191,7 +191,7 @@ def _demo(args) -> int:
     """The demo run; with ``--compare`` then the side-by-side video (its policy checked
     first, so that a missing one is bad input before anything runs)."""
     if args.compare:  # both sides resolved before anything runs: a bad name is bad input
-        from formation_mj.rl.side_by_side import resolve_policy
+        from formation_mj.studies.side_by_side import resolve_policy
 
         sides = [resolve_policy(args.left), resolve_policy(args.right)]
         for side in sides:  # one that cannot drive the transport is refused before the demo runs
@@ -201,7 +201,7 @@ def _demo(args) -> int:
     status = _run(DEMO_SCENARIO, "mujoco", args.out, True, not args.no_progress, args.overwrite)
     if status != 0 or not args.compare:
         return status
-    from formation_mj.rl.side_by_side import side_by_side_video
+    from formation_mj.studies.side_by_side import side_by_side_video
 
     path = Path(args.out) / "compare.mp4"
     print(f"side by side on the {DEMO_COMPARE['preset']} floor, seed {DEMO_COMPARE['seed']}: "
@@ -528,7 +528,7 @@ def _evaluate(args) -> int:
     return 0
 
 
-# --- compare (formation_mj.rl.compare) ---------------------------------------------------------
+# --- compare (formation_mj.studies.compare) ---------------------------------------------------------
 def _add_compare_parser(sub) -> None:
     compare = sub.add_parser("compare", help="compare policies over a grid of conditions")
     compare.add_argument("--task", choices=("transport", "tracking", "follow"), required=True,
@@ -540,7 +540,7 @@ def _add_compare_parser(sub) -> None:
                               "unless --policy-file is given)")
     compare.add_argument("--policy-file", metavar="FILE", default=None,
                          help="TOML file of [[policy]] tables: label, controller or model, params = "
-                              "{...}, observe = 'truth' | 'observations' (formation_mj.rl.contestants)")
+                              "{...}, observe = 'truth' | 'observations' (formation_mj.studies.contestants)")
     compare.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
                          help="a grid axis (repeatable): a Conditions or channel field, preset, "
                               "or randomize.FIELD=LOW:HIGH,...; default floor_friction="
@@ -584,7 +584,7 @@ def _add_compare_parser(sub) -> None:
 
 
 def _compare(args) -> int:
-    from formation_mj.rl import compare
+    from formation_mj.studies import compare
 
     env_kwargs = _env_overrides(args, args.task)
     if args.workers < 0:
@@ -623,7 +623,7 @@ def _compare(args) -> int:
     return 0
 
 
-# --- tune (formation_mj.rl.tune) -----------------------------------------------------------------
+# --- tune (formation_mj.studies.tune) -----------------------------------------------------------------
 def _add_tune_parser(sub) -> None:
     tune = sub.add_parser("tune", help="tune an analytical controller's parameters with Optuna")
     tune.add_argument("controller", help="a registered controller (formation-mj list)")
@@ -659,8 +659,8 @@ def _add_tune_parser(sub) -> None:
 
 
 def _tune(args) -> int:
-    from formation_mj.rl import compare
-    from formation_mj.rl.tune import tune
+    from formation_mj.studies import compare
+    from formation_mj.studies.tune import tune
 
     env_kwargs = {k: v for k, v in (("backend", args.backend), ("preset", args.preset)) if v is not None}
     if args.task == "follow" and args.controller_setup is not None:
@@ -693,7 +693,7 @@ def _tune(args) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["gap"]:  # its own parser, errors and exit statuses
-        from formation_mj.pipeline import gap
+        from formation_mj.studies import gap
 
         return gap.main(argv[1:])
     args = _parser().parse_args(argv)

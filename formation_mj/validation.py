@@ -1,4 +1,5 @@
-"""Small helpers that check one value and raise `ConfigError` naming the field."""
+"""Small helpers that check one value (a number, a choice, a table's keys, an array of numbers
+or of tables) and raise `ConfigError` naming the field."""
 
 from __future__ import annotations
 
@@ -77,3 +78,31 @@ def read_toml_file(path, field: str, what: str, max_bytes: int = 1 << 20) -> dic
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(where, f"not TOML ({err})") from None
 
+
+def check_table(field: str, value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(field, f"expected a table, got {type_name(value)}")
+    return value
+
+
+def type_name(value: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def check_vector(field: str, value: Any, length: int, low: float = -math.inf,
+            high: float = math.inf, low_inclusive: bool = True) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise ConfigError(field, f"expected an array of {length} numbers, got "
+                                 f"{type_name(value)} {value!r}")
+    if len(value) != length:
+        raise ConfigError(field, f"expected {length} numbers, got {len(value)}")
+    return tuple(check_number(f"{field}[{i}]", v, low, high, low_inclusive)
+                 for i, v in enumerate(value))
+
+
+def check_array_of_tables(field: str, value: Any) -> list[dict]:
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise ConfigError(field, f"expected an array of tables ([[{field}]]), got "
+                                 f"{type_name(value)}")
+    return value

@@ -1,4 +1,4 @@
-"""`formation-mj compare` and its engine (formation_mj.rl.compare, stats, compare_report):
+"""`formation-mj compare` and its engine (formation_mj.studies.compare, stats, report):
 the grid's shape and columns, paired seeds, a condition that changes the result, resume
 after an interruption, worker processes and Ray equal to in-process, bad input refused
 before anything is written, shipped policies by name, and `evaluate`'s result file."""
@@ -15,8 +15,8 @@ import pytest
 from formation_mj import cli, resources
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import get_robot
-from formation_mj.rl import compare, contestants, stats
 from formation_mj.rl.policy_files import SAFE_FILES, save_safe
+from formation_mj.studies import compare, contestants, stats
 
 QUICK = {"episodes": 2, "max_steps": 20, "env_kwargs": {"backend": "kinematic"}}
 GRID_2x2 = [("floor_friction", [1.0, 0.1]), ("voltage_scale", [1.0, 0.35])]

@@ -11,7 +11,7 @@ import re
 import pytest
 
 from formation_mj.resources import ASSETS_DIR
-from formation_mj.rl.compare import compare, prepare
+from formation_mj.studies.compare import compare, prepare
 
 ROOT = ASSETS_DIR.parent
 

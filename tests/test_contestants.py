@@ -1,4 +1,4 @@
-"""What a comparison compares (formation_mj.rl.contestants, verdicts, tune): policy families
+"""What a comparison compares (formation_mj.studies.contestants, verdicts, tune): policy families
 of training seeds, policy files with parameters and what each side observes, failures
 scored as failures, the video of one cell, tuning — and the bad input of each, refused in
 one line before anything is written."""
@@ -14,7 +14,7 @@ import pytest
 
 from formation_mj import cli
 from formation_mj.errors import ConfigError
-from formation_mj.rl import compare, contestants, tune
+from formation_mj.studies import compare, contestants, tune
 
 QUICK = {"episodes": 2, "max_steps": 20, "env_kwargs": {"backend": "kinematic"}}
 
@@ -105,7 +105,7 @@ def test_failed_episodes_are_failures_not_short_errors(tmp_path):
 def test_the_window_is_the_horizon_not_the_episode(tmp_path):
     """An episode's error is over the second half of the horizon: the same window for every
     completed episode (rms over t >= 1 s of a 2 s horizon)."""
-    from formation_mj.rl.compare import window_errors
+    from formation_mj.studies.compare import window_errors
 
     t = np.arange(20) * 0.1
     pose = np.zeros((20, 1, 3))

@@ -1,5 +1,5 @@
 """follow_v0 in every leader–follower controller's own terms (issue 10 §2): the formation
-families (`formation_mj.envs.follow_formations`), ``controller=NAME`` set-ups, each controller
+families (`formation_mj.control.follow_formations`), ``controller=NAME`` set-ups, each controller
 acting as a policy on both backends, and the ``follow`` task of the comparison harness."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test
 
 from formation_mj import cli
+from formation_mj.control.follow_formations import FollowFormation, circle_intersection_behind
 from formation_mj.envs import follow_v0
-from formation_mj.envs.follow_formations import FollowFormation, circle_intersection_behind
 from formation_mj.errors import ConfigError
 from formation_mj.rl import policies
 from formation_mj.rl.evaluation import evaluate

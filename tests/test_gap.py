@@ -1,4 +1,4 @@
-"""The gap table (`formation_mj.pipeline.gap`): every scenario on both backends, one row
+"""The gap table (`formation_mj.studies.gap`): every scenario on both backends, one row
 each, the mujoco − kinematic gap of the errors, gap.csv and gap.md written atomically, the
 same rows with worker processes, bad input refused with one line and nothing written.
 
@@ -18,7 +18,7 @@ import pytest
 
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import get_robot
-from formation_mj.pipeline import gap
+from formation_mj.studies import gap
 
 REPO = Path(__file__).resolve().parent.parent
 SHORT = 3.0  # s
@@ -144,7 +144,7 @@ def test_an_earlier_table_is_replaced_whole_with_overwrite_only_and_nothing_else
 
 def _gap_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "formation_mj.pipeline.gap", *args], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "formation_mj.studies.gap", *args], cwd=cwd,
                           env=env, capture_output=True, text=True, timeout=120)
 
 

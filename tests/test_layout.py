@@ -13,7 +13,7 @@ import formation_mj
 PACKAGE_DIR = Path(formation_mj.__file__).resolve().parent
 # Rooms from the bottom up: a module may import its own room and the rooms below it only.
 ROOMS = ["errors", "versions", "processes", "resources", "validation", "maths", "physics", "media", "control",
-         "pipeline", "envs", "rl", "cli"]
+         "pipeline", "envs", "rl", "studies", "cli"]
 
 
 def _module_name(path: Path) -> str:

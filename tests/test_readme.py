@@ -99,7 +99,7 @@ def test_every_formation_mj_command_in_the_readme_parses():
     """The README's commands use options the CLI has (run for real in the tests of each
     command; here: that none has drifted from the parser)."""
     from formation_mj import cli
-    from formation_mj.pipeline import gap
+    from formation_mj.studies import gap
 
     commands = list(_commands())
     assert len(commands) >= 10

@@ -58,7 +58,7 @@ def _transport_metrics(policy, preset="nominal", seed=0):
     result = evaluation.evaluate(policy, "transport", episodes=1, seed=seed, env_kwargs={"preset": preset})
     episode = result["per_episode"][0]
     records = episode["records"]
-    from formation_mj.rl.compare import episode_energy
+    from formation_mj.studies.compare import episode_energy
 
     motor = evaluation.make_env("transport").robot.motor
     return episode, episode_energy(records, motor, 1.0)
@@ -120,7 +120,7 @@ def test_the_readmes_policy_files_resolve(task, file, labels):
     """The README's comparisons: the paper's and the tuned sets (shipped), the learned
     families with their seeds."""
     from formation_mj.resources import ASSETS_DIR
-    from formation_mj.rl.contestants import group, load_policy_file, resolve_all
+    from formation_mj.studies.contestants import group, load_policy_file, resolve_all
 
     refs = resolve_all(load_policy_file(ASSETS_DIR.parent / "baselines" / file), task)
     rows = group(refs)

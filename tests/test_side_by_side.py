@@ -10,7 +10,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from formation_mj.rl.side_by_side import HALF_SIZE, main, side_by_side_video
+from formation_mj.studies.side_by_side import HALF_SIZE, main, side_by_side_video
 
 W, H = HALF_SIZE
 TEXT = (slice(10, 80), slice(12, 240))  # rows, columns of the overlay's box (label, t, error)
@@ -138,7 +138,7 @@ def test_each_half_says_its_conditions():
     """The overlay names the floor and the battery the episode runs on (issue 18: "μ = 0.05"
     on the side-by-side's frames)."""
     from formation_mj.envs import transport_v0
-    from formation_mj.rl.side_by_side import _Side, resolve_policy
+    from formation_mj.studies.side_by_side import _Side, resolve_policy
 
     spec = resolve_policy("s000_saturated_tracking")
     env = transport_v0.parallel_env(preset="slippery", conditions={"voltage_scale": 0.5})

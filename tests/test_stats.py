@@ -1,6 +1,6 @@
 """The comparison's statistics hold at the episode counts people use: coverage and false
-marks measured by simulation with the project's own functions (formation_mj.rl.stats and
-formation_mj.rl.verdicts), against nominal 95 % / 5 %.
+marks measured by simulation with the project's own functions (formation_mj.studies.stats and
+formation_mj.studies.verdicts), against nominal 95 % / 5 %.
 
 Figures at the seeds below (printed with -s): Hall-corrected t on gamma(2) data 0.937 (n = 5)
 and 0.943 (n = 10), normal 0.95; the percentile bootstrap the comparison used before 0.83 on
@@ -16,8 +16,8 @@ import math
 import numpy as np
 import pytest
 
-from formation_mj.rl import stats
-from formation_mj.rl.verdicts import METRIC_BY_NAME, CellVerdicts
+from formation_mj.studies import stats
+from formation_mj.studies.verdicts import METRIC_BY_NAME, CellVerdicts
 
 REPS = 3000
 
@@ -189,7 +189,7 @@ def test_wilson_and_mcnemar_edges():
 def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
     """The second policy of a pair fails more and has the lower error: the verdict reads
     worse_withheld for the first, and the report marks (✓) on the second, nothing on the first."""
-    from formation_mj.rl.compare_report import cell_marks
+    from formation_mj.studies.report import cell_marks
 
     metric = METRIC_BY_NAME["rms_error"]
     a = _rows(np.full(10, 0.2) + np.linspace(0, 0.01, 10))

@@ -45,6 +45,9 @@ circular arc (a line for ω = 0),
 
 (sinc(u) = sin(u)/u), and `LeaderMotion.pose` chains these over the segments, splitting at
 every breakpoint, so the pose at any t is exact (no step-size error, no drift).
+
+``follow_v0``'s leader robot drives a `random_path` (a smooth path drawn per episode) or a
+table's reference under `leader_command`, the tracking law of Kanayama et al. (1990).
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from formation_mj.errors import ConfigError
+from formation_mj.maths import wrap_angle
 from formation_mj.validation import check_choice, check_keys, check_number
 
 LEADER_KINDS = ("unicycle", "line", "line_arc", "piecewise")
@@ -412,3 +416,37 @@ def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "fo
         motion = LeaderMotion(segments, after=after, kind=kind,
                               params={"segments": [list(s) for s in segments], "after": after})
     return Leader(motion, pose0)
+
+
+# --- a random leader path and the law that tracks it (follow_v0's leader) ---------------
+def random_path(rng: np.random.Generator, duration: float, speed, turn: float, segment) -> LeaderMotion:
+    """A smooth random reference: piecewise-constant (v_r, ω_r) with v_r ~ U(speed), ω_r ~
+    U(−turn, turn), durations ~ U(segment) [s], until ``duration`` [s] is covered (then the
+    last inputs hold). Driven through the unicycle (seed 001 (3.1)) the path's heading is
+    continuous and its curvature piecewise constant (lines and arcs joined tangentially)."""
+    segments, t = [], 0.0
+    while t < duration or not segments:
+        d = float(rng.uniform(*segment))
+        segments.append((d, float(rng.uniform(*speed)), float(rng.uniform(-turn, turn))))
+        t += d
+    return LeaderMotion(segments, after="hold", kind="random",
+                        params={"segments": [list(s) for s in segments]})
+
+
+def leader_command(pose, reference, v_r: float, w_r: float, gains) -> tuple[float, float]:
+    """The leader's tracking law (Kanayama, Kimura, Miyazaki, Noguchi 1990): with the error
+    of the reference pose q_r = (x_r, y_r, θ_r) in the leader's frame
+
+        e_x = cos θ (x_r − x) + sin θ (y_r − y),  e_y = −sin θ (x_r − x) + cos θ (y_r − y),
+        e_θ = wrap(θ_r − θ),
+
+    v = v_r cos e_θ + k_x e_x [m/s],  ω = ω_r + v_r (k_y e_y + k_θ sin e_θ) [rad/s].
+    It is locally asymptotically stable for v_r > 0 and k_x, k_y, k_θ > 0; the env clips the
+    result to the robot's limits (the leader is not an agent: its command bypasses the
+    follower's channel)."""
+    k_x, k_y, k_t = gains
+    dx, dy = reference[0] - pose[0], reference[1] - pose[1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    e_x, e_y = c * dx + s * dy, -s * dx + c * dy
+    e_t = float(wrap_angle(reference[2] - pose[2]))
+    return v_r * math.cos(e_t) + k_x * e_x, w_r + v_r * (k_y * e_y + k_t * math.sin(e_t))

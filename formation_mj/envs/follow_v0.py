@@ -4,7 +4,7 @@ The leader–follower task of seed 001 as a multi-agent environment: robot 0 is 
 driven by the environment along a reference (a `formation_mj.control.leaders` motion, or a
 randomized smooth path drawn per episode); the *followers* ``follower_0 … follower_{N-1}``
 (robots 1 … N) are the agents. The formation is given in the terms of a leader–follower
-controller family (`formation_mj.envs.follow_formations`): by default seed 001's l–ψ chain
+controller family (`formation_mj.control.follow_formations`): by default seed 001's l–ψ chain
 (§4.2, (4.12)-(4.13)), follower i keeping the distance l_i [m] and the bearing ψ_i [rad] from
 its predecessor (follower i−1, the leader for follower 0) in the predecessor's frame; or
 seed 001's l–l, seed 002's (d, φ) or seed 003's global offsets. ``controller=NAME`` sets the
@@ -32,7 +32,8 @@ from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.camera import Camera, CameraSpec
-from formation_mj.control.leaders import LeaderMotion, make_leader
+from formation_mj.control.follow_formations import FAMILIES, FollowFormation
+from formation_mj.control.leaders import LeaderMotion, leader_command, make_leader, random_path
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
@@ -57,7 +58,6 @@ from formation_mj.envs.common import (
     numbers_in,
     table,
 )
-from formation_mj.envs.follow_formations import FAMILIES, FollowFormation
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
@@ -68,7 +68,7 @@ from formation_mj.physics.world import Obstacle, RobotPlacement
 from formation_mj.validation import check_choice, check_number
 
 __all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
-           "leader_command", "observation_layout", "parallel_env", "raw_env", "random_path",
+           "observation_layout", "parallel_env", "raw_env",
            "state_layout", "controller_setup", "study_c_data", "study_c_setup"]
 
 NAME = "follow_v0"
@@ -147,13 +147,13 @@ CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
 def _obstacle_list(field: str, value: Any) -> tuple:
     if value is None or (isinstance(value, (list, tuple)) and not value):
         return ()
-    from formation_mj.pipeline.scenario import parse_obstacles
+    from formation_mj.physics.world import obstacles_from_tables
 
     if isinstance(value, tuple):
         value = list(value)
     if isinstance(value, list) and all(isinstance(v, Obstacle) for v in value):
         return tuple(value)
-    return parse_obstacles(value, field)
+    return obstacles_from_tables(value, field)
 
 
 def _camera_spec(field: str, value: Any) -> CameraSpec | None:
@@ -222,7 +222,7 @@ ARGUMENTS = [
     Argument("psi_d", math.pi, "desired bearing ψ_i [rad] of follower i in its predecessor's frame "
              "(π: straight behind), seed 001 (4.13); one number or one per follower",
              _per_follower(-2 * math.pi, 2 * math.pi)),
-    Argument("family", "lpsi", "formation family (formation_mj.envs.follow_formations): 'lpsi' "
+    Argument("family", "lpsi", "formation family (formation_mj.control.follow_formations): 'lpsi' "
              "(seed 001 l–ψ), 'll' (seed 001 l–l), 'dphi' (seed 002 (d, φ)), 'offset' (seed 003 "
              "global displacement)", lambda f, v: check_choice(f, v, FAMILIES)),
     Argument("follows", None, "the robot each follower follows (its first leader), one index per "
@@ -388,40 +388,6 @@ REWARD_TERMS = [
     ("collision", "−w_collision if any two robots (leader included) touch"),
     ("diverged", "−w_diverged if the physics diverged this step (shaping then from the last good state)"),
 ]
-
-
-# --- the laws --------------------------------------------------------------------------------
-def random_path(rng: np.random.Generator, duration: float, speed, turn: float, segment) -> LeaderMotion:
-    """A smooth random reference: piecewise-constant (v_r, ω_r) with v_r ~ U(speed), ω_r ~
-    U(−turn, turn), durations ~ U(segment) [s], until ``duration`` [s] is covered (then the
-    last inputs hold). Driven through the unicycle (seed 001 (3.1)) the path's heading is
-    continuous and its curvature piecewise constant (lines and arcs joined tangentially)."""
-    segments, t = [], 0.0
-    while t < duration or not segments:
-        d = float(rng.uniform(*segment))
-        segments.append((d, float(rng.uniform(*speed)), float(rng.uniform(-turn, turn))))
-        t += d
-    return LeaderMotion(segments, after="hold", kind="random",
-                        params={"segments": [list(s) for s in segments]})
-
-
-def leader_command(pose, reference, v_r: float, w_r: float, gains) -> tuple[float, float]:
-    """The leader's tracking law (Kanayama, Kimura, Miyazaki, Noguchi 1990): with the error
-    of the reference pose q_r = (x_r, y_r, θ_r) in the leader's frame
-
-        e_x = cos θ (x_r − x) + sin θ (y_r − y),  e_y = −sin θ (x_r − x) + cos θ (y_r − y),
-        e_θ = wrap(θ_r − θ),
-
-    v = v_r cos e_θ + k_x e_x [m/s],  ω = ω_r + v_r (k_y e_y + k_θ sin e_θ) [rad/s].
-    It is locally asymptotically stable for v_r > 0 and k_x, k_y, k_θ > 0; the env clips the
-    result to the robot's limits (the leader is not an agent: its command bypasses the
-    follower's channel)."""
-    k_x, k_y, k_t = gains
-    dx, dy = reference[0] - pose[0], reference[1] - pose[1]
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    e_x, e_y = c * dx + s * dy, -s * dx + c * dy
-    e_t = float(wrap_angle(reference[2] - pose[2]))
-    return v_r * math.cos(e_t) + k_x * e_x, w_r + v_r * (k_y * e_y + k_t * math.sin(e_t))
 
 
 class FollowEnv(FormationEnvBase, ParallelEnv):
@@ -771,7 +737,7 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     `leader_command`): v = v_r cos e_θ + k_x e_x, ω = ω_r + v_r (k_y e_y + k_θ sin e_θ),
     clipped to the robot's limits, not through the channel. ``env.leader_pose(t)`` is q_r(t).
 
-    **Formation** (``family``, `formation_mj.envs.follow_formations`), from the *actual* poses,
+    **Formation** (``family``, `formation_mj.control.follow_formations`), from the *actual* poses,
     j the robot follower i follows (``follows``; default its predecessor in the chain):
 
     - ``lpsi`` (default; seed 001 (4.12)-(4.13) with c = 0): p_j + l_i (cos(θ_j + ψ_i),

@@ -10,13 +10,21 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
 from formation_mj.errors import ConfigError
 from formation_mj.physics.polygons import check_polygon
 from formation_mj.physics.robots import RobotSpec
+from formation_mj.validation import (
+    check_array_of_tables,
+    check_choice,
+    check_keys,
+    check_number,
+    check_vector,
+    type_name,
+)
 
 # Half the side of the square floor [m], centred on the origin: the plane's size in
 # assets/arenas/floor.xml (the scene builder writes it from here). MuJoCo collides with a
@@ -154,3 +162,78 @@ class Collisions(NamedTuple):
 
     def __bool__(self) -> bool:
         return bool(self.robots or self.obstacles)
+
+
+# --- obstacles from tables (a scenario's [[obstacles]], an env's ``obstacles`` keyword) -------
+OBSTACLE_KEYS = ("kind", "size", "position", "yaw", "vertices")
+# |x|, |y| of robots and obstacles [m]: the world's edge (`WORLD_HALF_SIZE` says why 10 km).
+# The MuJoCo backend also refuses robots off its 50 m floor when it is built.
+MAX_COORDINATE = WORLD_HALF_SIZE
+# |θ| and |yaw| [rad]: one turn either way. A larger heading is almost always degrees written
+# as radians (90 for a quarter turn).
+MAX_ANGLE = 2.0 * math.pi
+
+
+def check_position(field: str, xy: tuple[float, ...]) -> None:
+    """x, y [m] (finite) within `MAX_COORDINATE` of the origin (``field[0]``, ``field[1]``)."""
+    for i, v in enumerate(xy):
+        if abs(v) > MAX_COORDINATE:
+            raise ConfigError(f"{field}[{i}]", f"{v:g} m is outside the allowed range "
+                                               f"[-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] m")
+
+
+def check_angle(field: str, value: float) -> float:
+    """An angle [rad] (finite) within one turn either way (`MAX_ANGLE`)."""
+    if abs(value) > MAX_ANGLE:
+        raise ConfigError(field, f"{value:g} rad is more than one turn; allowed [-2π, 2π] rad "
+                                 f"(degrees? {value:g}° is {math.radians(value):.6g} rad)")
+    return value
+
+
+def obstacles_from_tables(value: Any, where: str = "obstacles") -> tuple[Obstacle, ...]:
+    """Obstacles from an array of tables (a scenario's ``[[obstacles]]``, or an env's
+    ``obstacles`` keyword: keys `OBSTACLE_KEYS`); `ConfigError` naming ``<where>[k].<key>``."""
+    obstacles = []
+    for i, table in enumerate(check_array_of_tables(where, value)):
+        field = f"{where}[{i}]"
+        check_keys(field, table, OBSTACLE_KEYS)
+        for key in ("kind", "size"):
+            if key not in table:
+                raise ConfigError(f"{field}.{key}", "missing required key")
+        kind = check_choice(f"{field}.kind", table["kind"], OBSTACLE_SIZES)
+        size = check_vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, MAX_OBSTACLE_SIZE,
+                       low_inclusive=False)
+        x, y = check_vector(f"{field}.position", table.get("position", [0.0, 0.0]), 2)
+        check_position(f"{field}.position", (x, y))
+        yaw = check_angle(f"{field}.yaw", check_number(f"{field}.yaw", table.get("yaw", 0.0)))
+        vertices: tuple[tuple[float, float], ...] = ()
+        if kind == "polygon":
+            if "vertices" not in table:
+                raise ConfigError(f"{field}.vertices", "missing required key (a polygon's "
+                                                       "[[x, y], ...] in its own frame, m)")
+            raw = table["vertices"]
+            if not isinstance(raw, list):
+                raise ConfigError(f"{field}.vertices", f"expected an array of [x, y] pairs, got "
+                                                       f"{type_name(raw)} {raw!r}")
+            vertices = tuple(check_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+        elif "vertices" in table:
+            raise ConfigError(f"{field}.vertices", f"only kind = \"polygon\" takes vertices; a "
+                                                   f"{kind} is given by its size")
+        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw, vertices=vertices)
+        check_obstacle(field, obstacle)  # a polygon's outline: simple, not degenerate
+        check_obstacle_extent(field, obstacle)
+        obstacles.append(obstacle)
+    return tuple(obstacles)
+
+
+def check_obstacle_extent(field: str, obstacle: Obstacle) -> None:
+    """Every point of the obstacle's footprint within `MAX_COORDINATE` of the origin, as
+    robots are (a vertex far out would be a world beyond the world's edge)."""
+    outline = obstacle.outline()
+    if outline is None:
+        reach = np.array([[abs(obstacle.x) + obstacle.size[0], abs(obstacle.y) + obstacle.size[0]]])
+    else:
+        reach = np.abs(outline)
+    if np.any(reach > MAX_COORDINATE):
+        raise ConfigError(f"{field}.position", f"the {obstacle.kind} reaches beyond the world's "
+                                               f"edge (|x|, |y| <= {MAX_COORDINATE:g} m)")

@@ -65,8 +65,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.sensing import Effects
 from formation_mj.errors import ConfigError
@@ -76,16 +74,23 @@ from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.robots import RobotSpec, get_robot
 from formation_mj.physics.simulator import BACKENDS
 from formation_mj.physics.world import (
-    MAX_OBSTACLE_SIZE,
-    OBSTACLE_SIZES,
-    WORLD_HALF_SIZE,
     Obstacle,
     PayloadSpec,
     RobotPlacement,
-    check_obstacle,
+    check_angle,
+    check_position,
+    obstacles_from_tables,
 )
 from formation_mj.resources import shipped_scenario, shipped_scenarios
-from formation_mj.validation import check_choice, check_keys, check_number
+from formation_mj.validation import (
+    check_array_of_tables,
+    check_choice,
+    check_keys,
+    check_number,
+    check_table,
+    check_vector,
+    type_name,
+)
 
 TOP_LEVEL_KEYS = ("name", "description", "duration", "control_dt", "backend", "seed", "robots",
                   "reference", "formation", "controller", "payload", "conditions", "obstacles",
@@ -94,7 +99,6 @@ TOP_LEVEL_KEYS = ("name", "description", "duration", "control_dt", "backend", "s
 REQUIRED_KEYS = ("name", "duration", "control_dt", "robots", "controller")
 ROBOT_KEYS = ("type", "pose")
 PAYLOAD_KEYS = ("size", "carriers")
-OBSTACLE_KEYS = ("kind", "size", "position", "yaw", "vertices")
 SENSOR_KEYS = ("camera",)
 MAX_ROBOTS = 64
 MAX_DURATION = 1.0e5
@@ -108,12 +112,6 @@ MAX_CONTROL_STEPS = 10_000_000
 # put beside or around a name (suffixes, prefixes such as ppo_) and keep it readable.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]*")  # (fullmatch: "$" would let "abc\n" in)
 MAX_NAME_LENGTH = 100
-# |x|, |y| of robots and obstacles [m]: the world's edge (formation_mj.physics.world says why
-# 10 km). The MuJoCo backend also refuses robots off its 50 m floor when it is built.
-MAX_COORDINATE = WORLD_HALF_SIZE
-# |θ| and |yaw| [rad]: one turn either way. A larger heading is almost always degrees written
-# as radians (90 for a quarter turn).
-MAX_ANGLE = 2.0 * math.pi
 # Scenario values nest at most this deep (the shipped files: 4; a piecewise leader: 6).
 # tomllib recurses per level and copy.deepcopy of the tables too, so a deeper file is refused
 # before either can exhaust Python's recursion limit.
@@ -213,20 +211,9 @@ def _sourced(err: ConfigError, source: Path | str | None) -> ConfigError:
 
 
 # --- small typed readers -------------------------------------------------------------------
-def _table(field: str, value: Any) -> dict:
-    if not isinstance(value, dict):
-        raise ConfigError(field, f"expected a table, got {_type_name(value)}")
-    return value
-
-
-def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
-
-
 def _string(field: str, value: Any) -> str:
     if not isinstance(value, str):
-        raise ConfigError(field, f"expected a string, got {_type_name(value)} {value!r}")
+        raise ConfigError(field, f"expected a string, got {type_name(value)} {value!r}")
     return value
 
 
@@ -278,33 +265,15 @@ def _check_nesting(data: Mapping[str, Any]) -> None:
 
 def _integer(field: str, value: Any, low: int, high: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(field, f"expected an integer, got {_type_name(value)} {value!r}")
+        raise ConfigError(field, f"expected an integer, got {type_name(value)} {value!r}")
     if not low <= value <= high:
         raise ConfigError(field, f"{value} is outside the allowed range [{low}, {high}]")
     return value
 
 
-def _vector(field: str, value: Any, length: int, low: float = -math.inf,
-            high: float = math.inf, low_inclusive: bool = True) -> tuple[float, ...]:
-    if not isinstance(value, list):
-        raise ConfigError(field, f"expected an array of {length} numbers, got "
-                                 f"{_type_name(value)} {value!r}")
-    if len(value) != length:
-        raise ConfigError(field, f"expected {length} numbers, got {len(value)}")
-    return tuple(check_number(f"{field}[{i}]", v, low, high, low_inclusive)
-                 for i, v in enumerate(value))
-
-
-def _array_of_tables(field: str, value: Any) -> list[dict]:
-    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-        raise ConfigError(field, f"expected an array of tables ([[{field}]]), got "
-                                 f"{_type_name(value)}")
-    return value
-
-
 # --- sections ------------------------------------------------------------------------------
 def _placements(value: Any) -> tuple[RobotPlacement, ...]:
-    tables = _array_of_tables("robots", value)
+    tables = check_array_of_tables("robots", value)
     if not 1 <= len(tables) <= MAX_ROBOTS:
         raise ConfigError("robots", f"expected 1 to {MAX_ROBOTS} robots, got {len(tables)}")
     placements = []
@@ -315,35 +284,19 @@ def _placements(value: Any) -> tuple[RobotPlacement, ...]:
             if key not in table:
                 raise ConfigError(f"{field}.{key}", "missing required key")
         spec = get_robot(_string(f"{field}.type", table["type"]), field=f"{field}.type")
-        x, y, theta = _vector(f"{field}.pose", table["pose"], 3)
-        _position(f"{field}.pose", (x, y))
-        _angle(f"{field}.pose[2]", theta)
+        x, y, theta = check_vector(f"{field}.pose", table["pose"], 3)
+        check_position(f"{field}.pose", (x, y))
+        check_angle(f"{field}.pose[2]", theta)
         placements.append(RobotPlacement(spec, x, y, theta))
     return tuple(placements)
 
 
-def _position(field: str, xy: tuple[float, ...]) -> None:
-    """x, y [m] (finite) within `MAX_COORDINATE` of the origin (``field[0]``, ``field[1]``)."""
-    for i, v in enumerate(xy):
-        if abs(v) > MAX_COORDINATE:
-            raise ConfigError(f"{field}[{i}]", f"{v:g} m is outside the allowed range "
-                                               f"[-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] m")
-
-
-def _angle(field: str, value: float) -> float:
-    """An angle [rad] (finite) within one turn either way (`MAX_ANGLE`)."""
-    if abs(value) > MAX_ANGLE:
-        raise ConfigError(field, f"{value:g} rad is more than one turn; allowed [-2π, 2π] rad "
-                                 f"(degrees? {value:g}° is {math.radians(value):.6g} rad)")
-    return value
-
-
 def _payload(value: Any, n_robots: int) -> PayloadSpec:
-    table = _table("payload", value)
+    table = check_table("payload", value)
     check_keys("payload", table, PAYLOAD_KEYS)
     if "size" not in table:
         raise ConfigError("payload.size", "missing required key (full box size [sx, sy, sz] m)")
-    size = _vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    size = check_vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
     carriers_raw = table.get("carriers", list(range(n_robots)))
     if not isinstance(carriers_raw, list) or not carriers_raw:
         raise ConfigError("payload.carriers", "expected a non-empty array of robot indices")
@@ -354,63 +307,14 @@ def _payload(value: Any, n_robots: int) -> PayloadSpec:
     return PayloadSpec(size=size, carriers=carriers)
 
 
-def parse_obstacles(value: Any, where: str = "obstacles") -> tuple[Obstacle, ...]:
-    """Obstacles from an array of tables (a scenario's ``[[obstacles]]``, or an env's
-    ``obstacles`` keyword: keys `OBSTACLE_KEYS`); `ConfigError` naming ``<where>[k].<key>``."""
-    obstacles = []
-    for i, table in enumerate(_array_of_tables(where, value)):
-        field = f"{where}[{i}]"
-        check_keys(field, table, OBSTACLE_KEYS)
-        for key in ("kind", "size"):
-            if key not in table:
-                raise ConfigError(f"{field}.{key}", "missing required key")
-        kind = check_choice(f"{field}.kind", table["kind"], OBSTACLE_SIZES)
-        size = _vector(f"{field}.size", table["size"], OBSTACLE_SIZES[kind], 0.0, MAX_OBSTACLE_SIZE,
-                       low_inclusive=False)
-        x, y = _vector(f"{field}.position", table.get("position", [0.0, 0.0]), 2)
-        _position(f"{field}.position", (x, y))
-        yaw = _angle(f"{field}.yaw", check_number(f"{field}.yaw", table.get("yaw", 0.0)))
-        vertices: tuple[tuple[float, float], ...] = ()
-        if kind == "polygon":
-            if "vertices" not in table:
-                raise ConfigError(f"{field}.vertices", "missing required key (a polygon's "
-                                                       "[[x, y], ...] in its own frame, m)")
-            raw = table["vertices"]
-            if not isinstance(raw, list):
-                raise ConfigError(f"{field}.vertices", f"expected an array of [x, y] pairs, got "
-                                                       f"{_type_name(raw)} {raw!r}")
-            vertices = tuple(_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
-        elif "vertices" in table:
-            raise ConfigError(f"{field}.vertices", f"only kind = \"polygon\" takes vertices; a "
-                                                   f"{kind} is given by its size")
-        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw, vertices=vertices)
-        check_obstacle(field, obstacle)  # a polygon's outline: simple, not degenerate
-        _obstacle_extent(field, obstacle)
-        obstacles.append(obstacle)
-    return tuple(obstacles)
-
-
-def _obstacle_extent(field: str, obstacle: Obstacle) -> None:
-    """Every point of the obstacle's footprint within `MAX_COORDINATE` of the origin, as
-    robots are (a vertex far out would be a world beyond the world's edge)."""
-    outline = obstacle.outline()
-    if outline is None:
-        reach = np.array([[abs(obstacle.x) + obstacle.size[0], abs(obstacle.y) + obstacle.size[0]]])
-    else:
-        reach = np.abs(outline)
-    if np.any(reach > MAX_COORDINATE):
-        raise ConfigError(f"{field}.position", f"the {obstacle.kind} reaches beyond the world's "
-                                               f"edge (|x|, |y| <= {MAX_COORDINATE:g} m)")
-
-
 def _sensors(value: Any, control_dt: float) -> CameraSpec | None:
     """The ``[sensors]`` table: ``[sensors.camera]`` (`CameraSpec.from_mapping`), whose
     period must be a whole multiple of the control step."""
-    table = _table("sensors", value)
+    table = check_table("sensors", value)
     check_keys("sensors", table, SENSOR_KEYS)
     if "camera" not in table:
         return None
-    camera = CameraSpec.from_mapping(_table("sensors.camera", table["camera"]), "sensors.camera")
+    camera = CameraSpec.from_mapping(check_table("sensors.camera", table["camera"]), "sensors.camera")
     camera.period_steps(control_dt, "sensors.camera")
     return camera
 
@@ -528,11 +432,11 @@ def _build(data: dict, source: Path | None) -> Scenario:
     placements = _placements(data["robots"])
     robots = [p.spec for p in placements]
 
-    conditions_table = _table("conditions", data.get("conditions", {}))
+    conditions_table = check_table("conditions", data.get("conditions", {}))
     conditions = _factory("conditions", Conditions.from_mapping, conditions_table, field="conditions")
 
     payload = _payload(data["payload"], len(placements)) if "payload" in data else None
-    obstacles = parse_obstacles(data["obstacles"]) if "obstacles" in data else ()
+    obstacles = obstacles_from_tables(data["obstacles"]) if "obstacles" in data else ()
     _check_start(placements, obstacles)
 
     from formation_mj.control.controllers import make_controller
@@ -541,17 +445,17 @@ def _build(data: dict, source: Path | None) -> Scenario:
 
     reference = None
     if "reference" in data:
-        reference_table = _table("reference", data["reference"])
+        reference_table = check_table("reference", data["reference"])
         reference = _factory("reference", make_reference, copy.deepcopy(reference_table),
                              field="reference")
-    effects = _factory("effects", Effects.from_mapping, _table("effects", data.get("effects", {})))
+    effects = _factory("effects", Effects.from_mapping, check_table("effects", data.get("effects", {})))
     camera = _sensors(data["sensors"], control_dt) if "sensors" in data else None
     formation = None
     if "formation" in data:
-        formation_table = _table("formation", data["formation"])
+        formation_table = check_table("formation", data["formation"])
         formation = _factory("formation", make_formation, copy.deepcopy(formation_table),
                              len(placements), field="formation")
-    controller_table = _table("controller", data["controller"])
+    controller_table = check_table("controller", data["controller"])
     # Build once now so that unknown names, keys and gains fail at load time.
     _factory("controller", make_controller, copy.deepcopy(controller_table), reference, formation,
              robots, field="controller")

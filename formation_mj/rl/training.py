@@ -506,12 +506,12 @@ def _train_seed(spec: dict) -> dict:
 def train_seeds(env_name: str, total_timesteps: int, out_dir: str | Path, seeds, *, ray: str | None = None,
                 parallel: int = 0, **kwargs: Any) -> list[dict]:
     """`train_ppo` once per seed, into ``out_dir/seed_<s>/``, through the engine the
-    comparisons use (`formation_mj.rl.tasks.run_tasks`): one after the other in this process,
+    comparisons use (`formation_mj.processes.run_tasks`): one after the other in this process,
     on ``parallel`` local processes, or as Ray tasks (``ray`` = "auto" or a cluster's
     address; each task asks for ``threads`` CPUs). The seed alone decides a run, whichever
     worker trains it. Writes ``out_dir/seeds.json`` (per seed: folder, timesteps, wall time,
     the last learning-curve row) and returns its records, in seed order."""
-    from formation_mj.rl.tasks import run_tasks
+    from formation_mj.processes import run_tasks
 
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):

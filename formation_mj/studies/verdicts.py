@@ -1,9 +1,9 @@
 """A comparison's statistics and verdicts: per-cell intervals, pairwise marks, the best policy.
 
-Given the episode rows of a comparison (`formation_mj.rl.compare`), for every cell and metric:
+Given the episode rows of a comparison (`formation_mj.studies.compare`), for every cell and metric:
 
 - **estimates** (`cell_statistics`): each policy's mean (or rate) with its 95 % interval from
-  `formation_mj.rl.stats` — over its episodes, and for a family of training seeds over seeds
+  `formation_mj.studies.stats` — over its episodes, and for a family of training seeds over seeds
   and episodes — with ``n`` (episodes used), ``seeds`` and the spread of the per-seed means;
 - **pairwise verdicts** (`pair_verdicts`): each learned policy against each analytical one,
   and learned against learned (all pairs when there is no learned policy), by the paired
@@ -12,7 +12,7 @@ Given the episode rows of a comparison (`formation_mj.rl.compare`), for every ce
   its first policy, is ``better`` / ``worse`` when the adjusted p < 0.05, else ``same`` ("no
   difference shown"); on any metric but success itself the better one's mark is **withheld**
   when its success rate is below the other's beyond chance (unadjusted paired test,
-  `formation_mj.rl.stats.rate_difference`) — ``withheld`` when the first policy was the
+  `formation_mj.studies.stats.rate_difference`) — ``withheld`` when the first policy was the
   better one, ``worse_withheld`` when the second was: a policy that fails more is not better,
   whatever its error over the episodes it finished;
 - **best** (`best_policies`): the policy with the best mean that is better than every other
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_mj.rl import stats
+from formation_mj.studies import stats
 
 ALPHA = 0.05
 

@@ -1,12 +1,12 @@
 """Compare policies over a grid of conditions, episode by episode (``formation-mj compare``).
 
-A comparison runs every contestant (`formation_mj.rl.contestants`: analytical controllers
+A comparison runs every contestant (`formation_mj.studies.contestants`: analytical controllers
 with the paper's, a tuned or a given parameter set; learned policies, one model or a family
 of training seeds; each stating what it observes) on every cell of a grid over condition
 axes — by default floor friction μ ∈ {1.0, 0.3, 0.1, 0.05} × battery ``voltage_scale`` ∈
 {1.0, 0.7, 0.5, 0.35} — for K episodes per cell (default 10), and reports per-episode
 metrics, per-cell intervals, pairwise verdicts learned vs analytical, and the best policy
-(`formation_mj.rl.verdicts`, `formation_mj.rl.compare_report`).
+(`formation_mj.studies.verdicts`, `formation_mj.studies.report`).
 
 **Common random numbers.** Episode j of every cell and every policy (every seed of a
 family) is reset with seed ``seed + j``: the same start perturbation, the same randomization
@@ -69,18 +69,18 @@ from formation_mj.envs.presets import CHANNEL_FIELDS, PRESETS, RANDOMIZABLE, Con
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
 from formation_mj.pipeline.output import LOCK_FILE, FolderLock, linked_folder
-from formation_mj.rl import compare_report
-from formation_mj.rl.compare_report import atomic_write
-from formation_mj.rl.contestants import (
+from formation_mj.processes import run_tasks
+from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
+from formation_mj.studies import report
+from formation_mj.studies.contestants import (
     PolicyRef,
     group,
     load_policy_file,
     parse_policy_names,
     resolve_with_origins,
 )
-from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
-from formation_mj.rl.tasks import run_tasks
-from formation_mj.rl.verdicts import METRICS, cell_statistics
+from formation_mj.studies.report import atomic_write
+from formation_mj.studies.verdicts import METRICS, cell_statistics
 from formation_mj.validation import read_toml_file
 from formation_mj.versions import package_versions
 
@@ -618,7 +618,7 @@ class Comparison:
             ray_init: Mapping[str, Any] | None = None) -> CompareResult:
         """Compute the missing tasks (in-process, on ``workers`` processes, or on Ray at
         ``ray`` = "auto"/"local" or an address), then write episodes.csv, cells.csv,
-        comparisons.csv, report.md and the figures (`formation_mj.rl.compare_report`)."""
+        comparisons.csv, report.md and the figures (`formation_mj.studies.report`)."""
         self._check_out()
         specs = self.task_specs()
         computed: list[str] = []
@@ -658,7 +658,7 @@ class Comparison:
                 log.close()
         rows = self.load_rows()
         cells, pairs = cell_statistics(self, rows)
-        files = compare_report.write_all(self, rows, cells, pairs)
+        files = report.write_all(self, rows, cells, pairs)
         return CompareResult(self.out, rows, cells, pairs, computed, sorted(done & {s["id"] for s in specs}),
                              files)
 
@@ -785,7 +785,7 @@ class Comparison:
                 except (OSError, ValueError, KeyError, TypeError, AttributeError):
                     lines.append(f"- `{label}`: tuned ({ref.param_set}; no readable tuning record)")
             elif ref.learned:
-                from formation_mj.rl.compare_report import _run_records
+                from formation_mj.studies.report import _run_records
 
                 records = [_run_records(m.target) for m in members]
                 steps = [r.get("train_config.json", {}).get("total_timesteps") for r in records]
@@ -832,11 +832,11 @@ class Comparison:
 
     def render_video(self, plan: Mapping[str, Any], progress: bool = True) -> dict[str, Any]:
         """The episode of `video_plan` for its two policies side by side (the same seed, the
-        cell's conditions: `formation_mj.rl.side_by_side`)."""
-        from formation_mj.rl.side_by_side import PolicySpec, side_by_side_video
+        cell's conditions: `formation_mj.studies.side_by_side`)."""
+        from formation_mj.studies.side_by_side import PolicySpec, side_by_side_video
 
         cell = self.cells[plan["cell"]]
-        names = {label: tag for label, tag in zip(self.labels, compare_report.tags(self).values())}
+        names = {label: tag for label, tag in zip(self.labels, report.tags(self).values())}
         specs = []
         for ref in plan["policies"]:
             shown = f"{names[ref.label]} {ref.label}" + ("" if ref.train_seed is None
@@ -930,7 +930,7 @@ def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable
             policy_file: str | Path | None = None, allow_pickle: bool = False) -> Comparison:
     """Validate everything and return a `Comparison`; writes nothing. ``policies``: names as
     ``--policies`` takes them (a list, or one comma-separated string), and/or ``policy_file``
-    (`formation_mj.rl.contestants.load_policy_file`); ``allow_pickle`` lets SB3 zips (pickles)
+    (`formation_mj.studies.contestants.load_policy_file`); ``allow_pickle`` lets SB3 zips (pickles)
     be loaded. `ConfigError` (naming the field) for an unknown task, policy or grid field, a
     bad value, a baseline that is not among the policies, or an --out that holds something
     else."""

@@ -8,7 +8,7 @@ ordinary run loop (`formation_mj.pipeline.runner.run`, nothing written per run),
 one row per scenario × backend; `write_gap` writes the rows as ``gap.csv`` and ``gap.md``.
 From the command line (exit 2 with one ``error: …`` line on bad input, nothing written)::
 
-    python -m formation_mj.pipeline.gap --out runs/gap [--overwrite] --workers 2 [--duration S] [SCENARIO ...]
+    python -m formation_mj.studies.gap --out runs/gap [--overwrite] --workers 2 [--duration S] [SCENARIO ...]
 
 Row fields (units in the names; `COLUMNS` in order; None — an empty CSV cell — where a
 figure does not exist: a run that could not start has none, ``time_to_5cm_s`` is None when
@@ -66,6 +66,7 @@ from typing import Any, TextIO
 
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.output import RunFolder
+from formation_mj.processes import run_tasks
 from formation_mj.resources import shipped_scenarios
 
 BACKENDS_COMPARED = ("kinematic", "mujoco")
@@ -193,6 +194,11 @@ def _job(path: str, backend: str, duration: float | None) -> dict[str, Any]:
     return _row_of(result, row)
 
 
+def _task(spec: dict[str, Any]) -> dict[str, Any]:
+    """`_job` as a task of `formation_mj.processes.run_tasks`: the spec's index with its row."""
+    return {"index": spec["index"], "row": _job(spec["path"], spec["backend"], spec["duration"])}
+
+
 # --- the table --------------------------------------------------------------------------
 def _check_duration(duration: float | None) -> float | None:
     if duration is None:
@@ -251,38 +257,6 @@ def _cost(path: Path, backend: str, duration: float | None) -> float:
     return steps * s.n_robots * _COST.get(backend, 1.0)
 
 
-def _worker_init(parent: int | None = None) -> None:
-    """Workers ignore Ctrl-C between runs (the parent stops them); during a run the
-    runner's own handler stops the run at its next step. They end with the parent, even
-    when it is killed outright (`formation_mj.processes.die_with_parent`): by SIGKILL, since
-    the runner's SIGTERM handler would only end the run and leave the worker waiting for
-    the dead parent's next job (a gap run writes nothing, so nothing is left half-made)."""
-    from formation_mj.processes import die_with_parent
-
-    die_with_parent(parent, signal.SIGKILL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _stop_workers(pool, grace: float = 10.0) -> None:
-    """End the pool's worker processes (``ProcessPoolExecutor`` has no public handle on
-    them): SIGTERM every 0.1 s until each has exited — a run stops at its next step (the
-    runner's handler), and a worker that has already queued its next job gets the signal
-    again there, or between jobs, where it ends; SIGKILL after ``grace`` seconds."""
-    processes = list(getattr(pool, "_processes", {}).values())
-    deadline = time.monotonic() + grace
-    while any(p.is_alive() for p in processes):
-        late = time.monotonic() > deadline
-        for process in processes:
-            try:
-                if process.is_alive():
-                    process.kill() if late else process.terminate()
-            except (OSError, AttributeError, ValueError):
-                pass
-        if late:
-            break
-        time.sleep(0.1)
-
-
 def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | None = None,
               workers: int = 0, *, log: TextIO | None = None) -> list[dict[str, Any]]:
     """Run each scenario on both backends; one row per scenario × backend (module docstring).
@@ -313,38 +287,17 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
             print(f"[{finished}/{len(jobs)}] {row['scenario']} on {row['backend']}: "
                   f"{row['status']} ({time.perf_counter() - start:.0f} s)", file=log, flush=True)
 
-    if workers == 0:
-        for i, job in enumerate(jobs):
-            done(i, _job(*job))
-    else:
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    specs = [{"index": i, "path": path, "backend": backend, "duration": duration}
+             for i, (path, backend, duration) in enumerate(jobs)]
+    if workers:  # longest runs first, so that the workers finish together; the rows keep job order
+        specs.sort(key=lambda spec: -_cost(Path(spec["path"]), spec["backend"], duration))
+    from formation_mj.studies.gap import _task  # by its import name, also under ``python -m``
 
-        from formation_mj.pipeline.gap import _job as job_fn  # by its import name
-
-        # longest runs first, so that two workers finish together; the rows keep job order
-        order = sorted(range(len(jobs)), key=lambda i: -_cost(Path(jobs[i][0]), jobs[i][1],
-                                                              duration))
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                   mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init, initargs=(os.getpid(),))
-        futures: dict = {}
-        try:
-            futures = {pool.submit(job_fn, *jobs[i]): i for i in order}
-            pending = set(futures)
-            while pending:
-                # a timeout, so that this thread wakes to run a signal handler: a signal the
-                # kernel handed to the pool's own thread would otherwise wait for a result
-                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                for future in sorted(finished, key=futures.get):
-                    done(futures[future], future.result())
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            _stop_workers(pool)
-            raise
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+    # Workers end with this process by SIGKILL: a scenario run's SIGTERM handler would only
+    # end the run and leave the worker waiting for the dead parent's next one (a gap run
+    # writes nothing, so nothing is left half-made); on an interrupt here they are stopped.
+    run_tasks(_task, specs, lambda result: done(result["index"], result["row"]), workers=workers,
+              on_parent_death=signal.SIGKILL, stop_on_error=True)
     _add_gaps(rows)
     return rows
 
@@ -416,7 +369,7 @@ def _markdown(rows: Sequence[dict[str, Any]]) -> str:
             "mujoco: the voltage at the battery clamp). Cmd over wheel limit: the same on "
             "both, the steps whose commanded (v, ω) asks a wheel beyond its limit (clamped by "
             "the firmware on mujoco). Max |ω|: measured. Gap: mujoco − kinematic, where both runs completed. "
-            "`formation_mj.pipeline.gap` documents every column.", "",
+            "`formation_mj.studies.gap` documents every column.", "",
             "Durations [s]: " + ", ".join(f"{name} {d:g}" for name, d in durations) + ".", "",
             markdown_table(rows).rstrip("\n")]
     notes = [f"- `{r['scenario']}` on {r['backend']}: {r['note']}" for r in rows if r["note"]]
@@ -534,7 +487,7 @@ def _parser(prog: str = "formation-mj gap") -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m formation_mj.pipeline.gap``; returns the exit status (0, 2 bad input,
+    """``python -m formation_mj.studies.gap``; returns the exit status (0, 2 bad input,
     128 + signal when interrupted: nothing is written then)."""
     args = _parser().parse_args(list(argv) if argv is not None else None)
 
@@ -569,6 +522,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":
     # the module under its import name (not this __main__ copy), so that what comes back
     # from the workers (rows, GapInterrupted) is of the classes main() knows
-    from formation_mj.pipeline.gap import main as _main
+    from formation_mj.studies.gap import main as _main
 
     raise SystemExit(_main())

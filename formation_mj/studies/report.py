@@ -1,12 +1,12 @@
-"""What a comparison writes (`formation_mj.rl.compare`): the tables, the report, the figures.
+"""What a comparison writes (`formation_mj.studies.compare`): the tables, the report, the figures.
 
 - ``episodes.csv``: one row per policy × training seed × cell × episode
-  (`formation_mj.rl.compare.ROW_TAIL` metrics, one column per grid axis named by its field,
+  (`formation_mj.studies.compare.ROW_TAIL` metrics, one column per grid axis named by its field,
   ``train_seed`` and ``observe``);
 - ``cells.csv``: one row per policy × cell × metric: ``n`` (episodes used), ``seeds``, mean
   and its 95 % interval, the lowest and highest per-seed mean of a family, and ``best`` (1
   where the report marks that policy best on that metric in that cell) —
-  `formation_mj.rl.verdicts`;
+  `formation_mj.studies.verdicts`;
 - ``comparisons.csv``: one row per cell × metric × compared pair (learned vs analytical,
   learned vs learned): the paired difference, its interval, p, Holm-adjusted p and the
   verdict for the first policy (``better``, ``worse``, ``same``; ``withheld`` /
@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from formation_mj.pipeline.output import written_aside
-from formation_mj.rl.verdicts import METRIC_BY_NAME, METRICS
+from formation_mj.studies.verdicts import METRIC_BY_NAME, METRICS
 
 HEATMAP_DIR = "heatmaps"
 HEATMAP_METRICS = ("success", "rms_error", "energy", "saturated_fraction")
@@ -123,7 +123,7 @@ def _run_records(model_path: str) -> dict[str, Any]:
 def describe(comparison) -> list[dict[str, Any]]:
     """One record per report row: tag, label, kind, what it is, parameters or training,
     what it observes, the paper's guarantee or the physics it was trained on."""
-    from formation_mj.rl.contestants import OBSERVE_NOTES, group, params_json
+    from formation_mj.studies.contestants import OBSERVE_NOTES, group, params_json
 
     env_step = comparison.physics_timestep()
     names = tags(comparison)
@@ -335,7 +335,7 @@ def report_markdown(comparison, rows: Sequence[Mapping[str, Any]], cells: Sequen
               "Each entry: per policy (tags above) the mean [95 % interval], n = episodes behind it "
               "(`/Ns`: over N training seeds, with the lowest–highest per-seed mean). Means: Student's t "
               "with Hall's skewness correction; families: a design-based t over seeds and episodes; rates: "
-              "Wilson (`formation_mj.rl.stats`, coverage measured in tests/test_stats.py). Error and "
+              "Wilson (`formation_mj.studies.stats`, coverage measured in tests/test_stats.py). Error and "
               "effort metrics are over the **completed** episodes only — a failed episode counts in the "
               "success rate, not in the errors; `time_to_5cm` counts a completed episode that never got "
               "within 5 cm as the horizon (censored).", "",

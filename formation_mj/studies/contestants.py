@@ -12,7 +12,7 @@ A contestant is one row of a comparison's report. It is
   ``seed_<s>/model.zip`` for each seed: what ``formation-mj train --seeds`` writes, and how
   the shipped families are laid out). A family is one row of the report; every seed is run
   on every episode (`PolicyRef.train_seed`), and its intervals are over seeds and episodes
-  (`formation_mj.rl.stats`).
+  (`formation_mj.studies.stats`).
 
 Each contestant states what it **observes** (``observe``):
 

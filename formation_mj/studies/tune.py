@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from formation_mj.errors import ConfigError
-from formation_mj.rl.compare_report import atomic_write, rows_csv
+from formation_mj.studies.report import atomic_write, rows_csv
 from formation_mj.versions import package_versions
 
 TUNE_GRID: tuple[tuple[str, tuple], ...] = (("floor_friction", (1.0, 0.1)), ("voltage_scale", (1.0, 0.5)))
@@ -107,9 +107,9 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     import optuna
 
     from formation_mj.control.controllers import CONTROLLERS
-    from formation_mj.rl.compare import make_grid, prepare, run_task
-    from formation_mj.rl.contestants import PolicyRef
-    from formation_mj.rl.tasks import run_tasks
+    from formation_mj.processes import run_tasks
+    from formation_mj.studies.compare import make_grid, prepare, run_task
+    from formation_mj.studies.contestants import PolicyRef
 
     if controller not in CONTROLLERS:
         raise ConfigError("CONTROLLER",

@@ -24,7 +24,7 @@ Policies are named as on the command line: a registered controller
 ``model.zip`` or of a training run folder (`formation_mj.rl.training.load_policy`). Bad input
 raises `ConfigError` before anything is written; ``main`` prints it as one line and exits 2.
 
-    python -m formation_mj.rl.side_by_side --left s000_saturated_tracking \\
+    python -m formation_mj.studies.side_by_side --left s000_saturated_tracking \\
         --right ppo_transport_nominal --out runs/demo_compare/video.mp4 --seconds 30
 """
 
@@ -64,7 +64,7 @@ OK_COLOR, END_COLOR = (255, 255, 255), (255, 110, 90)
 @dataclass
 class PolicySpec:
     """A policy named on the command line, resolved: a controller name, a loaded SB3 model
-    (``model``) or a ``factory`` env -> Policy (what `formation_mj.rl.compare` hands over),
+    (``model``) or a ``factory`` env -> Policy (what `formation_mj.studies.compare` hands over),
     with the label shown on its half and the env keywords its side runs under beyond the
     video's (``env_kwargs``)."""
 
@@ -315,7 +315,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m formation_mj.rl.side_by_side --left A --right B --out video.mp4``; bad input:
+    """``python -m formation_mj.studies.side_by_side --left A --right B --out video.mp4``; bad input:
     one line on stderr, exit 2, nothing written."""
     parser = _Parser(prog="side_by_side", description=__doc__.splitlines()[0])
     parser.add_argument("--left", default="s000_saturated_tracking",
