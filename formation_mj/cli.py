@@ -353,6 +353,13 @@ def _list() -> int:
 
 
 # --- train / evaluate (formation_mj.rl.training) -----------------------------------------------
+def _follow_setups() -> str:
+    """The controllers that set follow_v0 up in their own terms, from the registry."""
+    from formation_mj.control.controllers import follow_controllers
+
+    return ", ".join(follow_controllers())
+
+
 def _add_training_parsers(sub) -> None:
     train = sub.add_parser("train", help="train PPO (stable-baselines3) on an environment")
     train.add_argument("env", choices=("transport", "tracking", "follow"),
@@ -383,8 +390,7 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--preset", default=None, help="condition preset (default: nominal)")
     train.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
     train.add_argument("--controller", default=None, metavar="NAME",
-                       help="follow: set the task up in this controller's terms "
-                            "(follow_v0.CONTROLLER_SETUPS)")
+                       help=f"follow: set the task up in this controller's terms ({_follow_setups()})")
     train.add_argument("--normalize", action="store_true", help="VecNormalize observations "
                                                                 "and rewards")
     train.add_argument("--checkpoint-every", type=int, default=50_000, metavar="N",
@@ -568,9 +574,7 @@ def _add_compare_parser(sub) -> None:
     compare.add_argument("--preset", default=None, help="condition preset under the grid")
     compare.add_argument("--n-robots", type=int, default=None, help="transport: number of robots")
     compare.add_argument("--controller", default=None, metavar="NAME",
-                         help="follow: set the task up in this controller's terms "
-                              "(follow_v0.CONTROLLER_SETUPS: s001_lpsi, s001_ll, s002_consolini, "
-                              "s003_apf_chain, s004_fov)")
+                         help=f"follow: set the task up in this controller's terms ({_follow_setups()})")
     compare.add_argument("--video", metavar="CELL", default=None,
                          help="transport: after the comparison, render one episode of CELL (its index "
                               "or FIELD=VALUE,...) for two policies side by side into DIR/video_c<CELL>.mp4")
@@ -653,7 +657,7 @@ def _add_tune_parser(sub) -> None:
                       help="simulator backend (default: the env's, mujoco)")
     tune.add_argument("--preset", default=None, help="condition preset under the grid")
     tune.add_argument("--controller-setup", dest="controller_setup", default=None, metavar="NAME",
-                      help="follow: set the task up in this controller's terms (follow_v0.CONTROLLER_SETUPS; "
+                      help=f"follow: set the task up in this controller's terms ({_follow_setups()}; "
                            "default: follow_v0's defaults, the l-psi column behind a random path)")
     tune.add_argument("--no-progress", action="store_true", help="no progress bar")
 

@@ -19,8 +19,6 @@ tables are generated from the specs the code uses.
 
 from __future__ import annotations
 
-import copy
-import functools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -32,6 +30,8 @@ from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.camera import Camera, CameraSpec
+from formation_mj.control.controllers import follow_controllers
+from formation_mj.control.controllers.s004_fov import study_c_data, study_c_setup
 from formation_mj.control.follow_formations import FAMILIES, FollowFormation
 from formation_mj.control.leaders import LeaderMotion, leader_command, make_leader, random_path
 from formation_mj.envs.common import (
@@ -113,35 +113,11 @@ def _robot_indices(field: str, value: Any) -> tuple[int, ...] | None:
 
 _BELOW_HALF_PI = math.pi / 2 - 1e-9
 
-# controller name -> the keywords that set follow_v0 up in that controller's own terms
+# controller name -> the keywords that set follow_v0 up in that controller's own terms (each
+# controller's `FollowSetup.keywords`; for one read from a scenario file, that file's name)
 CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
-    # seed 001 (4.15): two followers on the leader at l = 0.3 m, ψ = 210° and 150° (here axle
-    # to axle; the policy moves them to the controller's offset point), leader on a circle
-    "s001_lpsi": {"family": "lpsi", "robot": "burger", "n_followers": 2, "follows": [0, 0],
-                  "l_d": 0.3, "psi_d": [math.radians(210.0), math.radians(150.0)],
-                  "leader": {"kind": "unicycle", "v": 0.1, "omega": 0.1}},
-    # seed 001 (4.19): the second leader 0.4 m to the right of the first, on a parallel line;
-    # the follower at l13 = 0.3 m, l23 = 0.4 m from them
-    "s001_ll": {"family": "ll", "robot": "burger", "n_followers": 2, "l_d": 0.4,
-                "psi_d": -math.pi / 2, "l13_d": 0.3, "l23_d": 0.4,
-                "leader": {"kind": "line", "v": 0.1}},
-    # seed 002 Sect. 5 scaled to the s000_small robot (lengths × 0.4, speeds × 0.125, so time
-    # × 3.2): d = 0.4 m, φ = −π/3, the leader on a circle of 1.5 m at 0.1875 m/s
-    "s002_consolini": {"family": "dphi", "robot": "s000_small", "n_followers": 1, "d_d": 0.4,
-                       "phi_d": -math.pi / 3, "control_dt": 0.05, "max_cycles": 1200,
-                       "leader": {"kind": "unicycle", "v": 0.1875, "omega": 0.125,
-                                  "pose": [2.0, 0.8, math.pi / 2]}},
-    # seed 003 EX2: four MTrackers, the env's leader robot is R1 on R0's circle (A = B = 0.5 m,
-    # ω = 0.4 rad/s), the followers R2-R4 1 m apart in x (global frame), 10 Hz
-    "s003_apf_chain": {"family": "offset", "robot": "mtracker", "n_followers": 3, "d_x": 1.0,
-                       "d_y": 0.0, "control_dt": 0.1, "max_cycles": 400,
-                       "leader": {"kind": "unicycle", "v": 0.2, "omega": 0.4,
-                                  "pose": [0.5, 0.0, math.pi / 2]}},
-    # seed 004 Study C, read from envs/s004_study_c.toml when used (`study_c_setup`): the
-    # corridor, its leader path and the camera; kinematic (the thesis's 0.25 m/s leader is
-    # beyond a MuJoCo Burger)
-    "s004_fov": {"source": "envs/s004_study_c.toml"},
-}
+    name: {"source": cls.follow.source} if cls.follow.source else cls.follow.keywords()
+    for name, cls in follow_controllers().items()}
 
 
 def _obstacle_list(field: str, value: Any) -> tuple:
@@ -162,51 +138,18 @@ def _camera_spec(field: str, value: Any) -> CameraSpec | None:
     return CameraSpec.from_mapping(value, field)
 
 
-@functools.lru_cache(maxsize=1)
-def _study_c_file() -> dict[str, Any]:
-    import tomllib
-
-    from formation_mj.resources import shipped_scenario
-
-    with open(shipped_scenario("s004_study_c"), "rb") as fh:
-        return tomllib.load(fh)
-
-
-def study_c_data() -> dict[str, Any]:
-    """envs/s004_study_c.toml as a dict (read once; a fresh copy each call)."""
-    return copy.deepcopy(_study_c_file())
-
-
-def study_c_setup() -> dict[str, Any]:
-    """follow_v0's keywords for seed 004 Study C, read from envs/s004_study_c.toml (the one
-    definition of its corridor, leader path and camera): one Burger follower at ρ_d, α_d
-    (the dphi family: the leader seen at (ρ_d, α_d) in the follower's frame) behind a leader
-    Burger, the field-of-view camera of Table 11, the corridor's non-convex obstacles."""
-    data = study_c_data()
-    ctrl = data["controller"]
-    leader = data["robots"][0]["pose"]
-    return {"family": "dphi", "robot": data["robots"][1]["type"], "n_followers": 1,
-            "d_d": ctrl["rho_d"], "phi_d": ctrl["alpha_d"], "backend": data["backend"],
-            "control_dt": data["control_dt"],
-            "max_cycles": int(round(data["duration"] / data["control_dt"])),
-            "leader": {**ctrl["leader"], "pose": list(leader)},
-            "camera": {"rho_min": ctrl["rho_min"], "rho_max": ctrl["rho_max"],
-                       "alpha_min": ctrl["alpha_min"], "alpha_max": ctrl["alpha_max"],
-                       "obstacle_range": ctrl["rho_o_sen"]},
-            "obstacles": data["obstacles"], "start_lag": 0.0}
-
-
 def controller_setup(name: str) -> dict[str, Any]:
-    """The keywords ``controller=name`` sets (`CONTROLLER_SETUPS`; seed 004's read from its
-    Study C file, `study_c_setup`)."""
-    if name not in CONTROLLER_SETUPS:
+    """The keywords ``controller=name`` sets: the registered controller's own
+    `FollowSetup.keywords` (a fresh dict each call)."""
+    controllers = follow_controllers()
+    if name not in controllers:
         raise ConfigError(f"{NAME}.controller", f"unknown controller {name!r}; allowed: "
-                                                f"{', '.join(CONTROLLER_SETUPS)}")
-    return study_c_setup() if name == "s004_fov" else dict(CONTROLLER_SETUPS[name])
+                                                f"{', '.join(controllers)}")
+    return controllers[name].follow.keywords()
 
 
 def _controller_setup(field: str, value: Any) -> str | None:
-    return None if value is None else check_choice(field, value, tuple(CONTROLLER_SETUPS))
+    return None if value is None else check_choice(field, value, tuple(follow_controllers()))
 
 
 ARGUMENTS = [
@@ -398,7 +341,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
 
     def __init__(self, **kwargs: Any):
         setup = kwargs.get("controller")
-        if isinstance(setup, str) and setup in CONTROLLER_SETUPS:
+        if isinstance(setup, str) and setup in follow_controllers():
             kwargs = {**controller_setup(setup), **kwargs}
         p = self._configure(kwargs)
         n = p["n_followers"]

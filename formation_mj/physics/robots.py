@@ -121,6 +121,13 @@ class RobotSpec:
         speed_loop: gains of the wheel-speed loop.
         body_radius: radius of a circle about the origin that contains every collision geom's
             footprint [m] (overlap checks, plots); tests/test_robot_models.py checks it.
+        xml: its MJCF file; None: the package's ``assets/<name>/<name>.xml``. A robot from
+            another package (`register_robot`) names its own, with the elements the backend
+            looks for, named as in ``assets/burger/burger.xml``: the free joint ``root``, the
+            hinges ``left_wheel``/``right_wheel`` with the motors ``left_wheel_motor``/
+            ``right_wheel_motor``, the ``top_plate`` geom a box rests on, the camera site
+            ``range_front`` (the camera's and the front range sensor's site) and castor geoms
+            named ``caster…``.
     """
 
     name: str
@@ -137,10 +144,11 @@ class RobotSpec:
     speed_loop: SpeedLoopGains
     body_radius: float
     description: str = ""
+    xml: Path | None = None
 
     @property
     def xml_path(self) -> Path:
-        return ASSETS_DIR / self.name / f"{self.name}.xml"
+        return Path(self.xml) if self.xml is not None else ASSETS_DIR / self.name / f"{self.name}.xml"
 
     @property
     def motor_speed_limit(self) -> float:
@@ -240,6 +248,21 @@ ROBOTS: dict[str, RobotSpec] = {
         ),
     )
 }
+
+
+def register_robot(spec: RobotSpec) -> RobotSpec:
+    """Add ``spec`` to `ROBOTS` under ``spec.name``, so that scenario files, the envs' ``robot``
+    keyword and ``formation-mj list`` know it (CONTRIBUTING.md shows a worked example).
+    `ConfigError` for a name already taken by another spec, or an MJCF file that does not
+    exist."""
+    if not isinstance(spec, RobotSpec):
+        raise ConfigError("robot", f"expected a RobotSpec, got {type(spec).__name__}")
+    if ROBOTS.get(spec.name, spec) != spec:
+        raise ConfigError("robot.name", f"{spec.name!r} is already a registered robot type")
+    if not spec.xml_path.is_file():
+        raise ConfigError(f"robot.{spec.name}.xml", f"no MJCF file at {spec.xml_path}")
+    ROBOTS[spec.name] = spec
+    return spec
 
 
 def get_robot(name: str, field: str = "robot") -> RobotSpec:

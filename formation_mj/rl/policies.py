@@ -67,67 +67,25 @@ and Table 1's v_max, ω_max for ``s000_small``). Any of them can be overridden b
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from formation_mj.control.controllers import CONTROLLERS, Controller, Observation, make_controller
+from formation_mj.control.controllers import (
+    CONTROLLERS,
+    Controller,
+    Observation,
+    follow_controllers,
+    make_controller,
+)
+from formation_mj.control.controllers.s000_saturated import PENTAGON_BURGER_GAINS, s000_default_gains
 from formation_mj.errors import ConfigError
 from formation_mj.maths import to_world_frame, wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
-__all__ = ["ControllerPolicy", "FOLLOW_CONTROLLERS", "FOLLOW_FAMILIES", "FollowControllerPolicy",
-           "GAIN_RULES", "PENTAGON_BURGER_GAINS", "Policy", "SB3Policy", "TaskView", "from_sb3",
-           "make", "make_follow", "s000_default_gains"]
-
-# envs/transport_pentagon.toml [controller]
-PENTAGON_BURGER_GAINS: dict[str, float] = {
-    "v_max": 0.12, "omega_max": 1.25, "eta_v": 6.2, "eta_omega": 10.0,
-    "Omega_max": 0.5, "epsilon_theta": 0.05,
-}
-
-# Rule of s000_default_gains (fractions read off the pentagon's Burger values).
-_V_SHARE = 0.545  # share of the wheel-speed budget r·ω_wheel^max given to v_max
-_EPSILON_SHARE = 0.04  # ε_θ = 0.04 ω_max  (Burger 0.05)
-_OMEGA_SHARE = 0.4  # Ω_max = 0.4 ω_max  (Burger 0.5; (10) needs < 1 − 0.04)
-_ETA_V_SHARE = 0.97  # η_v = 0.97 × the bound of (9)  (Burger 6.2 of 6.39)
-
-
-def s000_default_gains(robot: RobotSpec) -> dict[str, float]:
-    """Seed 000 gains for ``robot`` that satisfy (9), (10) and the wheel-speed limit.
-
-    Burger: `PENTAGON_BURGER_GAINS`. Other robots, with W = r·ω_wheel^max [m/s] the wheel
-    budget and L the wheel separation:
-
-        v_max = min(v_adv, 0.545 W),  ω_max = min(ω_adv, (W − v_max)/(L/2))   (wheel limit)
-        ε_θ = 0.04 ω_max,  Ω_max = 0.4 ω_max < ω_max − ε_θ                      (10)
-        η_v = 0.97 · 2(ω_max − 2ε_θ)/(3 v_max),  η_ω = 10                      (9)
-
-    (v_adv, ω_adv the robot's advertised limits). For ``s000_small`` this gives Table 1's
-    v_max = 0.52 m/s and ω_max = 11.5 rad/s.
-    """
-    if robot.name == "burger":
-        return dict(PENTAGON_BURGER_GAINS)
-    budget = robot.wheel_radius * robot.wheel_speed_limit
-    v_max = min(robot.v_max, _V_SHARE * budget)
-    omega_max = min(robot.omega_max, (budget - v_max) / (robot.wheel_separation / 2.0))
-    epsilon = _EPSILON_SHARE * omega_max
-    return {
-        "v_max": v_max,
-        "omega_max": omega_max,
-        "eta_v": _ETA_V_SHARE * 2.0 * (omega_max - 2.0 * epsilon) / (3.0 * v_max),
-        "eta_omega": 10.0,
-        "Omega_max": _OMEGA_SHARE * omega_max,
-        "epsilon_theta": epsilon,
-    }
-
-
-# Controller name -> default parameters for a robot type.
-GAIN_RULES: dict[str, Callable[[RobotSpec], dict[str, float]]] = {
-    "s000_saturated_tracking": s000_default_gains,
-}
-
+__all__ = ["PENTAGON_BURGER_GAINS", "ControllerPolicy", "FollowControllerPolicy", "Policy", "SB3Policy",
+           "TaskView", "follow_controllers", "from_sb3", "make", "make_follow", "s000_default_gains"]
 
 # --- the task an environment defines ---------------------------------------------------
 class TaskView:
@@ -328,8 +286,9 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
         env: transport_v0's parallel env, or a Tracking-v0 env (wrapped or not).
         source: transport only: ``"state"`` (``env.state()``, default) or ``"observations"``
             (each robot's own observation); Tracking-v0 always uses its observation.
-        **params: controller parameters overriding the robot's defaults (`GAIN_RULES`;
-            for ``s000_saturated_tracking`` on a Burger those of transport_pentagon.toml).
+        **params: controller parameters overriding the robot's defaults (the controller's
+            `TransportSetup.default_gains`; for ``s000_saturated_tracking`` on a Burger those
+            of transport_pentagon.toml).
 
     Raises `ConfigError` for an unknown controller, an unknown or bad parameter, or a
     controller without default gains and no parameters given.
@@ -339,7 +298,8 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
     if getattr(getattr(env, "unwrapped", env), "NAME", None) == "follow_v0":
         return make_follow(name, env, source=source, **params)
     task = TaskView(env)
-    rule = GAIN_RULES.get(name)
+    setup = CONTROLLERS[name].transport
+    rule = setup.default_gains if setup is not None else None
     if rule is None and not params:
         raise ConfigError(f"policy.{name}", "no default gains for this controller; give its parameters")
     gains = {**(rule(task.robot) if rule is not None else {}), **params}
@@ -352,57 +312,6 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerP
 
 
 # --- follow_v0: leader-follower controllers in the env's formation --------------------
-# controller -> the follow_v0 formation family it is written in
-FOLLOW_FAMILIES: dict[str, str] = {"s001_lpsi": "lpsi", "s001_ll": "ll",
-                                   "s002_consolini": "dphi", "s003_apf_chain": "offset",
-                                   "s004_fov": "dphi"}
-FOLLOW_CONTROLLERS = tuple(FOLLOW_FAMILIES)
-_IDLE_LEADER = {"kind": "line", "v": 0.1}  # satisfies a table's leader key: the env drives robot 0
-
-
-def follow_lpsi_pairs(l_d, psi_d, c: float) -> list[tuple[float, float]]:
-    """The env's l–ψ places (axle centre at l, ψ from the followed robot's axle) in the terms
-    of seed 001 (4.12)-(4.13), which place the point P = p + c (cos φ, sin φ) ahead of the
-    follower's axle: with the follower's heading equal to its leader's (the steady state on
-    a straight path) P lies at l (cos ψ, sin ψ) + (c, 0) in the leader's frame, so l' = ‖that‖
-    [m], ψ' = its angle [rad]."""
-    out = []
-    for l, psi in zip(l_d, psi_d):
-        x, y = l * np.cos(psi) + c, l * np.sin(psi)
-        out.append((float(np.hypot(x, y)), float(np.arctan2(y, x))))
-    return out
-
-
-def s002_follow_gains(base, d: float) -> dict[str, float]:
-    """Seed 002's bounds for a follow_v0 env, as Sect. 5 relates them to its set-up (v_0 = 1.5,
-    ω_0 = 0.4, d = 1: W_0 = 1, V_0 = 2, K_0⁻ = −1, K_0⁺ = 0.5, V_p = 4, K_p⁻ = −2, K_p⁺ = 3,
-    ε = 0.05, M = 1), in the env's own lengths and speeds:
-
-        W_0 = 2/3 min v_0,  V_0 = 4/3 max v_0                         [m/s]  (18), (10)
-        K_0⁻ = min(κ_0, 0) − 1/d,  K_0⁺ = max κ_0 + 1/(4d)             [rad/m] (10)
-        V_p = the robot's v_max;  K_p⁻ = −2/d,  K_p⁺ = 3/d            (11)
-        ε = 0.05/d [rad/m],  M = V_p/(4d) [1/s]                        (24)-(26), (29)
-
-    with v_0, κ_0 = ω_0/v_0 over the leader's reference (a fixed motion's segments, or the
-    random path's ranges). Whether they meet Theorems 1-2 is the policy's ``feasibility``."""
-    p = base.params
-    if p["leader"] == "random":
-        v_lo, v_hi = p["path_speed"]
-        k_hi = p["path_turn"] / max(v_lo, 1e-6)
-        k_lo = -k_hi
-    else:
-        pieces = base.motion.constant_pieces()
-        speeds = [v for _, _, v, _ in pieces]
-        curv = [w / v for _, _, v, w in pieces if v > 0]
-        v_lo, v_hi = min(speeds), max(speeds)
-        k_lo, k_hi = (min(curv), max(curv)) if curv else (0.0, 0.0)
-    v_p = float(base.robot.v_max)
-    return {"W0": max(2.0 / 3.0 * v_lo, 1e-6), "V0": max(4.0 / 3.0 * v_hi, 1e-6),
-            "K0_minus": min(k_lo, 0.0) - 1.0 / d, "K0_plus": k_hi + 0.25 / d,
-            "V_p": v_p, "Kp_minus": -2.0 / d, "Kp_plus": 3.0 / d,
-            "epsilon": 0.05 / d, "M": v_p / (4.0 * d)}
-
-
 class FollowControllerPolicy(Policy):
     """Leader-follower controllers acting for follow_v0's followers. They read what
     `ControllerPolicy` reads with ``source="state"`` — ``env.state()`` (every robot's pose
@@ -417,19 +326,19 @@ class FollowControllerPolicy(Policy):
 
     uses = ("env.state() robot poses and velocities, infos[agent]['t'], env.formation, "
             "env.params['control_dt']")
-    # controllers whose law reads only the follower's own pose and what it knows of its
-    # predecessor (Observation.known): they can act on each follower's own observation
-    OBSERVATION_LAWS = ("s001_lpsi", "s002_consolini")
 
     def __init__(self, env, parts, params: Mapping[str, Any], source: str = "state", name: str = ""):
         super().__init__(env)
         if source not in ("state", "observations"):
             raise ConfigError("policy.source", f"unknown value {source!r}; allowed: state, observations")
         if source == "observations":
-            if name not in self.OBSERVATION_LAWS:
+            # laws that read only the follower's own pose and what it knows of its predecessor
+            # (Observation.known) can act on each follower's own observation
+            laws = [n for n, cls in follow_controllers().items() if cls.follow.on_observations]
+            if name not in laws:
                 raise ConfigError("policy.observe", f"{name} needs more than a follower's own observation "
                                                     f"holds; allowed: truth (observations: "
-                                                    f"{', '.join(self.OBSERVATION_LAWS)})")
+                                                    f"{', '.join(laws)})")
             if self.task.base.params.get("camera") is not None:
                 raise ConfigError("policy.observe", "with the env's camera the observation has no "
                                                     "predecessor heading; allowed: truth")
@@ -509,123 +418,28 @@ class FollowControllerPolicy(Policy):
         return self.task.to_actions(self.last_command)
 
 
-def _follow_parts(name: str, base, params: dict[str, Any]) -> list:
-    """The (controller, robots, commands) parts of `FollowControllerPolicy` for ``name``."""
-    formation = base.formation
-    n = formation.n + 1
-    everyone = tuple(range(n))
-    robots = [base.robot] * n
-    field = f"policy.{name}"
-    if name == "s001_lpsi":
-        c = float(params.get("c", 0.1))
-        pairs = [{"follower": i + 1, "leader": int(j), "l_d": l, "psi_d": psi}
-                 for i, (j, (l, psi)) in enumerate(zip(formation.follows, follow_lpsi_pairs(
-                     formation.first, formation.second, c)))]
-        table = {"name": name, **params, "leader": _IDLE_LEADER, "pairs": pairs}
-        return [(make_controller(table, None, None, robots, field=field), everyone,
-                 {i + 1: i + 1 for i in range(formation.n)})]
-    if name == "s001_ll":
-        c = float(params.get("c", 0.1))
-        (l0, psi0), = follow_lpsi_pairs(formation.first[:1], formation.second[:1], c)
-        head = {"name": "s001_lpsi", **params, "leader": _IDLE_LEADER,
-                "pairs": [{"follower": 1, "leader": 0, "l_d": l0, "psi_d": psi0}]}
-        parts = [(make_controller(head, None, None, robots, field=field), everyone, {1: 1})]
-        nominal = formation.nominal((0.0, 0.0, 0.0))  # heading 0: P = place + (c, 0)
-        for i in range(1, formation.n):
-            point = nominal[i + 1, :2] + (c, 0.0)
-            l13, l23 = (float(np.hypot(*(point - nominal[k, :2]))) for k in (i - 1, i))
-            table = {"name": name, **params, "leader": _IDLE_LEADER, "follower": i + 1,
-                     "leaders": [i - 1, i], "l_d": [l13, l23]}
-            parts.append((make_controller(table, None, None, robots, field=field), everyone,
-                          {i + 1: i + 1}))
-        return parts
-    if name == "s002_consolini":
-        parts = []
-        for i in range(formation.n):
-            d, phi = formation.first[i], formation.second[i]
-            gains = {**s002_follow_gains(base, d), **params, "d": d, "phi": phi}
-            table = {"name": name, **gains}
-            pair = (int(formation.follows[i]), i + 1)
-            controller = make_controller(table, None, None, [base.robot] * 2, field=field)
-            # the feasibility report checks the env's leader motion (this episode's path, for
-            # a random one); the leader's row is discarded
-            controller.leader = base.motion
-            parts.append((controller, pair, {i + 1: 1}))
-        return parts
-    if name == "s004_fov":
-        return [_s004_part(base, params, field)]
-    # s003_apf_chain: one displacement for every follower (the paper's d^{i−1,i})
-    d_x, d_y = set(formation.first), set(formation.second)
-    if len(d_x) != 1 or len(d_y) != 1:
-        raise ConfigError(field, f"seed 003 keeps one displacement (d_x, d_y) for every follower; "
-                                 f"the env has d_x {list(formation.first)}, d_y {list(formation.second)}")
-    table = {"name": name, **params, "d_x": d_x.pop(), "d_y": d_y.pop(),
-             # R0 only drives row 0, the env's leader robot, whose row is discarded
-             "leader": {"kind": "ellipse", "A": 1.0, "B": 1.0, "omega": 1.0}}
-    return [(make_controller(table, None, None, robots, field=field), everyone,
-             {i + 1: i + 1 for i in range(formation.n)})]
-
-
-def s004_follow_gains() -> dict[str, float]:
-    """Seed 004 Study C's gains (Tables 12-14, from envs/s004_study_c.toml): every numeric
-    parameter of its ``[controller]`` but the camera's limits and ρ_d, α_d, which the env
-    gives."""
-    from formation_mj.envs.follow_v0 import study_c_data
-
-    table = study_c_data()["controller"]
-    skip = {"name", "leader", "followers", "rho_min", "rho_max", "alpha_min", "alpha_max",
-            "rho_o_sen", "rho_d", "alpha_d"}
-    return {k: float(v) for k, v in table.items() if k not in skip}
-
-
-def _s004_part(base, params: dict[str, Any], field: str):
-    """One seed 004 controller over every robot: the env's camera limits (ρ, α, ρ_o,sen),
-    each follower's (ρ_d, α_d) = the env's (d_i, φ_i) (the dphi family), Study C's gains
-    under ``params``; the feasibility report checks the env's leader motion."""
-    spec = base.params["camera"]
-    if spec is None:
-        raise ConfigError(field, "s004_fov sees its leader through the env's camera: build the "
-                                 "env with camera={...} (controller='s004_fov' sets Study C's)")
-    formation = base.formation
-    limits = {"rho_min": spec.rho_min, "rho_max": spec.rho_max, "alpha_min": spec.alpha_min,
-              "alpha_max": spec.alpha_max, "rho_o_sen": spec.obstacle_range}
-    followers = [{"follower": i + 1, "leader": int(j), "rho_d": formation.first[i],
-                  "alpha_d": formation.second[i]} for i, j in enumerate(formation.follows)]
-    table = {"name": "s004_fov", **s004_follow_gains(), **params, **limits,
-             "leader": _IDLE_LEADER, "followers": followers}
-    n = formation.n + 1
-    controller = make_controller(table, None, None, [base.robot] * n, field=field)
-    controller.motions = {0: base.motion}  # the env's leader: checked against u_L_bar
-    return controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)}
-
-
 def make_follow(name: str, env, *, source: str = "state", **params: Any) -> FollowControllerPolicy:
-    """``name`` (one of `FOLLOW_CONTROLLERS`) acting in a follow_v0 env whose formation is in
-    that controller's family (`FOLLOW_FAMILIES`; ``follow_v0.parallel_env(controller=name)``
-    sets one up). ``params`` override the controller's defaults:
-
-    - ``s001_lpsi``: one l–ψ controller for every follower, its pairs the env's places moved
-      to the offset point (`follow_lpsi_pairs`; c = 0.1 m, α1 = α2 = 0.5 1/s by default).
-    - ``s001_ll``: follower_0 by l–ψ on the leader (it has one robot ahead), follower k ≥ 1
-      by an l–l controller on robots k − 1 and k, its lengths those of the env's nominal
-      formation measured from the offset point (c = 0.1 m, α1 = α2 = 1 1/s).
-    - ``s002_consolini``: one (d, φ) controller per follower and the robot it follows
-      (Theorem 2's stabilizer), its bounds `s002_follow_gains`.
-    - ``s003_apf_chain``: one APF chain over every robot with the env's displacement.
-    - ``s004_fov``: one field-of-view controller over every robot, seeing through the env's
-      camera (``env.camera_sample``), its (ρ_d, α_d) the env's (d, φ), Study C's gains
-      (`s004_follow_gains`).
-    """
-    if name not in FOLLOW_FAMILIES:
+    """``name`` (a controller with a `FollowSetup`, `follow_controllers`) acting in a follow_v0
+    env whose formation is in that controller's family (``follow_v0.parallel_env(controller=name)``
+    sets one up), built by the controller's own `FollowSetup.parts`. ``params`` override the
+    controller's defaults (the controllers are listed below)."""
+    controllers = follow_controllers()
+    if name not in controllers:
         raise ConfigError("policy.name", f"{name!r} does not act in follow_v0; allowed: "
-                                         f"{', '.join(FOLLOW_CONTROLLERS)}")
+                                         f"{', '.join(controllers)}")
+    setup = controllers[name].follow
     base = getattr(env, "unwrapped", env)
     family = base.formation.family
-    if family != FOLLOW_FAMILIES[name]:
-        raise ConfigError("policy.name", f"{name} keeps the {FOLLOW_FAMILIES[name]!r} formation "
+    if family != setup.family:
+        raise ConfigError("policy.name", f"{name} keeps the {setup.family!r} formation "
                                          f"family, the env's is {family!r}; build the env with "
                                          f"follow_v0.parallel_env(controller={name!r})")
-    return FollowControllerPolicy(env, _follow_parts(name, base, dict(params)), params, source, name)
+    parts = setup.parts(base, dict(params), f"policy.{name}")
+    return FollowControllerPolicy(env, parts, params, source, name)
+
+
+make_follow.__doc__ = (make_follow.__doc__ or "") + "\n\n" + "\n".join(
+    f"    - ``{name}``: {cls.follow.summary}." for name, cls in follow_controllers().items())
 
 
 # --- stable-baselines3 -----------------------------------------------------------------

@@ -1,7 +1,11 @@
 """Formation controllers of the seeds, by registry name.
 
 `CONTROLLERS` maps each name to its class; `make_controller` builds one from a scenario's
-``[controller]`` table (``name`` plus the class's parameters, strict keys).
+``[controller]`` table (``name`` plus the class's parameters, strict keys). A controller
+carries its own set-up for the environments' tasks (`Controller.follow`,
+`Controller.transport`), so the envs, the policies and the command line list what the
+registry holds. `register_controller` adds one from a user's own package (CONTRIBUTING.md
+shows a worked example).
 """
 
 from __future__ import annotations
@@ -21,19 +25,38 @@ from formation_mj.control.controllers.s004_fov import FOVFollower
 from formation_mj.errors import ConfigError
 from formation_mj.physics.robots import RobotSpec
 
-CONTROLLERS: dict[str, type[Controller]] = {
-    SaturatedTracking.name: SaturatedTracking,
-    CascadeFormation.name: CascadeFormation,
-    LPsiFormation.name: LPsiFormation,
-    LLFormation.name: LLFormation,
-    PSDAvoidance.name: PSDAvoidance,
-    ConsoliniLeaderFollower.name: ConsoliniLeaderFollower,
-    APFChain.name: APFChain,
-    FOVFollower.name: FOVFollower,
-}
+CONTROLLERS: dict[str, type[Controller]] = {}
 
 __all__ = ["CONTROLLERS", "CascadeFormation", "ControlOutput", "Controller", "LLFormation",
-           "LPsiFormation", "Observation", "SaturatedTracking", "make_controller"]
+           "LPsiFormation", "Observation", "SaturatedTracking", "follow_controllers", "make_controller",
+           "register_controller"]
+
+
+def register_controller(cls: type[Controller]) -> type[Controller]:
+    """Add ``cls`` to `CONTROLLERS` under ``cls.name`` (usable as a class decorator). Scenario
+    files, ``formation-mj list``, the policies and ``follow_v0(controller=...)`` (where it has
+    a `FollowSetup`) then know it. `ConfigError` for a name already taken by another class
+    or one that is not a string."""
+    name = getattr(cls, "name", None)
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise ConfigError("controller", f"{cls!r} is not a Controller subclass")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{cls.__name__}.name", f"expected the controller's registry name, got {name!r}")
+    if CONTROLLERS.get(name, cls) is not cls:
+        raise ConfigError(f"{cls.__name__}.name", f"{name!r} is already the name of "
+                                                  f"{CONTROLLERS[name].__module__}.{CONTROLLERS[name].__name__}")
+    CONTROLLERS[name] = cls
+    return cls
+
+
+for _cls in (SaturatedTracking, CascadeFormation, LPsiFormation, LLFormation, PSDAvoidance,
+             ConsoliniLeaderFollower, APFChain, FOVFollower):
+    register_controller(_cls)
+
+
+def follow_controllers() -> dict[str, type[Controller]]:
+    """The registered controllers that act in follow_v0 (those with a `FollowSetup`), by name."""
+    return {name: cls for name, cls in CONTROLLERS.items() if cls.follow is not None}
 
 
 def make_controller(table: Mapping[str, Any], reference, formation, robots: Sequence[RobotSpec],

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -113,6 +113,60 @@ class Param:
         return value
 
 
+# What a controller brings to a task of the testbed's environments. The environments and the
+# policies read these from the controller registry (`formation_mj.control.controllers`), so a
+# controller's set-up for a task is declared once, in its own module.
+FollowPart = tuple["Controller", tuple[int, ...], dict[int, int]]
+# A table's ``leader`` key for a controller that acts in follow_v0: the env drives its leader
+# robot (robot 0) itself, the controller's row for it is discarded.
+IDLE_LEADER = {"kind": "line", "v": 0.1}
+
+
+@dataclass(frozen=True)
+class FollowSetup:
+    """How a leader–follower controller acts for ``follow_v0``'s followers.
+
+    Attributes:
+        family: the follow_v0 formation family its law is written in
+            (`formation_mj.control.follow_formations.FAMILIES`).
+        keywords: () -> the follow_v0 keywords that set the task up in the controller's own
+            terms (``follow_v0.parallel_env(controller=name)``: its paper's robots, leader,
+            formation and control step).
+        parts: (env, params, field) -> the (controller, robots, commands) parts that act for
+            the followers of ``env`` (a follow_v0 env, read for its ``formation``, ``robot``,
+            ``params`` and leader ``motion``): each controller built for the robots ``robots``
+            (indices into the env's N + 1 robots, robot 0 the leader), ``commands`` mapping a
+            follower robot to its row of that controller's output. ``params`` override the
+            defaults; `ConfigError` naming ``field`` on a set-up it cannot act in.
+        summary: one line for the policies' documentation.
+        on_observations: its law reads only a follower's own pose and what it knows of its
+            predecessor (`Observation.known`), so it can act on each follower's own
+            observation (``observe = "observations"``).
+        source: the shipped scenario file ``keywords`` reads, where it reads one (the
+            documentation names the file instead of listing what it holds).
+    """
+
+    family: str
+    keywords: Callable[[], dict[str, Any]]
+    parts: Callable[[Any, dict[str, Any], str], list[FollowPart]]
+    summary: str
+    on_observations: bool = False
+    source: str | None = None
+
+
+@dataclass(frozen=True)
+class TransportSetup:
+    """What a controller brings to ``transport_v0``'s robots (and Tracking-v0's robot), which
+    it drives around the env's virtual leader on the reference.
+
+    Attributes:
+        default_gains: robot spec -> its parameters for that robot when the caller gives none
+            (None: the caller must give them).
+    """
+
+    default_gains: Callable[[Any], dict[str, float]] | None = None
+
+
 class Controller(ABC):
     """Base class. Subclasses set ``name``, ``equations`` and ``PARAMS`` (plus
     ``TABLE_KEYS``, the other keys their table may hold) and implement ``build``, ``reset``
@@ -126,6 +180,10 @@ class Controller(ABC):
     needs_camera: ClassVar[bool] = False
     PARAMS: ClassVar[Mapping[str, Param]] = {}
     TABLE_KEYS: ClassVar[tuple[str, ...]] = ()  # non-numeric keys, read by `build`
+    # its set-up for the environments' tasks: ``follow`` None where it does not act in
+    # follow_v0; ``transport`` None where transport_v0 and Tracking-v0 need its parameters given
+    follow: ClassVar[FollowSetup | None] = None
+    transport: ClassVar[TransportSetup | None] = None
 
     def leaders_of(self, i: int) -> tuple[int, ...]:
         """The robots whose messages robot ``i`` needs. When one of them is lost, the runner

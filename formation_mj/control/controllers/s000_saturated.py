@@ -44,13 +44,62 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControlOutput,
+    Observation,
+    Param,
+    TransportSetup,
+    checked_poses,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.formation import CircularFormation, VirtualLeader
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
 _D_MIN = 1e-12  # [m]; below it atan2(e_y, e_x) is treated as undefined
+
+
+# envs/transport_pentagon.toml [controller]
+PENTAGON_BURGER_GAINS: dict[str, float] = {
+    "v_max": 0.12, "omega_max": 1.25, "eta_v": 6.2, "eta_omega": 10.0,
+    "Omega_max": 0.5, "epsilon_theta": 0.05,
+}
+
+# Rule of s000_default_gains (fractions read off the pentagon's Burger values).
+_V_SHARE = 0.545  # share of the wheel-speed budget r·ω_wheel^max given to v_max
+_EPSILON_SHARE = 0.04  # ε_θ = 0.04 ω_max  (Burger 0.05)
+_OMEGA_SHARE = 0.4  # Ω_max = 0.4 ω_max  (Burger 0.5; (10) needs < 1 − 0.04)
+_ETA_V_SHARE = 0.97  # η_v = 0.97 × the bound of (9)  (Burger 6.2 of 6.39)
+
+
+def s000_default_gains(robot: RobotSpec) -> dict[str, float]:
+    """Seed 000 gains for ``robot`` that satisfy (9), (10) and the wheel-speed limit.
+
+    Burger: `PENTAGON_BURGER_GAINS`. Other robots, with W = r·ω_wheel^max [m/s] the wheel
+    budget and L the wheel separation:
+
+        v_max = min(v_adv, 0.545 W),  ω_max = min(ω_adv, (W − v_max)/(L/2))   (wheel limit)
+        ε_θ = 0.04 ω_max,  Ω_max = 0.4 ω_max < ω_max − ε_θ                      (10)
+        η_v = 0.97 · 2(ω_max − 2ε_θ)/(3 v_max),  η_ω = 10                      (9)
+
+    (v_adv, ω_adv the robot's advertised limits). For ``s000_small`` this gives Table 1's
+    v_max = 0.52 m/s and ω_max = 11.5 rad/s.
+    """
+    if robot.name == "burger":
+        return dict(PENTAGON_BURGER_GAINS)
+    budget = robot.wheel_radius * robot.wheel_speed_limit
+    v_max = min(robot.v_max, _V_SHARE * budget)
+    omega_max = min(robot.omega_max, (budget - v_max) / (robot.wheel_separation / 2.0))
+    epsilon = _EPSILON_SHARE * omega_max
+    return {
+        "v_max": v_max,
+        "omega_max": omega_max,
+        "eta_v": _ETA_V_SHARE * 2.0 * (omega_max - 2.0 * epsilon) / (3.0 * v_max),
+        "eta_omega": 10.0,
+        "Omega_max": _OMEGA_SHARE * omega_max,
+        "epsilon_theta": epsilon,
+    }
 
 
 class SaturatedTracking(Controller):
@@ -68,6 +117,7 @@ class SaturatedTracking(Controller):
 
     name = "s000_saturated_tracking"
     equations = "seed 000 (2), (6)-(10), (14)-(19)"
+    transport = TransportSetup(default_gains=s000_default_gains)
     PARAMS = {
         # search ranges (formation-mj tune) sized for the TurtleBot3 Burger of the transport
         # task (wheel budget 0.22 m/s, the paper's set η_v = 6.2, η_ω = 10, Ω_max = 0.5)

@@ -58,11 +58,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from formation_mj.control.controllers.base import (
+    IDLE_LEADER,
     ControlOutput,
+    FollowPart,
+    FollowSetup,
     LeaderRobots,
     Observation,
     Param,
@@ -70,7 +74,7 @@ from formation_mj.control.controllers.base import (
     leader_motions,
     robot_index,
 )
-from formation_mj.control.controllers.s001_lpsi import offset_point
+from formation_mj.control.controllers.s001_lpsi import LPsiFormation, follow_lpsi_pairs, offset_point
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
 from formation_mj.errors import ConfigError
@@ -137,6 +141,40 @@ def desired_point(p1, p2, l1: float, l2: float, side_point) -> np.ndarray:
     return p1 + a * u + side * math.sqrt(h2) * nrm
 
 
+# --- in follow_v0 ---------------------------------------------------------------------------
+def _follow_keywords() -> dict[str, Any]:
+    # seed 001 (4.19): the second leader 0.4 m to the right of the first, on a parallel line;
+    # the follower at l13 = 0.3 m, l23 = 0.4 m from them
+    return {"family": "ll", "robot": "burger", "n_followers": 2, "l_d": 0.4,
+            "psi_d": -math.pi / 2, "l13_d": 0.3, "l23_d": 0.4,
+            "leader": {"kind": "line", "v": 0.1}}
+
+
+def _follow_parts(env, params: dict[str, Any], field: str) -> list[FollowPart]:
+    """follower_0 by l–ψ on the leader (it has one robot ahead), follower k ≥ 1 by an l–l
+    controller on robots k − 1 and k, its lengths those of the env's nominal formation
+    measured from the offset point."""
+    formation = env.formation
+    n = formation.n + 1
+    everyone = tuple(range(n))
+    robots = [env.robot] * n
+    c = float(params.get("c", 0.1))
+    (l0, psi0), = follow_lpsi_pairs(formation.first[:1], formation.second[:1], c)
+    head = {"name": LPsiFormation.name, **params, "leader": IDLE_LEADER,
+            "pairs": [{"follower": 1, "leader": 0, "l_d": l0, "psi_d": psi0}]}
+    parts: list[FollowPart] = [(LPsiFormation.from_table(head, None, None, robots, field=field),
+                                everyone, {1: 1})]
+    nominal = formation.nominal((0.0, 0.0, 0.0))  # heading 0: P = place + (c, 0)
+    for i in range(1, formation.n):
+        point = nominal[i + 1, :2] + (c, 0.0)
+        l13, l23 = (float(np.hypot(*(point - nominal[k, :2]))) for k in (i - 1, i))
+        table = {"name": LLFormation.name, **params, "leader": IDLE_LEADER, "follower": i + 1,
+                 "leaders": [i - 1, i], "l_d": [l13, l23]}
+        parts.append((LLFormation.from_table(table, None, None, robots, field=field), everyone,
+                      {i + 1: i + 1}))
+    return parts
+
+
 class LLFormation(LeaderRobots):
     """Seed 001 (4.16)-(4.18): one follower on two leaders, leader robots on (v_r(t), ω_r(t)).
 
@@ -148,6 +186,10 @@ class LLFormation(LeaderRobots):
 
     name = "s001_ll"
     equations = "seed 001 (4.16)-(4.18)"
+    follow = FollowSetup("ll", _follow_keywords, _follow_parts, summary=(
+        "follower_0 by l–ψ on the leader (it has one robot ahead), follower k ≥ 1 by an l–l "
+        "controller on robots k − 1 and k, its lengths those of the env's nominal formation "
+        "measured from the offset point (c = 0.1 m, α1 = α2 = 1 1/s)"))
     PARAMS = {
         "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.16)",
                    high=1e3),

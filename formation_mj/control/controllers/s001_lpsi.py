@@ -81,11 +81,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from formation_mj.control.controllers.base import (
+    IDLE_LEADER,
     ControlOutput,
+    FollowPart,
+    FollowSetup,
     LeaderRobots,
     Observation,
     Param,
@@ -145,6 +149,42 @@ def theorem2(K1: float, K2: float, l_d: float, psi_d: float, c: float) -> tuple[
     return math.hypot(A, B) / c, math.atan2(B, A)
 
 
+# --- in follow_v0 ---------------------------------------------------------------------------
+def follow_lpsi_pairs(l_d, psi_d, c: float) -> list[tuple[float, float]]:
+    """follow_v0's l–ψ places (axle centre at l, ψ from the followed robot's axle) in the terms
+    of seed 001 (4.12)-(4.13), which place the point P = p + c (cos φ, sin φ) ahead of the
+    follower's axle: with the follower's heading equal to its leader's (the steady state on
+    a straight path) P lies at l (cos ψ, sin ψ) + (c, 0) in the leader's frame, so l' = ‖that‖
+    [m], ψ' = its angle [rad]."""
+    out = []
+    for l, psi in zip(l_d, psi_d):
+        x, y = l * np.cos(psi) + c, l * np.sin(psi)
+        out.append((float(np.hypot(x, y)), float(np.arctan2(y, x))))
+    return out
+
+
+def _follow_keywords() -> dict[str, Any]:
+    # seed 001 (4.15): two followers on the leader at l = 0.3 m, ψ = 210° and 150° (here axle
+    # to axle; the policy moves them to the controller's offset point), leader on a circle
+    return {"family": "lpsi", "robot": "burger", "n_followers": 2, "follows": [0, 0],
+            "l_d": 0.3, "psi_d": [math.radians(210.0), math.radians(150.0)],
+            "leader": {"kind": "unicycle", "v": 0.1, "omega": 0.1}}
+
+
+def _follow_parts(env, params: dict[str, Any], field: str) -> list[FollowPart]:
+    """One l–ψ controller for every follower, its pairs the env's places moved to the offset
+    point (`follow_lpsi_pairs`)."""
+    formation = env.formation
+    n = formation.n + 1
+    c = float(params.get("c", 0.1))
+    pairs = [{"follower": i + 1, "leader": int(j), "l_d": l, "psi_d": psi}
+             for i, (j, (l, psi)) in enumerate(zip(formation.follows, follow_lpsi_pairs(
+                 formation.first, formation.second, c)))]
+    table = {"name": LPsiFormation.name, **params, "leader": IDLE_LEADER, "pairs": pairs}
+    controller = LPsiFormation.from_table(table, None, None, [env.robot] * n, field=field)
+    return [(controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)})]
+
+
 class LPsiFormation(LeaderRobots):
     """Seed 001 (4.8)-(4.13): followers on l–ψ pairs, leader robots on (v_r(t), ω_r(t)).
 
@@ -158,6 +198,9 @@ class LPsiFormation(LeaderRobots):
 
     name = "s001_lpsi"
     equations = "seed 001 (4.8)-(4.14)"
+    follow = FollowSetup("lpsi", _follow_keywords, _follow_parts, on_observations=True, summary=(
+        "one l–ψ controller for every follower, its pairs the env's places moved to the offset "
+        "point (`follow_lpsi_pairs`; c = 0.1 m, α1 = α2 = 0.5 1/s by default)"))
     PARAMS = {
         "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), "
                              "(4.12)", high=1e3),

@@ -216,6 +216,7 @@ class PSDAvoidance(LPsiFormation):
 
     name = "s001_psd_avoid"
     equations = "seed 001 (4.8)-(4.13), (4.20)-(4.21), sec. 5.2.3"
+    follow = None  # its law needs the PSD ranges, which follow_v0 does not sense
     needs_ranges = True
     PARAMS = {
         **LPsiFormation.PARAMS,

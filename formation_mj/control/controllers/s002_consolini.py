@@ -120,10 +120,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControlOutput,
+    FollowPart,
+    FollowSetup,
+    Observation,
+    Param,
+    checked_poses,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -192,6 +201,63 @@ def follower_curvature(k0: float, d: float, phi: float) -> float:
     return s / den
 
 
+# --- in follow_v0 ---------------------------------------------------------------------------
+def s002_follow_gains(env, d: float) -> dict[str, float]:
+    """Seed 002's bounds for a follow_v0 env, as Sect. 5 relates them to its set-up (v_0 = 1.5,
+    ω_0 = 0.4, d = 1: W_0 = 1, V_0 = 2, K_0⁻ = −1, K_0⁺ = 0.5, V_p = 4, K_p⁻ = −2, K_p⁺ = 3,
+    ε = 0.05, M = 1), in the env's own lengths and speeds:
+
+        W_0 = 2/3 min v_0,  V_0 = 4/3 max v_0                         [m/s]  (18), (10)
+        K_0⁻ = min(κ_0, 0) − 1/d,  K_0⁺ = max κ_0 + 1/(4d)             [rad/m] (10)
+        V_p = the robot's v_max;  K_p⁻ = −2/d,  K_p⁺ = 3/d            (11)
+        ε = 0.05/d [rad/m],  M = V_p/(4d) [1/s]                        (24)-(26), (29)
+
+    with v_0, κ_0 = ω_0/v_0 over the leader's reference (a fixed motion's segments, or the
+    random path's ranges). Whether they meet Theorems 1-2 is the policy's ``feasibility``."""
+    p = env.params
+    if p["leader"] == "random":
+        v_lo, v_hi = p["path_speed"]
+        k_hi = p["path_turn"] / max(v_lo, 1e-6)
+        k_lo = -k_hi
+    else:
+        pieces = env.motion.constant_pieces()
+        speeds = [v for _, _, v, _ in pieces]
+        curv = [w / v for _, _, v, w in pieces if v > 0]
+        v_lo, v_hi = min(speeds), max(speeds)
+        k_lo, k_hi = (min(curv), max(curv)) if curv else (0.0, 0.0)
+    v_p = float(env.robot.v_max)
+    return {"W0": max(2.0 / 3.0 * v_lo, 1e-6), "V0": max(4.0 / 3.0 * v_hi, 1e-6),
+            "K0_minus": min(k_lo, 0.0) - 1.0 / d, "K0_plus": k_hi + 0.25 / d,
+            "V_p": v_p, "Kp_minus": -2.0 / d, "Kp_plus": 3.0 / d,
+            "epsilon": 0.05 / d, "M": v_p / (4.0 * d)}
+
+
+def _follow_keywords() -> dict[str, Any]:
+    # seed 002 Sect. 5 scaled to the s000_small robot (lengths × 0.4, speeds × 0.125, so time
+    # × 3.2): d = 0.4 m, φ = −π/3, the leader on a circle of 1.5 m at 0.1875 m/s
+    return {"family": "dphi", "robot": "s000_small", "n_followers": 1, "d_d": 0.4,
+            "phi_d": -math.pi / 3, "control_dt": 0.05, "max_cycles": 1200,
+            "leader": {"kind": "unicycle", "v": 0.1875, "omega": 0.125,
+                       "pose": [2.0, 0.8, math.pi / 2]}}
+
+
+def _follow_parts(env, params: dict[str, Any], field: str) -> list[FollowPart]:
+    """One (d, φ) controller per follower and the robot it follows."""
+    formation = env.formation
+    parts: list[FollowPart] = []
+    for i in range(formation.n):
+        d, phi = formation.first[i], formation.second[i]
+        gains = {**s002_follow_gains(env, d), **params, "d": d, "phi": phi}
+        table = {"name": ConsoliniLeaderFollower.name, **gains}
+        pair = (int(formation.follows[i]), i + 1)
+        controller = ConsoliniLeaderFollower.from_table(table, None, None, [env.robot] * 2, field=field)
+        # the feasibility report checks the env's leader motion (this episode's path, for
+        # a random one); the leader's row is discarded
+        controller.leader = env.motion
+        parts.append((controller, pair, {i + 1: 1}))
+    return parts
+
+
 class ConsoliniLeaderFollower(Controller):
     """Seed 002: leader R_0 on (v_0, ω_0), follower R_1 with (8) / the stabilizer (27)-(29).
 
@@ -211,6 +277,9 @@ class ConsoliniLeaderFollower(Controller):
 
     name = "s002_consolini"
     equations = "seed 002 (2)-(8), (18)-(29)"
+    follow = FollowSetup("dphi", _follow_keywords, _follow_parts, on_observations=True, summary=(
+        "one (d, φ) controller per follower and the robot it follows (Theorem 2's stabilizer), "
+        "its bounds `s002_follow_gains`"))
     PARAMS = {
         "v0": Param(1.5, "m/s", "leader speed v_0, Sect. 5", high=_BIG),
         "omega0": Param(0.4, "rad/s", "leader yaw rate omega_0, Sect. 5", **_SIGNED),

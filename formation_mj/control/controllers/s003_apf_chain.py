@@ -111,7 +111,14 @@ from typing import Any
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControlOutput,
+    FollowSetup,
+    Observation,
+    Param,
+    checked_poses,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -281,6 +288,32 @@ def make_virtual_leader(table: Any, field: str = "controller.leader") -> Virtual
 
 # --- the controller ---------------------------------------------------------------------
 
+# --- in follow_v0 ---------------------------------------------------------------------------
+def _follow_keywords() -> dict[str, Any]:
+    # seed 003 EX2: four MTrackers, the env's leader robot is R1 on R0's circle (A = B = 0.5 m,
+    # ω = 0.4 rad/s), the followers R2-R4 1 m apart in x (global frame), 10 Hz
+    return {"family": "offset", "robot": "mtracker", "n_followers": 3, "d_x": 1.0,
+            "d_y": 0.0, "control_dt": 0.1, "max_cycles": 400,
+            "leader": {"kind": "unicycle", "v": 0.2, "omega": 0.4,
+                       "pose": [0.5, 0.0, math.pi / 2]}}
+
+
+def _follow_parts(env, params: dict[str, Any], field: str) -> list:
+    """One APF chain over every robot with the env's displacement (the paper's d^{i−1,i}, the
+    same for every follower)."""
+    formation = env.formation
+    n = formation.n + 1
+    d_x, d_y = set(formation.first), set(formation.second)
+    if len(d_x) != 1 or len(d_y) != 1:
+        raise ConfigError(field, f"seed 003 keeps one displacement (d_x, d_y) for every follower; "
+                                 f"the env has d_x {list(formation.first)}, d_y {list(formation.second)}")
+    table = {"name": APFChain.name, **params, "d_x": d_x.pop(), "d_y": d_y.pop(),
+             # R0 only drives row 0, the env's leader robot, whose row is discarded
+             "leader": {"kind": "ellipse", "A": 1.0, "B": 1.0, "omega": 1.0}}
+    controller = APFChain.from_table(table, None, None, [env.robot] * n, field=field)
+    return [(controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)})]
+
+
 class APFChain(Controller):
     """Seed 003 (14) with the APF (2)-(3), (9)-(13), Assumptions 2 and 4.
 
@@ -293,6 +326,8 @@ class APFChain(Controller):
 
     name = "s003_apf_chain"
     equations = "seed 003 (2)-(3), (5)-(6), (9)-(16), (20)-(21), Assumptions 2 and 4"
+    follow = FollowSetup("offset", _follow_keywords, _follow_parts, summary=(
+        "one APF chain over every robot with the env's displacement"))
     PARAMS = {
         "k1": Param(0.25, "1/s", "gain on E_ix, seed 003 (14)", high=1e3),
         "k2": Param(1.0, "rad/(m s)", "gain on E_iy, seed 003 (14)", high=1e3),

@@ -157,6 +157,8 @@ draws Figures 7-28 from a run folder.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -166,7 +168,9 @@ import numpy as np
 
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.controllers.base import (
+    IDLE_LEADER,
     ControlOutput,
+    FollowSetup,
     LeaderRobots,
     Observation,
     Param,
@@ -343,6 +347,73 @@ class LossPath:
 _DEG = math.pi / 180.0
 
 
+# --- in follow_v0: seed 004 Study C -------------------------------------------------------
+@functools.lru_cache(maxsize=1)
+def _study_c_file() -> dict[str, Any]:
+    import tomllib
+
+    from formation_mj.resources import shipped_scenario
+
+    with open(shipped_scenario("s004_study_c"), "rb") as fh:
+        return tomllib.load(fh)
+
+
+def study_c_data() -> dict[str, Any]:
+    """envs/s004_study_c.toml as a dict (read once; a fresh copy each call)."""
+    return copy.deepcopy(_study_c_file())
+
+
+def study_c_setup() -> dict[str, Any]:
+    """follow_v0's keywords for seed 004 Study C, read from envs/s004_study_c.toml (the one
+    definition of its corridor, leader path and camera): one Burger follower at ρ_d, α_d
+    (the dphi family: the leader seen at (ρ_d, α_d) in the follower's frame) behind a leader
+    Burger, the field-of-view camera of Table 11, the corridor's non-convex obstacles;
+    kinematic (the thesis's 0.25 m/s leader is beyond a MuJoCo Burger)."""
+    data = study_c_data()
+    ctrl = data["controller"]
+    leader = data["robots"][0]["pose"]
+    return {"family": "dphi", "robot": data["robots"][1]["type"], "n_followers": 1,
+            "d_d": ctrl["rho_d"], "phi_d": ctrl["alpha_d"], "backend": data["backend"],
+            "control_dt": data["control_dt"],
+            "max_cycles": int(round(data["duration"] / data["control_dt"])),
+            "leader": {**ctrl["leader"], "pose": list(leader)},
+            "camera": {"rho_min": ctrl["rho_min"], "rho_max": ctrl["rho_max"],
+                       "alpha_min": ctrl["alpha_min"], "alpha_max": ctrl["alpha_max"],
+                       "obstacle_range": ctrl["rho_o_sen"]},
+            "obstacles": data["obstacles"], "start_lag": 0.0}
+
+
+def s004_follow_gains() -> dict[str, float]:
+    """Seed 004 Study C's gains (Tables 12-14, from envs/s004_study_c.toml): every numeric
+    parameter of its ``[controller]`` but the camera's limits and ρ_d, α_d, which the env
+    gives."""
+    table = study_c_data()["controller"]
+    skip = {"name", "leader", "followers", "rho_min", "rho_max", "alpha_min", "alpha_max",
+            "rho_o_sen", "rho_d", "alpha_d"}
+    return {k: float(v) for k, v in table.items() if k not in skip}
+
+
+def _follow_parts(env, params: dict[str, Any], field: str) -> list:
+    """One seed 004 controller over every robot: the env's camera limits (ρ, α, ρ_o,sen),
+    each follower's (ρ_d, α_d) = the env's (d_i, φ_i) (the dphi family), Study C's gains
+    under ``params``; the feasibility report checks the env's leader motion."""
+    spec = env.params["camera"]
+    if spec is None:
+        raise ConfigError(field, "s004_fov sees its leader through the env's camera: build the "
+                                 "env with camera={...} (controller='s004_fov' sets Study C's)")
+    formation = env.formation
+    limits = {"rho_min": spec.rho_min, "rho_max": spec.rho_max, "alpha_min": spec.alpha_min,
+              "alpha_max": spec.alpha_max, "rho_o_sen": spec.obstacle_range}
+    followers = [{"follower": i + 1, "leader": int(j), "rho_d": formation.first[i],
+                  "alpha_d": formation.second[i]} for i, j in enumerate(formation.follows)]
+    table = {"name": FOVFollower.name, **s004_follow_gains(), **params, **limits,
+             "leader": IDLE_LEADER, "followers": followers}
+    n = formation.n + 1
+    controller = FOVFollower.from_table(table, None, None, [env.robot] * n, field=field)
+    controller.motions = {0: env.motion}  # the env's leader: checked against u_L_bar
+    return [(controller, tuple(range(n)), {i + 1: i + 1 for i in range(formation.n)})]
+
+
 class FOVFollower(LeaderRobots):
     """Seed 004 §3: followers under field-of-view constraints (3.1)-(3.12), multiregional
     avoidance of unknown obstacles (Table 1, (3.13)-(3.23)), leader-loss path following
@@ -357,6 +428,10 @@ class FOVFollower(LeaderRobots):
 
     name = "s004_fov"
     equations = "seed 004 (3.1)-(3.36), Tables 1-2"
+    follow = FollowSetup("dphi", study_c_setup, _follow_parts, summary=(
+        "one field-of-view controller over every robot, seeing through the env's camera "
+        "(``env.camera_sample``), its (ρ_d, α_d) the env's (d, φ), Study C's gains "
+        "(`s004_follow_gains`)"), source="envs/s004_study_c.toml")
     needs_camera = True
     PARAMS = {
         # Table 3: specifications (2.10)-(2.14)
