@@ -1,16 +1,18 @@
-"""Every controller declares its numeric parameters once (`Controller.PARAMS`), and the base
-class reads a scenario table, fills defaults and checks ranges from that one declaration."""
+"""Every controller declares its numeric parameters once (a frozen `ControllerParams`
+dataclass whose fields carry their `Param`; `Controller.PARAMS` is derived from it), and the
+base class reads a scenario table, fills defaults and checks ranges from that one declaration."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from pathlib import Path
 
 import pytest
 
 from formation_mj.control.controllers import CONTROLLERS, make_controller
-from formation_mj.control.controllers.base import Param
+from formation_mj.control.controllers.base import ControllerParams, Param, param
 from formation_mj.errors import ConfigError
 from formation_mj.pipeline.scenario import load_scenario
 
@@ -95,3 +97,42 @@ def test_unknown_table_key_lists_the_declared_ones():
         make_controller(table, s.reference, s.formation, s.robots)
     assert info.value.field == "controller.alpha3"
     assert "allowed keys: alpha1, alpha2, c, leader, name, pairs" in info.value.message
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+def test_params_are_a_frozen_dataclass_and_params_derives_from_it(name):
+    """``PARAMS`` is the fields' metadata, in declaration order, and read-only; the controller
+    holds its values as a frozen ``params_type`` instance ``p`` (typed attributes)."""
+    cls = CONTROLLERS[name]
+    assert issubclass(cls.params_type, ControllerParams) and dataclasses.is_dataclass(cls.params_type)
+    fields = dataclasses.fields(cls.params_type)
+    assert list(cls.PARAMS) == [f.name for f in fields]
+    assert all(f.default == cls.PARAMS[f.name].default and f.type in ("float", float) for f in fields)
+    with pytest.raises(TypeError):
+        cls.PARAMS["x"] = Param(1.0, "-", "x")
+    s = _scenario(name)
+    built = make_controller(_without_params(name), s.reference, s.formation, s.robots)
+    assert isinstance(built.p, cls.params_type)
+    assert built.params() == {f.name: getattr(built.p, f.name) for f in fields}
+    key = fields[0].name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(built.p, key, 1.0)
+
+
+def test_a_field_without_param_is_refused():
+    @dataclasses.dataclass(frozen=True, kw_only=True)
+    class Bad(ControllerParams):
+        gain: float = param(1.0, "1/s", "a gain")
+        other: float = 2.0
+
+    with pytest.raises(TypeError, match=r"Bad.other is not declared with param"):
+        Bad.specs()
+
+
+def test_a_controller_declaring_params_by_hand_is_refused():
+    from formation_mj.control.controllers.base import Controller
+
+    with pytest.raises(TypeError, match="declare the parameters as a ControllerParams dataclass"):
+        class Old(Controller):
+            name = "old"
+            PARAMS = {"gain": Param(1.0, "1/s", "a gain")}

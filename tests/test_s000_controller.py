@@ -189,7 +189,7 @@ def test_registry_and_defaults_are_table_1():
     assert ctrl.params() == {"v_max": 0.52, "omega_max": 11.5, "eta_v": 10.0, "eta_omega": 10.0,
                              "Omega_max": 7.9, "epsilon_theta": 0.1}
     ctrl = make_controller({"name": "s000_saturated_tracking", "eta_v": 5, "v_max": 0.4}, ref, None, [SMALL])
-    assert (ctrl.eta_v, ctrl.v_max, ctrl.omega_max) == (5.0, 0.4, 11.5)
+    assert (ctrl.p.eta_v, ctrl.p.v_max, ctrl.p.omega_max) == (5.0, 0.4, 11.5)
 
 
 @pytest.mark.parametrize("table, field, text", [

@@ -172,18 +172,18 @@ def test_controller_stops_and_keeps_raising_l_d_while_stopped():
         out = ctrl.compute(_observation(0.05 * (k + 1), [[FAR] * 3, [0.11, FAR, FAR]]))
         np.testing.assert_array_equal(out.cmd[1], [0.0, 0.0])
         assert out.info["stop"][1] == 1.0 and out.info["u1"][1] == 1.0
-        assert out.info["l_d"][1] == pytest.approx(0.5 + k * T * ctrl.k1, abs=1e-12)
+        assert out.info["l_d"][1] == pytest.approx(0.5 + k * T * ctrl.p.k1, abs=1e-12)
     np.testing.assert_allclose(out.cmd[0], [0.1, 0.0])  # the leader drives on
     # between d_crit_front and ε_F: moving, l^d still growing; the command is the l–ψ law
     # with the raised l^d
     obs = _observation(0.3, [[FAR] * 3, [0.15, FAR, FAR]])
     out = ctrl.compute(obs)
     assert out.info["stop"][1] == 0.0
-    l_d = 0.5 + 5 * T * ctrl.k1
+    l_d = 0.5 + 5 * T * ctrl.p.k1
     assert out.info["l_d"][1] == pytest.approx(l_d, abs=1e-12)
-    l, psi = l_psi(obs.poses[0], obs.poses[1], ctrl.c)
+    l, psi = l_psi(obs.poses[0], obs.poses[1], ctrl.p.c)
     expected = lpsi_law(l, psi, 0.0 + psi - obs.poses[1, 2], 0.1, 0.0, l_d, math.pi,
-                        ctrl.alpha1, ctrl.alpha2, ctrl.c)
+                        ctrl.p.alpha1, ctrl.p.alpha2, ctrl.p.c)
     np.testing.assert_allclose(out.cmd[1], expected, atol=1e-12)
     # a side reading below d_crit_side = 0.07 m stops too; 0.08 m does not
     assert ctrl.compute(_observation(0.35, [[FAR] * 3, [FAR, 0.065, FAR]])).info["stop"][1] == 1.0
@@ -198,7 +198,7 @@ def test_desired_values_return_exactly_to_the_initial_ones():
     ctrl.reset(2, 0.1, _observation(0.0, [[FAR] * 3, [FAR] * 3]))
     for k in range(30):  # obstacle on the right for 3 s: ψ^d decreases by k2 T per sample
         ctrl.compute(_observation(0.1 * k, [[FAR] * 3, [FAR, FAR, 0.1]]))
-    assert ctrl.desired(1)[1] == pytest.approx(math.pi - 30 * 0.1 * ctrl.k2, abs=1e-12)
+    assert ctrl.desired(1)[1] == pytest.approx(math.pi - 30 * 0.1 * ctrl.p.k2, abs=1e-12)
     for k in range(40):
         ctrl.compute(_observation(3.0 + 0.1 * k, [[FAR] * 3, [FAR] * 3]))
     assert ctrl.desired(1) == (0.5, math.pi)  # exactly, and it stays
@@ -212,7 +212,7 @@ def test_registry_table_and_missing_ranges():
     table = copy.deepcopy(_toml("s001_avoid_robot")["controller"])
     robots = [BURGER] * 3
     ctrl = make_controller(table, None, None, robots)
-    assert isinstance(ctrl, PSDAvoidance) and ctrl.d_crit_front == 0.12 and ctrl.k2 == 0.1
+    assert isinstance(ctrl, PSDAvoidance) and ctrl.p.d_crit_front == 0.12 and ctrl.p.k2 == 0.1
     assert set(PSDAvoidance.PARAMS) >= {"c", "alpha1", "alpha2", "k1", "k2", "eps_front",
                                         "eps_left", "eps_right", "eps_hyst", "d_crit_front",
                                         "d_crit_side", "band_l", "band_psi"}

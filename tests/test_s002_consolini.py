@@ -239,7 +239,7 @@ def test_feasibility_fails_when_a_bound_is_tightened(change, failing):
 def test_registry_and_strict_table():
     assert CONTROLLERS["s002_consolini"] is ConsoliniLeaderFollower
     ctrl = make_controller({"name": "s002_consolini", "M": 2.0}, None, None, [SMALL, SMALL])
-    assert ctrl.M == 2.0 and ctrl.phi == PHI
+    assert ctrl.p.M == 2.0 and ctrl.p.phi == PHI
     for table, field in [({"Mm": 1.0}, "controller.Mm"), ({"phi": 1.6}, "controller.phi"),
                          ({"d": 0.0}, "controller.d"), ({"V0": 0.5}, "controller.V0"),
                          ({"Kp_minus": 4.0}, "controller.Kp_minus"),

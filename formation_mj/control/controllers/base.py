@@ -5,11 +5,14 @@ number of robots and its control step, then called once per control step with wh
 may observe. It keeps its own memory (e.g. the previous θ_d of seed 000 (6)) and returns
 the unicycle command it wants, before any saturation by the robot.
 
-Each controller class declares its numeric parameters once, in ``PARAMS`` (name → `Param`:
-default, unit, meaning, allowed range). The base class reads them from a scenario's
-``[controller]`` table (`Controller.from_table`), fills the defaults of direct construction
-(`Controller._set_params`) and reports them (`Controller.params`), so a default or a range
-is written in one place only.
+Each controller class declares its numeric parameters once, as a frozen dataclass
+(`ControllerParams` subclass, its ``params_type``) whose fields are made by `param`: each
+field a float with its default, and in its metadata the `Param` (unit, meaning, allowed
+range, search range). The controller holds its values as ``self.p`` (typed: ``self.p.eta_v``);
+``PARAMS`` (name → `Param`) is derived from the fields. The base class reads them from a
+scenario's ``[controller]`` table (`Controller.from_table`), fills the defaults of direct
+construction (`Controller._set_params`) and reports them (`Controller.params`), so a default
+or a range is written in one place only.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -113,10 +117,50 @@ class Param:
         return value
 
 
+# the key of a `param` field's metadata that holds its `Param`
+PARAM_METADATA = "formation_mj.param"
+
+
+def param(default: float, unit: str, meaning: str, *, low: float = 0.0, high: float = math.inf,
+          low_inclusive: bool = False, high_inclusive: bool = True,
+          search: tuple[float, float] | None = None) -> float:
+    """A field of a `ControllerParams` dataclass: a float defaulting to ``default``, with its
+    `Param` (same arguments: unit, meaning, range, search range) in the field's metadata.
+    Typed as the float it holds, as `dataclasses.field` is."""
+    spec = Param(default, unit, meaning, low, high, low_inclusive, high_inclusive, search)
+    return field(default=default, metadata={PARAM_METADATA: spec})
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerParams:
+    """Base of a controller's parameters: a frozen dataclass whose every field is a float made
+    by `param` (``eta_v: float = param(10.0, "1/m", "distance gain, seed 000 (7)")``).
+    A subclass is decorated ``@dataclass(frozen=True, kw_only=True)`` too; it may extend
+    another controller's parameters by inheriting from them (fields in declaration order,
+    the parent's first)."""
+
+    @classmethod
+    def specs(cls) -> dict[str, Param]:
+        """name → `Param` of every field, in declaration order; `TypeError` for a field not
+        made by `param`."""
+        out = {}
+        for f in fields(cls):
+            spec = f.metadata.get(PARAM_METADATA)
+            if not isinstance(spec, Param):
+                raise TypeError(f"{cls.__name__}.{f.name} is not declared with param(...)")
+            out[f.name] = spec
+        return out
+
+    def values(self) -> dict[str, float]:
+        """name → value of every field, in declaration order."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 class Controller(ABC):
-    """Base class. Subclasses set ``name``, ``equations`` and ``PARAMS`` (plus
-    ``TABLE_KEYS``, the other keys their table may hold) and implement ``build``, ``reset``
-    and ``compute``."""
+    """Base class. Subclasses set ``name``, ``equations`` and ``params_type`` (their
+    `ControllerParams` dataclass, from which ``PARAMS`` is derived; annotate ``p`` with it)
+    plus ``TABLE_KEYS``, the other keys their table may hold, and implement ``build``,
+    ``reset`` and ``compute``."""
 
     name: ClassVar[str]
     equations: ClassVar[str] = ""
@@ -124,8 +168,18 @@ class Controller(ABC):
     # the runner then passes extras["camera"] (formation_mj.control.camera): the scenario's
     # [sensors.camera], else camera_spec(), each robot watching leaders_of(i)[0]
     needs_camera: ClassVar[bool] = False
-    PARAMS: ClassVar[Mapping[str, Param]] = {}
+    params_type: ClassVar[type[ControllerParams]] = ControllerParams
+    # name → `Param`, derived from ``params_type``'s fields when the subclass is made
+    PARAMS: ClassVar[Mapping[str, Param]] = MappingProxyType({})
     TABLE_KEYS: ClassVar[tuple[str, ...]] = ()  # non-numeric keys, read by `build`
+    p: ControllerParams  # the parameters' values, set by `_set_params`
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "PARAMS" in cls.__dict__:
+            raise TypeError(f"{cls.__name__}: declare the parameters as a ControllerParams "
+                            "dataclass in params_type; PARAMS is derived from it")
+        cls.PARAMS = MappingProxyType(cls.params_type.specs())
 
     def leaders_of(self, i: int) -> tuple[int, ...]:
         """The robots whose messages robot ``i`` needs. When one of them is lost, the runner
@@ -160,18 +214,19 @@ class Controller(ABC):
         (validated here, `ConfigError` naming ``<field>.<key>``)."""
 
     def _set_params(self, params: Mapping[str, float]) -> None:
-        """Set every ``PARAMS`` entry as an attribute: the given value, else its default.
-        `TypeError` for a name that is not a parameter (a typo must fail loudly)."""
+        """Set ``self.p``, a ``params_type`` with every parameter: the given value (as a
+        float), else its default. `TypeError` for a name that is not a parameter (a typo must
+        fail loudly)."""
         unknown = sorted(set(params) - set(self.PARAMS))
         if unknown:
             raise TypeError(f"{type(self).__name__} has no parameter(s) {unknown}; "
                             f"parameters: {', '.join(self.PARAMS)}")
-        for key, spec in self.PARAMS.items():
-            setattr(self, key, float(params.get(key, spec.default)))
+        self.p = self.params_type(**{key: float(params.get(key, spec.default))
+                                     for key, spec in self.PARAMS.items()})
 
     def params(self) -> dict[str, float]:
         """The numeric parameters, name → value."""
-        return {key: getattr(self, key) for key in self.PARAMS}
+        return self.p.values()
 
     @abstractmethod
     def reset(self, n_robots: int, dt: float, observation: Observation) -> None:

@@ -41,16 +41,40 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControllerParams,
+    ControlOutput,
+    Observation,
+    checked_poses,
+    param,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.formation import CircularFormation, VirtualLeader
 from formation_mj.maths import wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
 _D_MIN = 1e-12  # [m]; below it atan2(e_y, e_x) is treated as undefined
+
+
+@dataclass(frozen=True, kw_only=True)
+class SaturatedTrackingParams(ControllerParams):
+    """The parameters of `SaturatedTracking` (see its docstring)."""
+
+    # search ranges (formation-mj tune) sized for the TurtleBot3 Burger of the transport
+    # task (wheel budget 0.22 m/s, the paper's set η_v = 6.2, η_ω = 10, Ω_max = 0.5)
+    v_max: float = param(0.52, "m/s", "maximum translational speed, seed 000 (7)", search=(0.08, 0.2))
+    omega_max: float = param(11.5, "rad/s", "maximum angular speed, seed 000 (8)", search=(0.5, 2.8))
+    eta_v: float = param(10.0, "1/m", "distance gain, seed 000 (7)", search=(1.0, 200.0))
+    eta_omega: float = param(10.0, "1/rad", "heading gain, seed 000 (8)", search=(1.0, 100.0))
+    Omega_max: float = param(7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)",
+                             search=(0.05, 2.0))
+    epsilon_theta: float = param(0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)",
+                                 search=(0.005, 0.5))
 
 
 class SaturatedTracking(Controller):
@@ -60,26 +84,16 @@ class SaturatedTracking(Controller):
         reference: the trajectory (x_d, y_d) of the robot, or of the formation centre.
         formation: a `CircularFormation`, or None (each robot tracks the reference).
         robots: the robots' specs (used by `feasibility` for the wheel-speed limit).
-        **params: the `PARAMS` by name (defaults: seed 000 Table 1): v_max [m/s] of (7),
-            omega_max: ω_max [rad/s] of (8), eta_v: η_v [1/m] of (7), eta_omega: η_ω [1/rad]
-            of (8), Omega_max: Ω_max [rad/s] of (8), (10), epsilon_theta: ε_θ [rad/s] of
-            (9)-(10).
+        **params: the `SaturatedTrackingParams` fields by name (defaults: seed 000 Table 1):
+            v_max [m/s] of (7), omega_max: ω_max [rad/s] of (8), eta_v: η_v [1/m] of (7),
+            eta_omega: η_ω [1/rad] of (8), Omega_max: Ω_max [rad/s] of (8), (10),
+            epsilon_theta: ε_θ [rad/s] of (9)-(10).
     """
 
     name = "s000_saturated_tracking"
     equations = "seed 000 (2), (6)-(10), (14)-(19)"
-    PARAMS = {
-        # search ranges (formation-mj tune) sized for the TurtleBot3 Burger of the transport
-        # task (wheel budget 0.22 m/s, the paper's set η_v = 6.2, η_ω = 10, Ω_max = 0.5)
-        "v_max": Param(0.52, "m/s", "maximum translational speed, seed 000 (7)", search=(0.08, 0.2)),
-        "omega_max": Param(11.5, "rad/s", "maximum angular speed, seed 000 (8)", search=(0.5, 2.8)),
-        "eta_v": Param(10.0, "1/m", "distance gain, seed 000 (7)", search=(1.0, 200.0)),
-        "eta_omega": Param(10.0, "1/rad", "heading gain, seed 000 (8)", search=(1.0, 100.0)),
-        "Omega_max": Param(7.9, "rad/s", "bound on |estimated dθ_d/dt|, seed 000 (8), (10)",
-                           search=(0.05, 2.0)),
-        "epsilon_theta": Param(0.1, "rad/s", "margin of the gain conditions, seed 000 (9)-(10)",
-                               search=(0.005, 0.5)),
-    }
+    params_type = SaturatedTrackingParams
+    p: SaturatedTrackingParams
 
     def __init__(self, reference, formation: CircularFormation | None = None,
                  robots: Sequence[RobotSpec] = (), **params: float):
@@ -172,9 +186,9 @@ class SaturatedTracking(Controller):
         self._prev_theta, self._prev_theta_d = theta, theta_d
 
         e_theta = theta_d - theta
-        eta_d = self.eta_v * dist
-        v = self.v_max * np.cos(e_theta) * eta_d / (1.0 + eta_d)  # seed 000 (7) / (18)
-        omega = ((self.omega_max - self.Omega_max) * np.tanh(self.eta_omega * e_theta)
+        eta_d = self.p.eta_v * dist
+        v = self.p.v_max * np.cos(e_theta) * eta_d / (1.0 + eta_d)  # seed 000 (7) / (18)
+        omega = ((self.p.omega_max - self.p.Omega_max) * np.tanh(self.p.eta_omega * e_theta)
                  + theta_d_dot)  # (8)/(19)
 
         if lead:
@@ -201,32 +215,34 @@ class SaturatedTracking(Controller):
         δ_θ = cos(b_eθ) (our reading of δ_θ, which the slides do not define). Table 1 and
         Example 1 give b_eθ = 2.78e-3 rad at ζ = 0 (the slides' 2.8e-3).
         """
+        p = self.p
         k = math.sqrt(2.0 + zeta) / math.sqrt(2.0 - zeta) * (1.0 + zeta)
-        gap = self.omega_max - self.Omega_max
-        b_e = k / (2.0 * self.eta_omega) * math.log((gap + self.epsilon_theta) / (gap - self.epsilon_theta))
+        gap = p.omega_max - p.Omega_max
+        b_e = k / (2.0 * p.eta_omega) * math.log((gap + p.epsilon_theta) / (gap - p.epsilon_theta))
         v_sup = self.reference.speed_sup()
-        denom = self.eta_v * (self.v_max * math.cos(b_e) ** 2 - v_sup)
+        denom = p.eta_v * (p.v_max * math.cos(b_e) ** 2 - v_sup)
         b_d = k * v_sup / denom if denom > 0 else math.inf
         return b_d, b_e
 
     def feasibility(self) -> FeasibilityReport:
         """Seed 000 (9), (10), Assumption 3, the wheel-speed limit of each robot type and,
         with a formation, Assumption 4 (16) and (17)."""
+        p = self.p
         v_sup = self.reference.speed_sup()
         conds = [
             Condition.check(
                 "gain eta_v < 2(omega_max - 2 epsilon_theta)/(3 v_max)", "seed 000 (9)",
-                self.eta_v, "<", 2.0 * (self.omega_max - 2.0 * self.epsilon_theta) / (3.0 * self.v_max),
+                p.eta_v, "<", 2.0 * (p.omega_max - 2.0 * p.epsilon_theta) / (3.0 * p.v_max),
                 "eta_v [1/m]"),
             Condition.check(
                 "Omega_max < omega_max - epsilon_theta", "seed 000 (10)",
-                self.Omega_max, "<", self.omega_max - self.epsilon_theta, "rad/s"),
+                p.Omega_max, "<", p.omega_max - p.epsilon_theta, "rad/s"),
             Condition.check(
                 "v_max > |v_traj^sup|", "seed 000 Assumption 3",
-                self.v_max, ">", v_sup, "m/s; the robots must outrun the reference"),
+                p.v_max, ">", v_sup, "m/s; the robots must outrun the reference"),
         ]
         for spec in {s.name: s for s in self.robots}.values():
-            need = (self.v_max + self.omega_max * spec.wheel_separation / 2.0) / spec.wheel_radius
+            need = (p.v_max + p.omega_max * spec.wheel_separation / 2.0) / spec.wheel_radius
             conds.append(Condition.check(
                 f"{spec.name}: (v_max + omega_max L/2)/R <= wheel speed limit",
                 "seed 000 (1), Table 1", need, "<=", spec.wheel_speed_limit,
@@ -239,9 +255,9 @@ class SaturatedTracking(Controller):
                 "radius of curvature, else the inner places reverse and turn abruptly"))
             conds.append(Condition.check(
                 "|v_traj^sup| (1 + R_f/R_des^min) < v_max", "seed 000 (17)",
-                v_sup * (1.0 + r_f / r_min), "<", self.v_max,
+                v_sup * (1.0 + r_f / r_min), "<", p.v_max,
                 "m/s; the outer places' speed must stay below v_max"))
-        title = (f"seed 000 saturated tracking (v_max = {self.v_max:g} m/s, omega_max = "
-                 f"{self.omega_max:g} rad/s, eta_v = {self.eta_v:g}, eta_omega = {self.eta_omega:g}, "
-                 f"Omega_max = {self.Omega_max:g} rad/s, epsilon_theta = {self.epsilon_theta:g})")
+        title = (f"seed 000 saturated tracking (v_max = {p.v_max:g} m/s, omega_max = "
+                 f"{p.omega_max:g} rad/s, eta_v = {p.eta_v:g}, eta_omega = {p.eta_omega:g}, "
+                 f"Omega_max = {p.Omega_max:g} rad/s, epsilon_theta = {p.epsilon_theta:g})")
         return FeasibilityReport(title, conds)

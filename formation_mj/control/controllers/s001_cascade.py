@@ -53,10 +53,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControllerParams,
+    ControlOutput,
+    Observation,
+    checked_poses,
+    param,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import Leader, LeaderMotion, make_leader
 from formation_mj.errors import ConfigError
@@ -74,6 +82,17 @@ def slow_rate(c2: float, omega_r: float) -> float:
     return (c2 - math.sqrt(disc)) / 2.0
 
 
+@dataclass(frozen=True, kw_only=True)
+class CascadeParams(ControllerParams):
+    """The parameters of `CascadeFormation` (see its docstring)."""
+
+    c1: float = param(1.0, "1/s", "heading gain, seed 001 (4.3) (not given by seed 001)", high=1e6)
+    c2: float = param(0.1, "1/s", "along-track gain, seed 001 (4.3) (2 omega_r of §4.1.2: "
+                                  "critically damped)", high=1e6)
+    pe_window: float = param(10.0, "s", "window delta of the persistent-excitation report, "
+                                        "seed 001 (4.4)", high=1e6)
+
+
 class CascadeFormation(Controller):
     """Seed 001 (4.3) with the extended error coordinates (4.5).
 
@@ -82,19 +101,14 @@ class CascadeFormation(Controller):
         pose0: the virtual robot's initial pose q_r,0 (x, y, φ) [m, m, rad].
         offsets: d_ri [m], [N, 2], one row per robot.
         robots: the robots' specs (unused by the law).
-        **params: the `PARAMS` by name: c1 [1/s] and c2 [1/s] of (4.3), pe_window: δ [s]
+        **params: the `CascadeParams` fields by name: c1 [1/s] and c2 [1/s] of (4.3), pe_window: δ [s]
             for the report of (4.4).
     """
 
     name = "s001_cascade"
     equations = "seed 001 (4.1)-(4.5)"
-    PARAMS = {
-        "c1": Param(1.0, "1/s", "heading gain, seed 001 (4.3) (not given by seed 001)", high=1e6),
-        "c2": Param(0.1, "1/s", "along-track gain, seed 001 (4.3) (2 omega_r of §4.1.2: "
-                                "critically damped)", high=1e6),
-        "pe_window": Param(10.0, "s", "window delta of the persistent-excitation report, "
-                                      "seed 001 (4.4)", high=1e6),
-    }
+    params_type = CascadeParams
+    p: CascadeParams
     TABLE_KEYS = ("leader", "offsets")
 
     def __init__(self, motion: LeaderMotion, pose0: Sequence[float], offsets,
@@ -151,28 +165,28 @@ class CascadeFormation(Controller):
         y_e = -s * dx + c * dy
         phi_e = wrap_angle(phr - poses[:, 2])
         cmd = np.empty((self._n, 2))
-        cmd[:, 0] = v_r + self.c2 * x_e  # seed 001 (4.3)
-        cmd[:, 1] = w_r + self.c1 * phi_e
+        cmd[:, 0] = v_r + self.p.c2 * x_e  # seed 001 (4.3)
+        cmd[:, 1] = w_r + self.p.c1 * phi_e
         info = {"x_e": x_e, "y_e": y_e, "phi_e": phi_e, "e_norm": np.hypot(x_e, y_e)}
         return ControlOutput(cmd=cmd, target=places, info=info)
 
     # --- theory ----------------------------------------------------------------------
     def feasibility(self) -> FeasibilityReport:
         """Theorem 1 of seed 001: c1 > 0, c2 > 0, and (4.4) with δ = ``pe_window``."""
-        k = self.motion.excitation_level(self.pe_window)
+        k = self.motion.excitation_level(self.p.pe_window)
         w_tail = self.motion.segments[-1].omega
-        rate = slow_rate(self.c2, w_tail)
+        rate = slow_rate(self.p.c2, w_tail)
         conds = [
-            Condition.check("c1 > 0", "seed 001 (4.3) c1", self.c1, ">", 0.0, "1/s"),
-            Condition.check("c2 > 0", "seed 001 (4.3) c2", self.c2, ">", 0.0, "1/s"),
+            Condition.check("c1 > 0", "seed 001 (4.3) c1", self.p.c1, ">", 0.0, "1/s"),
+            Condition.check("c2 > 0", "seed 001 (4.3) c2", self.p.c2, ">", 0.0, "1/s"),
             Condition.check(
-                f"persistent excitation: inf_t integral_t^(t+{self.pe_window:g} s) omega_r^2 > 0",
+                f"persistent excitation: inf_t integral_t^(t+{self.p.pe_window:g} s) omega_r^2 > 0",
                 "seed 001 (4.4)", k, ">", 0.0,
-                f"rad^2/s; k = {k:.6g} with delta = {self.pe_window:g} s, sup|omega_r| = "
+                f"rad^2/s; k = {k:.6g} with delta = {self.p.pe_window:g} s, sup|omega_r| = "
                 f"{self.motion.omega_sup():.6g} rad/s, sup|v_r| = {self.motion.speed_sup():.6g} "
                 f"m/s; a straight line (omega_r = 0) is not covered; linearised position errors "
                 f"decay at {rate:.4g} 1/s for the final omega_r = {w_tail:.4g} rad/s"),
         ]
-        title = (f"seed 001 cascade formation tracking (c1 = {self.c1:g} 1/s, c2 = {self.c2:g} "
+        title = (f"seed 001 cascade formation tracking (c1 = {self.p.c1:g} 1/s, c2 = {self.p.c2:g} "
                  f"1/s, leader {self.motion.kind} {self.motion.params})")
         return FeasibilityReport(title, conds)

@@ -58,16 +58,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from formation_mj.control.controllers.base import (
+    ControllerParams,
     ControlOutput,
     LeaderRobots,
     Observation,
-    Param,
     checked_poses,
     leader_motions,
+    param,
     robot_index,
 )
 from formation_mj.control.controllers.s001_lpsi import offset_point
@@ -137,23 +139,29 @@ def desired_point(p1, p2, l1: float, l2: float, side_point) -> np.ndarray:
     return p1 + a * u + side * math.sqrt(h2) * nrm
 
 
+@dataclass(frozen=True, kw_only=True)
+class LLParams(ControllerParams):
+    """The parameters of `LLFormation` (see its docstring)."""
+
+    c: float = param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.16)",
+                     high=1e3)
+    alpha1: float = param(1.0, "1/s", "gain on l13, seed 001 (4.17)-(4.18), §4.3.2", high=1e3)
+    alpha2: float = param(1.0, "1/s", "gain on l23, seed 001 (4.17)-(4.18), §4.3.2", high=1e3)
+
+
 class LLFormation(LeaderRobots):
     """Seed 001 (4.16)-(4.18): one follower on two leaders, leader robots on (v_r(t), ω_r(t)).
 
     Args:
         follower: the follower's index. leaders: the two leaders' indices (paper: 1, 2).
         l_d: (l13^d, l23^d) [m]. motions: {leader robot: `LeaderMotion`}.
-        **params: the `PARAMS` by name: c: offset c [m], alpha1, alpha2: α1, α2 [1/s].
+        **params: the `LLParams` fields by name: c: offset c [m], alpha1, alpha2: α1, α2 [1/s].
     """
 
     name = "s001_ll"
     equations = "seed 001 (4.16)-(4.18)"
-    PARAMS = {
-        "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.16)",
-                   high=1e3),
-        "alpha1": Param(1.0, "1/s", "gain on l13, seed 001 (4.17)-(4.18), §4.3.2", high=1e3),
-        "alpha2": Param(1.0, "1/s", "gain on l23, seed 001 (4.17)-(4.18), §4.3.2", high=1e3),
-    }
+    params_type = LLParams
+    p: LLParams
     TABLE_KEYS = ("leader", "follower", "leaders", "l_d")
 
     def __init__(self, follower: int, leaders: Sequence[int], l_d: Sequence[float],
@@ -210,13 +218,13 @@ class LLFormation(LeaderRobots):
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
-        n, c, f = self._n, self.c, self.follower
+        n, c, f = self._n, self.p.c, self.follower
         cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l13", "l23", "e_l13", "e_l23", "sin_g12")}
         k1, k2 = (np.asarray(observation.known(f, j), dtype=float) for j in self.leaders)
         own = poses[f]
         P = offset_point(own, c)
-        v3, w3, d = ll_law(P, float(own[2]), k1[:4], k2[:4], self.l_d, self.alpha1, self.alpha2, c)
+        v3, w3, d = ll_law(P, float(own[2]), k1[:4], k2[:4], self.l_d, self.p.alpha1, self.p.alpha2, c)
         cmd[f] = v3, w3
         Pd = desired_point(k1, k2, self.l_d[0], self.l_d[1], P)
         target[f] = Pd - c * np.array([math.cos(own[2]), math.sin(own[2])])
@@ -231,10 +239,10 @@ class LLFormation(LeaderRobots):
         equal initial headings once ``reset`` has seen the poses) and, with the initial
         poses, that the desired triangle exists off the leaders' line."""
         l13, l23 = self.l_d
-        conds = [Condition.check("alpha1 > 0", "seed 001 (4.18) alpha1", self.alpha1, ">", 0.0, "1/s"),
-                 Condition.check("alpha2 > 0", "seed 001 (4.18) alpha2", self.alpha2, ">", 0.0, "1/s"),
+        conds = [Condition.check("alpha1 > 0", "seed 001 (4.18) alpha1", self.p.alpha1, ">", 0.0, "1/s"),
+                 Condition.check("alpha2 > 0", "seed 001 (4.18) alpha2", self.p.alpha2, ">", 0.0, "1/s"),
                  Condition.check("min(l13_d, l23_d) > c", "seed 001 §4.3.1 l > c", min(l13, l23),
-                                 ">", self.c, "m")]
+                                 ">", self.p.c, "m")]
         m1, m2 = (self.motions[j] for j in self.leaders)
         w_sup = max(m1.omega_sup(), m2.omega_sup())
         conds.append(Condition.check(
@@ -254,7 +262,7 @@ class LLFormation(LeaderRobots):
                 "desired triangle exists off the leaders' line: |l13_d - l23_d| < d12 < l13_d + l23_d",
                 "seed 001 §4.3.1 triangle", max(abs(l13 - l23) - d, d - (l13 + l23)), "<", 0.0,
                 f"m; leader distance d12 = {d:.4g} m (assumes the leaders keep it)"))
-        title = (f"seed 001 l-l (c = {self.c:g} m, alpha1 = {self.alpha1:g} 1/s, alpha2 = "
-                 f"{self.alpha2:g} 1/s, follower {self.follower}, leaders {list(self.leaders)}, "
+        title = (f"seed 001 l-l (c = {self.p.c:g} m, alpha1 = {self.p.alpha1:g} 1/s, alpha2 = "
+                 f"{self.p.alpha2:g} 1/s, follower {self.follower}, leaders {list(self.leaders)}, "
                  f"l_d = {list(self.l_d)} m)")
         return FeasibilityReport(title, conds)

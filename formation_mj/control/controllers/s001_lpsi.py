@@ -81,18 +81,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from formation_mj.control.controllers.base import (
+    ControllerParams,
     ControlOutput,
     LeaderRobots,
     Observation,
-    Param,
     check_chains,
     checked_poses,
     follower_pair,
     leader_motions,
+    param,
 )
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
@@ -145,6 +147,18 @@ def theorem2(K1: float, K2: float, l_d: float, psi_d: float, c: float) -> tuple[
     return math.hypot(A, B) / c, math.atan2(B, A)
 
 
+@dataclass(frozen=True, kw_only=True)
+class LPsiParams(ControllerParams):
+    """The parameters of `LPsiFormation` (see its docstring)."""
+
+    c: float = param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), "
+                               "(4.12)", high=1e3)
+    alpha1: float = param(0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2", high=1e3,
+                          search=(0.05, 20.0))
+    alpha2: float = param(0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2", high=1e3,
+                          search=(0.05, 20.0))
+
+
 class LPsiFormation(LeaderRobots):
     """Seed 001 (4.8)-(4.13): followers on l–ψ pairs, leader robots on (v_r(t), ω_r(t)).
 
@@ -152,20 +166,14 @@ class LPsiFormation(LeaderRobots):
         pairs: (follower, leader, l^d [m], ψ^d [rad]) per follower.
         motions: {leader robot index: its `LeaderMotion`}.
         robots: the robots' specs.
-        **params: the `PARAMS` by name: c: offset c [m], alpha1, alpha2: α1, α2 [1/s] of
-            (4.10)-(4.11).
+        **params: the `LPsiParams` fields by name: c: offset c [m], alpha1, alpha2: α1, α2
+            [1/s] of (4.10)-(4.11).
     """
 
     name = "s001_lpsi"
     equations = "seed 001 (4.8)-(4.14)"
-    PARAMS = {
-        "c": Param(0.1, "m", "offset of the controlled point ahead of the axle, seed 001 (4.8), "
-                             "(4.12)", high=1e3),
-        "alpha1": Param(0.5, "1/s", "distance gain, seed 001 (4.10)-(4.11), §4.2.2", high=1e3,
-                        search=(0.05, 20.0)),
-        "alpha2": Param(0.5, "1/s", "bearing gain, seed 001 (4.9), (4.11), §4.2.2", high=1e3,
-                        search=(0.05, 20.0)),
-    }
+    params_type = LPsiParams
+    p: LPsiParams
     TABLE_KEYS = ("leader", "pairs")
 
     def __init__(self, pairs: Sequence[tuple[int, int, float, float]],
@@ -226,7 +234,7 @@ class LPsiFormation(LeaderRobots):
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
-        n, c = self._n, self.c
+        n, c = self._n, self.p.c
         cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l", "psi", "e_l", "e_psi", "gamma")}
         for f, j, l_d, psi_d in self.pairs:
@@ -234,7 +242,7 @@ class LPsiFormation(LeaderRobots):
             own = poses[f]
             l, psi = l_psi((xj, yj, phj), own, c)
             gamma = phj + psi - own[2]
-            cmd[f] = lpsi_law(l, psi, gamma, vj, wj, l_d, psi_d, self.alpha1, self.alpha2, c)
+            cmd[f] = lpsi_law(l, psi, gamma, vj, wj, l_d, psi_d, self.p.alpha1, self.p.alpha2, c)
             place = np.array([xj, yj]) + l_d * np.array([math.cos(phj + psi_d), math.sin(phj + psi_d)])
             target[f] = place - c * np.array([math.cos(own[2]), math.sin(own[2])])
             info["l"][f], info["psi"][f] = l, psi
@@ -246,7 +254,7 @@ class LPsiFormation(LeaderRobots):
     def steady_heading_offsets(self, K1: float, K2: float, l_d: float, psi_d: float) -> tuple[float, ...]:
         """φ_i − φ_j [rad, wrapped] at the follower's steady states for a leader on v = K1,
         ω = K2 ≠ 0 (Theorem 2, both branches of the arccos; () if |K2/β1| > 1: none)."""
-        b1, b2 = theorem2(K1, K2, l_d, psi_d, self.c)
+        b1, b2 = theorem2(K1, K2, l_d, psi_d, self.p.c)
         if not abs(K2) <= b1:
             return ()
         a = math.acos(K2 / b1)
@@ -257,11 +265,11 @@ class LPsiFormation(LeaderRobots):
         constant piece (K1, K2 ≠ 0) of its motion, Theorem 2's |K2/β1| ≤ 1 (4.14) with the
         follower's steady heading offsets in the note (a straight piece, K2 = 0, is Theorem 3:
         no condition)."""
-        conds = [Condition.check("alpha1 > 0", "seed 001 (4.11) alpha1", self.alpha1, ">", 0.0, "1/s"),
-                 Condition.check("alpha2 > 0", "seed 001 (4.11) alpha2", self.alpha2, ">", 0.0, "1/s")]
+        conds = [Condition.check("alpha1 > 0", "seed 001 (4.11) alpha1", self.p.alpha1, ">", 0.0, "1/s"),
+                 Condition.check("alpha2 > 0", "seed 001 (4.11) alpha2", self.p.alpha2, ">", 0.0, "1/s")]
         for f, j, l_d, psi_d in self.pairs:
             conds.append(Condition.check(
-                f"robot {f} (leader {j}): l_d > c", f"seed 001 (4.8) pair {f}", l_d, ">", self.c,
+                f"robot {f} (leader {j}): l_d > c", f"seed 001 (4.8) pair {f}", l_d, ">", self.p.c,
                 "m; the controlled point must stay off the leader"))
             motion = self.motions.get(j)
             if motion is None:
@@ -273,7 +281,7 @@ class LPsiFormation(LeaderRobots):
                 seen.add((K1, K2))
                 if K2 == 0.0:
                     continue  # Theorem 3: φ_i → φ_j0, no condition
-                b1, b2 = theorem2(K1, K2, l_d, psi_d, self.c)
+                b1, b2 = theorem2(K1, K2, l_d, psi_d, self.p.c)
                 offs = self.steady_heading_offsets(K1, K2, l_d, psi_d)
                 note = (f"beta1 = {b1:.6g} rad/s, beta2 = {math.degrees(b2):.6g} deg; "
                         + (f"phi_i - phi_j -> {', '.join(f'{math.degrees(o):.4g}' for o in offs)} deg "
@@ -282,6 +290,6 @@ class LPsiFormation(LeaderRobots):
                     f"robot {f}: circular leader K1 = {K1:g} m/s, K2 = {K2:g} rad/s from t = {start:g} s: "
                     "|K2/beta1| <= 1", f"seed 001 (4.14) pair {f}", abs(K2) / b1 if b1 > 0 else math.inf,
                     "<=", 1.0, note))
-        title = (f"seed 001 l-psi (c = {self.c:g} m, alpha1 = {self.alpha1:g} 1/s, alpha2 = "
-                 f"{self.alpha2:g} 1/s, {len(self.pairs)} pair(s))")
+        title = (f"seed 001 l-psi (c = {self.p.c:g} m, alpha1 = {self.p.alpha1:g} 1/s, alpha2 = "
+                 f"{self.p.alpha2:g} 1/s, {len(self.pairs)} pair(s))")
         return FeasibilityReport(title, conds)

@@ -137,11 +137,12 @@ have no avoidance: they drive (v_r(t), ω_r(t)).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from formation_mj.control.controllers.base import ControlOutput, Observation, Param
-from formation_mj.control.controllers.s001_lpsi import LPsiFormation
+from formation_mj.control.controllers.base import ControlOutput, Observation, param
+from formation_mj.control.controllers.s001_lpsi import LPsiFormation, LPsiParams
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.control.leaders import LeaderMotion
 from formation_mj.errors import ConfigError
@@ -203,40 +204,45 @@ def _crit_problem(values: Mapping[str, float]) -> tuple[str, str] | None:
     return None
 
 
+@dataclass(frozen=True, kw_only=True)
+class PSDAvoidanceParams(LPsiParams):
+    """The parameters of `PSDAvoidance` (see its docstring)."""
+
+    k1: float = param(0.1, "m/s", "rate of the desired length, seed 001 (4.20)", high=10.0)
+    k2: float = param(0.1, "rad/s", "rate of the desired angle, seed 001 (4.20)", high=100.0)
+    eps_front: float = param(0.2, "m", "front threshold eps_F, seed 001 (4.21)", high=MAX_RANGE)
+    eps_left: float = param(0.17, "m", "left threshold eps_L, seed 001 (4.21)", high=MAX_RANGE)
+    eps_right: float = param(0.17, "m", "right threshold eps_R, seed 001 (4.21)", high=MAX_RANGE)
+    eps_hyst: float = param(0.03, "m", "threshold hysteresis: 'beyond' in the return clauses of "
+                                       "(4.21) means reading > eps + eps_hyst, seed 001 sec. 4.4.1",
+                            high=MAX_RANGE, low_inclusive=True)
+    d_crit_front: float = param(0.12, "m", "emergency stop: front reading below it -> v = w = 0, "
+                                           "seed 001 sec. 5.2.3; below eps_front", high=MAX_RANGE)
+    d_crit_side: float = param(0.07, "m", "emergency stop: left or right reading below it -> "
+                                          "v = w = 0, seed 001 sec. 5.2.3; below eps_left, "
+                                          "eps_right", high=MAX_RANGE)
+    band_l: float = param(0.01, "m", "hysteresis half width around l^d_0, seed 001 sec. 4.4.1",
+                          high=1.0, low_inclusive=True)
+    band_psi: float = param(0.02, "rad", "hysteresis half width around psi^d_0, seed 001 sec. "
+                                         "4.4.1", high=1.0, low_inclusive=True)
+
+
 class PSDAvoidance(LPsiFormation):
     """Seed 001 (4.20)-(4.21) on top of (4.8)-(4.13), with the §5.2.3 emergency stop.
 
     Args:
         pairs: (follower, leader, l^d_0 [m], ψ^d_0 [rad]) per follower: the initial values.
         motions, robots: as `LPsiFormation`.
-        **params: the `PARAMS` by name: c, alpha1, alpha2 as `LPsiFormation`; k1 [m/s],
-            k2 [rad/s], eps_front, eps_left, eps_right, eps_hyst, d_crit_front, d_crit_side,
-            band_l [m], band_psi [rad]: see the module docstring.
+        **params: the `PSDAvoidanceParams` fields by name: c, alpha1, alpha2 as
+            `LPsiFormation`; k1 [m/s], k2 [rad/s], eps_front, eps_left, eps_right, eps_hyst,
+            d_crit_front, d_crit_side, band_l [m], band_psi [rad]: see the module docstring.
     """
 
     name = "s001_psd_avoid"
     equations = "seed 001 (4.8)-(4.13), (4.20)-(4.21), sec. 5.2.3"
     needs_ranges = True
-    PARAMS = {
-        **LPsiFormation.PARAMS,
-        "k1": Param(0.1, "m/s", "rate of the desired length, seed 001 (4.20)", high=10.0),
-        "k2": Param(0.1, "rad/s", "rate of the desired angle, seed 001 (4.20)", high=100.0),
-        "eps_front": Param(0.2, "m", "front threshold eps_F, seed 001 (4.21)", high=MAX_RANGE),
-        "eps_left": Param(0.17, "m", "left threshold eps_L, seed 001 (4.21)", high=MAX_RANGE),
-        "eps_right": Param(0.17, "m", "right threshold eps_R, seed 001 (4.21)", high=MAX_RANGE),
-        "eps_hyst": Param(0.03, "m", "threshold hysteresis: 'beyond' in the return clauses of "
-                                     "(4.21) means reading > eps + eps_hyst, seed 001 sec. 4.4.1",
-                          high=MAX_RANGE, low_inclusive=True),
-        "d_crit_front": Param(0.12, "m", "emergency stop: front reading below it -> v = w = 0, "
-                                         "seed 001 sec. 5.2.3; below eps_front", high=MAX_RANGE),
-        "d_crit_side": Param(0.07, "m", "emergency stop: left or right reading below it -> "
-                                        "v = w = 0, seed 001 sec. 5.2.3; below eps_left, "
-                                        "eps_right", high=MAX_RANGE),
-        "band_l": Param(0.01, "m", "hysteresis half width around l^d_0, seed 001 sec. 4.4.1",
-                        high=1.0, low_inclusive=True),
-        "band_psi": Param(0.02, "rad", "hysteresis half width around psi^d_0, seed 001 sec. "
-                                       "4.4.1", high=1.0, low_inclusive=True),
-    }
+    params_type = PSDAvoidanceParams
+    p: PSDAvoidanceParams
 
     def __init__(self, pairs: Sequence[tuple[int, int, float, float]],
                  motions: Mapping[int, LeaderMotion], robots: Sequence[RobotSpec] = (),
@@ -291,24 +297,24 @@ class PSDAvoidance(LPsiFormation):
         for f, _, l0, p0 in self.initial:
             l_d, psi_d = self._l_d[f], self._psi_d[f]
             front, left, right = ranges[f]
-            u1, u2 = switches(front, left, right, l_d, l0, psi_d, p0, self.eps_front,
-                              self.eps_left, self.eps_right, self.band_l, self.band_psi,
-                              self.eps_hyst)
-            stop = emergency_stop(ranges[f], self.d_crit_front, self.d_crit_side)
+            u1, u2 = switches(front, left, right, l_d, l0, psi_d, p0, self.p.eps_front,
+                              self.p.eps_left, self.p.eps_right, self.p.band_l, self.p.band_psi,
+                              self.p.eps_hyst)
+            stop = emergency_stop(ranges[f], self.p.d_crit_front, self.p.d_crit_side)
             if stop:
                 cmd[f] = 0.0
             info["l_d"][f], info["psi_d"][f] = l_d, psi_d
             info["u1"][f], info["u2"][f], info["stop"][f] = u1, u2, float(stop)
             # (4.20), forward Euler; the hysteresis band around the initial values: with no
             # hazard a value inside it (where the return clause is off) is the initial value
-            F, L, R = front < self.eps_front, left < self.eps_left, right < self.eps_right
-            l_next = l_d + T * self.k1 * u1
-            if not ((L and R) or F) and not (_above(l_next, l0, self.band_l)
-                                             or _below(l_next, l0, self.band_l)):
+            F, L, R = front < self.p.eps_front, left < self.p.eps_left, right < self.p.eps_right
+            l_next = l_d + T * self.p.k1 * u1
+            if not ((L and R) or F) and not (_above(l_next, l0, self.p.band_l)
+                                             or _below(l_next, l0, self.p.band_l)):
                 l_next = l0
-            psi_next = psi_d + T * self.k2 * u2
-            if L == R and not (_above(psi_next, p0, self.band_psi)
-                               or _below(psi_next, p0, self.band_psi)):
+            psi_next = psi_d + T * self.p.k2 * u2
+            if L == R and not (_above(psi_next, p0, self.p.band_psi)
+                               or _below(psi_next, p0, self.p.band_psi)):
                 psi_next = p0
             self._l_d[f], self._psi_d[f] = l_next, psi_next
         return ControlOutput(cmd=cmd, target=out.target, info=info)
@@ -326,9 +332,9 @@ class PSDAvoidance(LPsiFormation):
         for crit, eps in (("d_crit_front", "eps_front"), ("d_crit_side", "eps_left"),
                           ("d_crit_side", "eps_right")):
             report.conditions.append(Condition.check(
-                f"{crit} < {eps}", f"seed 001 sec. 5.2.3 {crit}", getattr(self, crit), "<",
-                getattr(self, eps), "m; the critical distance is lower than the thresholds"))
-        report.title = (f"seed 001 PSD avoidance on l-psi (k1 = {self.k1:g} m/s, k2 = {self.k2:g} "
-                        f"rad/s, eps F/L/R = {self.eps_front:g}/{self.eps_left:g}/"
-                        f"{self.eps_right:g} m); " + report.title)
+                f"{crit} < {eps}", f"seed 001 sec. 5.2.3 {crit}", getattr(self.p, crit), "<",
+                getattr(self.p, eps), "m; the critical distance is lower than the thresholds"))
+        report.title = (f"seed 001 PSD avoidance on l-psi (k1 = {self.p.k1:g} m/s, k2 = {self.p.k2:g} "
+                        f"rad/s, eps F/L/R = {self.p.eps_front:g}/{self.p.eps_left:g}/"
+                        f"{self.p.eps_right:g} m); " + report.title)
         return report

@@ -120,10 +120,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControllerParams,
+    ControlOutput,
+    Observation,
+    checked_poses,
+    param,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -131,7 +139,11 @@ from formation_mj.physics.robots import RobotSpec
 
 _HALF_PI = 0.5 * math.pi
 _BIG = 1.0e6  # |value| accepted for bounds and speeds in tables (typo guard)
-_SIGNED = {"low": -_BIG, "high": _BIG, "low_inclusive": True}  # Param range [-_BIG, _BIG]
+
+
+def _signed(default: float, unit: str, meaning: str) -> float:
+    """A `param` with the signed range [-_BIG, _BIG]."""
+    return param(default, unit, meaning, low=-_BIG, high=_BIG, low_inclusive=True)
 
 
 def _sign(x: float) -> float:
@@ -192,6 +204,28 @@ def follower_curvature(k0: float, d: float, phi: float) -> float:
     return s / den
 
 
+@dataclass(frozen=True, kw_only=True)
+class ConsoliniParams(ControllerParams):
+    """The parameters of `ConsoliniLeaderFollower` (see its docstring)."""
+
+    v0: float = param(1.5, "m/s", "leader speed v_0, Sect. 5", high=_BIG)
+    omega0: float = _signed(0.4, "rad/s", "leader yaw rate omega_0, Sect. 5")
+    d: float = param(1.0, "m", "formation distance d, Definition 3", high=_BIG)
+    phi: float = param(-math.pi / 3.0, "rad", "formation angle phi in the follower frame, "
+                                              "|phi| < pi/2 (Sect. 5 prints pi/3; the minus is "
+                                              "reconstructed)",
+                       low=-_HALF_PI, high=_HALF_PI, high_inclusive=False)
+    W0: float = param(1.0, "m/s", "lower bound W_0 on v_0, (18)", high=_BIG)
+    V0: float = param(2.0, "m/s", "upper bound V_0 on v_0, (10)", high=_BIG)
+    K0_minus: float = _signed(-1.0, "rad/m", "lower bound K_0^- on the leader's curvature, (10)")
+    K0_plus: float = _signed(0.5, "rad/m", "upper bound K_0^+ on the leader's curvature, (10)")
+    V_p: float = param(4.0, "m/s", "physical speed bound V_p, (11)", high=_BIG)
+    Kp_minus: float = _signed(-2.0, "rad/m", "physical curvature bound K_p^-, (11)")
+    Kp_plus: float = _signed(3.0, "rad/m", "physical curvature bound K_p^+, (11)")
+    epsilon: float = param(0.05, "rad/m", "epsilon of Gamma_eps and (24)-(26)", high=_BIG)
+    M: float = param(1.0, "1/s", "gain constant M of (29)", high=_BIG)
+
+
 class ConsoliniLeaderFollower(Controller):
     """Seed 002: leader R_0 on (v_0, ω_0), follower R_1 with (8) / the stabilizer (27)-(29).
 
@@ -200,7 +234,7 @@ class ConsoliniLeaderFollower(Controller):
         leader: optional `formation_mj.control.leaders.LeaderMotion` giving (v_0(t), ω_0(t))
             instead of the constant v0, omega0.
         stabilize: True (default): Theorem 2 (27)-(29); False: Theorem 1's (8) only.
-        **params: the `PARAMS` by name —
+        **params: the `ConsoliniParams` fields by name —
             v0, omega0: the leader's command v_0 [m/s], ω_0 [rad/s] (Sect. 5: 1.5, 0.4);
             d: distance d [m]; phi: angle φ [rad], |φ| < π/2, in the follower's frame;
             W0, V0: leader speed bounds W_0 ≤ v_0 ≤ V_0 [m/s] (18), (10);
@@ -211,26 +245,8 @@ class ConsoliniLeaderFollower(Controller):
 
     name = "s002_consolini"
     equations = "seed 002 (2)-(8), (18)-(29)"
-    PARAMS = {
-        "v0": Param(1.5, "m/s", "leader speed v_0, Sect. 5", high=_BIG),
-        "omega0": Param(0.4, "rad/s", "leader yaw rate omega_0, Sect. 5", **_SIGNED),
-        "d": Param(1.0, "m", "formation distance d, Definition 3", high=_BIG),
-        "phi": Param(-math.pi / 3.0, "rad", "formation angle phi in the follower frame, "
-                                            "|phi| < pi/2 (Sect. 5 prints pi/3; the minus is "
-                                            "reconstructed)",
-                     low=-_HALF_PI, high=_HALF_PI, high_inclusive=False),
-        "W0": Param(1.0, "m/s", "lower bound W_0 on v_0, (18)", high=_BIG),
-        "V0": Param(2.0, "m/s", "upper bound V_0 on v_0, (10)", high=_BIG),
-        "K0_minus": Param(-1.0, "rad/m", "lower bound K_0^- on the leader's curvature, (10)",
-                          **_SIGNED),
-        "K0_plus": Param(0.5, "rad/m", "upper bound K_0^+ on the leader's curvature, (10)",
-                         **_SIGNED),
-        "V_p": Param(4.0, "m/s", "physical speed bound V_p, (11)", high=_BIG),
-        "Kp_minus": Param(-2.0, "rad/m", "physical curvature bound K_p^-, (11)", **_SIGNED),
-        "Kp_plus": Param(3.0, "rad/m", "physical curvature bound K_p^+, (11)", **_SIGNED),
-        "epsilon": Param(0.05, "rad/m", "epsilon of Gamma_eps and (24)-(26)", high=_BIG),
-        "M": Param(1.0, "1/s", "gain constant M of (29)", high=_BIG),
-    }
+    params_type = ConsoliniParams
+    p: ConsoliniParams
     TABLE_KEYS = ("stabilize", "leader")
 
     def __init__(self, robots: Sequence[RobotSpec] = (), *, leader=None, stabilize: bool = True,
@@ -239,19 +255,19 @@ class ConsoliniLeaderFollower(Controller):
         self.leader = leader
         self._set_params(params)
         self.stabilize = bool(stabilize)
-        if not self.d > 0:
+        if not self.p.d > 0:
             raise ValueError("d must be positive")
-        if not abs(self.phi) < _HALF_PI:
+        if not abs(self.p.phi) < _HALF_PI:
             raise ValueError("|phi| must be below pi/2")
-        if not (self.W0 > 0 and self.V0 >= self.W0 and self.V_p > 0 and self.epsilon > 0
-                and self.M > 0):
+        if not (self.p.W0 > 0 and self.p.V0 >= self.p.W0 and self.p.V_p > 0 and self.p.epsilon > 0
+                and self.p.M > 0):
             raise ValueError("need W0 > 0, V0 >= W0, V_p > 0, epsilon > 0, M > 0")
-        if self.K0_minus > self.K0_plus or self.Kp_minus > self.Kp_plus:
+        if self.p.K0_minus > self.p.K0_plus or self.p.Kp_minus > self.p.Kp_plus:
             raise ValueError("need K0_minus <= K0_plus and Kp_minus <= Kp_plus")
-        cphi = self.d * math.cos(self.phi)
+        cphi = self.p.d * math.cos(self.p.phi)
         # Γ_ε as an interval of β (NaN ends if (24) fails: then the arc is clipped to ±π/2).
-        lo = (self.K0_minus - self.epsilon) * cphi
-        hi = (self.K0_plus + self.epsilon) * cphi
+        lo = (self.p.K0_minus - self.p.epsilon) * cphi
+        hi = (self.p.K0_plus + self.p.epsilon) * cphi
         self.gamma = (math.asin(max(-1.0, min(1.0, lo))), math.asin(max(-1.0, min(1.0, hi))))
         self._dt: float | None = None
 
@@ -298,7 +314,7 @@ class ConsoliniLeaderFollower(Controller):
         if self.leader is not None:
             v, w = self.leader.command(t)
             return float(v), float(w)
-        return self.v0, self.omega0
+        return self.p.v0, self.p.omega0
 
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
         if n_robots != 2:
@@ -325,14 +341,14 @@ class ConsoliniLeaderFollower(Controller):
         components and norm), beta, eta, phase (1 or 2), v0_hat, kappa0_hat."""
         x0, y0, th0, v0_m, w0_m = (float(a) for a in leader_state[:5])
         x1, y1, th1 = (float(a) for a in follower_pose[:3])
-        d, phi = self.d, self.phi
+        d, phi = self.p.d, self.p.phi
         cos_phi = math.cos(phi)
         # E = P_0 − (P_1 + d τ(θ_1 + φ))  (3)
         ex = x0 - (x1 + d * math.cos(th1 + phi))
         ey = y0 - (y1 + d * math.sin(th1 + phi))
         beta = float(wrap_angle(th0 - th1))
-        v0 = min(max(v0_m, self.W0), self.V0)  # v̂_0 (projection onto (10), (18))
-        kappa0 = min(max(w0_m / v0, self.K0_minus), self.K0_plus)  # κ̂_0
+        v0 = min(max(v0_m, self.p.W0), self.p.V0)  # v̂_0 (projection onto (10), (18))
+        kappa0 = min(max(w0_m / v0, self.p.K0_minus), self.p.K0_plus)  # κ̂_0
         e_tau = ex * math.cos(th1 + phi) + ey * math.sin(th1 + phi)  # ⟨E, τ(θ_1 + φ)⟩
         e_nu = -ex * math.sin(th1) + ey * math.cos(th1)  # ⟨E, ν(θ_1)⟩
         c = math.cos(beta - phi)
@@ -343,19 +359,19 @@ class ConsoliniLeaderFollower(Controller):
             out.update(v1=v0 * c / cos_phi, omega1=v0 * s / (d * cos_phi), eta=0.0, phase=2.0)
             return out
         if not self.in_gamma(beta):  # phase 1, (27)-(28)
-            k = self.Kp_plus if self.Kp_plus >= 0 else self.Kp_minus
-            out.update(v1=self.V_p, omega1=self.V_p * k, eta=0.0, phase=1.0)
+            k = self.p.Kp_plus if self.p.Kp_plus >= 0 else self.p.Kp_minus
+            out.update(v1=self.p.V_p, omega1=self.p.V_p * k, eta=0.0, phase=1.0)
             return out
-        eps = self.epsilon
-        kp, km = self.Kp_plus, self.Kp_minus
+        eps = self.p.epsilon
+        kp, km = self.p.Kp_plus, self.p.Kp_minus
         eta = min(
-            _ratio((v0 - 0.5 * self.W0) * c, e_tau),
-            _ratio(v0 * d * cos_phi * min(self.K0_plus + 0.5 * eps - kappa0,
-                                          kappa0 - self.K0_minus + 0.5 * eps), e_nu),
-            _ratio(self.V_p * cos_phi - v0 * c, e_tau),
+            _ratio((v0 - 0.5 * self.p.W0) * c, e_tau),
+            _ratio(v0 * d * cos_phi * min(self.p.K0_plus + 0.5 * eps - kappa0,
+                                          kappa0 - self.p.K0_minus + 0.5 * eps), e_nu),
+            _ratio(self.p.V_p * cos_phi - v0 * c, e_tau),
             _ratio(v0 * (kp * d * c - s), e_nu - kp * d * e_tau),
             _ratio(v0 * (s - km * d * c), e_nu - km * d * e_tau),
-            self.M,
+            self.p.M,
         )  # (29)
         eta = max(eta, 0.0)
         out.update(v1=(v0 * c + eta * e_tau) / cos_phi,
@@ -372,8 +388,8 @@ class ConsoliniLeaderFollower(Controller):
         th1 = poses[1, 2]
         # targets: the leader where it is; the follower where E = 0 for its heading, (2)
         target = np.array([poses[0, :2],
-                           [leader[0] - self.d * math.cos(th1 + self.phi),
-                            leader[1] - self.d * math.sin(th1 + self.phi)]])
+                           [leader[0] - self.p.d * math.cos(th1 + self.p.phi),
+                            leader[1] - self.p.d * math.sin(th1 + self.p.phi)]])
         kappa1 = w1 / v1 if v1 != 0 else math.copysign(math.inf, w1) if w1 else 0.0
         info = {
             "E": np.array([0.0, law["E"]]),  # ‖E‖ [m] (follower quantity; 0 for the leader)
@@ -391,7 +407,7 @@ class ConsoliniLeaderFollower(Controller):
     def _leader_pieces(self) -> list[tuple[float, float]]:
         """(v_0, ω_0) of every constant piece of the leader's command."""
         if self.leader is None:
-            return [(self.v0, self.omega0)]
+            return [(self.p.v0, self.p.omega0)]
         return [(v, w) for _, _, v, w in self.leader.constant_pieces()]
 
     @staticmethod
@@ -407,9 +423,9 @@ class ConsoliniLeaderFollower(Controller):
 
     def _theorem_conditions(self, eps: float, strict: bool, label) -> list[Condition]:
         """(4)-(6) with K_0⁻ − eps, K_0⁺ + eps (eps = 0: Theorem 1; > 0: (24)-(26))."""
-        d, phi = self.d, self.phi
+        d, phi = self.p.d, self.p.phi
         cos_phi = math.cos(phi)
-        km, kp = self.K0_minus - eps, self.K0_plus + eps
+        km, kp = self.p.K0_minus - eps, self.p.K0_plus + eps
         le = "<" if strict else "<="
         ge = ">" if strict else ">="
         if phi >= 0:
@@ -418,8 +434,8 @@ class ConsoliniLeaderFollower(Controller):
         else:
             low, high = -1.0 / (d * cos_phi), 1.0 / d
             low_txt, high_txt = "-1/(d cos phi)", "1/d"
-        kb_m, kb_p = k_bar_exact(self.Kp_minus, d, phi), k_bar_exact(self.Kp_plus, d, phi)
-        lit_m, lit_p = k_bar(self.Kp_minus, d, phi), k_bar(self.Kp_plus, d, phi)
+        kb_m, kb_p = k_bar_exact(self.p.Kp_minus, d, phi), k_bar_exact(self.p.Kp_plus, d, phi)
+        lit_m, lit_p = k_bar(self.p.Kp_minus, d, phi), k_bar(self.p.Kp_plus, d, phi)
         am, ap = _asin(km * d * cos_phi), _asin(kp * d * cos_phi)
         gap = max(0.0, am - phi, phi - ap) if am == am and ap == ap else math.nan  # NaN: (4) fails
         sfx = " - epsilon" if eps else ""
@@ -431,16 +447,16 @@ class ConsoliniLeaderFollower(Controller):
                             f"behind a leader on a circle of curvature K0^-{sfx}"),
             Condition.check(f"K0^+{sfx_p} {le} {high_txt}", label(4, "upper"), kp, le, high,
                             "rad/m; else |K d cos phi| > 1 and beta diverges, (15) a)"),
-            Condition.check(f"K0^-{sfx} {ge} K0bar^- (Kp^- = {self.Kp_minus:g})", label(5, "lower"),
-                            km, ge, kb_m, self._kbar_note(lit_m, kb_m, f_m, self.Kp_minus, "-")),
-            Condition.check(f"K0^+{sfx_p} {le} K0bar^+ (Kp^+ = {self.Kp_plus:g})",
+            Condition.check(f"K0^-{sfx} {ge} K0bar^- (Kp^- = {self.p.Kp_minus:g})", label(5, "lower"),
+                            km, ge, kb_m, self._kbar_note(lit_m, kb_m, f_m, self.p.Kp_minus, "-")),
+            Condition.check(f"K0^+{sfx_p} {le} K0bar^+ (Kp^+ = {self.p.Kp_plus:g})",
                             label(5, "upper"), kp, le, kb_p,
-                            self._kbar_note(lit_p, kb_p, f_p, self.Kp_plus, "+")),
+                            self._kbar_note(lit_p, kb_p, f_p, self.p.Kp_plus, "+")),
             Condition.check(f"V0 cos(0 v (alpha^- - phi) v (phi - alpha^+)) {le} V_p cos phi",
-                            label(6, ""), self.V0 * math.cos(gap), le, self.V_p * cos_phi,
+                            label(6, ""), self.p.V0 * math.cos(gap), le, self.p.V_p * cos_phi,
                             f"m/s; alpha^-+ = arcsin((K0^-+{'-+eps' if eps else ''}) d cos phi) = "
                             f"({am:.4g}, {ap:.4g}) rad; the follower's top speed (8) "
-                            f"V0 cos(...)/cos phi = {self.V0 * math.cos(gap) / cos_phi:.4g} m/s "
+                            f"V0 cos(...)/cos phi = {self.p.V0 * math.cos(gap) / cos_phi:.4g} m/s "
                             f"must not exceed V_p"),
         ]
 
@@ -450,29 +466,29 @@ class ConsoliniLeaderFollower(Controller):
         conds = self._theorem_conditions(
             0.0, False, lambda n, side: f"seed 002 ({n})" + (f" {side}" if side else ""))
         conds += self._theorem_conditions(
-            self.epsilon, True,
+            self.p.epsilon, True,
             lambda n, side: f"seed 002 ({n + 20})" + (f" {side}" if side else ""))
         pieces = self._leader_pieces()
         v_min = min(v for v, _ in pieces)
         v_max = max(v for v, _ in pieces)
         kappas = [w / v for v, w in pieces if v > 0]  # a stop (v = 0) fails (18) instead
         conds += [
-            Condition.check("W0 <= v0(t)", "seed 002 (18)", v_min, ">=", self.W0,
+            Condition.check("W0 <= v0(t)", "seed 002 (18)", v_min, ">=", self.p.W0,
                             "m/s; the leader's slowest commanded speed"),
-            Condition.check("v0(t) <= V0", "seed 002 (10) speed", v_max, "<=", self.V0,
+            Condition.check("v0(t) <= V0", "seed 002 (10) speed", v_max, "<=", self.p.V0,
                             "m/s; the leader's fastest commanded speed"),
             Condition.check("kappa0(t) >= K0^-", "seed 002 (10) curvature lower",
                             min(kappas, default=math.nan), ">=",
-                            self.K0_minus, "rad/m; omega0/v0 of the leader's command"),
+                            self.p.K0_minus, "rad/m; omega0/v0 of the leader's command"),
             Condition.check("kappa0(t) <= K0^+", "seed 002 (10) curvature upper",
                             max(kappas, default=math.nan), "<=",
-                            self.K0_plus, "rad/m; omega0/v0 of the leader's command"),
+                            self.p.K0_plus, "rad/m; omega0/v0 of the leader's command"),
         ]
-        lead = (f"leader v0 = {self.v0:g} m/s, omega0 = {self.omega0:g} rad/s"
+        lead = (f"leader v0 = {self.p.v0:g} m/s, omega0 = {self.p.omega0:g} rad/s"
                 if self.leader is None else f"leader {self.leader!r}")
-        title = (f"seed 002 Consolini et al. (d = {self.d:g} m, phi = {self.phi:.6g} rad; "
-                 f"V0 = {self.V0:g} m/s, K0 in [{self.K0_minus:g}, {self.K0_plus:g}] rad/m, "
-                 f"W0 = {self.W0:g} m/s; V_p = {self.V_p:g} m/s, Kp in [{self.Kp_minus:g}, "
-                 f"{self.Kp_plus:g}] rad/m; epsilon = {self.epsilon:g} rad/m, M = {self.M:g} 1/s; "
+        title = (f"seed 002 Consolini et al. (d = {self.p.d:g} m, phi = {self.p.phi:.6g} rad; "
+                 f"V0 = {self.p.V0:g} m/s, K0 in [{self.p.K0_minus:g}, {self.p.K0_plus:g}] rad/m, "
+                 f"W0 = {self.p.W0:g} m/s; V_p = {self.p.V_p:g} m/s, Kp in [{self.p.Kp_minus:g}, "
+                 f"{self.p.Kp_plus:g}] rad/m; epsilon = {self.p.epsilon:g} rad/m, M = {self.p.M:g} 1/s; "
                  f"{lead})")
         return FeasibilityReport(title, conds)

@@ -107,11 +107,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation, Param, checked_poses
+from formation_mj.control.controllers.base import (
+    Controller,
+    ControllerParams,
+    ControlOutput,
+    Observation,
+    checked_poses,
+    param,
+)
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
@@ -281,6 +289,30 @@ def make_virtual_leader(table: Any, field: str = "controller.leader") -> Virtual
 
 # --- the controller ---------------------------------------------------------------------
 
+@dataclass(frozen=True, kw_only=True)
+class APFChainParams(ControllerParams):
+    """The parameters of `APFChain` (see its docstring)."""
+
+    k1: float = param(0.25, "1/s", "gain on E_ix, seed 003 (14)", high=1e3)
+    k2: float = param(1.0, "rad/(m s)", "gain on E_iy, seed 003 (14)", high=1e3)
+    k3: float = param(1.0, "1/s", "gain on e_itheta, seed 003 (14)", high=1e3)
+    d_x: float = param(1.0, "m", "displacement d_x^{i-1,i} (i >= 2), global frame, seed 003 (5)",
+                       low=-1e3, high=1e3, low_inclusive=True)
+    d_y: float = param(0.0, "m", "displacement d_y^{i-1,i} (i >= 2), global frame, seed 003 (5)",
+                       low=-1e3, high=1e3, low_inclusive=True)
+    d_x0: float = param(0.0, "m", "displacement d_x^{0,1} of R1 from the virtual leader, seed 003 "
+                                  "(5)", low=-1e3, high=1e3, low_inclusive=True)
+    d_y0: float = param(0.0, "m", "displacement d_y^{0,1}, seed 003 (5)", low=-1e3, high=1e3,
+                        low_inclusive=True)
+    r_bar: float = param(0.2, "m", "APF radius where V -> inf (robot size), seed 003 (2)", high=1e3)
+    R_bar: float = param(0.6, "m", "APF radius where V vanishes (avoidance region, freeze "
+                                   "threshold), seed 003 (2), Assumption 2; > r_bar", high=1e3)
+    v_t: float = param(0.005, "m/s", "minimum speed threshold, seed 003 Assumption 4 (16)", high=10.0)
+    t_u: float = param(1.0, "s", "refresh period of frozen desired coordinates, seed 003 "
+                                 "Assumption 2", high=1e4)
+    wheel_limit: float = param(16.0, "rad/s", "software wheel-speed limit, seed 003 sec. 5.2")
+
+
 class APFChain(Controller):
     """Seed 003 (14) with the APF (2)-(3), (9)-(13), Assumptions 2 and 4.
 
@@ -288,31 +320,13 @@ class APFChain(Controller):
         leader: the virtual leader R0 (`VirtualLeader`).
         robots: the robots' specs (wheel radius r, separation b for the wheel limit).
         avoidance: False drops the APF terms and the freeze (the plain chain (14)).
-        **params: the `PARAMS` by name.
+        **params: the `APFChainParams` fields by name.
     """
 
     name = "s003_apf_chain"
     equations = "seed 003 (2)-(3), (5)-(6), (9)-(16), (20)-(21), Assumptions 2 and 4"
-    PARAMS = {
-        "k1": Param(0.25, "1/s", "gain on E_ix, seed 003 (14)", high=1e3),
-        "k2": Param(1.0, "rad/(m s)", "gain on E_iy, seed 003 (14)", high=1e3),
-        "k3": Param(1.0, "1/s", "gain on e_itheta, seed 003 (14)", high=1e3),
-        "d_x": Param(1.0, "m", "displacement d_x^{i-1,i} (i >= 2), global frame, seed 003 (5)",
-                     low=-1e3, high=1e3, low_inclusive=True),
-        "d_y": Param(0.0, "m", "displacement d_y^{i-1,i} (i >= 2), global frame, seed 003 (5)",
-                     low=-1e3, high=1e3, low_inclusive=True),
-        "d_x0": Param(0.0, "m", "displacement d_x^{0,1} of R1 from the virtual leader, seed 003 "
-                                "(5)", low=-1e3, high=1e3, low_inclusive=True),
-        "d_y0": Param(0.0, "m", "displacement d_y^{0,1}, seed 003 (5)", low=-1e3, high=1e3,
-                      low_inclusive=True),
-        "r_bar": Param(0.2, "m", "APF radius where V -> inf (robot size), seed 003 (2)", high=1e3),
-        "R_bar": Param(0.6, "m", "APF radius where V vanishes (avoidance region, freeze "
-                                 "threshold), seed 003 (2), Assumption 2; > r_bar", high=1e3),
-        "v_t": Param(0.005, "m/s", "minimum speed threshold, seed 003 Assumption 4 (16)", high=10.0),
-        "t_u": Param(1.0, "s", "refresh period of frozen desired coordinates, seed 003 "
-                               "Assumption 2", high=1e4),
-        "wheel_limit": Param(16.0, "rad/s", "software wheel-speed limit, seed 003 sec. 5.2"),
-    }
+    params_type = APFChainParams
+    p: APFChainParams
     TABLE_KEYS = ("leader", "avoidance")
 
     def __init__(self, leader: VirtualLeader, robots: Sequence = (), avoidance: bool = True,
@@ -321,8 +335,8 @@ class APFChain(Controller):
         self.robots = list(robots)
         self.avoidance = bool(avoidance)
         self._set_params(params)
-        if not self.R_bar > self.r_bar:
-            raise ValueError(f"R_bar = {self.R_bar:g} m must exceed r_bar = {self.r_bar:g} m "
+        if not self.p.R_bar > self.p.r_bar:
+            raise ValueError(f"R_bar = {self.p.R_bar:g} m must exceed r_bar = {self.p.r_bar:g} m "
                              "(seed 003 sec. 3)")
         self._n: int | None = None
         self._dt = 0.0
@@ -346,7 +360,7 @@ class APFChain(Controller):
 
     def displacement(self, i: int) -> tuple[float, float]:
         """(d_x^{i−1,i}, d_y^{i−1,i}) [m] of robot index ``i`` (0 = R1)."""
-        return (self.d_x0, self.d_y0) if i == 0 else (self.d_x, self.d_y)
+        return (self.p.d_x0, self.p.d_y0) if i == 0 else (self.p.d_x, self.p.d_y)
 
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
         self._n = int(n_robots)
@@ -382,27 +396,27 @@ class APFChain(Controller):
             info["dmin"][i] = dmin if n > 1 else 0.0
             grad = (0.0, 0.0)
             if self.avoidance:
-                gx, gy, a = apf_gradient(i, xy, self.r_bar, self.R_bar)
+                gx, gy, a = apf_gradient(i, xy, self.p.r_bar, self.p.R_bar)
                 grad = (gx, gy)
                 info["avoidance"][i] = a
-                inside = dmin < self.R_bar  # Assumption 2: in another robot's region
+                inside = dmin < self.p.R_bar  # Assumption 2: in another robot's region
                 live = (float(pred[0]), float(pred[1]), float(pred[2]))
                 if inside:
-                    if not self._frozen[i] or t - self._refresh[i] >= self.t_u - 1e-9:
+                    if not self._frozen[i] or t - self._refresh[i] >= self.p.t_u - 1e-9:
                         self._held[i], self._refresh[i] = live, t
                     self._frozen[i] = True
                     pred, v_p, w_p = self._held[i], 0.0, 0.0
                 else:
                     self._frozen[i], self._held[i] = False, None
                 info["freeze"][i] = float(inside)
-            v, w, terms = chain_law(pred, poses[i], (dx, dy), v_p, w_p, grad, self.k1, self.k2,
-                                    self.k3)
+            v, w, terms = chain_law(pred, poses[i], (dx, dy), v_p, w_p, grad, self.p.k1, self.p.k2,
+                                    self.p.k3)
             for key, value in terms.items():
                 info[key][i] = value
-            v, fired = minimum_speed(v, self.v_t)
+            v, fired = minimum_speed(v, self.p.v_t)
             info["assumption4"][i] = float(fired)
             r, b = self._geometry(i)
-            v, w, demand = wheel_limited(v, w, r, b, self.wheel_limit)
+            v, w, demand = wheel_limited(v, w, r, b, self.p.wheel_limit)
             info["wheel_demand"][i] = demand
             cmd[i] = v, w
         return ControlOutput(cmd=cmd, target=target, info=info)
@@ -416,22 +430,22 @@ class APFChain(Controller):
     def feasibility(self) -> FeasibilityReport:
         """Assumption 1 (every pair outside R̄ at zero error), R̄ > r̄, k1, k2, k3 > 0, v_t > 0
         and, once reset, t_u larger than the control period."""
-        conds = [Condition.check("R_bar > r_bar", "seed 003 sec. 3 R_bar", self.R_bar, ">",
-                                 self.r_bar, "m")]
+        conds = [Condition.check("R_bar > r_bar", "seed 003 sec. 3 R_bar", self.p.R_bar, ">",
+                                 self.p.r_bar, "m")]
         for k in ("k1", "k2", "k3"):
-            conds.append(Condition.check(f"{k} > 0", f"seed 003 (14) {k}", getattr(self, k), ">",
+            conds.append(Condition.check(f"{k} > 0", f"seed 003 (14) {k}", getattr(self.p, k), ">",
                                          0.0, self.PARAMS[k].unit))
-        conds.append(Condition.check("v_t > 0", "seed 003 Assumption 4", self.v_t, ">", 0.0, "m/s"))
+        conds.append(Condition.check("v_t > 0", "seed 003 Assumption 4", self.p.v_t, ">", 0.0, "m/s"))
         n = self._n if self._n is not None else max(len(self.robots), 2)
         off = self.formation_offsets(n)
         gaps = [float(np.hypot(*(off[i] - off[j]))) for i in range(n) for j in range(i)]
         conds.append(Condition.check(
             "min pair distance at zero error > R_bar", "seed 003 Assumption 1", min(gaps), ">",
-            self.R_bar, f"m; {n} robots, d = ({self.d_x:g}, {self.d_y:g}) m"))
+            self.p.R_bar, f"m; {n} robots, d = ({self.p.d_x:g}, {self.p.d_y:g}) m"))
         if self._n is not None and self._dt > 0:
             conds.append(Condition.check("t_u > control period", "seed 003 Assumption 2 t_u",
-                                         self.t_u, ">", self._dt, "s; 'relatively large'"))
-        title = (f"seed 003 APF chain (k1 = {self.k1:g}, k2 = {self.k2:g}, k3 = {self.k3:g}, "
-                 f"r_bar = {self.r_bar:g} m, R_bar = {self.R_bar:g} m, v_t = {self.v_t:g} m/s, "
-                 f"t_u = {self.t_u:g} s, avoidance {'on' if self.avoidance else 'off'})")
+                                         self.p.t_u, ">", self._dt, "s; 'relatively large'"))
+        title = (f"seed 003 APF chain (k1 = {self.p.k1:g}, k2 = {self.p.k2:g}, k3 = {self.p.k3:g}, "
+                 f"r_bar = {self.p.r_bar:g} m, R_bar = {self.p.R_bar:g} m, v_t = {self.p.v_t:g} m/s, "
+                 f"t_u = {self.p.t_u:g} s, avoidance {'on' if self.avoidance else 'off'})")
         return FeasibilityReport(title, conds)

@@ -166,14 +166,15 @@ import numpy as np
 
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.controllers.base import (
+    ControllerParams,
     ControlOutput,
     LeaderRobots,
     Observation,
-    Param,
     check_chains,
     checked_poses,
     follower_pair,
     leader_motions,
+    param,
 )
 from formation_mj.control.feasibility import Condition, FeasibilityReport
 from formation_mj.errors import ConfigError
@@ -343,6 +344,76 @@ class LossPath:
 _DEG = math.pi / 180.0
 
 
+@dataclass(frozen=True, kw_only=True)
+class FOVParams(ControllerParams):
+    """The parameters of `FOVFollower` (see its docstring)."""
+
+    # Table 3: specifications (2.10)-(2.14)
+    rho_min: float = param(0.6, "m", "lower bound of rho = max{d_min, d_safe}, seed 004 (2.10), "
+                                     "(2.12), (3.1)", high=1e3)
+    rho_max: float = param(2.5, "m", "upper bound of rho = d_max, seed 004 (2.10), (2.13), (3.1)",
+                           high=1e3)
+    alpha_min: float = param(-35.0 * _DEG, "rad", "lower bound of the bearing alpha (field of view), "
+                                                  "seed 004 (2.11), (3.2)", low=-math.pi / 2,
+                             high=0.0, high_inclusive=False)
+    alpha_max: float = param(35.0 * _DEG, "rad", "upper bound of the bearing alpha (field of view), "
+                                                 "seed 004 (2.11), (3.2)", high=math.pi / 2,
+                             high_inclusive=False)
+    rho_d: float = param(1.0, "m", "desired distance rho_d, seed 004 (3.1)", high=1e3)
+    alpha_d: float = param(0.0, "rad", "desired bearing alpha_d, seed 004 (3.2)", low=-math.pi / 2,
+                           high=math.pi / 2, low_inclusive=False, high_inclusive=False)
+    rho_o_safe: float = param(0.3, "m", "safe distance to obstacles rho_o,safe, seed 004 (2.14), "
+                                        "(3.13)", high=1e3)
+    # Table 4: leader tracking
+    u_L_bar: float = param(0.3, "m/s", "bound of the followed robot's speed u_L known to F, seed "
+                                       "004 (2.16), (3.5)-(3.8)", high=100.0)
+    u_F_bar: float = param(0.8, "m/s", "bound of F's speed, seed 004 (2.16), (3.7)", high=100.0)
+    omega_L_bar: float = param(2.0, "rad/s", "bound of the followed robot's yaw rate, seed 004 "
+                                             "(2.16) (not used by the law)", high=100.0)
+    omega_F_bar: float = param(2.0, "rad/s", "bound of F's yaw rate, seed 004 (2.16), (3.8), (3.23), "
+                                             "(3.36)", high=100.0)
+    beta_rho: float = param(10.0, "-", "barrier height beta_rho = B_rho(rho_min) = B_rho(rho_max), "
+                                       "seed 004 (3.1), (3.3)", high=1e6)
+    beta_alpha: float = param(1.0, "-", "barrier height beta_alpha, seed 004 (3.2), (3.4)", high=1e6)
+    k_rho: float = param(0.0068, "m^2/s", "distance gain k_rho, seed 004 (3.5), bound (3.7)",
+                         high=1e3)
+    k_alpha: float = param(0.39, "rad^2/s", "bearing gain k_alpha, seed 004 (3.6), bound (3.8)",
+                           high=1e3)
+    delta_rho: float = param(0.35, "m^2/s", "smoothing delta_rho of the tanh in seed 004 (3.5)",
+                             high=1e3)
+    delta_alpha: float = param(0.1, "m rad/s", "smoothing delta_alpha of the tanh in seed 004 (3.6)",
+                               high=1e3)
+    # Table 5: unknown-obstacle avoidance
+    rho_o_sen: float = param(0.5, "m", "sensitive range rho_o,sen for obstacles (also the camera's "
+                                       "obstacle range), seed 004 (3.13), (3.18)", high=1e3)
+    beta_alpha_o: float = param(1.0, "-", "obstacle barrier height beta_alpha_o, seed 004 (3.19)",
+                                high=1e6)
+    k_alpha_o: float = param(1.0, "rad^2/s", "obstacle bearing gain k_alpha_o, seed 004 (3.21), "
+                                             "bound (3.23)", high=1e3)
+    alpha_od: float = param(120.0 * _DEG, "rad", "critical bearing alpha_od, seed 004 (3.19)",
+                            high=math.pi)
+    u_avoid: float = param(0.3, "m/s", "escape speed u_avoid in R_SB, seed 004 (3.20), bound (3.22)",
+                           high=100.0)
+    # Table 6: leader-loss reaction
+    k1: float = param(1.0, "1/s", "virtual-target progression gain k_1, seed 004 (3.30)", high=1e3)
+    k2: float = param(1.0, "rad/s", "heading gain k_2, seed 004 (3.32), (3.36)", high=1e3)
+    gamma: float = param(1.0, "rad/m", "lateral gain gamma, seed 004 (3.32), (3.36)", high=1e3)
+    u_follow: float = param(0.3, "m/s", "path-following speed u_follow = u_F,p, seed 004 (3.31), "
+                                        "bound (3.35)", high=100.0)
+    theta_delta: float = param(math.pi / 2, "rad", "approach-angle bound theta_delta, seed 004 "
+                                                   "(3.33)",
+                               high=math.pi)
+    beta_delta: float = param(1.0, "1/m", "approach-angle slope beta_delta, seed 004 (3.33) (lost "
+                                          "from Table 6; Tables 10, 14 give 1)", high=1e3)
+    obstacle_memory: float = param(10.0, "s", "how long F remembers the obstacle points it saw "
+                                              "(in its own odometry frame) so that Table 1's "
+                                              "regions behind it exist; 0: only the current "
+                                              "in-view point (not in seed 004, see the docstring)",
+                                   low=0.0, low_inclusive=True, high=1e4)
+    goal_tolerance: float = param(0.05, "m", "F has reached the last detected leader position "
+                                             "within this distance (not in seed 004)", high=10.0)
+
+
 class FOVFollower(LeaderRobots):
     """Seed 004 §3: followers under field-of-view constraints (3.1)-(3.12), multiregional
     avoidance of unknown obstacles (Table 1, (3.13)-(3.23)), leader-loss path following
@@ -352,78 +423,14 @@ class FOVFollower(LeaderRobots):
         pairs: (follower, the robot it follows) per follower, 0-based robot indices.
         motions: {leader robot index: its motion (`formation_mj.control.leaders`)}.
         per_follower: {follower: {parameter: value}} overrides of the non-camera `PARAMS`.
-        **params: the `PARAMS` by name (defaults: seed 004 Study A, Tables 3-6).
+        **params: the `FOVParams` fields by name (defaults: seed 004 Study A, Tables 3-6).
     """
 
     name = "s004_fov"
     equations = "seed 004 (3.1)-(3.36), Tables 1-2"
     needs_camera = True
-    PARAMS = {
-        # Table 3: specifications (2.10)-(2.14)
-        "rho_min": Param(0.6, "m", "lower bound of rho = max{d_min, d_safe}, seed 004 (2.10), "
-                                   "(2.12), (3.1)", high=1e3),
-        "rho_max": Param(2.5, "m", "upper bound of rho = d_max, seed 004 (2.10), (2.13), (3.1)",
-                         high=1e3),
-        "alpha_min": Param(-35.0 * _DEG, "rad", "lower bound of the bearing alpha (field of view), "
-                                                "seed 004 (2.11), (3.2)", low=-math.pi / 2,
-                           high=0.0, high_inclusive=False),
-        "alpha_max": Param(35.0 * _DEG, "rad", "upper bound of the bearing alpha (field of view), "
-                                               "seed 004 (2.11), (3.2)", high=math.pi / 2,
-                           high_inclusive=False),
-        "rho_d": Param(1.0, "m", "desired distance rho_d, seed 004 (3.1)", high=1e3),
-        "alpha_d": Param(0.0, "rad", "desired bearing alpha_d, seed 004 (3.2)", low=-math.pi / 2,
-                         high=math.pi / 2, low_inclusive=False, high_inclusive=False),
-        "rho_o_safe": Param(0.3, "m", "safe distance to obstacles rho_o,safe, seed 004 (2.14), "
-                                      "(3.13)", high=1e3),
-        # Table 4: leader tracking
-        "u_L_bar": Param(0.3, "m/s", "bound of the followed robot's speed u_L known to F, seed "
-                                     "004 (2.16), (3.5)-(3.8)", high=100.0),
-        "u_F_bar": Param(0.8, "m/s", "bound of F's speed, seed 004 (2.16), (3.7)", high=100.0),
-        "omega_L_bar": Param(2.0, "rad/s", "bound of the followed robot's yaw rate, seed 004 "
-                                           "(2.16) (not used by the law)", high=100.0),
-        "omega_F_bar": Param(2.0, "rad/s", "bound of F's yaw rate, seed 004 (2.16), (3.8), (3.23), "
-                                           "(3.36)", high=100.0),
-        "beta_rho": Param(10.0, "-", "barrier height beta_rho = B_rho(rho_min) = B_rho(rho_max), "
-                                     "seed 004 (3.1), (3.3)", high=1e6),
-        "beta_alpha": Param(1.0, "-", "barrier height beta_alpha, seed 004 (3.2), (3.4)", high=1e6),
-        "k_rho": Param(0.0068, "m^2/s", "distance gain k_rho, seed 004 (3.5), bound (3.7)",
-                       high=1e3),
-        "k_alpha": Param(0.39, "rad^2/s", "bearing gain k_alpha, seed 004 (3.6), bound (3.8)",
-                         high=1e3),
-        "delta_rho": Param(0.35, "m^2/s", "smoothing delta_rho of the tanh in seed 004 (3.5)",
-                           high=1e3),
-        "delta_alpha": Param(0.1, "m rad/s", "smoothing delta_alpha of the tanh in seed 004 (3.6)",
-                             high=1e3),
-        # Table 5: unknown-obstacle avoidance
-        "rho_o_sen": Param(0.5, "m", "sensitive range rho_o,sen for obstacles (also the camera's "
-                                     "obstacle range), seed 004 (3.13), (3.18)", high=1e3),
-        "beta_alpha_o": Param(1.0, "-", "obstacle barrier height beta_alpha_o, seed 004 (3.19)",
-                              high=1e6),
-        "k_alpha_o": Param(1.0, "rad^2/s", "obstacle bearing gain k_alpha_o, seed 004 (3.21), "
-                                           "bound (3.23)", high=1e3),
-        "alpha_od": Param(120.0 * _DEG, "rad", "critical bearing alpha_od, seed 004 (3.19)",
-                          high=math.pi),
-        "u_avoid": Param(0.3, "m/s", "escape speed u_avoid in R_SB, seed 004 (3.20), bound (3.22)",
-                         high=100.0),
-        # Table 6: leader-loss reaction
-        "k1": Param(1.0, "1/s", "virtual-target progression gain k_1, seed 004 (3.30)", high=1e3),
-        "k2": Param(1.0, "rad/s", "heading gain k_2, seed 004 (3.32), (3.36)", high=1e3),
-        "gamma": Param(1.0, "rad/m", "lateral gain gamma, seed 004 (3.32), (3.36)", high=1e3),
-        "u_follow": Param(0.3, "m/s", "path-following speed u_follow = u_F,p, seed 004 (3.31), "
-                                      "bound (3.35)", high=100.0),
-        "theta_delta": Param(math.pi / 2, "rad", "approach-angle bound theta_delta, seed 004 "
-                                                 "(3.33)",
-                             high=math.pi),
-        "beta_delta": Param(1.0, "1/m", "approach-angle slope beta_delta, seed 004 (3.33) (lost "
-                                        "from Table 6; Tables 10, 14 give 1)", high=1e3),
-        "obstacle_memory": Param(10.0, "s", "how long F remembers the obstacle points it saw "
-                                            "(in its own odometry frame) so that Table 1's "
-                                            "regions behind it exist; 0: only the current "
-                                            "in-view point (not in seed 004, see the docstring)",
-                                 low=0.0, low_inclusive=True, high=1e4),
-        "goal_tolerance": Param(0.05, "m", "F has reached the last detected leader position "
-                                           "within this distance (not in seed 004)", high=10.0),
-    }
+    params_type = FOVParams
+    p: FOVParams
     TABLE_KEYS = ("leader", "followers")
 
     def __init__(self, pairs: Sequence[tuple[int, int]], motions: Mapping[int, Any],
@@ -480,8 +487,8 @@ class FOVFollower(LeaderRobots):
     def camera_spec(self) -> CameraSpec:
         """The followers' camera from the parameters: ρ_min, ρ_max, α_min, α_max (2.10)-(2.11)
         and the obstacle range ρ_o,sen (3.13)."""
-        return CameraSpec(rho_min=self.rho_min, rho_max=self.rho_max, alpha_min=self.alpha_min,
-                          alpha_max=self.alpha_max, obstacle_range=self.rho_o_sen)
+        return CameraSpec(rho_min=self.p.rho_min, rho_max=self.p.rho_max, alpha_min=self.p.alpha_min,
+                          alpha_max=self.p.alpha_max, obstacle_range=self.p.rho_o_sen)
 
     def leaders_of(self, i: int) -> tuple[int, ...]:
         j = self._leader.get(int(i))
@@ -652,9 +659,9 @@ class FOVFollower(LeaderRobots):
                     f"{who}: sup |u_L| of leader robot {j} <= u_L_bar",
                     "seed 004 (2.16) u_L" + suffix,
                     motion.speed_sup(), "<=", self.follower_params(f)["u_L_bar"], "m/s"))
-        title = (f"seed 004 FOV follower ({len(self.pairs)} follower(s); rho in [{self.rho_min:g}, "
-                 f"{self.rho_max:g}] m, alpha in [{math.degrees(self.alpha_min):.4g}, "
-                 f"{math.degrees(self.alpha_max):.4g}] deg)")
+        title = (f"seed 004 FOV follower ({len(self.pairs)} follower(s); rho in [{self.p.rho_min:g}, "
+                 f"{self.p.rho_max:g}] m, alpha in [{math.degrees(self.p.alpha_min):.4g}, "
+                 f"{math.degrees(self.p.alpha_max):.4g}] deg)")
         return FeasibilityReport(title, conds)
 
 
