@@ -260,6 +260,8 @@ class LeaderRobots(Controller):
     sets ``motions`` in its constructor and computes the followers' rows."""
 
     motions: dict
+    _n: int | None  # the number of robots, once reset
+    _pose0: np.ndarray | None  # their initial poses, once reset with an observation
 
     def _reset_leaders(self, n_robots: int, observation: Observation | None) -> None:
         """Remember the number of robots and their initial poses, from which the leaders'
@@ -272,7 +274,7 @@ class LeaderRobots(Controller):
         """(cmd [N, 2], target [N, 2]) at ``t`` [s] with the leader robots' rows filled —
         cmd (v_r(t) [m/s], ω_r(t) [rad/s]), target their exact position [m] — and every
         other row cmd 0, target where the robot is."""
-        cmd = np.zeros((self._n, 2))
+        cmd = np.zeros((len(poses), 2))  # poses: [N, 3], from checked_poses
         target = poses[:, :2].copy()
         for r, motion in self.motions.items():
             cmd[r] = motion.command(t)

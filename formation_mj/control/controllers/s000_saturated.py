@@ -138,26 +138,27 @@ class SaturatedTracking(Controller):
         """(v_0, ω_0) the leader applies over the step after the last `compute`."""
         return self._leader_cmd
 
-    def _bring_leader_to(self, t: float) -> None:
-        leader = self.leader
+    def _bring_leader_to(self, leader: VirtualLeader, t: float, dt: float) -> None:
         if leader.model == "reference":
             leader.track(t)
             return
         # The leader's command is held over each step (as the robots'); catch up to t.
-        while leader.time + 0.5 * self._dt < t:
-            leader.advance(self._leader_cmd[0], self._leader_cmd[1], self._dt)
+        while leader.time + 0.5 * dt < t:
+            leader.advance(self._leader_cmd[0], self._leader_cmd[1], dt)
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
+        n, dt = len(poses), self._dt  # both set by reset (checked_poses raises before it)
+        assert dt is not None
         t = float(observation.t)
         lead = self._lead
-        m = self._n + lead
+        m = n + lead
         pos = np.empty((m, 2))
         heading = np.empty(m)
         targets = np.empty((m, 2))
         ref = self.reference.position(t)
-        if self.leader is not None:
-            self._bring_leader_to(t)
+        if self.leader is not None and self.formation is not None:  # a leader iff a formation
+            self._bring_leader_to(self.leader, t, dt)
             lp = self.leader.pose
             if lead:
                 pos[0] = lp[:2]
@@ -174,7 +175,7 @@ class SaturatedTracking(Controller):
         dist = np.hypot(ex, ey)  # D_i
         bearing = np.arctan2(ey, ex)
         defined = dist > _D_MIN
-        if self._prev_theta is None:
+        if self._prev_theta is None or self._prev_theta_d is None:  # (set together)
             theta = heading.copy()
             theta_d = np.where(defined, theta + wrap_angle(bearing - theta), theta)
             theta_d_dot = np.zeros(m)  # θ_d(−τ) := θ_d(0)
@@ -182,7 +183,7 @@ class SaturatedTracking(Controller):
             theta = self._prev_theta + wrap_angle(heading - self._prev_theta)
             prev = self._prev_theta_d
             theta_d = np.where(defined, prev + wrap_angle(bearing - prev), prev)  # seed 000 (2)
-            theta_d_dot = (theta_d - prev) / self._dt  # seed 000 (6)
+            theta_d_dot = (theta_d - prev) / dt  # seed 000 (6)
         self._prev_theta, self._prev_theta_d = theta, theta_d
 
         e_theta = theta_d - theta
@@ -193,7 +194,7 @@ class SaturatedTracking(Controller):
 
         if lead:
             self._leader_cmd = (float(v[0]), float(omega[0]))
-        cmd = np.empty((self._n, 2))
+        cmd = np.empty((n, 2))
         cmd[:, 0] = v[lead:]
         cmd[:, 1] = omega[lead:]
         info = {

@@ -140,7 +140,10 @@ class CascadeFormation(Controller):
                 raise ConfigError(f"{field}.offsets[{i}]", f"expected [dx, dy] [m], got {row!r}")
             offsets.append([check_number(f"{field}.offsets[{i}][{k}]", v, -1e4, 1e4)
                             for k, v in enumerate(row)])
-        return cls(leader.motion, leader.pose0, offsets, robots, **params)
+        motion, pose0 = leader.motion, leader.pose0
+        # no smooth kinds and pose="required": make_leader gave a LeaderMotion and its pose
+        assert isinstance(motion, LeaderMotion) and pose0 is not None
+        return cls(motion, pose0, offsets, robots, **params)
 
     # --- Controller interface --------------------------------------------------------
     def reset(self, n_robots: int, dt: float, observation: Observation | None = None) -> None:
@@ -164,7 +167,7 @@ class CascadeFormation(Controller):
         x_e = c * dx + s * dy  # seed 001 (4.5)
         y_e = -s * dx + c * dy
         phi_e = wrap_angle(phr - poses[:, 2])
-        cmd = np.empty((self._n, 2))
+        cmd = np.empty((len(poses), 2))
         cmd[:, 0] = v_r + self.p.c2 * x_e  # seed 001 (4.3)
         cmd[:, 1] = w_r + self.p.c1 * phi_e
         info = {"x_e": x_e, "y_e": y_e, "phi_e": phi_e, "e_norm": np.hypot(x_e, y_e)}

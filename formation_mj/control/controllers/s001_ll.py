@@ -173,8 +173,8 @@ class LLFormation(LeaderRobots):
         self.motions = dict(motions)
         self.robots = list(robots)
         self._set_params(params)
-        self._n: int | None = None
-        self._pose0: np.ndarray | None = None
+        self._n = None
+        self._pose0 = None
 
     @classmethod
     def build(cls, table, params, reference, formation, robots, field) -> LLFormation:
@@ -218,7 +218,7 @@ class LLFormation(LeaderRobots):
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
-        n, c, f = self._n, self.p.c, self.follower
+        n, c, f = len(poses), self.p.c, self.follower
         cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l13", "l23", "e_l13", "e_l23", "sin_g12")}
         k1, k2 = (np.asarray(observation.known(f, j), dtype=float) for j in self.leaders)

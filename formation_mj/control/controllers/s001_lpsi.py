@@ -82,6 +82,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -184,17 +185,18 @@ class LPsiFormation(LeaderRobots):
         self.robots = list(robots)
         self._set_params(params)
         self._leader = {f: j for f, j, _, _ in self.pairs}
-        self._n: int | None = None
-        self._pose0: np.ndarray | None = None
+        self._n = None
+        self._pose0 = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> LPsiFormation:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         n = len(robots)
         raw = table.get("pairs")
         if not isinstance(raw, list) or not raw or not all(isinstance(p, dict) for p in raw):
             raise ConfigError(f"{field}.pairs", "expected a non-empty array of tables {follower, "
                                                 "leader, l_d, psi_d_deg (or psi_d)}")
-        pairs, followers = [], {}
+        pairs: list[tuple[int, int, float, float]] = []
+        followers: dict[int, int] = {}
         for k, p in enumerate(raw):
             where = f"{field}.pairs[{k}]"
             check_keys(where, p, PAIR_KEYS)
@@ -234,7 +236,7 @@ class LPsiFormation(LeaderRobots):
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
-        n, c = self._n, self.p.c
+        n, c = len(poses), self.p.c
         cmd, target = self._leader_rows(float(observation.t), poses)  # leaders: (v_r(t), ω_r(t))
         info = {k: np.zeros(n) for k in ("l", "psi", "e_l", "e_psi", "gamma")}
         for f, j, l_d, psi_d in self.pairs:

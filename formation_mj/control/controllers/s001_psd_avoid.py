@@ -138,6 +138,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -251,13 +252,13 @@ class PSDAvoidance(LPsiFormation):
         problem = _crit_problem(self.params())
         if problem:
             raise ValueError(problem[1])
-        self.initial = [tuple(p) for p in self.pairs]  # (f, j, l^d_0, ψ^d_0)
+        self.initial = list(self.pairs)  # (f, j, l^d_0, ψ^d_0)
         self._period = 0.0
         self._l_d: dict[int, float] = {}
         self._psi_d: dict[int, float] = {}
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> PSDAvoidance:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         problem = _crit_problem(params)
         if problem:
             raise ConfigError(f"{field}.{problem[0]}", problem[1])

@@ -264,8 +264,8 @@ def make_virtual_leader(table: Any, field: str = "controller.leader") -> Virtual
     kind = check_choice(f"{field}.kind", table.get("kind"), LEADER_KINDS)
     if kind == "ellipse":
         check_keys(field, table, ("kind", "A", "B", "omega", "center"))
-        out = {k: check_number(f"{field}.{k}", table.get(k), 0.0, 1e3, low_inclusive=False)
-               for k in ("A", "B")}
+        out: dict[str, Any] = {k: check_number(f"{field}.{k}", table.get(k), 0.0, 1e3,
+                                               low_inclusive=False) for k in ("A", "B")}
         out["omega"] = check_number(f"{field}.omega", table.get("omega"), -100.0, 100.0)
         if out["omega"] == 0.0:
             raise ConfigError(f"{field}.omega", "must not be 0 (R0 would not move)")
@@ -377,7 +377,7 @@ class APFChain(Controller):
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
-        n, t = self._n, float(observation.t)
+        n, t = len(poses), float(observation.t)
         cmd = np.zeros((n, 2))
         target = np.zeros((n, 2))
         info = {k: np.zeros(n) for k in INFO_KEYS}
@@ -405,7 +405,9 @@ class APFChain(Controller):
                     if not self._frozen[i] or t - self._refresh[i] >= self.p.t_u - 1e-9:
                         self._held[i], self._refresh[i] = live, t
                     self._frozen[i] = True
-                    pred, v_p, w_p = self._held[i], 0.0, 0.0
+                    held = self._held[i]
+                    assert held is not None  # set when the freeze began
+                    pred, v_p, w_p = held, 0.0, 0.0
                 else:
                     self._frozen[i], self._held[i] = False, None
                 info["freeze"][i] = float(inside)

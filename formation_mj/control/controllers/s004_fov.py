@@ -319,7 +319,7 @@ class LossPath:
         """ᵀθ_V [rad]: the direction of the straight path."""
         return math.atan2(self.goal_y, self.goal_x)
 
-    def in_T(self, pose: Sequence[float]) -> tuple[float, float, float]:
+    def in_T(self, pose: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
         """(ᵀx_F, ᵀy_F, ᵀθ_F) of F's measured world pose (3.25)."""
         dx, dy = pose[0] - self.x_T, pose[1] - self.y_T
         c, s = math.cos(self.theta_T), math.sin(self.theta_T)
@@ -330,7 +330,7 @@ class LossPath:
         return (self.x_T + c * self.goal_x - s * self.goal_y,
                 self.y_T + s * self.goal_x + c * self.goal_y)
 
-    def errors(self, pose: Sequence[float]) -> tuple[float, float, float]:
+    def errors(self, pose: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
         """(ᵛx_F, ᵛy_F [m], ᵛθ_F [rad, wrapped]) of (3.27), (3.29)."""
         tx, ty, tth = self.in_T(pose)
         psi = self.psi
@@ -448,7 +448,7 @@ class FOVFollower(LeaderRobots):
                 raise TypeError(f"per-follower parameter(s) {bad} not allowed (camera parameters "
                                 f"are common: {', '.join(CAMERA_KEYS)})")
         self.per_follower = per_follower
-        self._n: int | None = None
+        self._n = None
         self._pose0 = None
 
     # --- building ---------------------------------------------------------------------
@@ -464,7 +464,8 @@ class FOVFollower(LeaderRobots):
                 raise ConfigError(f"{field}.followers", "expected a non-empty array of tables "
                                                         "{follower, leader, ...parameters}")
             allowed = FOLLOWER_KEYS + tuple(k for k in cls.PARAMS if k not in CAMERA_KEYS)
-            pairs, seen = [], {}
+            pairs = []
+            seen: dict[int, int] = {}  # follower -> the robot it follows
             for k, p in enumerate(raw):
                 where = f"{field}.followers[{k}]"
                 check_keys(where, p, allowed)
@@ -511,20 +512,22 @@ class FOVFollower(LeaderRobots):
         self._path: dict[int, LossPath | None] = {f: None for f, _ in self.pairs}
         self._was_visible = {f: False for f, _ in self.pairs}
         self._memory: dict[int, list[tuple[float, float, float]]] = {f: [] for f, _ in self.pairs}
-        self.losses = {f: [] for f, _ in self.pairs}      # times [s] at which L was lost
-        self.regains = {f: [] for f, _ in self.pairs}     # times [s] at which L was found again
+        self.losses: dict[int, list[float]] = {f: [] for f, _ in self.pairs}   # times [s] L was lost
+        self.regains: dict[int, list[float]] = {f: [] for f, _ in self.pairs}  # ... found again
 
     def compute(self, observation: Observation) -> ControlOutput:
         poses = checked_poses(observation, self._n)
         t = float(observation.t)
         cmd, target = self._leader_rows(t, poses)
-        info = {k: np.zeros(self._n) for k in INFO_KEYS}
+        info = {k: np.zeros(len(poses)) for k in INFO_KEYS}
         info["mode"][:] = IDLE
         cam = observation.extras.get("camera")
-        if cam is None and self.pairs:
-            raise RuntimeError("s004_fov needs observation.extras['camera'] (the runner passes it "
-                               "to controllers with needs_camera)")
-        targets = cam.get("target") if cam is not None else None
+        if cam is None:
+            if self.pairs:
+                raise RuntimeError("s004_fov needs observation.extras['camera'] (the runner passes "
+                                   "it to controllers with needs_camera)")
+            cam = {}
+        targets = cam.get("target")
         for f, j in self.pairs:
             if targets is not None and int(targets[f]) != j:
                 raise ValueError(f"robot {f}'s camera watches robot {int(targets[f])}, but it "
@@ -584,11 +587,11 @@ class FOVFollower(LeaderRobots):
             self._was_visible[f] = False
             rho, alpha = self._last[f][:2] if f in self._last else (0.0, 0.0)
             path = self._path[f]
-            recovering = path is not None and not path.reached
-            if recovering:
+            recovering = False
+            if path is not None and not path.reached:
                 u_b, w_b = self._path_step(path, pose, p)
                 recovering = not path.reached
-            if not recovering:
+            if path is None or not recovering:
                 u_b, w_b, base_mode = 0.0, 0.0, STOPPED
                 target = (x, y)
             else:
@@ -597,9 +600,10 @@ class FOVFollower(LeaderRobots):
         u, w = switch(region, u_b, w_b, alpha_o, p)
         mode = AVOIDING if region in (R_TF, R_SF, R_SB) else base_mode
         uc, wc, sat = saturate(u, w, p)
+        current = self._path[f]
         rec.update(rho=rho, alpha=alpha, mode=float(mode), recovering=float(recovering),
                    u_law=u, omega_law=w, saturated=float(sat), cmd=(uc, wc), target=target,
-                   path_l=self._path[f].l if self._path[f] is not None else 0.0)
+                   path_l=current.l if current is not None else 0.0)
         if f in self._last:
             rec["B_rho"] = barrier(rho, p["rho_d"], p["rho_min"], p["rho_max"], p["beta_rho"])
             rec["B_alpha"] = barrier(alpha, p["alpha_d"], p["alpha_min"], p["alpha_max"],
