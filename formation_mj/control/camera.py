@@ -200,8 +200,8 @@ class Camera:
         rho = np.where(visible, np.maximum(rho + noise_rho, 0.0), math.nan)  # a range is >= 0
         alpha = np.where(visible, wrap_angle(alpha + noise_alpha), math.nan)
         distance, bearing = np.full(n, math.inf), np.full(n, math.nan)
-        for i in range(n):
-            distance[i], bearing[i] = sim.nearest_obstacle(i, spec.alpha_min, spec.alpha_max,
+        for k in range(n):
+            distance[k], bearing[k] = sim.nearest_obstacle(k, spec.alpha_min, spec.alpha_max,
                                                            spec.obstacle_range)
         return {"target": self.targets.copy(), "visible": visible, "rho": rho, "alpha": alpha,
                 "obstacle_seen": np.isfinite(distance), "obstacle_distance": distance,

@@ -197,7 +197,7 @@ class LeaderMotion:
         return min(level, tail.omega * tail.omega * window)
 
     # --- pose ---------------------------------------------------------------------------
-    def pose(self, t: float, pose0: Sequence[float]) -> np.ndarray:
+    def pose(self, t: float, pose0: Sequence[float] | np.ndarray) -> np.ndarray:
         """Exact (x, y, φ) at time ``t`` ≥ 0 [s] from ``pose0`` at t = 0 (φ not wrapped)."""
         t = float(t)
         pose = np.asarray(pose0, dtype=float).copy()
@@ -208,7 +208,7 @@ class LeaderMotion:
             pose = integrate_unicycle(pose, s.v, s.omega, h)
         return pose
 
-    def poses(self, ts, pose0: Sequence[float]) -> np.ndarray:
+    def poses(self, ts, pose0: Sequence[float] | np.ndarray) -> np.ndarray:
         """[len(ts), 3] poses at the times ``ts`` (each exact)."""
         return np.array([self.pose(t, pose0) for t in np.ravel(ts)])
 
@@ -256,7 +256,7 @@ class SmoothTurnMotion:
     def omega_sup(self) -> float:
         return abs(self.amplitude) + abs(self.bias)
 
-    def pose(self, t: float, pose0: Sequence[float]) -> np.ndarray:
+    def pose(self, t: float, pose0: Sequence[float] | np.ndarray) -> np.ndarray:
         """(x, y, φ) at ``t`` ≥ 0 [s] from ``pose0`` at t = 0 (φ not wrapped)."""
         t = float(t)
         x0, y0, phi0 = (float(c) for c in pose0)
@@ -273,7 +273,7 @@ class SmoothTurnMotion:
                          y0 + self.v * float(np.sum(w * np.sin(phi))),
                          float(self.heading(t, phi0))])
 
-    def poses(self, ts, pose0: Sequence[float]) -> np.ndarray:
+    def poses(self, ts, pose0: Sequence[float] | np.ndarray) -> np.ndarray:
         return np.array([self.pose(t, pose0) for t in np.ravel(ts)])
 
     def as_dict(self) -> dict[str, Any]:
@@ -296,7 +296,7 @@ class VirtualRobot:
     """A virtual robot driven by a `LeaderMotion` from ``pose0``; ``advance(h)`` integrates
     exactly over [t, t + h], splitting at the motion's breakpoints."""
 
-    def __init__(self, motion: LeaderMotion, pose0: Sequence[float]):
+    def __init__(self, motion: LeaderMotion, pose0: Sequence[float] | np.ndarray):
         self.motion = motion
         self.pose0 = np.asarray(pose0, dtype=float).copy()
         self.reset()
@@ -329,7 +329,8 @@ def _number(field: str, table: Mapping[str, Any], key: str, default=None, low=-_
 def _pose(field: str, value: Any) -> tuple[float, float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
         raise ConfigError(field, f"expected [x, y, phi] (m, m, rad), got {value!r}")
-    return tuple(check_number(f"{field}[{i}]", v, -1e6, 1e6) for i, v in enumerate(value))
+    x, y, phi = (check_number(f"{field}[{i}]", v, -1e6, 1e6) for i, v in enumerate(value))
+    return x, y, phi
 
 
 def make_leader(table: Mapping[str, Any], field: str = "leader", pose: str = "forbidden",
