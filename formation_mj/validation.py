@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from formation_mj.errors import ConfigError
@@ -37,7 +37,7 @@ def check_choice(field: str, value: Any, choices: Iterable[str]) -> str:
     return value
 
 
-def check_keys(field: str, table: dict, allowed: Iterable[str]) -> None:
+def check_keys(field: str, table: Mapping[str, Any], allowed: Iterable[str]) -> None:
     """Raise if ``table`` has a key outside ``allowed`` (a typo must fail loudly)."""
     allowed = set(allowed)
     for key in table:
