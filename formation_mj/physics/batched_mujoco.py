@@ -35,6 +35,7 @@ from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
 from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_end, ramp_start, robots_may_touch
+from formation_mj.physics.simulator import CommandMode
 
 
 class ThreadedMujocoBatch(SimulatorBatch):
@@ -44,6 +45,9 @@ class ThreadedMujocoBatch(SimulatorBatch):
         simulators: the copies (same robots, control step, and the in-physics speed loop).
         threads: worker threads for the physics (1: the calling thread steps every copy).
     """
+
+    # every copy is checked to be a MujocoSimulator in __init__ (list is invariant: an ignore)
+    sims: list[MujocoSimulator]  # type: ignore[assignment]
 
     def __init__(self, simulators: Sequence[MujocoSimulator], threads: int = 1):
         super().__init__(simulators)
@@ -61,8 +65,9 @@ class ThreadedMujocoBatch(SimulatorBatch):
         # (qpos [B, nq], qvel [B, nv]) of every copy, stacked once after a step for all the
         # readers; a copy's data written directly (not through step/reset) is seen at the
         # next step
-        self._state = None
-        self._buffers = None  # (qpos, qvel) arrays the workers fill during a step
+        self._state: tuple[np.ndarray, np.ndarray] | None = None
+        # (qpos, qvel) arrays the workers fill during a step
+        self._buffers: tuple[np.ndarray, np.ndarray] | None = None
         self._constants = None  # (the copies' conditions, their gains and monitor intervals)
         # every copy has the same model structure: one set of indices serves all
         self._pos_idx, self._quat_idx = first._pos_idx, first._quat_idx
@@ -87,6 +92,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         right after its step, while they are still in the cache (stacking them afterwards,
         once the other copies' physics has run, read them cold)."""
         nstep = self.nstep
+        assert self._buffers is not None  # set by step before it steps the shares
         qpos, qvel = self._buffers
         for b, sim in share:
             data = sim.data
@@ -122,7 +128,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         return diverged
 
     def _begin(self, moving: Sequence[MujocoSimulator], chosen: np.ndarray, commands: np.ndarray,
-               mode: str) -> None:
+               mode: CommandMode) -> None:
         """``begin_step`` of every moving copy. Wheel-speed commands on copies whose
         controller is in speed mode take the batched path: the wheel references and
         `ramp_start` computed once over [k, N, 2] (the same operations as each copy's own

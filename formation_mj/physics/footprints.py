@@ -15,11 +15,19 @@ from formation_mj.physics.robots import RobotSpec
 from formation_mj.physics.world import Collisions, Obstacle
 
 
+def _outline(obstacle: Obstacle) -> np.ndarray:
+    """The footprint of a box, wall or polygon (`Obstacle.outline`, None only for a cylinder)."""
+    outline = obstacle.outline()
+    if outline is None:
+        raise ValueError(f"a {obstacle.kind} has no outline")
+    return outline
+
+
 def disc_obstacle_gap(x: float, y: float, radius: float, obstacle: Obstacle) -> float:
     """Distance [m] between a disc (centre (x, y), ``radius``) and an obstacle's footprint;
     negative when they overlap (then only its sign is meaningful for rectangles)."""
     if obstacle.kind == "polygon":
-        return disc_polygon_gap(x, y, radius, obstacle.outline())
+        return disc_polygon_gap(x, y, radius, _outline(obstacle))
     dx, dy = x - obstacle.x, y - obstacle.y
     if obstacle.kind == "cylinder":
         return math.hypot(dx, dy) - obstacle.size[0] - radius
@@ -62,7 +70,7 @@ class Footprints:
         # polygons: every edge a→b of every outline, with the polygon it belongs to, so that
         # all robots meet all edges in one vectorised pass
         polygons = [k for k, o in enumerate(self.obstacles) if o.kind == "polygon"]
-        outlines = [self.obstacles[k].outline() for k in polygons]
+        outlines = [_outline(self.obstacles[k]) for k in polygons]
         self._poly_index = np.array(polygons, dtype=int)
         self._edge_a = np.concatenate(outlines) if outlines else np.zeros((0, 2))
         self._edge_b = np.concatenate([np.roll(o, -1, axis=0) for o in outlines]) \
@@ -76,7 +84,7 @@ class Footprints:
         xy = np.asarray(poses, dtype=float)[:, :2]
         offset = xy[:, None] - xy[None]
         overlap = np.einsum("ijk,ijk->ij", offset, offset) < self._touch_squared
-        robot_pairs = ()
+        robot_pairs: tuple[tuple[int, int], ...] = ()
         if overlap.any():
             robot_pairs = tuple((int(a), int(b)) for a, b in zip(*np.nonzero(overlap)))
         if not self.obstacles:

@@ -126,8 +126,10 @@ class StateMonitor:
         self._root_qpos = np.asarray(root_qpos, dtype=int)
         self._root_dof = np.asarray(root_dof, dtype=int)
         self._wheel_dof = np.asarray(wheel_dof, dtype=int)
-        self._payload = None if payload_qpos is None else (int(payload_qpos), int(payload_dof),
-                                                           float(payload_start_height))
+        self._payload: tuple[int, int, float] | None = None
+        if payload_qpos is not None:
+            assert payload_dof is not None and payload_start_height is not None  # given together
+            self._payload = (int(payload_qpos), int(payload_dof), float(payload_start_height))
         self._radius = np.array([r.wheel_radius for r in self.robots])
         self.set_conditions(conditions)
 

@@ -51,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -417,7 +418,9 @@ class MujocoSimulator(Simulator):
         quats[:, 0], quats[:, 3] = np.cos(half), np.sin(half)
         qpos[self._quat_idx] = quats
         if self._payload_qpos is not None:
-            carriers = list(self.scene.payload.carriers or range(self.n_robots))
+            payload = self.scene.payload
+            assert payload is not None  # a payload joint comes from the scene's payload
+            carriers = list(payload.carriers or range(self.n_robots))
             qpos[self._payload_qpos:self._payload_qpos + 2] = poses[carriers, :2].mean(axis=0)
 
     def apply_conditions(self, conditions: Conditions) -> None:
@@ -590,7 +593,7 @@ class MujocoSimulator(Simulator):
         start, clamped, beyond = ramp_start(reference, *self._ramp_inputs())
         self._write_ramp(reference, start, bool(clamped), beyond)
 
-    def _ramp_inputs(self) -> tuple[np.ndarray, ...]:
+    def _ramp_inputs(self) -> tuple[Any, ...]:
         """The state and gains `ramp_start` takes after the reference, in its order (a batch
         stepper stacks them over its copies)."""
         return (self._qpos[self._wheel_qpos], self._qvel[self._wheel_dof], self._act[self._slew_act],
@@ -606,7 +609,7 @@ class MujocoSimulator(Simulator):
         if clamped:
             self._act[self._slew_act] = start
             self._saturated |= beyond
-        if end is None:
+        if end is None or slew is None:  # (given together)
             end, slew = ramp_end(reference, start, self.control_dt)
         ctrl = self._ctrl_all
         ctrl[self._ctrl] = end

@@ -138,7 +138,7 @@ def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
     """Ear clipping of a simple counter-clockwise polygon: n − 2 triangles (vertex indices,
     counter-clockwise)."""
     remaining = list(range(len(poly)))
-    triangles = []
+    triangles: list[tuple[int, int, int]] = []
     while len(remaining) > 3:
         m = len(remaining)
         for k in range(m):
@@ -153,7 +153,8 @@ def triangulate(poly: np.ndarray) -> list[tuple[int, int, int]]:
             break
         else:  # cannot happen for a simple polygon (two-ears theorem); rounding guard
             raise ValueError("ear clipping found no ear: the polygon is not simple")
-    triangles.append(tuple(remaining))
+    i, j, l = remaining  # the last three
+    triangles.append((i, j, l))
     return triangles
 
 

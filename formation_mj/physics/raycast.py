@@ -104,7 +104,9 @@ class ObstacleShapes:
     not included (they neither block a line of sight nor count as obstacles)."""
 
     def __init__(self, obstacles: Sequence[Obstacle]):
-        a, b, owner = [], [], []
+        a: list[np.ndarray] = []
+        b: list[np.ndarray] = []
+        owner: list[np.ndarray] = []
         circles = []
         for obstacle in obstacles:
             outline = obstacle.outline()
@@ -245,14 +247,14 @@ class ObstacleShapes:
                     on_bound.append(np.ones(len(r), dtype=bool))
         if not dist:
             return math.inf, math.nan
-        dist, bearing, on_bound = np.concatenate(dist), np.concatenate(bearing), np.concatenate(on_bound)
+        d, brg, edge = np.concatenate(dist), np.concatenate(bearing), np.concatenate(on_bound)
         if full:
-            inside = np.ones(len(dist), dtype=bool)
+            inside = np.ones(len(d), dtype=bool)
         else:
-            offset = np.mod(bearing - bearing_min + _BEARING_TOLERANCE, TWO_PI)
-            inside = on_bound | (offset <= width + 2.0 * _BEARING_TOLERANCE)
-        ok = inside & (dist <= max_range)
+            offset = np.mod(brg - bearing_min + _BEARING_TOLERANCE, TWO_PI)
+            inside = edge | (offset <= width + 2.0 * _BEARING_TOLERANCE)
+        ok = inside & (d <= max_range)
         if not ok.any():
             return math.inf, math.nan
-        k = int(np.flatnonzero(ok)[np.argmin(dist[ok])])
-        return float(dist[k]), float(wrap_angle(float(bearing[k])))
+        k = int(np.flatnonzero(ok)[np.argmin(d[ok])])
+        return float(d[k]), float(wrap_angle(float(brg[k])))

@@ -52,6 +52,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import imageio_ffmpeg
 import mujoco
@@ -140,7 +141,8 @@ def overview_view(points, width: int, height: int, fovy: float = 45.0, *,
     tan_x = tan_y * width / height
     need = np.maximum(np.abs(q @ right) / tan_x, np.abs(q @ up) / tan_y) - q @ forward
     distance = max(float(need.max()) * margin, 0.5)
-    return CameraView(tuple(float(c) for c in centre), distance, azimuth, elevation)
+    cx, cy, cz = (float(c) for c in centre)
+    return CameraView((cx, cy, cz), distance, azimuth, elevation)
 
 
 def _rgba(rgba) -> np.ndarray:
@@ -305,7 +307,8 @@ class FrameRenderer:
         self.sim = sim
         model = getattr(sim, "model", None)
         if model is not None:
-            self.model, self.data, self._pose_robots = model, sim.data, False
+            # a simulator with a MuJoCo model has its data (MujocoSimulator)
+            self.model, self.data, self._pose_robots = model, sim.data, False  # type: ignore[attr-defined]
         else:
             scene = build_scene(sim.placements, sim.conditions, obstacles=getattr(sim, "obstacles", ()))
             self.model = scene.model
@@ -446,6 +449,9 @@ class _CloseOrDiscard:
     """As a context manager: ``close()`` (the video kept) when the block ends normally,
     ``discard()`` (nothing left behind) when it raises."""
 
+    close: Callable[[], Any]  # the subclass's
+    discard: Callable[[], Any]
+
     def __enter__(self):
         return self
 
@@ -487,7 +493,8 @@ class Mp4Writer(_CloseOrDiscard):
         self.size = (int(size[0]), int(size[1]))
         self.fps = fps
         self.frames = 0
-        self._ffmpeg = None  # started by the first frame: an empty video never runs ffmpeg
+        # started by the first frame: an empty video never runs ffmpeg (imageio-ffmpeg's writer)
+        self._ffmpeg: Any = None
         self._encoder: _EncoderThread | None = None
         self._encoding = dict(preset=preset, crf=crf, pix_fmt=pix_fmt, pipelined=pipelined)
         self._open = True
@@ -647,7 +654,10 @@ class VideoWriter(_CloseOrDiscard):
             return self.frames
         self._open = False
         try:
-            return self._mp4.close() if close else (self._mp4.discard() or 0)
+            if close:
+                return self._mp4.close()
+            self._mp4.discard()
+            return 0
         finally:
             self._frame_renderer.close()
 
