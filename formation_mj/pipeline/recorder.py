@@ -27,11 +27,11 @@ CHUNK_ROWS = 4096
 COLLISION_MERGE_GAP = 0.5  # s; a contact broken off for less counts as the same collision
 
 
-def read_state(sim) -> dict[str, np.ndarray]:
+def read_state(sim) -> dict[str, Any]:
     """The simulator at t_k, before the step: ``pose`` [N,3] (x, y, θ), ``vel`` [N,2]
     (v, ω), ``wheel_speed`` [N,2] rad/s and, when the backend simulates a payload,
     ``payload_pose`` [7], ``payload_tilt`` rad, ``payload_contact`` [N] N."""
-    state = {"pose": np.array(sim.robot_poses(), dtype=float),
+    state: dict[str, Any] = {"pose": np.array(sim.robot_poses(), dtype=float),
              "vel": np.array(sim.body_velocities(), dtype=float),
              "wheel_speed": np.array(sim.wheel_speeds(), dtype=float)}
     box = sim.payload_pose()
@@ -136,12 +136,12 @@ class CollisionLog:
         now = ({("robots", i, j) for i, j in collisions.robots}
                | {("obstacle", i, k) for i, k in collisions.obstacles})
         for key in now - self._open.keys():
-            t0, t1 = self._ended.pop(key, (None, None))
-            if t0 is not None and t - t1 <= self.merge_gap:
-                self._open[key] = t0  # the same collision, after a short break
+            ended = self._ended.pop(key, None)  # its last (t0, t1)
+            if ended is not None and t - ended[1] <= self.merge_gap:
+                self._open[key] = ended[0]  # the same collision, after a short break
             else:
-                if t0 is not None:
-                    self._closed.append((key, t0, t1))
+                if ended is not None:
+                    self._closed.append((key, ended[0], ended[1]))
                 self._open[key] = t
         for key in self._open.keys() - now:
             self._ended[key] = (self._open.pop(key), t)
