@@ -150,10 +150,11 @@ def available_memory() -> int:
 
 
 def _size(n_bytes: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
-        if n_bytes < 1000 or unit == "PB":
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n_bytes < 1000:
             return f"{n_bytes:.3g} {unit}"
         n_bytes /= 1000
+    return f"{n_bytes:.3g} PB"
 
 
 def check_memory(scenario: Scenario, backend: str) -> int:
@@ -447,7 +448,8 @@ def _metrics(setup: _Setup, records, length: int, outcome: _Outcome,
     from formation_mj.pipeline.metrics import compute_metrics
 
     scenario, report = setup.scenario, setup.report
-    carriers = tuple(scenario.payload.carriers) if "payload_pose" in records else None
+    payload = scenario.payload  # (records have payload_pose only with a payload)
+    carriers = tuple(payload.carriers) if payload is not None and "payload_pose" in records else None
     metrics: dict[str, Any] = compute_metrics(records, carriers=carriers) if length else {}
     sim_time = length * scenario.control_dt
     metrics.update({
@@ -500,12 +502,15 @@ def _write(folder: RunFolder, result: RunResult) -> dict[str, Path]:
     from formation_mj.pipeline.plots import write_plots
 
     scenario, records, staging = result.scenario, result.records, folder.staging
+    assert staging is not None  # the folder is open
     names = []  # an OSError here (a full disk) is run()'s to report
     if len(records.get("t", ())):
-        np.savez_compressed(staging / "trajectory.npz", **records)
+        # (numpy's stub types **arrays as if one could be allow_pickle)
+        np.savez_compressed(staging / "trajectory.npz", **records)  # type: ignore[arg-type]
         names.append("trajectory.npz")
         v_max, omega_max = _limits(scenario)
-        carriers = scenario.payload.carriers if "payload_pose" in records else ()
+        payload = scenario.payload
+        carriers = payload.carriers if payload is not None and "payload_pose" in records else ()
         plots = write_plots(staging / "plots", records,
                             reference_xy=_reference_xy(scenario, float(records["t"][-1])),
                             v_max=v_max, omega_max=omega_max, carriers=carriers,
@@ -629,6 +634,7 @@ def _video(sim, staging: Path | None, video: bool, scenario=None):
     conditions, the time and the mean place error (the loop's notes)."""
     if not video:
         return nullcontext()
+    assert staging is not None  # a video needs an output folder (checked by run)
     from formation_mj.physics.render import LEGEND, Polyline, VideoWriter, conditions_caption
 
     caption, drawn = [], []
