@@ -336,7 +336,7 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
                 # a timeout, so that this thread wakes to run a signal handler: a signal the
                 # kernel handed to the pool's own thread would otherwise wait for a result
                 finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                for future in sorted(finished, key=futures.get):
+                for future in sorted(finished, key=lambda f: futures[f]):
                     done(futures[future], future.result())
         except BaseException:
             for future in futures:
@@ -345,8 +345,10 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
             raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-    _add_gaps(rows)
-    return rows
+    filled = [row for row in rows if row is not None]
+    assert len(filled) == len(rows)  # done() filled every job's row
+    _add_gaps(filled)
+    return filled
 
 
 # --- the files --------------------------------------------------------------------------
@@ -500,8 +502,10 @@ def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path,
                         p.unlink()
         else:
             with RunFolder(path, field="--out") as folder:
+                staging = folder.staging
+                assert staging is not None  # the folder is open
                 for name, text in contents.items():
-                    (folder.staging / name).write_text(text, encoding="utf-8")
+                    (staging / name).write_text(text, encoding="utf-8")
                 folder.commit()
     except OSError as err:
         raise ConfigError("--out", f"{out_dir}: cannot write there "
