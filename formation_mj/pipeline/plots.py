@@ -62,7 +62,9 @@ def _draw_obstacle(ax, obstacle: Obstacle) -> None:
     if obstacle.kind == "cylinder":
         ax.add_patch(Circle((obstacle.x, obstacle.y), obstacle.size[0], **style))
     elif obstacle.kind == "polygon":
-        ax.add_patch(Polygon(obstacle.outline(), closed=True, **style))
+        outline = obstacle.outline()
+        assert outline is not None  # (None only for a cylinder)
+        ax.add_patch(Polygon(outline, closed=True, **style))
     else:
         hx, hy = obstacle.size[0], obstacle.size[1]
         ax.add_patch(Rectangle((obstacle.x - hx, obstacle.y - hy), 2 * hx, 2 * hy,
