@@ -343,7 +343,8 @@ def _payload(value: Any, n_robots: int) -> PayloadSpec:
     check_keys("payload", table, PAYLOAD_KEYS)
     if "size" not in table:
         raise ConfigError("payload.size", "missing required key (full box size [sx, sy, sz] m)")
-    size = _vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    sx, sy, sz = _vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    size = (sx, sy, sz)
     carriers_raw = table.get("carriers", list(range(n_robots)))
     if not isinstance(carriers_raw, list) or not carriers_raw:
         raise ConfigError("payload.carriers", "expected a non-empty array of robot indices")
@@ -379,11 +380,14 @@ def parse_obstacles(value: Any, where: str = "obstacles") -> tuple[Obstacle, ...
             if not isinstance(raw, list):
                 raise ConfigError(f"{field}.vertices", f"expected an array of [x, y] pairs, got "
                                                        f"{_type_name(raw)} {raw!r}")
-            vertices = tuple(_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+            pairs = (_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+            vertices = tuple((p[0], p[1]) for p in pairs)
         elif "vertices" in table:
             raise ConfigError(f"{field}.vertices", f"only kind = \"polygon\" takes vertices; a "
                                                    f"{kind} is given by its size")
-        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw, vertices=vertices)
+        # (check_choice gave one of OBSTACLE_SIZES's kinds, Obstacle's Literal)
+        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw,  # type: ignore[arg-type]
+                            vertices=vertices)
         check_obstacle(field, obstacle)  # a polygon's outline: simple, not degenerate
         _obstacle_extent(field, obstacle)
         obstacles.append(obstacle)
