@@ -3,7 +3,8 @@
 #   make test        same set-up, run the whole test suite
 #   make test-quick  the suite without the physics-heavy tests (-m "not slow")
 #   make bench       run every benchmarks/*.py
-#   make lint        ruff over the whole tree (the rules in pyproject.toml); CI runs it first
+#   make lint        ruff over the whole tree, then mypy over the package (both configured in
+#                    pyproject.toml); CI runs it first
 #   make latest      a second venv (.venv-latest) with the newest releases: what moved, then the quick tests
 
 PYTHON ?= python3
@@ -47,6 +48,7 @@ test-quick: $(RAY_STAMP)
 
 lint: .venv
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 bench: .venv
 	@set -e; for f in benchmarks/*.py; do \
