@@ -20,6 +20,7 @@ import numpy as np
 from formation_mj.envs.presets import PRESETS, ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.physics.conditions import Conditions
+from formation_mj.physics.simulator import CommandMode, Simulator
 from formation_mj.validation import check_choice, check_number
 
 
@@ -277,7 +278,9 @@ class BatchedCommandChannel:
         lost = np.zeros(executed.shape[:2], dtype=bool)
         for b in np.flatnonzero(~self.ideal):
             if active is None or active[b]:
-                executed[b], lost[b] = self.channels[b].send(commands[b])
+                channel = self.channels[b]
+                assert channel is not None  # every copy's is set by its reset
+                executed[b], lost[b] = channel.send(commands[b])
         return executed, lost
 
 
@@ -288,8 +291,8 @@ class EnvRenderer:
 
     def __init__(self, mode: str | None, width: int = 640, height: int = 480):
         self.mode, self.width, self.height = mode, width, height
-        self._frames = None
-        self._viewer = None
+        self._frames: Any = None  # a FrameRenderer, made on the first rgb_array frame
+        self._viewer: Any = None  # MuJoCo's passive viewer
 
     def render(self, sim) -> np.ndarray | None:
         if self.mode is None:
@@ -378,6 +381,10 @@ class FormationEnvBase:
       window) is not copied: the copy opens its own when it first renders.
     """
 
+    # set by the subclass's __init__ (see above)
+    sim: Simulator
+    limits: np.ndarray
+
     NAME: str = ""
     ARGUMENTS: Sequence[Argument] = ()
 
@@ -404,13 +411,15 @@ class FormationEnvBase:
         self.t, self.steps = 0.0, 0
         self.diverged = None
 
-    def _step_physics(self, raw: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step_physics(self, raw: np.ndarray, mode: CommandMode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control step of actions ``raw`` [N, 2]: refused if not finite, clipped to
         [-1, 1], scaled by ``limits``, sent through the channel and held by the simulator.
         Returns the clipped actions, how many elements each row had clipped, and which
         robots lost their packet. A divergence is caught into ``self.diverged``."""
         check_finite(raw, self.NAME)
         clipped, n_clipped = clip_unit(raw)
+        if self.channel is None:
+            raise RuntimeError(f"{self.NAME}: step() before reset(); call reset() first")
         executed, lost = self.channel.send(clipped * self.limits)
         try:
             self.sim.step(executed, mode)
