@@ -23,6 +23,7 @@ import queue
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import imageio_ffmpeg
 import numpy as np
@@ -112,6 +113,9 @@ class _CloseOrDiscard:
     """As a context manager: ``close()`` (the video kept) when the block ends normally,
     ``discard()`` (nothing left behind) when it raises."""
 
+    close: Callable[[], Any]  # the subclass's
+    discard: Callable[[], Any]
+
     def __enter__(self):
         return self
 
@@ -153,7 +157,8 @@ class Mp4Writer(_CloseOrDiscard):
         self.size = (int(size[0]), int(size[1]))
         self.fps = fps
         self.frames = 0
-        self._ffmpeg = None  # started by the first frame: an empty video never runs ffmpeg
+        # started by the first frame: an empty video never runs ffmpeg (imageio-ffmpeg's writer)
+        self._ffmpeg: Any = None
         self._encoder: _EncoderThread | None = None
         self._encoding = dict(preset=preset, crf=crf, pix_fmt=pix_fmt, pipelined=pipelined)
         self._open = True
@@ -312,7 +317,10 @@ class VideoWriter(_CloseOrDiscard):
             return self.frames
         self._open = False
         try:
-            return self._mp4.close() if close else (self._mp4.discard() or 0)
+            if close:
+                return self._mp4.close()
+            self._mp4.discard()
+            return 0
         finally:
             self._frame_renderer.close()
 

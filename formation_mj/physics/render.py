@@ -89,7 +89,8 @@ def overview_view(points, width: int, height: int, fovy: float = 45.0, *,
     tan_x = tan_y * width / height
     need = np.maximum(np.abs(q @ right) / tan_x, np.abs(q @ up) / tan_y) - q @ forward
     distance = max(float(need.max()) * margin, 0.5)
-    return CameraView(tuple(float(c) for c in centre), distance, azimuth, elevation)
+    cx, cy, cz = (float(c) for c in centre)
+    return CameraView((cx, cy, cz), distance, azimuth, elevation)
 
 
 def _rgba(rgba) -> np.ndarray:
@@ -196,7 +197,8 @@ class FrameRenderer:
         self.sim = sim
         model = getattr(sim, "model", None)
         if model is not None:
-            self.model, self.data, self._pose_robots = model, sim.data, False
+            # a simulator with a MuJoCo model has its data (MujocoSimulator)
+            self.model, self.data, self._pose_robots = model, sim.data, False  # type: ignore[attr-defined]
         else:
             scene = build_scene(sim.placements, sim.conditions, obstacles=getattr(sim, "obstacles", ()))
             self.model = scene.model

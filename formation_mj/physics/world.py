@@ -215,11 +215,14 @@ def obstacles_from_tables(value: Any, where: str = "obstacles") -> tuple[Obstacl
             if not isinstance(raw, list):
                 raise ConfigError(f"{field}.vertices", f"expected an array of [x, y] pairs, got "
                                                        f"{type_name(raw)} {raw!r}")
-            vertices = tuple(check_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+            pairs = (check_vector(f"{field}.vertices[{k}]", v, 2) for k, v in enumerate(raw))
+            vertices = tuple((p[0], p[1]) for p in pairs)
         elif "vertices" in table:
             raise ConfigError(f"{field}.vertices", f"only kind = \"polygon\" takes vertices; a "
                                                    f"{kind} is given by its size")
-        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw, vertices=vertices)
+        # (check_choice gave one of OBSTACLE_SIZES's kinds, Obstacle's Literal)
+        obstacle = Obstacle(kind=kind, size=size, x=x, y=y, yaw=yaw,  # type: ignore[arg-type]
+                            vertices=vertices)
         check_obstacle(field, obstacle)  # a polygon's outline: simple, not degenerate
         check_obstacle_extent(field, obstacle)
         obstacles.append(obstacle)

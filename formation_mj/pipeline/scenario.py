@@ -296,7 +296,8 @@ def _payload(value: Any, n_robots: int) -> PayloadSpec:
     check_keys("payload", table, PAYLOAD_KEYS)
     if "size" not in table:
         raise ConfigError("payload.size", "missing required key (full box size [sx, sy, sz] m)")
-    size = check_vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    sx, sy, sz = check_vector("payload.size", table["size"], 3, 0.0, 10.0, low_inclusive=False)
+    size = (sx, sy, sz)
     carriers_raw = table.get("carriers", list(range(n_robots)))
     if not isinstance(carriers_raw, list) or not carriers_raw:
         raise ConfigError("payload.carriers", "expected a non-empty array of robot indices")

@@ -298,8 +298,10 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
     # writes nothing, so nothing is left half-made); on an interrupt here they are stopped.
     run_tasks(_task, specs, lambda result: done(result["index"], result["row"]), workers=workers,
               on_parent_death=signal.SIGKILL, stop_on_error=True)
-    _add_gaps(rows)
-    return rows
+    filled = [row for row in rows if row is not None]
+    assert len(filled) == len(rows)  # done() filled every job's row
+    _add_gaps(filled)
+    return filled
 
 
 # --- the files --------------------------------------------------------------------------
@@ -453,8 +455,10 @@ def write_gap(rows: Sequence[dict[str, Any]], out_dir: str | Path,
                         p.unlink()
         else:
             with RunFolder(path, field="--out") as folder:
+                staging = folder.staging
+                assert staging is not None  # the folder is open
                 for name, text in contents.items():
-                    (folder.staging / name).write_text(text, encoding="utf-8")
+                    (staging / name).write_text(text, encoding="utf-8")
                 folder.commit()
     except OSError as err:
         raise ConfigError("--out", f"{out_dir}: cannot write there "
