@@ -3,6 +3,8 @@
 #   make test        same set-up, run the whole test suite
 #   make test-quick  the suite without the physics-heavy tests (-m "not slow")
 #   make bench       run every benchmarks/*.py
+#   make docs        the documentation site: docs/gen/*.py write the generated pages, then
+#                    `mkdocs build --strict` into site/ (a broken link or reference fails)
 #   make lint        ruff over the whole tree (the rules in pyproject.toml); CI runs it first
 #   make latest      a second venv (.venv-latest) with the newest releases: what moved, then the quick tests
 
@@ -11,6 +13,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
+DOCS_STAMP := $(VENV)/.installed-docs
 # torch comes first and pinned (a CPU build; a local wheel folder is used when the machine has
 # one) so that stable-baselines3 never pulls a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -19,7 +22,7 @@ GL := MUJOCO_GL=egl
 # the suite runs on this many pytest-xdist workers (each test still runs alone in its worker)
 PYTEST_WORKERS ?= 2
 
-.PHONY: .venv demo test test-quick lint bench latest clean
+.PHONY: .venv demo test test-quick lint bench docs latest clean
 
 .venv: $(STAMP)
 
@@ -36,17 +39,29 @@ $(RAY_STAMP): $(STAMP)
 	$(VPY) -m pip install -c constraints.txt -e '.[ray]'
 	touch $(RAY_STAMP)
 
+# MkDocs, Material, mkdocstrings and Playwright (for the site's browser test): `make docs` and
+# the test targets add them
+$(DOCS_STAMP): $(STAMP)
+	$(VPY) -m pip install -c constraints.txt -e '.[docs]'
+	touch $(DOCS_STAMP)
+
 demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
-test: $(RAY_STAMP)
+test: $(RAY_STAMP) $(DOCS_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS)
 
-test-quick: $(RAY_STAMP)
+test-quick: $(RAY_STAMP) $(DOCS_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 lint: .venv
 	$(VENV)/bin/ruff check .
+
+# docs/gen/*.py write docs/generated/ (env cards with their videos, paper, robot, CLI and
+# scenario pages; FORMATION_MJ_DOCS_FORCE=1 re-renders the cached videos and pictures)
+docs: $(DOCS_STAMP)
+	$(GL) $(VPY) docs/gen/build.py
+	$(VENV)/bin/mkdocs build --strict
 
 bench: .venv
 	@set -e; for f in benchmarks/*.py; do \
@@ -63,4 +78,4 @@ latest:
 	$(GL) .venv-latest/bin/python -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 clean:
-	rm -rf runs build *.egg-info .pytest_cache
+	rm -rf runs build site docs/generated *.egg-info .pytest_cache
