@@ -52,9 +52,11 @@ def footer(command: str) -> str:
 
 
 def escape_html(text: str) -> str:
-    """``<`` and ``>`` outside backtick code spans as entities (``runs/<name>/`` is no tag)."""
+    """``<`` and ``>`` outside backtick code spans as entities (``runs/<name>/`` is no tag), and
+    ``[a] [b]`` (a shape then a unit) not read as a reference link."""
     parts = re.split(r"(`+[^`]*`+)", text)
-    return "".join(p if p.startswith("`") else p.replace("<", "&lt;").replace(">", "&gt;")
+    return "".join(p if p.startswith("`") else
+                   re.sub(r"\]\s?\[", "] \\[", p.replace("<", "&lt;").replace(">", "&gt;"))
                    for p in parts)
 
 

@@ -34,9 +34,9 @@ def generate() -> list:
              f"coordinates within ±{sc.MAX_COORDINATE:g} m, angles within ±2π; "
              f"tables and arrays nested at most {sc.MAX_NESTING} deep; files of at most "
              f"{sc.MAX_FILE_BYTES // 1024} KiB.", "",
-             "`type` is one of " + ", ".join(f"`{r}`" for r in ROBOTS) + " ([Robots](robots/index.md)); "
+             "`type` is one of " + ", ".join(f"`{r}`" for r in ROBOTS) + " ([Robots](generated/robots/index.md)); "
              "`[controller] name` one of " + ", ".join(f"`{c}`" for c in CONTROLLERS)
-             + " ([Papers](papers/index.md)).", "",
+             + " ([Papers](generated/papers/index.md)).", "",
              "### `[conditions]`", "",
              "| field | default | allowed | unit | meaning |", "| --- | --- | --- | --- | --- |"]
     defaults = {f.name: f.default for f in dataclasses.fields(cond.Conditions)}

@@ -91,7 +91,7 @@ class CircularFormation:
         return out
 
     def targets_batch(self, leader_poses: np.ndarray) -> np.ndarray:
-        """`targets` of B leader poses [B, 3] at once: [B, N, 2] [m], seed 000 (15), with
+        """`targets` of B leader poses [B, 3] at once: [B, N, 2] (in m), seed 000 (15), with
         numpy's cos/sin (the batched environments compute every copy with this one
         function, so a copy equals the single environment bit for bit)."""
         leader = np.asarray(leader_poses, dtype=float)

@@ -128,7 +128,7 @@ class Simulator(ABC):
                          max_range: float) -> tuple[float, float]:
         """(distance [m] from robot ``i``'s centre, bearing [rad] in robot i's frame, in
         (-π, π]) of the nearest static-obstacle point inside the circular sector of radius
-        ``max_range`` [m] and bearings [``bearing_min``, ``bearing_max``] [rad]; (inf, nan)
+        ``max_range`` [m] and bearings from ``bearing_min`` to ``bearing_max`` [rad]; (inf, nan)
         when there is none. The kinematic backend is exact (closest points of the
         footprints' outlines clipped to the sector); the MuJoCo backend casts a fan of rays
         (`mujoco.mj_multiRay`) every `formation_mj.physics.mujoco_backend.FAN_SPACING` rad
