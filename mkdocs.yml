@@ -1,7 +1,5 @@
 site_name: formation_mj
 site_description: A MuJoCo testbed for formation control of differential-drive robots
-repo_url: https://github.com/formation-mj/formation_mj
-edit_uri: ""
 docs_dir: docs
 site_dir: site
 # pages as page.html, so the site also works opened from the disk (file://) and media paths are
@@ -15,6 +13,8 @@ exclude_docs: |
 
 theme:
   name: material
+  # no web fonts: the site loads nothing from outside (the browser test checks every request)
+  font: false
   features:
     - navigation.sections
     - navigation.top

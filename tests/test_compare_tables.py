@@ -1,4 +1,4 @@
-"""baselines/compare_tables.py, which makes the README's comparison tables from comparison
+"""baselines/compare_tables.py, which makes the comparison tables of docs/results/compare.md from comparison
 folders: the grid tables carry every contestant's mean from cells.csv under the report's
 tags, and every held-out condition is one the transport comparison accepts."""
 

@@ -277,14 +277,19 @@ def test_the_command_writes_both_files(tmp_path):
     assert "[2/2] s001_ll on" in proc.stderr and "wrote " in proc.stdout
 
 
-def test_the_readme_holds_the_full_table():
-    """README.md's section holds one row per shipped scenario × backend, in this module's
-    columns (regenerate it with the command the section gives)."""
+GAP_PAGE = REPO / "docs" / "results" / "gap.md"
+
+
+def _gap_section() -> str:
+    return GAP_PAGE.read_text()
+
+
+def test_the_gap_page_holds_the_full_table():
+    """docs/results/gap.md holds one row per shipped scenario × backend, in this module's
+    columns (regenerate it with the command the page gives)."""
     from formation_mj.resources import shipped_scenarios
 
-    readme = (REPO / "README.md").read_text()
-    start = readme.index("## The gap the papers' unicycle hides")
-    section = readme[start:readme.index("\n## ", start + 1)]
+    section = _gap_section()
     assert "formation-mj gap --out runs/gap --workers 2" in section
     table = [line for line in section.splitlines() if line.startswith("| ")]
     assert table[0] == "| " + " | ".join(gap.MD_HEADER) + " |"
@@ -292,7 +297,7 @@ def test_the_readme_holds_the_full_table():
     assert [(r[0], r[2]) for r in rows] == [(f"`{p.stem}`", b) for p in shipped_scenarios()
                                             for b in gap.BACKENDS_COMPARED]
     # every run ok but seed 004 Study A at the thesis's speeds on MuJoCo, whose leader leaves
-    # the floor (the README says why)
+    # the floor (the page says why)
     assert [(r[0], r[2]) for r in rows if r[3] != "ok"] == [("`s004_study_a`", "mujoco")]
     assert all(r[3] in ("ok", "diverged") for r in rows)
     demo = [r[1] for r in rows if r[0] == "`transport_pentagon`"]
@@ -300,13 +305,11 @@ def test_the_readme_holds_the_full_table():
 
 
 @pytest.mark.slow
-def test_a_fresh_run_gives_the_readme_table_row_for_row():
-    """The README's table is what the pinned versions give today: every shipped scenario on
+def test_a_fresh_run_gives_the_gap_page_row_for_row():
+    """The gap page's table is what the pinned versions give today: every shipped scenario on
     both backends, rendered as the command renders it (40 runs, about a minute on two
     workers). Three rows made with mujoco 4.1 differed in a last digit under 4.2."""
-    readme = (REPO / "README.md").read_text()
-    start = readme.index("## The gap the papers' unicycle hides")
-    section = readme[start:readme.index("\n## ", start + 1)]
+    section = _gap_section()
     printed = [line for line in section.splitlines() if line.startswith("| `")]
     fresh = [line for line in gap.markdown_table(gap.gap_table(None, workers=2)).splitlines()
              if line.startswith("| `")]

@@ -70,7 +70,7 @@ def test_the_nominal_family_meets_the_targets_on_the_nominal_cell():
     RMS ≤ 0.05 m, energy ≤ 3× the seed 000 controller's, saturated fraction ≤ 0.3 (the
     bang-bang policies shipped before used 8-23× the energy and saturated 58-99 % of the
     steps). On this episode four of the five seeds meet all three; seed 1 stays bang-bang
-    (measured: 0.10 m, 71 J against the controller's 8 J, 69 % saturated). Over the README
+    (measured: 0.10 m, 71 J against the controller's 8 J, 69 % saturated). Over the results page
     comparison's 10 episodes three seeds meet them and the family's mean energy is 3.4× the
     controller's (seeds 1 and 3): the variance of the learning method the family makes
     visible, reported as such."""
@@ -117,7 +117,7 @@ def test_shipped_follow_family_keeps_the_chain():
                                        "ppo_follow": 3}),
 ])
 def test_the_readmes_policy_files_resolve(task, file, labels):
-    """The README's comparisons: the paper's and the tuned sets (shipped), the learned
+    """The comparisons of docs/results/compare.md: the paper's and the tuned sets (shipped), the learned
     families with their seeds."""
     from formation_mj.resources import ASSETS_DIR
     from formation_mj.rl.contestants import group, load_policy_file, resolve_all
@@ -132,11 +132,11 @@ def test_the_readmes_policy_files_resolve(task, file, labels):
 
 @pytest.mark.slow
 def test_the_study_c_follower_scores_better_but_does_not_get_round_the_corner():
-    """Seed 004 Study C (README "A learned follower in Study C"): on the same episode the
+    """Seed 004 Study C (the seed 004 paper page, "A learned follower in Study C"): on the same episode the
     shipped PPO follower and the analytical s004_fov both run the corridor's 648 steps
     without a collision; PPO's RMS place error is less than half of s004_fov's (measured
     1.11 m against 2.93 m) — by parking where the leader is ρ_d ahead through the wall,
-    still more than 0.5 m from its place: the reward gap the README describes."""
+    still more than 0.5 m from its place: the reward gap the paper page describes."""
     kwargs = {"controller": "s004_fov"}
     analytical = evaluation.evaluate("s004_fov", "follow", episodes=1, seed=0, env_kwargs=kwargs)
     policy = load_policy(shipped_policy_members("ppo_follow_study_c")[0].parent)

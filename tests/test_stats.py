@@ -202,7 +202,7 @@ def test_a_withheld_mark_is_shown_on_the_side_that_earned_it():
 
 
 def test_a_family_whose_seed_parts_nearly_cancel_keeps_a_sane_interval():
-    """Energy [J] of three seeds on one cell of the README's comparison: the seed part of the
+    """Energy [J] of three seeds on one cell of the comparison (docs/results/compare.md): the seed part of the
     variance is positive but almost cancelled by the residual correction, where
     Satterthwaite's df alone fell to 0.31 and gave [−324, 344] J around a mean of 10.1 J. The
     df is never below its positive parts' smallest (here the seeds' 2)."""

@@ -4,6 +4,7 @@ gap table's own parser): one source for what `--help` prints and what this page 
 from __future__ import annotations
 
 import argparse
+
 import common
 
 

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 import common
+import numpy as np
 
 VIDEO_STEPS = 40
 WIDTH, HEIGHT = 320, 240
@@ -55,22 +54,22 @@ CARDS: dict[str, dict] = {
     },
     "follow_v0_ll": {
         "title": "follow_v0, family ll (seed 001's l–l)",
-        "import": "env = follow_v0.parallel_env(controller=\"s001_ll\")",
+        "import": "from formation_mj.envs import follow_v0\nenv = follow_v0.parallel_env(controller=\"s001_ll\")",
         "kwargs": {"controller": "s001_ll"}, "controller": "s001_ll",
     },
     "follow_v0_dphi": {
         "title": "follow_v0, family dphi (seed 002, Consolini et al.)",
-        "import": "env = follow_v0.parallel_env(controller=\"s002_consolini\")",
+        "import": "from formation_mj.envs import follow_v0\nenv = follow_v0.parallel_env(controller=\"s002_consolini\")",
         "kwargs": {"controller": "s002_consolini"}, "controller": "s002_consolini",
     },
     "follow_v0_offset": {
         "title": "follow_v0, family offset (seed 003's APF chain)",
-        "import": "env = follow_v0.parallel_env(controller=\"s003_apf_chain\")",
+        "import": "from formation_mj.envs import follow_v0\nenv = follow_v0.parallel_env(controller=\"s003_apf_chain\")",
         "kwargs": {"controller": "s003_apf_chain"}, "controller": "s003_apf_chain",
     },
     "follow_v0_camera": {
         "title": "follow_v0 with the camera (seed 004 Study C)",
-        "import": "env = follow_v0.parallel_env(controller=\"s004_fov\")",
+        "import": "from formation_mj.envs import follow_v0\nenv = follow_v0.parallel_env(controller=\"s004_fov\")",
         "kwargs": {"controller": "s004_fov"}, "controller": "s004_fov",
     },
 }

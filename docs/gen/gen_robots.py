@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 import common
+import numpy as np
 
 WIDTH, HEIGHT = 400, 300
 
