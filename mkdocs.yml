@@ -105,8 +105,11 @@ nav:
           - Control: api/control.md
           - Physics: api/physics.md
           - Scenario runs: api/pipeline.md
+          - Studies: api/studies.md
+          - Media and processes: api/media.md
           - Resources: api/resources.md
       - Code layout: layout.md
   - Scaling: scaling.md
+  - Rendering: rendering.md
   - Contributing: contributing.md
   - Changelog: changelog.md

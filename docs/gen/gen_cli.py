@@ -9,7 +9,7 @@ import common
 
 
 def gap_module():
-    return common.module("formation_mj.studies.gap", "formation_mj.pipeline.gap")
+    return common.module("formation_mj.studies.gap")
 
 
 def _cell(text) -> str:

@@ -161,7 +161,9 @@ def _layout(env) -> list[str]:
 
 
 def generate() -> list:
-    key = common.cache_key(render_video, _make)
+    from formation_mj.envs import follow_v0, tracking, transport_v0
+
+    key = common.cache_key(render_video, _make, transport_v0, follow_v0, tracking)
     written = []
     index = ["# Environments", "",
              "One card per environment and set-up: what to import, the agents and spaces (read from a "

@@ -16,6 +16,7 @@ def generate() -> list:
     from formation_mj.control.controllers import CONTROLLERS
     from formation_mj.control.trajectories import REFERENCE_KINDS
     from formation_mj.physics import conditions as cond
+    from formation_mj.physics.world import MAX_COORDINATE, OBSTACLE_KEYS
     from formation_mj.physics.robots import ROBOTS
     from formation_mj.pipeline import scenario as sc
     from formation_mj.resources import shipped_scenarios
@@ -26,12 +27,12 @@ def generate() -> list:
              f"{', '.join(f'`{k}`' for k in sc.REQUIRED_KEYS)} |",
              f"| `[[robots]]` (1 to {sc.MAX_ROBOTS}) | {', '.join(f'`{k}`' for k in sc.ROBOT_KEYS)} | all |",
              f"| `[payload]` | {', '.join(f'`{k}`' for k in sc.PAYLOAD_KEYS)} | `size` |",
-             f"| `[[obstacles]]` | {', '.join(f'`{k}`' for k in sc.OBSTACLE_KEYS)} | `kind`, `size`, `position` |",
+             f"| `[[obstacles]]` | {', '.join(f'`{k}`' for k in OBSTACLE_KEYS)} | `kind`, `size`, `position` |",
              f"| `[sensors]` | {', '.join(f'`{k}`' for k in sc.SENSOR_KEYS)} | |",
              f"| `[reference]` | `kind` = {', '.join(f'`{k}`' for k in REFERENCE_KINDS)} | |", "",
              f"Limits: names of 1 to {sc.MAX_NAME_LENGTH} characters matching `{sc.NAME_PATTERN.pattern}`; "
              f"`duration` up to {sc.MAX_DURATION:g} s and at most {sc.MAX_CONTROL_STEPS:,} control steps; "
-             f"coordinates within ±{sc.MAX_COORDINATE:g} m, angles within ±2π; "
+             f"coordinates within ±{MAX_COORDINATE:g} m, angles within ±2π; "
              f"tables and arrays nested at most {sc.MAX_NESTING} deep; files of at most "
              f"{sc.MAX_FILE_BYTES // 1024} KiB.", "",
              "`type` is one of " + ", ".join(f"`{r}`" for r in ROBOTS) + " ([Robots](generated/robots/index.md)); "
