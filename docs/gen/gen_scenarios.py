@@ -16,8 +16,8 @@ def generate() -> list:
     from formation_mj.control.controllers import CONTROLLERS
     from formation_mj.control.trajectories import REFERENCE_KINDS
     from formation_mj.physics import conditions as cond
-    from formation_mj.physics.world import MAX_COORDINATE, OBSTACLE_KEYS
     from formation_mj.physics.robots import ROBOTS
+    from formation_mj.physics.world import MAX_COORDINATE, OBSTACLE_KEYS
     from formation_mj.pipeline import scenario as sc
     from formation_mj.resources import shipped_scenarios
 
