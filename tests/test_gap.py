@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -277,14 +278,19 @@ def test_the_command_writes_both_files(tmp_path):
     assert "[2/2] s001_ll on" in proc.stderr and "wrote " in proc.stdout
 
 
-def test_the_readme_holds_the_full_table():
-    """README.md's section holds one row per shipped scenario × backend, in this module's
-    columns (regenerate it with the command the section gives)."""
+GAP_PAGE = REPO / "docs" / "results" / "gap.md"
+
+
+def _gap_section() -> str:
+    return GAP_PAGE.read_text()
+
+
+def test_the_gap_page_holds_the_full_table():
+    """docs/results/gap.md holds one row per shipped scenario × backend, in this module's
+    columns (regenerate it with the command the page gives)."""
     from formation_mj.resources import shipped_scenarios
 
-    readme = (REPO / "README.md").read_text()
-    start = readme.index("## The gap the papers' unicycle hides")
-    section = readme[start:readme.index("\n## ", start + 1)]
+    section = _gap_section()
     assert "formation-mj gap --out runs/gap --workers 2" in section
     table = [line for line in section.splitlines() if line.startswith("| ")]
     assert table[0] == "| " + " | ".join(gap.MD_HEADER) + " |"
@@ -292,26 +298,58 @@ def test_the_readme_holds_the_full_table():
     assert [(r[0], r[2]) for r in rows] == [(f"`{p.stem}`", b) for p in shipped_scenarios()
                                             for b in gap.BACKENDS_COMPARED]
     # every run ok but seed 004 Study A at the thesis's speeds on MuJoCo, whose leader leaves
-    # the floor (the README says why)
+    # the floor (the page says why)
     assert [(r[0], r[2]) for r in rows if r[3] != "ok"] == [("`s004_study_a`", "mujoco")]
     assert all(r[3] in ("ok", "diverged") for r in rows)
     demo = [r[1] for r in rows if r[0] == "`transport_pentagon`"]
     assert demo == ["demo", "demo"]
 
 
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?")
+
+
+def _cells_agree(printed: str, fresh: str) -> bool:
+    """The same text, or the same text around numbers that agree to within 1 % or, for a
+    number printed with decimals, 2 units of its last digit; counts must be equal. A maximum
+    over one contact event (max |ω| at a crash) moves by that much from one x86-64 CPU to
+    another, as MuJoCo's solver rounds differently: seen 2026-12-25 between this project's CI
+    machine and an AMD EPYC one, with the same mujoco 4.2.0 wheel, in s000_ex3_square's max |ω|
+    (22.6 / 22.4 rad/s) and s003_crossing's over-limit share (0.2 / 0.3 %); every other cell
+    of the 40 rows was equal."""
+    if printed == fresh:
+        return True
+    if _NUMBER.sub("#", printed) != _NUMBER.sub("#", fresh):
+        return False
+    for a, b in zip(_NUMBER.findall(printed), _NUMBER.findall(fresh)):
+        decimals = max(len(x.split(".")[1]) if "." in x else 0 for x in (a, b))
+        last_digits = 2 * 10.0 ** -decimals if decimals else 0.0
+        if abs(float(a) - float(b)) > max(last_digits, 0.01 * abs(float(a))) + 1e-12:
+            return False
+    return True
+
+
 @pytest.mark.slow
-def test_a_fresh_run_gives_the_readme_table_row_for_row():
-    """The README's table is what the pinned versions give today: every shipped scenario on
+def test_a_fresh_run_gives_the_gap_page_row_for_row():
+    """The gap page's table is what the pinned versions give today: every shipped scenario on
     both backends, rendered as the command renders it (40 runs, about a minute on two
-    workers). Three rows made with mujoco 4.1 differed in a last digit under 4.2."""
-    readme = (REPO / "README.md").read_text()
-    start = readme.index("## The gap the papers' unicycle hides")
-    section = readme[start:readme.index("\n## ", start + 1)]
+    workers), cell for cell (`_cells_agree`: last-digit moves between CPUs allowed)."""
+    section = _gap_section()
     printed = [line for line in section.splitlines() if line.startswith("| `")]
     fresh = [line for line in gap.markdown_table(gap.gap_table(None, workers=2)).splitlines()
              if line.startswith("| `")]
     assert len(fresh) == len(printed) == 40
-    assert [line for line in fresh if line not in printed] == []
+    differ = [(p, f) for p, f in zip(printed, fresh)
+              if len(p.split("|")) != len(f.split("|"))
+              or not all(_cells_agree(a.strip(), b.strip()) for a, b in zip(p.split("|"), f.split("|")))]
+    assert differ == []
+
+
+def test_cells_agree_within_a_last_digit_and_no_further():
+    assert _cells_agree("22.6", "22.4") and _cells_agree("0.2", "0.3")
+    assert _cells_agree("1 (2.84)", "1 (2.85)") and _cells_agree("281", "283")
+    assert not _cells_agree("22.6", "23.1") and not _cells_agree("0.2", "0.5")
+    assert not _cells_agree("ok", "diverged") and not _cells_agree("1 (2.84)", "2 (2.84)")
+    assert not _cells_agree("held", "dropped at 3.00 s")
 
 
 def test_formation_mj_gap_is_the_same_command(tmp_path):
