@@ -25,26 +25,20 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import gymnasium
 import numpy as np
-from pettingzoo import ParallelEnv
-from pettingzoo.utils import OrderEnforcingWrapper
-from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.camera import Camera, CameraSpec
 from formation_mj.control.follow_formations import FAMILIES, FollowFormation
 from formation_mj.control.leaders import LeaderMotion, leader_command, make_leader, random_path
+from formation_mj.envs.base import PettingZooEnvBase, entry_points
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
-    RENDER_MODES,
     W_DIVERGED,
     Argument,
     CommandChannel,
-    FormationEnvBase,
     ObservationField,
     ObservationLayout,
-    action_array,
     action_change,
     action_rate_argument,
     arguments_table,
@@ -390,9 +384,7 @@ REWARD_TERMS = [
 ]
 
 
-class FollowEnv(FormationEnvBase, ParallelEnv):
-    metadata = {"name": NAME, "render_modes": RENDER_MODES, "render_fps": 10,
-                "is_parallelizable": True}
+class FollowEnv(PettingZooEnvBase):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
 
@@ -416,13 +408,9 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.possible_agents = [f"follower_{i}" for i in range(n)]
         self.agents: list[str] = []
         self.k = min(p["k_neighbors"], n)
-        self.observation_layout = observation_layout(self.k, p["sensing_range"],
-                                                     second_leader=p["family"] == "ll",
-                                                     camera=p["camera"])
-        self.state_layout = state_layout(n + 1)
-        self._observation_space = self.observation_layout.space()
-        self._action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.state_space = self.state_layout.space()
+        self._set_spaces(observation_layout(self.k, p["sensing_range"], second_leader=p["family"] == "ll",
+                                            camera=p["camera"]),
+                         state_layout(n + 1))
         fixed = p["leader"] if p["leader"] != "random" else None
         self.leader_pose0 = np.array(fixed.pose0 if fixed is not None and fixed.pose0 else (0.0, 0.0, 0.0))
         self.motion: LeaderMotion = fixed.motion if fixed is not None else random_path(
@@ -445,12 +433,6 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
         self.np_random = np.random.default_rng()
 
     # --- PettingZoo API ------------------------------------------------------------------
-    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._observation_space
-
-    def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._action_space
-
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
@@ -697,24 +679,6 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
                  "diverged": -p["w_diverged"] * float(not sound)}
         return parts, error
 
-    def _action_rows(self, actions: Mapping[str, Any]) -> np.ndarray:
-        """[N, 2] actions in ``possible_agents`` order; unknown, missing or malformed ones
-        raise ``ValueError``."""
-        if not isinstance(actions, Mapping):
-            raise ValueError(f"{NAME}: actions must be a dict agent -> action, got {type(actions).__name__}")
-        unknown = [a for a in actions if a not in self.agents]
-        if unknown:
-            raise ValueError(f"{NAME}: action for unknown agent {', '.join(map(repr, unknown))}; "
-                             f"agents: {', '.join(self.agents)}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"{NAME}: no action for {', '.join(missing)}")
-        return np.stack([action_array(actions[a], f"{NAME}: action of {a}") for a in self.possible_agents])
-
-    @staticmethod
-    def _copy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {agent: obs.copy() for agent, obs in observations.items()}
-
 
 def _short(value: Any) -> str:
     """A set-up value for the docstring table, numbers to 4 significant digits."""
@@ -792,16 +756,4 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     """
 
 
-def parallel_env(**kwargs: Any) -> FollowEnv:
-    """The native parallel environment."""
-    return FollowEnv(**kwargs)
-
-
-def raw_env(**kwargs: Any):
-    """AEC form without the order-enforcing wrapper."""
-    return parallel_to_aec_wrapper(parallel_env(**kwargs))
-
-
-def env(**kwargs: Any):
-    """AEC form, order enforced (PettingZoo's usual ``env()``)."""
-    return OrderEnforcingWrapper(raw_env(**kwargs))
+parallel_env, raw_env, env = entry_points(FollowEnv, __name__)

@@ -12,16 +12,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import gymnasium
 import numpy as np
-from pettingzoo import ParallelEnv
-from pettingzoo.utils import OrderEnforcingWrapper
-from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
+from formation_mj.envs.base import PettingZooEnvBase, entry_points
 from formation_mj.envs.common import (
-    RENDER_MODES,
-    FormationEnvBase,
-    action_array,
     action_change,
     arguments_table,
     draw_episode,
@@ -51,9 +45,7 @@ __all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "TransportEnv", "TransportVector
            "observation_layout", "parallel_env", "raw_env", "state_layout", "vector_env"]
 
 
-class TransportEnv(FormationEnvBase, ParallelEnv):
-    metadata = {"name": NAME, "render_modes": RENDER_MODES, "render_fps": 10,
-                "is_parallelizable": True}
+class TransportEnv(PettingZooEnvBase):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
 
@@ -65,24 +57,12 @@ class TransportEnv(FormationEnvBase, ParallelEnv):
         self.sampler, self.k, self.limits = task.sampler, task.k, task.limits
         self.possible_agents = list(task.possible_agents)
         self.agents: list[str] = []
-        self.observation_layout, self.state_layout = task.observation_layout, task.state_layout
-        self._observation_space = self.observation_layout.space()
-        self._action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.state_space = self.state_layout.space()
+        self._set_spaces(task.observation_layout, task.state_layout)
         self.episode = self.sampler.fixed()
         self.sim = task.build_simulator()
         self.np_random = np.random.default_rng()
 
     # --- PettingZoo API ------------------------------------------------------------------
-    # One space object per env, the same for every agent and every call (PettingZoo asks for
-    # cached spaces). Not functools.lru_cache on the methods: its cache would keep every env
-    # ever made alive, MuJoCo model and data included.
-    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._observation_space
-
-    def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        return self._action_space
-
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
@@ -151,24 +131,6 @@ class TransportEnv(FormationEnvBase, ParallelEnv):
     def leader_pose(self, t: float) -> np.ndarray:
         """The virtual leader rides on the reference: (x_d(t), y_d(t), heading of ẋ_d)."""
         return leader_poses(self.reference, np.array([t]))[0]
-
-    def _action_rows(self, actions: Mapping[str, Any]) -> np.ndarray:
-        """[N, 2] actions in ``possible_agents`` order; an action for an agent that is not
-        in the episode, a missing one or a malformed one raises ``ValueError``."""
-        if not isinstance(actions, Mapping):
-            raise ValueError(f"{NAME}: actions must be a dict agent -> action, got {type(actions).__name__}")
-        unknown = [a for a in actions if a not in self.agents]
-        if unknown:
-            raise ValueError(f"{NAME}: action for unknown agent {', '.join(map(repr, unknown))}; "
-                             f"agents: {', '.join(self.agents)}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"{NAME}: no action for {', '.join(missing)}")
-        return np.stack([action_array(actions[a], f"{NAME}: action of {a}") for a in self.possible_agents])
-
-    @staticmethod
-    def _copy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {agent: obs.copy() for agent, obs in observations.items()}
 
     def _read(self) -> Snapshot:
         sim = self.sim
@@ -245,19 +207,7 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
     """
 
 
-def parallel_env(**kwargs: Any) -> TransportEnv:
-    """The native parallel environment."""
-    return TransportEnv(**kwargs)
-
-
-def raw_env(**kwargs: Any):
-    """AEC form without the order-enforcing wrapper."""
-    return parallel_to_aec_wrapper(parallel_env(**kwargs))
-
-
-def env(**kwargs: Any):
-    """AEC form, order enforced (PettingZoo's usual ``env()``)."""
-    return OrderEnforcingWrapper(raw_env(**kwargs))
+parallel_env, raw_env, env = entry_points(TransportEnv, __name__)
 
 
 def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any):
