@@ -27,45 +27,40 @@ from typing import Any
 
 import numpy as np
 
-from formation_mj.control.camera import Camera, CameraSpec
-from formation_mj.control.follow_formations import FAMILIES, FollowFormation
-from formation_mj.control.leaders import LeaderMotion, leader_command, make_leader, random_path
+from formation_mj.control.camera import CameraSpec
+from formation_mj.control.follow_formations import FAMILIES
+from formation_mj.control.leaders import LeaderMotion, make_leader
 from formation_mj.envs.base import PettingZooEnvBase, entry_points
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
     W_DIVERGED,
     Argument,
-    CommandChannel,
-    ObservationField,
-    ObservationLayout,
-    action_change,
     action_rate_argument,
     arguments_table,
-    check_finite,
-    clip_unit,
-    draw_episode,
-    drawn_energy,
     energy_argument,
     integer_in,
     number_in,
     numbers_in,
     table,
 )
-from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.maths import wrap_angle
-from formation_mj.physics import make_simulator
-from formation_mj.physics.footprints import disc_obstacle_gap
-from formation_mj.physics.raycast import MAX_RANGE
+from formation_mj.envs.follow_task import (
+    NAME,
+    REWARD_TERMS,
+    FollowCopies,
+    FollowTask,
+    observation_layout,
+    state_layout,
+)
+from formation_mj.errors import ConfigError
+from formation_mj.physics.batched import SimulatorBatch
 from formation_mj.physics.robots import get_robot
-from formation_mj.physics.world import Obstacle, RobotPlacement
+from formation_mj.physics.world import Obstacle
 from formation_mj.validation import check_choice, check_number
 
 __all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
-           "observation_layout", "parallel_env", "raw_env",
+           "observation_layout", "parallel_env", "raw_env", "vector_env",
            "state_layout", "controller_setup", "study_c_data", "study_c_setup"]
-
-NAME = "follow_v0"
 
 
 def _leader_table(field: str, value: Any) -> Any:
@@ -282,106 +277,13 @@ ARGUMENTS = [
 ]
 
 
-def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool = False,
-                       camera: CameraSpec | None = None) -> ObservationLayout:
-    """Per-follower observation, in the follower's own frame (x forward, y left): what a
-    real follower measures (range and bearing to the robot it follows — its predecessor —,
-    relative heading, the predecessor's velocities as received over the channel, own
-    odometry, neighbours within sensing range, its three range sensors); with
-    ``second_leader`` (the ll family) also range and bearing to its second leader.
-
-    With a ``camera`` (seed 004) the predecessor is seen only through it: ``leader_visible``,
-    the camera's ``leader_range`` and ``leader_bearing`` (0 while not visible, held between
-    samples), no relative heading and no place error (a camera measures neither), and the
-    nearest obstacle point in the field of view (``obstacle_seen``, ``obstacle_distance``,
-    ``obstacle_bearing``)."""
-    s = float(sensing_range)
-    second = [
-        ObservationField("leader2_range", 1, 0.0, 5.0, "m",
-                         "ll: distance to the other leader, robot k − 1 (0 for follower_0, which has "
-                         "none)"),
-        ObservationField("leader2_bearing", 1, -np.pi, np.pi, "rad",
-                         "ll: bearing of the other leader in the own frame"),
-    ] if second_leader else []
-    if camera is None:
-        sight = [
-            ObservationField("leader_range", 1, 0.0, 5.0, "m",
-                             "distance to the predecessor (the robot it follows)"),
-            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad",
-                             "bearing of the predecessor in the own frame"),
-            *second,
-            ObservationField("leader_heading", 1, -np.pi, np.pi, "rad",
-                             "predecessor's heading minus own heading"),
-        ]
-        place = [ObservationField("place_error", 2, -3.0, 3.0, "m",
-                                  "desired place (the family's, from the predecessor) minus own position")]
-        obstacle = []
-    else:
-        sight = [
-            ObservationField("leader_visible", 1, 0.0, 1.0, "-",
-                             "camera: 1 while the predecessor is detected"),
-            ObservationField("leader_range", 1, 0.0, camera.rho_max, "m",
-                             "camera: ρ of the predecessor (0 while not visible)"),
-            ObservationField("leader_bearing", 1, -np.pi, np.pi, "rad",
-                             "camera: α of the predecessor (0 while not visible)"),
-            *second,
-        ]
-        place = []
-        obstacle = [
-            ObservationField("obstacle_seen", 1, 0.0, 1.0, "-",
-                             "camera: 1 when an obstacle point is within the field of view and "
-                             "obstacle_range"),
-            ObservationField("obstacle_distance", 1, 0.0, camera.obstacle_range, "m",
-                             "camera: ρ_o of the nearest obstacle point (obstacle_range when none)"),
-            ObservationField("obstacle_bearing", 1, -np.pi, np.pi, "rad",
-                             "camera: α_o of that point (0 when none)"),
-        ]
-    return ObservationLayout([
-        *sight,
-        ObservationField("leader_v", 1, -1.0, 1.0, "m/s",
-                         "predecessor's forward speed, as received over the channel"),
-        ObservationField("leader_omega", 1, -10.0, 10.0, "rad/s",
-                         "predecessor's yaw rate, as received over the channel"),
-        *place,
-        *obstacle,
-        ObservationField("v", 1, -1.0, 1.0, "m/s", "own measured forward speed"),
-        ObservationField("omega", 1, -10.0, 10.0, "rad/s", "own measured yaw rate"),
-        ObservationField("neighbours", 2 * k, -s, s, "m",
-                         f"positions of the {k} nearest other robots, nearest first; (0, 0) beyond "
-                         "sensing_range"),
-        ObservationField("neighbour_seen", k, 0.0, 1.0, "-",
-                         "1 where that neighbour is within sensing_range"),
-        ObservationField("ranges", 3, 0.0, MAX_RANGE, "m", "range sensors (front, left, right)"),
-    ])
-
-
-def state_layout(n_robots: int) -> ObservationLayout:
-    """Global state (world frame) for centralized critics and controllers; robot 0 is the leader."""
-    n = n_robots
-    return ObservationLayout([
-        ObservationField("robot_poses", 4 * n, -1e3, 1e3, "m, -",
-                         "x, y, cos θ, sin θ of every robot (leader first)"),
-        ObservationField("robot_velocities", 2 * n, -10.0, 10.0, "m/s, rad/s", "v, ω of every robot"),
-        ObservationField("places", 2 * (n - 1), -1e3, 1e3, "m", "every follower's desired place"),
-        ObservationField("reference", 4, -1e3, 1e3, "m, -", "x, y, cos θ, sin θ of the leader's reference"),
-        ObservationField("time", 1, 0.0, 1e7, "s", "time since reset"),
-    ])
-
-
-REWARD_TERMS = [
-    ("alive", "+w_alive every step"),
-    ("formation", "−w_formation · mean_i ‖place_i − p_i‖  (place_i: the family's place from the actual "
-                  "poses)"),
-    ("heading", "−w_heading · mean_i |wrap(θ_pred(i) − θ_i)|"),
-    ("control", "−w_control · mean_i ‖a_i‖²  (a_i after clipping to [-1, 1])"),
-    ("energy", "−w_energy · mean_i E_i, E_i [J] the electrical energy follower i's motors drew in "
-               "the step (end-of-step power V·(V − Kω)/R' held over control_dt, braking counted 0)"),
-    ("action_rate", "−w_action_rate · mean_i ‖a_i − a_i,prev‖²  (the first step's against 0)"),
-    ("cap", "+ the amount by which formation + heading + control + energy + action_rate cost more "
-            "than w_alive (usually 0): the step's shaping never goes below −w_alive"),
-    ("collision", "−w_collision if any two robots (leader included) touch"),
-    ("diverged", "−w_diverged if the physics diverged this step (shaping then from the last good state)"),
-]
+def configure(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The keywords with ``controller=NAME``'s set-up merged under them (`controller_setup`;
+    explicit keywords win)."""
+    setup = kwargs.get("controller")
+    if isinstance(setup, str) and setup in CONTROLLER_SETUPS:
+        return {**controller_setup(setup), **kwargs}
+    return dict(kwargs)
 
 
 class FollowEnv(PettingZooEnvBase):
@@ -389,116 +291,70 @@ class FollowEnv(PettingZooEnvBase):
     ARGUMENTS = ARGUMENTS
 
     def __init__(self, **kwargs: Any):
-        setup = kwargs.get("controller")
-        if isinstance(setup, str) and setup in CONTROLLER_SETUPS:
-            kwargs = {**controller_setup(setup), **kwargs}
-        p = self._configure(kwargs)
-        n = p["n_followers"]
-        if p["path_speed"][0] > p["path_speed"][1] or p["path_segment"][0] > p["path_segment"][1]:
-            raise ConfigError(f"{NAME}.path_speed", "low must not exceed high (path_speed, path_segment)")
-        self.robot = get_robot(p["robot"])
-        self.formation = self._formation(p)
-        self.formation.check(self.robot.body_radius, f"{NAME}.{p['family']}")
-        self.follows = np.array(self.formation.follows)
-        nominal = self.formation.nominal((0.0, 0.0, 0.0))
-        gap = nominal[1:, :2] - nominal[self.follows, :2]
-        self.range_d = np.hypot(gap[:, 0], gap[:, 1])  # distance to the followed robot at zero error
-        self.limits = np.array([self.robot.v_max, self.robot.omega_max])
-        self.sampler = self._condition_sampler()
-        self.possible_agents = [f"follower_{i}" for i in range(n)]
+        p = self._configure(configure(kwargs))
+        self.task = task = FollowTask(p)
+        self.robot, self.formation, self.follows = task.robot, task.formation, task.follows
+        self.range_d, self.limits, self.sampler, self.k = task.range_d, task.limits, task.sampler, task.k
+        self.leader_pose0, self.obstacles = task.leader_pose0, task.obstacles
+        self.possible_agents = list(task.possible_agents)
         self.agents: list[str] = []
-        self.k = min(p["k_neighbors"], n)
-        self._set_spaces(observation_layout(self.k, p["sensing_range"], second_leader=p["family"] == "ll",
-                                            camera=p["camera"]),
-                         state_layout(n + 1))
-        fixed = p["leader"] if p["leader"] != "random" else None
-        self.leader_pose0 = np.array(fixed.pose0 if fixed is not None and fixed.pose0 else (0.0, 0.0, 0.0))
-        self.motion: LeaderMotion = fixed.motion if fixed is not None else random_path(
-            np.random.default_rng(0), p["max_cycles"] * p["control_dt"], p["path_speed"],
-            p["path_turn"], p["path_segment"])
-        self.episode = self.sampler.fixed()
-        self.obstacles: tuple[Obstacle, ...] = p["obstacles"]
-        start = self._start_poses(None)
-        for i, (x, y, _) in enumerate(start):
-            for k, obstacle in enumerate(self.obstacles):
-                if disc_obstacle_gap(x, y, self.robot.body_radius, obstacle) < 0.0:
-                    who = "the leader" if i == 0 else f"follower_{i - 1}"
-                    raise ConfigError(f"{NAME}.obstacles[{k}]", f"{who} starts at ({x:.3g}, {y:.3g}) "
-                                                                f"inside this {obstacle.kind}; move it")
-        placements = [RobotPlacement(self.robot, x, y, th) for x, y, th in start]
-        self.sim = make_simulator(p["backend"], placements, p["control_dt"], self.episode.physics,
-                                  obstacles=self.obstacles, range_sensors=True)
-        self.camera: Camera | None = None  # built at reset, on the episode's generator
-        self.camera_sample: dict[str, np.ndarray] | None = None
-        self.np_random = np.random.default_rng()
+        self._set_spaces(task.observation_layout, task.state_layout)
+        self.copies = FollowCopies(task, SimulatorBatch([task.build_simulator()]), [np.random.default_rng()])
+
+    # --- the one copy's state ------------------------------------------------------------
+    @property
+    def np_random(self) -> np.random.Generator:
+        return self.copies.rngs[0]
+
+    @np_random.setter
+    def np_random(self, rng: np.random.Generator) -> None:
+        self.copies.rngs[0] = rng
+
+    sim = property(lambda self: self.copies.sims[0], doc="the simulator")
+    episode = property(lambda self: self.copies.episodes[0], doc="this episode's EpisodeConditions")
+    motion = property(lambda self: self.copies.motions[0], doc="the leader's reference inputs")
+    poses = property(lambda self: self.copies.poses[0], doc="[N+1, 3] poses, leader first, as last read")
+    velocities = property(lambda self: self.copies.velocities[0], doc="[N+1, 2] (v, ω) as last read")
+    places = property(lambda self: self.copies.places[0], doc="[N, 2] the followers' desired places")
+    ranges = property(lambda self: self.copies.ranges[0], doc="[N] distances to the followed robots")
+    received = property(lambda self: self.copies.received[0], doc="[N, 2] predecessors' (v, ω) received")
+    broadcast = property(lambda self: self.copies.broadcast.channels[0], doc="the (v, ω) broadcast channel")
+    camera = property(lambda self: self.copies.cameras[0], doc="the followers' cameras (None without)")
+    camera_sample = property(lambda self: self.copies.camera_samples[0], doc="the cameras' last sample")
 
     # --- PettingZoo API ------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
-        rng = self.np_random
-        p = self.params
-        self.episode = episode = draw_episode(self.sampler, self.sim, rng)
-        if p["leader"] == "random":
-            self.motion = random_path(rng, p["max_cycles"] * p["control_dt"], p["path_speed"],
-                                      p["path_turn"], p["path_segment"])
-        poses = self._start_poses(rng)
-        self._start_episode(episode, poses, rng)
-        n = len(self.possible_agents)
-        self.channel = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
-        self.broadcast = CommandChannel(n, episode.action_delay, episode.packet_loss, rng)
-        self.received = np.zeros((n, 2))  # predecessors' (v, ω) as the followers last received them
-        if p["camera"] is not None:  # robot i + 1 watches the robot it follows; the leader none
-            self.camera = Camera(p["camera"], self.sim, p["control_dt"], rng,
-                                 [-1, *(int(j) for j in self.follows)], field=f"{NAME}.camera")
+        copies = self.copies
+        copies.start([0])
+        self.channel = copies.channel.channels[0]
+        self.t, self.steps = 0.0, 0
+        self.diverged = None
         self.agents = list(self.possible_agents)
-        self._previous_actions = np.zeros((n, 2))
-        self._read()
-        self._last_observations = self._observations()
-        infos = {a: {"t": 0.0, "conditions": episode} for a in self.agents}
+        infos = {a: {"t": 0.0, "conditions": self.episode} for a in self.agents}
         self._render_human()
-        return self._copy(self._last_observations), infos
+        return self._copy(self._agent_dict(copies.observations[0])), infos
 
     def step(self, actions: Mapping[str, Any]):
         self._require_reset("step")
         if not self.agents:
             raise RuntimeError(f"{NAME}: step() after the episode ended; call reset()")
-        raw = self._action_rows(actions)
-        check_finite(raw, NAME)
-        clipped, n_clipped = clip_unit(raw)
-        executed, lost = self.channel.send(clipped * self.limits)
-        leader = np.clip(self._leader_command(), -self.limits, self.limits)
-        try:
-            self.sim.step(np.vstack([leader[None], executed]), "unicycle")
-        except SimulationDiverged as err:
-            self.diverged = err
-        self.steps += 1
+        out = self.copies.step(self._action_rows(actions)[None])
+        self.diverged = out.diverged[0]
+        self.steps = int(self.copies.steps[0])
         self.t = self.steps * self.params["control_dt"]
-        sound = self.diverged is None
-        collided = flipped = False
-        energy = np.zeros(len(self.possible_agents))
-        if sound:
-            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None, 1:],
-                                  self.sim.wheel_speeds()[None, 1:], self.episode.physics.torque_scale,
-                                  self.params["control_dt"])[0]
-            self._read()
-            self.received, _ = self.broadcast.send(self.velocities[self.follows])
-            self._last_observations = self._observations()
-            hits = self.sim.collisions()
-            collided = bool(hits.robots or hits.obstacles)
-            flipped = bool((self.sim.robot_tilts() > self.params["flip_angle"]).any())
-        rate = action_change(clipped, self._previous_actions)
-        self._previous_actions = clipped
-        parts, error = self._score(clipped, sound, collided, energy, rate)
-        reward = float(sum(parts.values()))
-        terminated = collided or flipped or not sound
-        truncated = (not terminated) and self.steps >= self.params["max_cycles"]
+        parts = {name: float(value[0]) for name, value in out.parts.items()}
+        reward = float(out.reward[0])
+        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
+        collided, flipped = bool(out.collided[0]), bool(out.flipped[0])
         divergence = self.divergence_info()
         infos = {}
         for i, agent in enumerate(self.possible_agents):
-            infos[agent] = {"t": self.t, "place_error": float(error[i]),
-                            "range_error": float(self.ranges[i] - self.range_d[i]),
-                            "action_clipped": int(n_clipped[i]), "packet_lost": bool(lost[i]),
+            infos[agent] = {"t": self.t, "place_error": float(out.place_error[0, i]),
+                            "range_error": float(out.range_error[0, i]),
+                            "action_clipped": int(out.action_clipped[0, i]),
+                            "packet_lost": bool(out.packet_lost[0, i]),
                             "collision": collided, "flipped": flipped, **divergence,
                             **{f"reward_{name}": value for name, value in parts.items()}}
         rewards = {a: reward for a in self.possible_agents}
@@ -507,20 +363,12 @@ class FollowEnv(PettingZooEnvBase):
         if terminated or truncated:
             self.agents = []
         self._render_human()
-        return self._copy(self._last_observations), rewards, terminations, truncations, infos
+        observations = self._copy(self._agent_dict(self.copies.observations[0]))
+        return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         self._require_reset("state")
-        layout, poses = self.state_layout, self.poses
-        state = np.empty(layout.size)
-        state[layout.slice("robot_poses")] = np.column_stack(
-            [poses[:, :2], np.cos(poses[:, 2]), np.sin(poses[:, 2])]).ravel()
-        state[layout.slice("robot_velocities")] = self.velocities.ravel()
-        state[layout.slice("places")] = self.places.ravel()
-        ref = self.leader_pose(self.t)
-        state[layout.slice("reference")] = ref[0], ref[1], math.cos(ref[2]), math.sin(ref[2])
-        state[layout.index("time")] = self.t
-        return np.clip(state, layout.low, layout.high).astype(np.float32)
+        return self.copies.state(0)
 
     @property
     def reference(self) -> LeaderMotion:
@@ -528,156 +376,10 @@ class FollowEnv(PettingZooEnvBase):
         `leader_pose`."""
         return self.motion
 
-    # --- internals ---------------------------------------------------------------------
-    @staticmethod
-    def _formation(p: Mapping[str, Any]) -> FollowFormation:
-        """The keywords' formation, each per-follower list checked for its length."""
-        n, family = p["n_followers"], p["family"]
-
-        def per_follower(key: str, count: int) -> np.ndarray:
-            if len(p[key]) not in (1, count):
-                raise ConfigError(f"{NAME}.{key}", f"expected one number or {count} (one per "
-                                                   f"follower{' after the first' if count < n else ''}), "
-                                                   f"got {len(p[key])}")
-            return np.broadcast_to(np.asarray(p[key], float), (count,))
-
-        follows = tuple(range(n)) if p["follows"] is None else p["follows"]
-        if p["follows"] is not None and family in ("ll", "offset") and follows != tuple(range(n)):
-            raise ConfigError(f"{NAME}.follows", f"the {family} family keeps the chain "
-                                                 f"{list(range(n))}; got {list(follows)}")
-        if len(follows) != n:
-            raise ConfigError(f"{NAME}.follows", f"expected {n} robot indices (one per follower), "
-                                                 f"got {len(follows)}")
-        for i, j in enumerate(follows):
-            if not 0 <= j <= i:
-                raise ConfigError(f"{NAME}.follows[{i}]", f"follower_{i} is robot {i + 1}: it may "
-                                                          f"follow robots 0 … {i}, got {j}")
-        if family == "lpsi":
-            first, second = per_follower("l_d", n), per_follower("psi_d", n)
-        elif family == "dphi":
-            first, second = per_follower("d_d", n), per_follower("phi_d", n)
-        elif family == "offset":
-            first, second = per_follower("d_x", n), per_follower("d_y", n)
-            if np.any(np.hypot(first, second) == 0.0):
-                raise ConfigError(f"{NAME}.d_x", "a follower's displacement (d_x, d_y) must not be 0")
-        else:
-            if n < 2:
-                raise ConfigError(f"{NAME}.n_followers", "the ll family needs at least 2 followers "
-                                                         "(the second is the first with two leaders)")
-            head_l, head_psi = per_follower("l_d", n), per_follower("psi_d", n)
-            first = np.concatenate([head_l[:1], per_follower("l13_d", n - 1)])
-            second = np.concatenate([head_psi[:1], per_follower("l23_d", n - 1)])
-        return FollowFormation(family, tuple(int(j) for j in follows),
-                               tuple(float(x) for x in first), tuple(float(x) for x in second))
-
     def leader_pose(self, t: float) -> np.ndarray:
         """The leader's reference pose (x_r, y_r, θ_r) at ``t`` [s]: the motion integrated
         exactly from the leader's start pose (`formation_mj.control.leaders.LeaderMotion.pose`)."""
-        return self.motion.pose(t, self.leader_pose0)
-
-    def _leader_command(self) -> np.ndarray:
-        v_r, w_r = self.motion.command(self.t)
-        return np.array(leader_command(self.poses[0], self.leader_pose(self.t), v_r, w_r,
-                                       self.params["leader_gains"]))
-
-    def _start_poses(self, rng: np.random.Generator | None) -> np.ndarray:
-        """[N+1, 3]: the leader on its reference at t = 0, each follower on its place (with the
-        heading of the robot it follows, already placed), ``start_lag`` [m] further back along
-        that heading and perturbed by ``start_noise`` from ``rng`` (none without)."""
-        n = len(self.possible_agents)
-        poses = np.empty((n + 1, 3))
-        poses[0] = self.leader_pose0
-        pos_noise, yaw_noise = self.params["start_noise"]
-        lag = self.params["start_lag"]
-        for i in range(n):
-            pred = poses[self.follows[i]]
-            poses[i + 1, 2] = pred[2]  # the place of a dphi follower depends on its own heading
-            place = self.formation.place(i, poses)
-            place -= lag * np.array([math.cos(pred[2]), math.sin(pred[2])])
-            heading = pred[2]
-            if rng is not None:
-                place = place + rng.uniform(-pos_noise, pos_noise, 2)
-                heading = heading + rng.uniform(-yaw_noise, yaw_noise)
-            poses[i + 1] = place[0], place[1], heading
-        return poses
-
-    def _read(self) -> None:
-        """Read the simulator once: poses, velocities, places, ranges to the followed robots."""
-        self.poses = self.sim.robot_poses().copy()
-        self.velocities = self.sim.body_velocities().copy()
-        self.places = self.formation.places(self.poses)
-        rel = self.poses[self.follows, :2] - self.poses[1:, :2]
-        self.ranges = np.hypot(rel[:, 0], rel[:, 1])
-        if self.camera is not None:  # this step's sample, every robot's row (the leader's watches nobody)
-            self.camera_sample = {key: np.array(value) for key, value in self.camera.sample(self.t).items()}
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        layout, k, s = self.observation_layout, self.k, self.params["sensing_range"]
-        poses, n = self.poses, len(self.possible_agents)
-        xy, theta = poses[:, :2], poses[:, 2]
-        obs = np.empty((n, layout.size))
-        second = self.formation.family == "ll"
-        camera = self.camera_sample
-        for i in range(n):
-            me, pred = i + 1, self.follows[i]
-            c, sn = math.cos(theta[me]), math.sin(theta[me])
-            rot = np.array([[c, sn], [-sn, c]])  # world → own frame
-            to_pred = rot @ (xy[pred] - xy[me])
-            if camera is None:
-                obs[i, layout.index("leader_range")] = self.ranges[i]
-                obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
-                obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
-                obs[i, layout.slice("place_error")] = rot @ (self.places[i] - xy[me])
-            else:
-                seen = bool(camera["visible"][me])
-                obs[i, layout.index("leader_visible")] = float(seen)
-                obs[i, layout.index("leader_range")] = camera["rho"][me] if seen else 0.0
-                obs[i, layout.index("leader_bearing")] = camera["alpha"][me] if seen else 0.0
-                near = bool(camera["obstacle_seen"][me])
-                obs[i, layout.index("obstacle_seen")] = float(near)
-                obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][me] if near
-                                                             else self.params["camera"].obstacle_range)
-                obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][me] if near else 0.0
-            if second:
-                other = self.formation.second_leader(i)
-                to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)
-                obs[i, layout.index("leader2_range")] = math.hypot(*to_second)
-                obs[i, layout.index("leader2_bearing")] = math.atan2(to_second[1], to_second[0])
-            obs[i, layout.index("leader_v")] = self.received[i, 0]
-            obs[i, layout.index("leader_omega")] = self.received[i, 1]
-            obs[i, layout.index("v")] = self.velocities[me, 0]
-            obs[i, layout.index("omega")] = self.velocities[me, 1]
-            others = np.delete(np.arange(n + 1), me)
-            offsets = (xy[others] - xy[me]) @ rot.T
-            dist = np.hypot(offsets[:, 0], offsets[:, 1])
-            order = np.argsort(dist, kind="stable")[:k]
-            seen = dist[order] <= s
-            obs[i, layout.slice("neighbours")] = np.where(seen[:, None], offsets[order], 0.0).ravel()
-            obs[i, layout.slice("neighbour_seen")] = seen
-        obs[:, layout.slice("ranges")] = self.sim.range_readings()[1:]
-        noise = self.episode.sensor_noise
-        if noise > 0:
-            obs += self.np_random.normal(0.0, noise, obs.shape)
-        obs = np.clip(obs, layout.low, layout.high).astype(np.float32)
-        return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
-
-    def _score(self, clipped: np.ndarray, sound: bool, collided: bool, energy: np.ndarray,
-               rate: np.ndarray) -> tuple[dict[str, float], np.ndarray]:
-        p = self.params
-        gap = self.places - self.poses[1:, :2]
-        error = np.hypot(gap[:, 0], gap[:, 1])
-        heading = np.abs(wrap_angle(self.poses[self.follows, 2] - self.poses[1:, 2]))
-        shaping = {"formation": -p["w_formation"] * float(error.mean()),
-                   "heading": -p["w_heading"] * float(heading.mean()),
-                   "control": -p["w_control"] * float(np.mean(np.sum(clipped ** 2, axis=1))),
-                   "energy": -p["w_energy"] * float(energy.mean()),
-                   "action_rate": -p["w_action_rate"] * float(rate.mean())}
-        cost = -sum(shaping.values())
-        alive = float(p["w_alive"])
-        parts = {"alive": alive, **shaping, "cap": max(cost - alive, 0.0),
-                 "collision": -p["w_collision"] * float(collided),
-                 "diverged": -p["w_diverged"] * float(not sound)}
-        return parts, error
+        return self.copies.leader_pose(0, t)
 
 
 def _short(value: Any) -> str:
@@ -757,3 +459,12 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
 
 
 parallel_env, raw_env, env = entry_points(FollowEnv, __name__)
+
+
+def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any):
+    """B = ``num_envs`` copies stepped together, arrays shaped ``[B, N, …]``, the physics of
+    the MuJoCo copies in ``threads`` C threads (`formation_mj.envs.follow_vector.FollowVectorEnv`;
+    the keywords are ``parallel_env``'s)."""
+    from formation_mj.envs.follow_vector import FollowVectorEnv
+
+    return FollowVectorEnv(num_envs=num_envs, threads=threads, **kwargs)
