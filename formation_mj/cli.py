@@ -368,7 +368,7 @@ def _add_training_parsers(sub) -> None:
     train.add_argument("--workers", type=int, default=0,
                        help="worker processes (0: copies run in this process)")
     train.add_argument("--threads", type=int, default=1,
-                       help="transport, --workers 0: threads stepping the copies' physics")
+                       help="transport, follow, --workers 0: threads stepping the copies' physics")
     train.add_argument("--seeds", default=None, metavar="S1,S2,...",
                        help="one run per seed into OUT/seed_<s>/ (with --parallel or --ray: at once)")
     train.add_argument("--parallel", type=int, default=0, metavar="N",

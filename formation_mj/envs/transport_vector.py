@@ -45,10 +45,33 @@ from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
 MAX_THREADS = 64
 
 
-def _count(field: str, value: Any, high: int) -> int:
+def check_count(field: str, value: Any, high: int) -> int:
+    """``num_envs``/``threads``: an integer in [1, high], else `ConfigError` naming ``field``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= high:
         raise ConfigError(field, f"expected an integer in [1, {high}], got {value!r}")
     return int(value)
+
+
+def batch_seeds(seed: int | Sequence[int] | None, num_envs: int, name: str) -> list[int] | None:
+    """The copies' seeds of ``reset(seed)``: s + b for an int s, a list as given (one per
+    copy, else ``ValueError``), None for None."""
+    if seed is None:
+        return None
+    seeds = [int(seed) + b for b in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
+    if len(seeds) != num_envs:
+        raise ValueError(f"{name}: {len(seeds)} seeds for {num_envs} copies")
+    return seeds
+
+
+def check_actions(actions: Any, num_envs: int, n_agents: int, name: str) -> np.ndarray:
+    """Actions [B, N, 2] as floats; another shape or a non-real dtype raises ``ValueError``
+    (NaN and infinite values are refused where they are clipped)."""
+    raw = np.asarray(actions)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: actions must be real numbers, got {raw.dtype}")
+    if raw.shape != (num_envs, n_agents, 2):
+        raise ValueError(f"{name}: actions must have shape ({num_envs}, {n_agents}, 2), got {raw.shape}")
+    return raw.astype(float)
 
 
 def make_batch(task: TransportTask, num_envs: int, threads: int) -> BatchedSimulator:
@@ -116,8 +139,8 @@ class TransportVectorEnv:
     metadata = {"name": f"{NAME}_vector", "autoreset_mode": "same_step"}
 
     def __init__(self, num_envs: int = 8, threads: int = 1, **kwargs: Any):
-        self.num_envs = _count(f"{NAME}.num_envs", num_envs, 4096)
-        self.threads = _count(f"{NAME}.threads", threads, MAX_THREADS)
+        self.num_envs = check_count(f"{NAME}.num_envs", num_envs, 4096)
+        self.threads = check_count(f"{NAME}.threads", threads, MAX_THREADS)
         self.task = task = TransportTask(kwargs)
         self.params = task.params
         self.possible_agents = list(task.possible_agents)
@@ -143,10 +166,8 @@ class TransportVectorEnv:
 
     # --- API ---------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None, options: dict | None = None):
-        if seed is not None:
-            seeds = ([int(seed) + b for b in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed))
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"{NAME}: {len(seeds)} seeds for {self.num_envs} copies")
+        seeds = batch_seeds(seed, self.num_envs, NAME)
+        if seeds is not None:
             self.np_randoms = [np.random.default_rng(s) for s in seeds]
         self.now = None
         self._box_start_height = None
@@ -159,13 +180,7 @@ class TransportVectorEnv:
     def step(self, actions):
         if not self._ready:
             raise RuntimeError(f"{NAME}: step() before reset(); call reset() first")
-        raw = np.asarray(actions)
-        if raw.dtype.kind not in "iuf":
-            raise ValueError(f"{NAME}: actions must be real numbers, got {raw.dtype}")
-        if raw.shape != (self.num_envs, self.n_agents, 2):
-            raise ValueError(f"{NAME}: actions must have shape ({self.num_envs}, {self.n_agents}, 2), "
-                             f"got {raw.shape}")
-        raw = raw.astype(float)
+        raw = check_actions(actions, self.num_envs, self.n_agents, NAME)
         check_finite(raw, NAME)
         clipped, n_clipped = clip_unit(raw)
         executed, lost = self.channel.send(clipped * self.task.limits)

@@ -1,8 +1,9 @@
 """PPO training on the testbed's environments, and loading what it saved.
 
-`train_ppo` — PPO (``MlpPolicy``) on ``transport`` (`formation_mj.envs.transport_v0`
-through the parameter-sharing adapter `formation_mj.rl.vec_env.ParallelVecEnv`), ``follow``
-(`formation_mj.envs.follow_v0`, the followers sharing one policy through the same adapter) or
+`train_ppo` — PPO (``MlpPolicy``) on ``transport`` (`formation_mj.envs.transport_v0`, the
+robots sharing one policy: its vector env through `formation_mj.rl.vec_env.BatchedVecEnv`, or
+with worker processes the parameter-sharing adapter `formation_mj.rl.vec_env.ParallelVecEnv`),
+``follow`` (`formation_mj.envs.follow_v0`, the followers sharing one policy the same two ways) or
 ``tracking`` (``formation_mj/Tracking-v0`` through SB3's own ``make_vec_env``), with
 checkpoints, resume, TensorBoard logs, a progress bar, seeds and a learning-curve CSV;
 `load_policy` reads back what it saved and `evaluate_sb3` evaluates it with
@@ -222,25 +223,20 @@ def _check_ppo_kwargs(ppo_kwargs: Mapping[str, Any]) -> None:
 def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: dict,
                        seed: int, threads: int = 1):
     """The vector env PPO trains on, and how many slots one episode occupies."""
-    if env_name == "transport":
+    if env_name in ("transport", "follow"):  # parameter sharing over the robots that act
         from stable_baselines3.common.vec_env import VecMonitor
 
-        if n_workers == 0:  # the copies batched in this process, their physics in C threads
-            from formation_mj.envs import transport_v0
+        from formation_mj.envs import follow_v0, transport_v0
 
-            venv = BatchedVecEnv(transport_v0.vector_env(num_envs=n_envs, threads=threads, **env_kwargs))
+        module, make_env = ((transport_v0, make_transport_env) if env_name == "transport"
+                            else (follow_v0, make_follow_env))
+        if n_workers == 0:  # the copies batched in this process, their physics in C threads
+            venv = BatchedVecEnv(module.vector_env(num_envs=n_envs, threads=threads, **env_kwargs))
             venv.seed(seed)
             return VecMonitor(venv), venv.n_agents
         # Build one copy here first: bad keywords raise ConfigError in this process.
-        make_transport_env(**env_kwargs).close()
-        venv = make_parallel_vec_env(functools.partial(make_transport_env, **env_kwargs),
-                                     n_copies=n_envs, n_workers=n_workers, seed=seed)
-        return VecMonitor(venv), venv.n_agents
-    if env_name == "follow":  # parameter sharing over the followers, copies in ParallelVecEnv
-        from stable_baselines3.common.vec_env import VecMonitor
-
-        make_follow_env(**env_kwargs).close()
-        venv = make_parallel_vec_env(functools.partial(make_follow_env, **env_kwargs),
+        make_env(**env_kwargs).close()
+        venv = make_parallel_vec_env(functools.partial(make_env, **env_kwargs),
                                      n_copies=n_envs, n_workers=n_workers, seed=seed)
         return VecMonitor(venv), venv.n_agents
     from stable_baselines3.common.env_util import make_vec_env
@@ -294,11 +290,12 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
         seed: PPO's seed (torch, action sampling) and the environments' (copy ``j`` is reset
             with ``seed + j``).
         n_envs: environment copies (transport: ``n_envs × n_robots`` slots).
-        n_workers: 0 runs the copies in this process (transport: batched,
-            `formation_mj.rl.vec_env.BatchedVecEnv` over ``transport_v0.vector_env``); ``W > 0``
+        n_workers: 0 runs the copies in this process (transport, follow: batched,
+            `formation_mj.rl.vec_env.BatchedVecEnv` over ``transport_v0.vector_env`` /
+            ``follow_v0.vector_env``); ``W > 0``
             uses worker processes (transport, follow: ``W`` workers sharing the copies through
             `ParallelVecEnv`; tracking: SB3's SubprocVecEnv, one process per copy).
-        threads: transport with ``n_workers=0``: C threads stepping the copies' physics.
+        threads: transport and follow with ``n_workers=0``: C threads stepping the copies' physics.
         env_kwargs: keywords of the environment (``backend``, ``preset``, ``n_robots``,
             ``max_cycles``, …), saved in ``train_config.json`` for evaluation.
         resume: continue from the latest checkpoint (``reset_num_timesteps=False``: the step
