@@ -1,13 +1,13 @@
 """The follow task: N followers keep a chain formation behind a leader robot.
 
 Everything about ``follow_v0`` that does not depend on how many copies run: the observation
-and state layouts, the reward terms, the formation built from the keywords (`FollowTask`),
-and `FollowCopies`, the episodes of B copies of the task on one batched simulator — their
-leader paths, command and broadcast channels, cameras, observations, rewards and episode
-ends, over a leading batch axis ``[B, …]``. The PettingZoo env
-(`formation_mj.envs.follow_v0.FollowEnv`) runs it with B = 1, the vector env
-(`formation_mj.envs.follow_vector.FollowVectorEnv`) with B copies, so copy b of the vector
-env equals the parallel env under the same seed bit for bit.
+and state layouts, the reward terms, and `FollowTask`, the formation built from the keywords
+and the task (`formation_mj.envs.core.Task`) over B copies on one batched simulator — their
+leader paths, broadcast channels, cameras, observations, rewards and episode ends, over a
+leading batch axis ``[B, …]``. The env core (`formation_mj.envs.core.TaskCopies`) runs it
+with B = 1 in the PettingZoo env (`formation_mj.envs.follow_v0.FollowEnv`) and with B copies
+in the vector env (`formation_mj.envs.follow_v0.FollowVectorEnv`), so copy b of the
+vector env equals the parallel env under the same seed bit for bit.
 
 Each copy draws from its own generator in the parallel env's order (conditions, leader
 path, start, then at every step the command channel, the camera, the broadcast channel and
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,16 +30,11 @@ from formation_mj.envs.common import (
     BatchedCommandChannel,
     ObservationField,
     ObservationLayout,
-    action_change,
-    check_finite,
-    clip_unit,
     condition_sampler,
-    drawn_energy,
 )
-from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
-from formation_mj.physics.batched import SimulatorBatch
 from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.raycast import MAX_RANGE
 from formation_mj.physics.robots import get_robot
@@ -194,10 +188,14 @@ def build_formation(p: Mapping[str, Any]) -> FollowFormation:
 
 
 class FollowTask:
-    """The task configured from ``follow_v0``'s parsed keywords (a controller's set-up
-    already merged in): the robot type, the formation and who follows whom, the leader's
-    fixed reference (or the default random path), the condition sampler, the action scale,
-    the obstacles and the layouts; `build_simulator` makes one world of it."""
+    """The follow `formation_mj.envs.core.Task`, configured from ``follow_v0``'s parsed
+    keywords (a controller's set-up already merged in): the robot type, the formation and
+    who follows whom, the leader's fixed reference (or the default random path), the
+    condition sampler, the action scale, the obstacles and the layouts; `build_simulator`
+    makes one world of it."""
+
+    NAME = NAME
+    reward_terms = REWARD_TERMS
 
     def __init__(self, p: Mapping[str, Any]):
         n = p["n_followers"]
@@ -214,6 +212,7 @@ class FollowTask:
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         self.sampler = condition_sampler(p, NAME)
         self.possible_agents = [f"follower_{i}" for i in range(n)]
+        self.agent_robots = slice(1, None)  # robot 0, the leader, is scripted
         self.k = min(p["k_neighbors"], n)
         self.observation_layout = observation_layout(self.k, p["sensing_range"],
                                                      second_leader=p["family"] == "ll", camera=p["camera"])
@@ -271,177 +270,101 @@ class FollowTask:
             poses[i + 1] = place[0], place[1], heading
         return poses
 
-
-def make_batch(task, num_envs: int, threads: int) -> SimulatorBatch:
-    """``num_envs`` worlds of ``task`` whose every copy is a whole simulator (the follow task
-    reads range sensors, contacts with obstacles and camera rays of each copy): MuJoCo copies
-    in C threads where the wheel-speed loop allows it, else one copy after the other."""
-    sims = [task.build_simulator() for _ in range(num_envs)]
-    if num_envs > 1 and all(getattr(sim, "single_call", False) for sim in sims):
-        from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
-
-        return ThreadedMujocoBatch(sims, threads=threads)
-    return SimulatorBatch(sims)
-
-
-@dataclass(frozen=True)
-class FollowStep:
-    """What one step of B copies gives: reward parts (name -> [B], `REWARD_TERMS`), their
-    sum, the episode ends [B] and the per-follower readings [B, N]."""
-
-    parts: dict[str, np.ndarray]
-    reward: np.ndarray
-    place_error: np.ndarray
-    range_error: np.ndarray
-    action_clipped: np.ndarray
-    packet_lost: np.ndarray
-    collided: np.ndarray
-    flipped: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    diverged: list[SimulationDiverged | None]
-
-
-class FollowCopies:
-    """The episodes of B copies of a `FollowTask` on ``batch`` (every copy a whole
-    simulator, ``batch.sims``), copy b drawing from ``rngs[b]`` (the caller may replace a
-    generator before `start`). Arrays carry the copy first."""
-
-    def __init__(self, task: FollowTask, batch: SimulatorBatch, rngs: Sequence[np.random.Generator]):
-        self.task, self.batch = task, batch
-        self.sims = batch.sims
-        b, n = batch.n_envs, len(task.possible_agents)
-        self.n_envs, self.n_agents = b, n
-        self.rngs = list(rngs)
-        self.episodes = [task.sampler.fixed()] * b
-        self.motions = [task.motion] * b
-        self.channel = BatchedCommandChannel(b, n)
-        self.broadcast = BatchedCommandChannel(b, n)  # predecessors' (v, ω) to the followers
+    # --- the Task protocol over B copies (formation_mj.envs.core) ---------------------------
+    def allocate(self, n_envs: int) -> None:
+        """Per-copy state, copy first: leader paths, the broadcast channel of the predecessors'
+        (v, ω), cameras and their samples, and what the last read found."""
+        b, n = n_envs, len(self.possible_agents)
+        self.motions = [self.motion] * b
+        self.broadcast = BatchedCommandChannel(b, n)
         self.cameras: list[Camera | None] = [None] * b
         self.camera_samples: list[dict[str, np.ndarray] | None] = [None] * b
-        self.steps = np.zeros(b, dtype=int)
-        self.t = np.zeros(b)
         self.poses = np.zeros((b, n + 1, 3))
         self.velocities = np.zeros((b, n + 1, 2))
         self.places = np.zeros((b, n, 2))
         self.ranges = np.zeros((b, n))
         self.received = np.zeros((b, n, 2))  # predecessors' (v, ω) as the followers last received them
-        self.previous_actions = np.zeros((b, n, 2))
-        self.observations = np.zeros((b, n, task.observation_layout.size), dtype=np.float32)
 
-    # --- episodes ------------------------------------------------------------------------
-    def start(self, env_ids: Sequence[int]) -> None:
-        """Copies ``env_ids`` begin an episode: conditions, leader path and start drawn from
-        each copy's generator (in the parallel env's order), robots placed, channels,
-        camera and clock reset, observed."""
-        task, p = self.task, self.task.params
-        env_ids = [int(b) for b in env_ids]
-        poses = np.empty((len(env_ids), self.n_agents + 1, 3))
-        for k, b in enumerate(env_ids):
-            rng = self.rngs[b]
-            self.episodes[b] = episode = task.sampler.sample(rng)
-            self.batch.apply_conditions(b, episode.physics)
-            self.motions[b] = task.draw_motion(rng)
-            poses[k] = task.start_poses(rng)
-        self.batch.reset(env_ids, poses)
+    def initialize_episode(self, copies, b: int, rng: np.random.Generator) -> np.ndarray:
+        """Copy ``b``'s leader path (a random one drawn from ``rng``) and start poses."""
+        self.motions[b] = self.draw_motion(rng)
+        return self.start_poses(rng)
+
+    def begin_episodes(self, copies, env_ids: Sequence[int]) -> None:
+        p = self.params
         for b in env_ids:
-            episode, rng = self.episodes[b], self.rngs[b]
-            self.channel.reset(b, episode.action_delay, episode.packet_loss, rng)
+            episode, rng = copies.episodes[b], copies.rngs[b]
             self.broadcast.reset(b, episode.action_delay, episode.packet_loss, rng)
             if p["camera"] is not None:  # robot i + 1 watches the robot it follows; the leader none
-                self.cameras[b] = Camera(p["camera"], self.sims[b], p["control_dt"], rng,
-                                         [-1, *(int(j) for j in task.follows)], field=f"{NAME}.camera")
-        self.steps[env_ids] = 0
-        self.t[env_ids] = 0.0
+                self.cameras[b] = Camera(p["camera"], copies.sims[b], p["control_dt"], rng,
+                                         [-1, *(int(j) for j in self.follows)], field=f"{NAME}.camera")
         self.received[env_ids] = 0.0
-        self.previous_actions[env_ids] = 0.0
-        self._read(env_ids)
-        for b in env_ids:
-            self.observations[b] = self._observe(b)
+        self._read(copies, env_ids)
 
-    def step(self, raw: np.ndarray) -> FollowStep:
-        """One control step of every copy with the followers' actions ``raw`` [B, N, 2]
-        (refused if not finite, clipped to [-1, 1], scaled, through the command channel);
-        the leader robots drive their own references. A copy whose physics diverged keeps
-        its last good state."""
-        task, p = self.task, self.task.params
-        check_finite(raw, NAME)
-        clipped, n_clipped = clip_unit(raw)
-        executed, lost = self.channel.send(clipped * task.limits)
-        commands = np.empty((self.n_envs, self.n_agents + 1, 2))
+    def commands(self, copies, executed: np.ndarray) -> np.ndarray:
+        """The leaders' own commands (their tracking law, clipped to the limits, not through
+        the channel) in row 0, the followers' ``executed`` after it."""
+        commands = np.empty((copies.n_envs, len(self.possible_agents) + 1, 2))
         commands[:, 1:] = executed
-        for b in range(self.n_envs):
-            commands[b, 0] = np.clip(self.leader_command(b), -task.limits, task.limits)
-        diverged = self.batch.step(commands, "unicycle")
-        self.steps += 1
-        self.t = self.steps * p["control_dt"]
-        sound = np.array([d is None for d in diverged])
-        good = np.flatnonzero(sound).tolist()
-        energy = np.zeros((self.n_envs, self.n_agents))
-        collided = np.zeros(self.n_envs, dtype=bool)
-        flipped = np.zeros(self.n_envs, dtype=bool)
-        if good:
-            torque_scale = np.array([e.physics.torque_scale for e in self.episodes])
-            energy = drawn_energy(task.robot.motor, self.batch.motor_voltages()[:, 1:],
-                                  self.batch.wheel_speeds()[:, 1:], torque_scale, p["control_dt"])
-            energy[~sound] = 0.0
-            self._read(good)
-            received, _ = self.broadcast.send(self.velocities[:, task.follows], active=sound)
-            self.received[sound] = received[sound]
-            tilts = self.batch.robot_tilts()
-            for b in good:
-                self.observations[b] = self._observe(b)
-                hits = self.sims[b].collisions()
-                collided[b] = bool(hits.robots or hits.obstacles)
-                flipped[b] = bool((tilts[b] > p["flip_angle"]).any())
-        rate = action_change(clipped, self.previous_actions)
-        self.previous_actions = clipped
-        parts, error = self._score(clipped, sound, collided, energy, rate)
-        terminated = collided | flipped | ~sound
-        truncated = ~terminated & (self.steps >= p["max_cycles"])
-        return FollowStep(parts, sum(parts.values()), error, self.ranges - task.range_d, n_clipped, lost,
-                          collided, flipped, terminated, truncated, diverged)
+        for b in range(copies.n_envs):
+            commands[b, 0] = np.clip(self.leader_command(copies, b), -self.limits, self.limits)
+        return commands
 
-    # --- what the copies read, see and score ----------------------------------------------
+    def after_step(self, copies, good: Sequence[int], sound: np.ndarray) -> None:
+        """Read the sound copies; the predecessors' new (v, ω) go through the broadcast channel."""
+        self._read(copies, good)
+        received, _ = self.broadcast.send(self.velocities[:, self.follows], active=sound)
+        self.received[sound] = received[sound]
+
+    def termination(self, copies, good: Sequence[int]) -> dict[str, np.ndarray]:
+        """Two robots (the leader included) or a robot and an obstacle touching; a robot flipped."""
+        collided = np.zeros(copies.n_envs, dtype=bool)
+        flipped = np.zeros(copies.n_envs, dtype=bool)
+        if good:
+            tilts = copies.batch.robot_tilts()
+            for b in good:
+                hits = copies.sims[b].collisions()
+                collided[b] = bool(hits.robots or hits.obstacles)
+                flipped[b] = bool((tilts[b] > self.params["flip_angle"]).any())
+        return {"collision": collided, "flipped": flipped}
+
     def leader_pose(self, b: int, t: float) -> np.ndarray:
         """Copy ``b``'s leader reference pose (x_r, y_r, θ_r) at ``t`` [s]."""
-        return self.motions[b].pose(t, self.task.leader_pose0)
+        return self.motions[b].pose(t, self.leader_pose0)
 
-    def leader_command(self, b: int) -> np.ndarray:
+    def leader_command(self, copies, b: int) -> np.ndarray:
         """Copy ``b``'s leader's (v, ω) from its tracking law (before clipping)."""
-        t = float(self.t[b])
+        t = float(copies.t[b])
         v_r, w_r = self.motions[b].command(t)
         return np.array(leader_command(self.poses[b, 0], self.leader_pose(b, t), v_r, w_r,
-                                       self.task.params["leader_gains"]))
+                                       self.params["leader_gains"]))
 
-    def _read(self, env_ids: Sequence[int]) -> None:
+    def _read(self, copies, env_ids: Sequence[int]) -> None:
         """Read copies ``env_ids`` once: poses, velocities, places, ranges to the followed
         robots, and this step's camera sample (every robot's row; the leader's watches nobody)."""
-        task = self.task
-        poses, velocities = self.batch.robot_poses(), self.batch.body_velocities()
+        poses, velocities = copies.batch.robot_poses(), copies.batch.body_velocities()
         for b in env_ids:
             self.poses[b] = poses[b]
             self.velocities[b] = velocities[b]
-            self.places[b] = task.formation.places(self.poses[b])
-            rel = self.poses[b, task.follows, :2] - self.poses[b, 1:, :2]
+            self.places[b] = self.formation.places(self.poses[b])
+            rel = self.poses[b, self.follows, :2] - self.poses[b, 1:, :2]
             self.ranges[b] = np.hypot(rel[:, 0], rel[:, 1])
             if self.cameras[b] is not None:
-                sample = self.cameras[b].sample(float(self.t[b]))
+                sample = self.cameras[b].sample(float(copies.t[b]))
                 self.camera_samples[b] = {key: np.array(value) for key, value in sample.items()}
 
-    def _observe(self, b: int) -> np.ndarray:
+    def observe(self, copies, b: int) -> np.ndarray:
         """Copy ``b``'s observations [N, size] float32 (noise from its generator, clipped)."""
-        task = self.task
-        layout, k, s = task.observation_layout, task.k, task.params["sensing_range"]
-        poses, n = self.poses[b], self.n_agents
+        layout, k, s = self.observation_layout, self.k, self.params["sensing_range"]
+        poses, n = self.poses[b], len(self.possible_agents)
         xy, theta = poses[:, :2], poses[:, 2]
         obs = np.empty((n, layout.size))
-        second = task.formation.family == "ll"
+        second = self.formation.family == "ll"
         camera = self.camera_samples[b]
         ranges, places = self.ranges[b], self.places[b]
         received, velocities = self.received[b], self.velocities[b]
         for i in range(n):
-            me, pred = i + 1, task.follows[i]
+            me, pred = i + 1, self.follows[i]
             c, sn = math.cos(theta[me]), math.sin(theta[me])
             rot = np.array([[c, sn], [-sn, c]])  # world → own frame
             to_pred = rot @ (xy[pred] - xy[me])
@@ -458,10 +381,10 @@ class FollowCopies:
                 near = bool(camera["obstacle_seen"][me])
                 obs[i, layout.index("obstacle_seen")] = float(near)
                 obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][me] if near
-                                                             else task.params["camera"].obstacle_range)
+                                                             else self.params["camera"].obstacle_range)
                 obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][me] if near else 0.0
             if second:
-                other = task.formation.second_leader(i)
+                other = self.formation.second_leader(i)
                 to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)
                 obs[i, layout.index("leader2_range")] = math.hypot(*to_second)
                 obs[i, layout.index("leader2_bearing")] = math.atan2(to_second[1], to_second[0])
@@ -476,17 +399,17 @@ class FollowCopies:
             seen = dist[order] <= s
             obs[i, layout.slice("neighbours")] = np.where(seen[:, None], offsets[order], 0.0).ravel()
             obs[i, layout.slice("neighbour_seen")] = seen
-        obs[:, layout.slice("ranges")] = self.sims[b].range_readings()[1:]
-        noise = self.episodes[b].sensor_noise
+        obs[:, layout.slice("ranges")] = copies.sims[b].range_readings()[1:]
+        noise = copies.episodes[b].sensor_noise
         if noise > 0:
-            obs += self.rngs[b].normal(0.0, noise, obs.shape)
+            obs += copies.rngs[b].normal(0.0, noise, obs.shape)
         return np.clip(obs, layout.low, layout.high).astype(np.float32)
 
-    def _score(self, clipped: np.ndarray, sound: np.ndarray, collided: np.ndarray, energy: np.ndarray,
-               rate: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """Reward parts [B] (`REWARD_TERMS`) and place errors [B, N] (of the last good state
-        where a copy diverged)."""
-        p, follows = self.task.params, self.task.follows
+    def reward(self, copies, clipped: np.ndarray, sound: np.ndarray, failures: Mapping[str, np.ndarray],
+               energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Reward parts [B] (`REWARD_TERMS`) and the per-follower ``place_error`` and
+        ``range_error`` [B, N] (of the last good state where a copy diverged)."""
+        p, follows = self.params, self.follows
         gap = self.places - self.poses[:, 1:, :2]
         error = np.hypot(gap[..., 0], gap[..., 1])
         heading = np.abs(wrap_angle(self.poses[:, follows, 2] - self.poses[:, 1:, 2]))
@@ -496,16 +419,16 @@ class FollowCopies:
                    "energy": -p["w_energy"] * energy.mean(axis=1),
                    "action_rate": -p["w_action_rate"] * rate.mean(axis=1)}
         cost = -sum(shaping.values())
-        alive = np.full(self.n_envs, float(p["w_alive"]))
+        alive = np.full(copies.n_envs, float(p["w_alive"]))
         parts = {"alive": alive, **shaping, "cap": np.maximum(cost - alive, 0.0),
-                 "collision": -p["w_collision"] * collided,
+                 "collision": -p["w_collision"] * failures["collision"],
                  "diverged": -p["w_diverged"] * ~sound}
-        return parts, error
+        return parts, {"place_error": error, "range_error": self.ranges - self.range_d}
 
-    def state(self, b: int) -> np.ndarray:
+    def state(self, copies, b: int) -> np.ndarray:
         """Copy ``b``'s global state (world frame, `state_layout`), clipped, float32."""
-        layout, poses = self.task.state_layout, self.poses[b]
-        t = float(self.t[b])
+        layout, poses = self.state_layout, self.poses[b]
+        t = float(copies.t[b])
         state = np.empty(layout.size)
         state[layout.slice("robot_poses")] = np.column_stack(
             [poses[:, :2], np.cos(poses[:, 2]), np.sin(poses[:, 2])]).ravel()

@@ -30,7 +30,7 @@ import numpy as np
 from formation_mj.control.camera import CameraSpec
 from formation_mj.control.follow_formations import FAMILIES
 from formation_mj.control.leaders import LeaderMotion, make_leader
-from formation_mj.envs.base import PettingZooEnvBase, entry_points
+from formation_mj.envs.base import entry_points
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
@@ -44,21 +44,20 @@ from formation_mj.envs.common import (
     numbers_in,
     table,
 )
+from formation_mj.envs.core import TaskParallelEnv, TaskVectorEnv
 from formation_mj.envs.follow_task import (
     NAME,
     REWARD_TERMS,
-    FollowCopies,
     FollowTask,
     observation_layout,
     state_layout,
 )
 from formation_mj.errors import ConfigError
-from formation_mj.physics.batched import SimulatorBatch
 from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import Obstacle
 from formation_mj.validation import check_choice, check_number
 
-__all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "env",
+__all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "FollowVectorEnv", "env",
            "observation_layout", "parallel_env", "raw_env", "vector_env",
            "state_layout", "controller_setup", "study_c_data", "study_c_setup"]
 
@@ -286,89 +285,32 @@ def configure(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     return dict(kwargs)
 
 
-class FollowEnv(PettingZooEnvBase):
+class FollowEnv(TaskParallelEnv):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
+    TASK = FollowTask
+
+    @classmethod
+    def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        return configure(kwargs)
 
     def __init__(self, **kwargs: Any):
-        p = self._configure(configure(kwargs))
-        self.task = task = FollowTask(p)
-        self.robot, self.formation, self.follows = task.robot, task.formation, task.follows
-        self.range_d, self.limits, self.sampler, self.k = task.range_d, task.limits, task.sampler, task.k
+        super().__init__(**kwargs)
+        task = self.task
+        self.formation, self.follows, self.range_d = task.formation, task.follows, task.range_d
+        self.k = task.k
         self.leader_pose0, self.obstacles = task.leader_pose0, task.obstacles
-        self.possible_agents = list(task.possible_agents)
-        self.agents: list[str] = []
-        self._set_spaces(task.observation_layout, task.state_layout)
-        self.copies = FollowCopies(task, SimulatorBatch([task.build_simulator()]), [np.random.default_rng()])
 
     # --- the one copy's state ------------------------------------------------------------
-    @property
-    def np_random(self) -> np.random.Generator:
-        return self.copies.rngs[0]
-
-    @np_random.setter
-    def np_random(self, rng: np.random.Generator) -> None:
-        self.copies.rngs[0] = rng
-
-    sim = property(lambda self: self.copies.sims[0], doc="the simulator")
-    episode = property(lambda self: self.copies.episodes[0], doc="this episode's EpisodeConditions")
-    motion = property(lambda self: self.copies.motions[0], doc="the leader's reference inputs")
-    poses = property(lambda self: self.copies.poses[0], doc="[N+1, 3] poses, leader first, as last read")
-    velocities = property(lambda self: self.copies.velocities[0], doc="[N+1, 2] (v, ω) as last read")
-    places = property(lambda self: self.copies.places[0], doc="[N, 2] the followers' desired places")
-    ranges = property(lambda self: self.copies.ranges[0], doc="[N] distances to the followed robots")
-    received = property(lambda self: self.copies.received[0], doc="[N, 2] predecessors' (v, ω) received")
-    broadcast = property(lambda self: self.copies.broadcast.channels[0], doc="the (v, ω) broadcast channel")
-    camera = property(lambda self: self.copies.cameras[0], doc="the followers' cameras (None without)")
-    camera_sample = property(lambda self: self.copies.camera_samples[0], doc="the cameras' last sample")
-
-    # --- PettingZoo API ------------------------------------------------------------------
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.np_random = np.random.default_rng(seed)
-        copies = self.copies
-        copies.start([0])
-        self.channel = copies.channel.channels[0]
-        self.t, self.steps = 0.0, 0
-        self.diverged = None
-        self.agents = list(self.possible_agents)
-        infos = {a: {"t": 0.0, "conditions": self.episode} for a in self.agents}
-        self._render_human()
-        return self._copy(self._agent_dict(copies.observations[0])), infos
-
-    def step(self, actions: Mapping[str, Any]):
-        self._require_reset("step")
-        if not self.agents:
-            raise RuntimeError(f"{NAME}: step() after the episode ended; call reset()")
-        out = self.copies.step(self._action_rows(actions)[None])
-        self.diverged = out.diverged[0]
-        self.steps = int(self.copies.steps[0])
-        self.t = self.steps * self.params["control_dt"]
-        parts = {name: float(value[0]) for name, value in out.parts.items()}
-        reward = float(out.reward[0])
-        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
-        collided, flipped = bool(out.collided[0]), bool(out.flipped[0])
-        divergence = self.divergence_info()
-        infos = {}
-        for i, agent in enumerate(self.possible_agents):
-            infos[agent] = {"t": self.t, "place_error": float(out.place_error[0, i]),
-                            "range_error": float(out.range_error[0, i]),
-                            "action_clipped": int(out.action_clipped[0, i]),
-                            "packet_lost": bool(out.packet_lost[0, i]),
-                            "collision": collided, "flipped": flipped, **divergence,
-                            **{f"reward_{name}": value for name, value in parts.items()}}
-        rewards = {a: reward for a in self.possible_agents}
-        terminations = {a: terminated for a in self.possible_agents}
-        truncations = {a: truncated for a in self.possible_agents}
-        if terminated or truncated:
-            self.agents = []
-        self._render_human()
-        observations = self._copy(self._agent_dict(self.copies.observations[0]))
-        return observations, rewards, terminations, truncations, infos
-
-    def state(self) -> np.ndarray:
-        self._require_reset("state")
-        return self.copies.state(0)
+    motion = property(lambda self: self.task.motions[0], doc="the leader's reference inputs")
+    poses = property(lambda self: self.task.poses[0], doc="[N+1, 3] poses, leader first, as last read")
+    velocities = property(lambda self: self.task.velocities[0], doc="[N+1, 2] (v, ω) as last read")
+    places = property(lambda self: self.task.places[0], doc="[N, 2] the followers' desired places")
+    ranges = property(lambda self: self.task.ranges[0], doc="[N] distances to the followed robots")
+    received = property(lambda self: self.task.received[0], doc="[N, 2] predecessors' (v, ω) received")
+    broadcast = property(lambda self: self.task.broadcast.channels[0], doc="the (v, ω) broadcast channel")
+    camera = property(lambda self: self.task.cameras[0], doc="the followers' cameras (None without)")
+    camera_sample = property(lambda self: self.task.camera_samples[0], doc="the cameras' last sample")
 
     @property
     def reference(self) -> LeaderMotion:
@@ -379,7 +321,7 @@ class FollowEnv(PettingZooEnvBase):
     def leader_pose(self, t: float) -> np.ndarray:
         """The leader's reference pose (x_r, y_r, θ_r) at ``t`` [s]: the motion integrated
         exactly from the leader's start pose (`formation_mj.control.leaders.LeaderMotion.pose`)."""
-        return self.copies.leader_pose(0, t)
+        return self.task.leader_pose(0, t)
 
 
 def _short(value: Any) -> str:
@@ -461,10 +403,41 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
 parallel_env, raw_env, env = entry_points(FollowEnv, __name__)
 
 
-def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any):
-    """B = ``num_envs`` copies stepped together, arrays shaped ``[B, N, …]``, the physics of
-    the MuJoCo copies in ``threads`` C threads (`formation_mj.envs.follow_vector.FollowVectorEnv`;
-    the keywords are ``parallel_env``'s)."""
-    from formation_mj.envs.follow_vector import FollowVectorEnv
+class FollowVectorEnv(TaskVectorEnv):
+    """B copies of ``follow_v0`` (N followers behind a scripted leader robot), stepped together.
 
+    ``reset(seed=None, options=None) -> (observations, infos)`` and
+    ``step(actions) -> (observations, rewards, terminations, truncations, infos)``: actions
+    [B, N, 2] (each follower's (v, ω) as fractions of its limits; clipped; NaN/inf or another
+    shape raise ``ValueError``), observations [B, N, obs] float32 (``parallel_env``'s layout),
+    rewards [B, N] (the copy's team reward for each follower), terminations [B, N] (robots
+    touching, a robot flipped, physics diverged) and truncations [B, N] (``max_cycles``).
+
+    **Auto-reset, same step**, as `formation_mj.envs.transport_vector.TransportVectorEnv`: a
+    copy whose episode ended is reset inside ``step``; ``infos["final_observation"]``
+    [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True.
+
+    **infos** (dict of arrays, copy first): ``t`` [B] [s] (of the step, before any reset),
+    ``place_error``, ``range_error``, ``action_clipped``, ``packet_lost`` [B, N],
+    ``collision``, ``flipped`` [B], ``diverged`` [B] (object: None or what the simulator
+    detected) with ``diverged_step`` [B] (-1 where none) and ``diverged_time`` [B] (NaN where
+    none), ``reward_<part>`` [B] for every part of ``REWARD_TERMS``, and ``conditions``: the
+    copies' current `EpisodeConditions`.
+
+    **Seeds**: ``reset(seed=s)`` seeds copy b with ``s + b``; a list of B seeds seeds each
+    copy; ``seed=None`` leaves the generators as they are.
+
+    Args:
+        num_envs: B, the number of copies (1-4096).
+        threads: threads stepping the MuJoCo copies' physics (1-64).
+        **kwargs: the keywords of ``follow_v0.parallel_env``.
+    """
+
+    SINGLE = FollowEnv
+
+
+def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any) -> FollowVectorEnv:
+    """B = ``num_envs`` copies stepped together, arrays shaped ``[B, N, …]``, the physics of
+    the MuJoCo copies in ``threads`` C threads (`FollowVectorEnv`; the keywords are
+    ``parallel_env``'s)."""
     return FollowVectorEnv(num_envs=num_envs, threads=threads, **kwargs)

@@ -27,6 +27,7 @@ from formation_mj.envs.common import (
     clip_unit,
     drawn_energy,
 )
+from formation_mj.envs.core import MAX_THREADS, batch_seeds, check_actions, check_count
 from formation_mj.envs.transport_task import (
     NAME,
     REWARD_TERMS,
@@ -39,39 +40,7 @@ from formation_mj.envs.transport_task import (
     score,
     start_poses,
 )
-from formation_mj.errors import ConfigError
 from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
-
-MAX_THREADS = 64
-
-
-def check_count(field: str, value: Any, high: int) -> int:
-    """``num_envs``/``threads``: an integer in [1, high], else `ConfigError` naming ``field``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= high:
-        raise ConfigError(field, f"expected an integer in [1, {high}], got {value!r}")
-    return int(value)
-
-
-def batch_seeds(seed: int | Sequence[int] | None, num_envs: int, name: str) -> list[int] | None:
-    """The copies' seeds of ``reset(seed)``: s + b for an int s, a list as given (one per
-    copy, else ``ValueError``), None for None."""
-    if seed is None:
-        return None
-    seeds = [int(seed) + b for b in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
-    if len(seeds) != num_envs:
-        raise ValueError(f"{name}: {len(seeds)} seeds for {num_envs} copies")
-    return seeds
-
-
-def check_actions(actions: Any, num_envs: int, n_agents: int, name: str) -> np.ndarray:
-    """Actions [B, N, 2] as floats; another shape or a non-real dtype raises ``ValueError``
-    (NaN and infinite values are refused where they are clipped)."""
-    raw = np.asarray(actions)
-    if raw.dtype.kind not in "iuf":
-        raise ValueError(f"{name}: actions must be real numbers, got {raw.dtype}")
-    if raw.shape != (num_envs, n_agents, 2):
-        raise ValueError(f"{name}: actions must have shape ({num_envs}, {n_agents}, 2), got {raw.shape}")
-    return raw.astype(float)
 
 
 def make_batch(task: TransportTask, num_envs: int, threads: int) -> BatchedSimulator:

@@ -1,0 +1,408 @@
+"""One env core for every task: B copies of a `Task` on one batched simulator.
+
+dm_control splits an environment into physics and a *task* (``initialize_episode``,
+``get_observation``, ``get_reward``, ``get_termination``); here the split is the same, but
+batched: a `Task` computes over B copies at once, and `TaskCopies` is the simulator-facing
+core that runs it — per-copy generators and episode conditions, the command channel,
+clipping, the physics step with divergence caught per copy, energy and action-rate costs,
+the clocks. The PettingZoo env of a task (`TaskParallelEnv`) is the core at B = 1, its
+vector env (`TaskVectorEnv`) the core at B, so copy b of the vector env is the single env
+under seed s + b bit for bit by construction. A new task is one file: the keywords, the
+layouts, a `Task` class and its entry points (docs/tasks.md; the example is
+`formation_mj.envs.escort_v0`).
+
+Each copy draws from its own generator in a fixed order: the episode's conditions, then
+whatever `Task.initialize_episode` draws, then at every step the command channel's losses,
+then the task's own draws (`Task.after_step`, `Task.observe`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium
+import numpy as np
+
+from formation_mj.envs.base import PettingZooEnvBase, agent_action_space
+from formation_mj.envs.common import (
+    BatchedCommandChannel,
+    ObservationLayout,
+    action_change,
+    check_finite,
+    clip_unit,
+    drawn_energy,
+    parse_arguments,
+)
+from formation_mj.envs.presets import ConditionSampler
+from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.physics.batched import SimulatorBatch
+
+MAX_THREADS = 64
+
+__all__ = ["Task", "TaskCopies", "TaskParallelEnv", "TaskStep", "TaskVectorEnv", "make_batch"]
+
+
+def check_count(field: str, value: Any, high: int) -> int:
+    """``num_envs``/``threads``: an integer in [1, high], else `ConfigError` naming ``field``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= high:
+        raise ConfigError(field, f"expected an integer in [1, {high}], got {value!r}")
+    return int(value)
+
+
+def batch_seeds(seed: int | Sequence[int] | None, num_envs: int, name: str) -> list[int] | None:
+    """The copies' seeds of ``reset(seed)``: s + b for an int s, a list as given (one per
+    copy, else ``ValueError``), None for None."""
+    if seed is None:
+        return None
+    seeds = [int(seed) + b for b in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
+    if len(seeds) != num_envs:
+        raise ValueError(f"{name}: {len(seeds)} seeds for {num_envs} copies")
+    return seeds
+
+
+def check_actions(actions: Any, num_envs: int, n_agents: int, name: str) -> np.ndarray:
+    """Actions [B, N, 2] as floats; another shape or a non-real dtype raises ``ValueError``
+    (NaN and infinite values are refused where they are clipped)."""
+    raw = np.asarray(actions)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: actions must be real numbers, got {raw.dtype}")
+    if raw.shape != (num_envs, n_agents, 2):
+        raise ValueError(f"{name}: actions must have shape ({num_envs}, {n_agents}, 2), got {raw.shape}")
+    return raw.astype(float)
+
+
+@runtime_checkable
+class Task(Protocol):
+    """A task over B copies. Set at construction: ``params`` (the parsed keywords, with
+    ``control_dt`` and ``max_cycles``), ``possible_agents``, ``observation_layout``,
+    ``state_layout``, ``reward_terms`` ((part, meaning) pairs, the order the reward sums
+    them in), ``limits`` (the action scale [2]), ``sampler`` (episode conditions),
+    ``robot`` (the agents' robot type) and ``agent_robots`` (the simulator rows the agents
+    drive; the others are scripted by the task).
+
+    ``NAME`` names the task in error messages. The core calls, for the copies it names
+    (``copies`` is the `TaskCopies`: clocks ``t``/``steps`` [B], generators ``rngs``,
+    ``episodes``, ``batch``, ``sims``):
+
+    - ``allocate(n_envs)`` once: the task's own per-copy state, copy first.
+    - ``initialize_episode(copies, b, rng)`` → start poses [R, 3] of copy b (draws from
+      ``rng`` after the conditions); then, once the robots stand there,
+      ``begin_episodes(copies, env_ids)`` (reset the task's state, read the simulator).
+    - ``commands(copies, executed)`` → [B, R, 2]: every robot's command this step, the
+      agents' ``executed`` [B, N, 2] (after the channel) in their rows.
+    - ``after_step(copies, good)`` for the copies whose physics stayed sound: read them.
+    - ``observe(copies, b)`` → [N, size] float32 observations of copy b.
+    - ``termination(copies, good)`` → name -> [B] bool failures (each ends the episode; a
+      diverged copy's are False).
+    - ``reward(copies, clipped, sound, failures, energy, rate)`` → (parts: name -> [B] in
+      ``reward_terms`` order, per-agent infos: name -> [B, N]).
+    - ``state(copies, b)`` → copy b's global state [size] float32.
+    """
+
+    NAME: str
+    params: Mapping[str, Any]
+    possible_agents: Sequence[str]
+    observation_layout: ObservationLayout
+    state_layout: ObservationLayout
+    reward_terms: Sequence[tuple[str, str]]
+    limits: np.ndarray
+    sampler: ConditionSampler
+    agent_robots: slice
+
+    def build_simulator(self): ...
+    def allocate(self, n_envs: int) -> None: ...
+    def initialize_episode(self, copies: TaskCopies, b: int, rng: np.random.Generator) -> np.ndarray: ...
+    def begin_episodes(self, copies: TaskCopies, env_ids: Sequence[int]) -> None: ...
+    def commands(self, copies: TaskCopies, executed: np.ndarray) -> np.ndarray: ...
+    def after_step(self, copies: TaskCopies, good: Sequence[int], sound: np.ndarray) -> None: ...
+    def observe(self, copies: TaskCopies, b: int) -> np.ndarray: ...
+    def termination(self, copies: TaskCopies, good: Sequence[int]) -> dict[str, np.ndarray]: ...
+    def reward(self, copies: TaskCopies, clipped: np.ndarray, sound: np.ndarray,
+               failures: Mapping[str, np.ndarray], energy: np.ndarray,
+               rate: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]: ...
+    def state(self, copies: TaskCopies, b: int) -> np.ndarray: ...
+
+
+def make_batch(task: Task, num_envs: int, threads: int) -> SimulatorBatch:
+    """``num_envs`` worlds of ``task``, every copy a whole simulator (tasks may read range
+    sensors, contacts and rays of each copy): MuJoCo copies in C threads where the
+    wheel-speed loop allows it, else one copy after the other."""
+    sims = [task.build_simulator() for _ in range(num_envs)]
+    if num_envs > 1 and all(getattr(sim, "single_call", False) for sim in sims):
+        from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
+
+        return ThreadedMujocoBatch(sims, threads=threads)
+    return SimulatorBatch(sims)
+
+
+@dataclass(frozen=True)
+class TaskStep:
+    """One step of B copies: reward parts (name -> [B]) and their sum, the failures
+    (name -> [B] bool), episode ends [B], per-agent infos [B, N] and what the core adds."""
+
+    parts: dict[str, np.ndarray]
+    reward: np.ndarray
+    failures: dict[str, np.ndarray]
+    per_agent: dict[str, np.ndarray]
+    action_clipped: np.ndarray
+    packet_lost: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    diverged: list[SimulationDiverged | None] = field(default_factory=list)
+
+
+class TaskCopies:
+    """The core: the episodes of B copies of ``task`` on ``batch``, copy b drawing from
+    ``rngs[b]`` (replace a generator before `start` to seed it). ``observations`` [B, N, obs]
+    holds every copy's latest observations (a diverged copy keeps its last good ones)."""
+
+    def __init__(self, task: Task, batch: SimulatorBatch, rngs: Sequence[np.random.Generator]):
+        self.task, self.batch = task, batch
+        self.sims = batch.sims
+        b, n = batch.n_envs, len(task.possible_agents)
+        self.n_envs, self.n_agents = b, n
+        self.rngs = list(rngs)
+        self.episodes = [task.sampler.fixed()] * b
+        self.channel = BatchedCommandChannel(b, n)
+        self.steps = np.zeros(b, dtype=int)
+        self.t = np.zeros(b)
+        self.previous_actions = np.zeros((b, n, 2))
+        self.observations = np.zeros((b, n, task.observation_layout.size), dtype=np.float32)
+        task.allocate(b)
+
+    def start(self, env_ids: Sequence[int]) -> None:
+        """Copies ``env_ids`` begin an episode: conditions and the task's start drawn from
+        each copy's generator, robots placed, channel and clocks reset, observed."""
+        task = self.task
+        env_ids = [int(b) for b in env_ids]
+        poses = None
+        for k, b in enumerate(env_ids):
+            rng = self.rngs[b]
+            self.episodes[b] = episode = task.sampler.sample(rng)
+            self.batch.apply_conditions(b, episode.physics)
+            start = task.initialize_episode(self, b, rng)
+            if poses is None:
+                poses = np.empty((len(env_ids),) + start.shape)
+            poses[k] = start
+        self.batch.reset(env_ids, poses)
+        for b in env_ids:
+            episode = self.episodes[b]
+            self.channel.reset(b, episode.action_delay, episode.packet_loss, self.rngs[b])
+        self.steps[env_ids] = 0
+        self.t[env_ids] = 0.0
+        self.previous_actions[env_ids] = 0.0
+        task.begin_episodes(self, env_ids)
+        for b in env_ids:
+            self.observations[b] = task.observe(self, b)
+
+    def step(self, raw: np.ndarray) -> TaskStep:
+        """One control step of every copy with the agents' actions ``raw`` [B, N, 2] (refused
+        if not finite, clipped to [-1, 1], scaled, through the command channel)."""
+        task = self.task
+        p = task.params
+        check_finite(raw, task.NAME)
+        clipped, n_clipped = clip_unit(raw)
+        executed, lost = self.channel.send(clipped * task.limits)
+        diverged = self.batch.step(task.commands(self, executed), "unicycle")
+        self.steps += 1
+        self.t = self.steps * p["control_dt"]
+        sound = np.array([d is None for d in diverged])
+        good = np.flatnonzero(sound).tolist()
+        energy = np.zeros((self.n_envs, self.n_agents))
+        if good:
+            rows = task.agent_robots
+            torque_scale = np.array([e.physics.torque_scale for e in self.episodes])
+            energy = drawn_energy(task.robot.motor, self.batch.motor_voltages()[:, rows],
+                                  self.batch.wheel_speeds()[:, rows], torque_scale, p["control_dt"])
+            energy[~sound] = 0.0
+            task.after_step(self, good, sound)
+            for b in good:
+                self.observations[b] = task.observe(self, b)
+        failures = task.termination(self, good)
+        rate = action_change(clipped, self.previous_actions)
+        self.previous_actions = clipped
+        parts, per_agent = task.reward(self, clipped, sound, failures, energy, rate)
+        terminated = ~sound
+        for failed in failures.values():
+            terminated = terminated | failed
+        truncated = ~terminated & (self.steps >= p["max_cycles"])
+        return TaskStep(parts, sum(parts.values()), failures, per_agent, n_clipped, lost, terminated,
+                        truncated, diverged)
+
+    def state(self, b: int) -> np.ndarray:
+        return self.task.state(self, b)
+
+
+# --- the envs every task gets ------------------------------------------------------------------
+class TaskParallelEnv(PettingZooEnvBase):
+    """A task's PettingZoo parallel env: `TaskCopies` at B = 1. A subclass sets ``NAME``,
+    ``ARGUMENTS`` and ``TASK`` (the `Task` class, built from the parsed keywords); `configure`
+    may rewrite the keywords first. Per-agent infos carry ``t``, the task's per-agent
+    figures, ``action_clipped``, ``packet_lost``, the failures, the divergence and
+    ``reward_<part>``."""
+
+    TASK: type = object
+
+    @classmethod
+    def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        return dict(kwargs)
+
+    def __init__(self, **kwargs: Any):
+        p = self._configure(self.configure(kwargs))
+        self.task = task = self.TASK(p)
+        self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
+        self.possible_agents = list(task.possible_agents)
+        self.agents: list[str] = []
+        self._set_spaces(task.observation_layout, task.state_layout)
+        self.copies = TaskCopies(task, SimulatorBatch([task.build_simulator()]), [np.random.default_rng()])
+
+    @property
+    def np_random(self) -> np.random.Generator:
+        return self.copies.rngs[0]
+
+    @np_random.setter
+    def np_random(self, rng: np.random.Generator) -> None:
+        self.copies.rngs[0] = rng
+
+    sim = property(lambda self: self.copies.sims[0], doc="the simulator")
+    episode = property(lambda self: self.copies.episodes[0], doc="this episode's EpisodeConditions")
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.np_random = np.random.default_rng(seed)
+        copies = self.copies
+        copies.start([0])
+        self.channel = copies.channel.channels[0]
+        self.t, self.steps = 0.0, 0
+        self.diverged = None
+        self.agents = list(self.possible_agents)
+        infos = {a: {"t": 0.0, "conditions": self.episode} for a in self.agents}
+        self._render_human()
+        return self._copy(self._agent_dict(copies.observations[0])), infos
+
+    def step(self, actions: Mapping[str, Any]):
+        self._require_reset("step")
+        if not self.agents:
+            raise RuntimeError(f"{self.NAME}: step() after the episode ended; call reset()")
+        out = self.copies.step(self._action_rows(actions)[None])
+        self.diverged = out.diverged[0]
+        self.steps = int(self.copies.steps[0])
+        self.t = self.steps * self.params["control_dt"]
+        parts = {name: float(value[0]) for name, value in out.parts.items()}
+        reward = float(out.reward[0])
+        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
+        failures = {name: bool(value[0]) for name, value in out.failures.items()}
+        divergence = self.divergence_info()
+        infos = {}
+        for i, agent in enumerate(self.possible_agents):
+            figures = {name: float(value[0, i]) for name, value in out.per_agent.items()}
+            infos[agent] = {"t": self.t, **figures,
+                            "action_clipped": int(out.action_clipped[0, i]),
+                            "packet_lost": bool(out.packet_lost[0, i]), **failures, **divergence,
+                            **{f"reward_{name}": value for name, value in parts.items()}}
+        rewards = {a: reward for a in self.possible_agents}
+        terminations = {a: terminated for a in self.possible_agents}
+        truncations = {a: truncated for a in self.possible_agents}
+        if terminated or truncated:
+            self.agents = []
+        self._render_human()
+        observations = self._copy(self._agent_dict(self.copies.observations[0]))
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        self._require_reset("state")
+        return self.copies.state(0)
+
+
+class TaskVectorEnv:
+    """A task's vector env: `TaskCopies` at B, arrays shaped ``[B, N, …]``, auto-reset in the
+    same step (``infos["final_observation"]`` where ``infos["_final_observation"]``), the
+    interface of `formation_mj.envs.transport_vector.TransportVectorEnv`. A subclass sets
+    ``SINGLE`` (the task's `TaskParallelEnv` class: keywords, configure and task)."""
+
+    SINGLE: type[TaskParallelEnv] = TaskParallelEnv
+
+    def __init__(self, num_envs: int = 8, threads: int = 1, **kwargs: Any):
+        single = self.SINGLE
+        self.name = name = single.NAME
+        self.metadata = {"name": f"{name}_vector", "autoreset_mode": "same_step"}
+        self.num_envs = check_count(f"{name}.num_envs", num_envs, 4096)
+        self.threads = check_count(f"{name}.threads", threads, MAX_THREADS)
+        self.params = parse_arguments(single.ARGUMENTS, single.configure(kwargs), name)
+        self.task = task = single.TASK(self.params)
+        self.possible_agents = list(task.possible_agents)
+        self.n_agents = len(self.possible_agents)
+        self.observation_layout, self.state_layout = task.observation_layout, task.state_layout
+        self.single_observation_space = self.observation_layout.space()
+        self.single_action_space = agent_action_space()
+        shape = (self.num_envs, self.n_agents)
+        layout = self.observation_layout
+        self.observation_space = gymnasium.spaces.Box(
+            np.broadcast_to(layout.low, shape + (layout.size,)),
+            np.broadcast_to(layout.high, shape + (layout.size,)), dtype=np.float32)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=shape + (2,), dtype=np.float32)
+        self.batch = make_batch(task, self.num_envs, self.threads)
+        self.copies = TaskCopies(task, self.batch, [np.random.default_rng() for _ in range(self.num_envs)])
+        self._ready = False
+        self.render_mode = None  # (SB3 asks every vector env for one)
+
+    @property
+    def np_randoms(self) -> list[np.random.Generator]:
+        return self.copies.rngs
+
+    @property
+    def episodes(self):
+        return self.copies.episodes
+
+    def reset(self, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        seeds = batch_seeds(seed, self.num_envs, self.name)
+        if seeds is not None:
+            self.copies.rngs = [np.random.default_rng(s) for s in seeds]
+        self.copies.start(range(self.num_envs))
+        self._ready = True
+        return self.copies.observations.copy(), {"t": np.zeros(self.num_envs),
+                                                 "conditions": list(self.copies.episodes)}
+
+    def step(self, actions):
+        if not self._ready:
+            raise RuntimeError(f"{self.name}: step() before reset(); call reset() first")
+        copies = self.copies
+        out = copies.step(check_actions(actions, self.num_envs, self.n_agents, self.name))
+        obs = copies.observations.copy()
+        infos = self._infos(copies.t.copy(), out)
+        done = out.terminated | out.truncated
+        infos["_final_observation"] = done
+        infos["final_observation"] = np.where(done[:, None, None], obs, 0.0).astype(np.float32)
+        if done.any():
+            ended = np.flatnonzero(done)
+            copies.start(ended)
+            obs[ended] = copies.observations[ended]
+        infos["conditions"] = list(copies.episodes)
+        shape = (self.num_envs, self.n_agents)
+        rewards = np.broadcast_to(out.reward[:, None], shape).copy()
+        return (obs, rewards, np.broadcast_to(out.terminated[:, None], shape).copy(),
+                np.broadcast_to(out.truncated[:, None], shape).copy(), infos)
+
+    def state(self) -> np.ndarray:
+        """[B, state] the global state of every copy (``parallel_env.state()``'s layout)."""
+        if not self._ready:
+            raise RuntimeError(f"{self.name}: state() before reset(); call reset() first")
+        return np.stack([self.copies.state(b) for b in range(self.num_envs)])
+
+    def close(self) -> None:
+        self.batch.close()
+
+    @staticmethod
+    def _infos(t, out: TaskStep) -> dict[str, Any]:
+        diverged = out.diverged
+        infos: dict[str, Any] = {
+            "t": t.astype(float), **out.per_agent, "action_clipped": out.action_clipped,
+            "packet_lost": out.packet_lost, **out.failures,
+            "diverged": np.array([None if d is None else d.reason for d in diverged], dtype=object),
+            "diverged_step": np.array([-1 if d is None else d.step for d in diverged]),
+            "diverged_time": np.array([np.nan if d is None else d.time for d in diverged])}
+        for name, value in out.parts.items():
+            infos[f"reward_{name}"] = value
+        return infos
