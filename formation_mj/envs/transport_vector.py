@@ -27,6 +27,7 @@ from formation_mj.envs.common import (
     clip_unit,
     drawn_energy,
 )
+from formation_mj.envs.core import MAX_THREADS, batch_seeds, check_actions, check_count
 from formation_mj.envs.transport_task import (
     NAME,
     REWARD_TERMS,
@@ -39,16 +40,7 @@ from formation_mj.envs.transport_task import (
     score,
     start_poses,
 )
-from formation_mj.errors import ConfigError
 from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
-
-MAX_THREADS = 64
-
-
-def _count(field: str, value: Any, high: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= high:
-        raise ConfigError(field, f"expected an integer in [1, {high}], got {value!r}")
-    return int(value)
 
 
 def make_batch(task: TransportTask, num_envs: int, threads: int) -> BatchedSimulator:
@@ -116,8 +108,8 @@ class TransportVectorEnv:
     metadata = {"name": f"{NAME}_vector", "autoreset_mode": "same_step"}
 
     def __init__(self, num_envs: int = 8, threads: int = 1, **kwargs: Any):
-        self.num_envs = _count(f"{NAME}.num_envs", num_envs, 4096)
-        self.threads = _count(f"{NAME}.threads", threads, MAX_THREADS)
+        self.num_envs = check_count(f"{NAME}.num_envs", num_envs, 4096)
+        self.threads = check_count(f"{NAME}.threads", threads, MAX_THREADS)
         self.task = task = TransportTask(kwargs)
         self.params = task.params
         self.possible_agents = list(task.possible_agents)
@@ -143,10 +135,8 @@ class TransportVectorEnv:
 
     # --- API ---------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None, options: dict | None = None):
-        if seed is not None:
-            seeds = ([int(seed) + b for b in range(self.num_envs)] if np.ndim(seed) == 0 else list(seed))
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"{NAME}: {len(seeds)} seeds for {self.num_envs} copies")
+        seeds = batch_seeds(seed, self.num_envs, NAME)
+        if seeds is not None:
             self.np_randoms = [np.random.default_rng(s) for s in seeds]
         self.now = None
         self._box_start_height = None
@@ -159,13 +149,7 @@ class TransportVectorEnv:
     def step(self, actions):
         if not self._ready:
             raise RuntimeError(f"{NAME}: step() before reset(); call reset() first")
-        raw = np.asarray(actions)
-        if raw.dtype.kind not in "iuf":
-            raise ValueError(f"{NAME}: actions must be real numbers, got {raw.dtype}")
-        if raw.shape != (self.num_envs, self.n_agents, 2):
-            raise ValueError(f"{NAME}: actions must have shape ({self.num_envs}, {self.n_agents}, 2), "
-                             f"got {raw.shape}")
-        raw = raw.astype(float)
+        raw = check_actions(actions, self.num_envs, self.n_agents, NAME)
         check_finite(raw, NAME)
         clipped, n_clipped = clip_unit(raw)
         executed, lost = self.channel.send(clipped * self.task.limits)
