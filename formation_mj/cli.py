@@ -355,9 +355,9 @@ def _list() -> int:
 # --- train / evaluate (formation_mj.rl.training) -----------------------------------------------
 def _follow_setups() -> str:
     """The controllers that set follow_v0 up in their own terms, from the registry."""
-    from formation_mj.control.controllers import follow_controllers
+    from formation_mj.control.controllers import follow_setups
 
-    return ", ".join(follow_controllers())
+    return ", ".join(follow_setups())
 
 
 def _add_training_parsers(sub) -> None:

@@ -425,7 +425,8 @@ def random_path(rng: np.random.Generator, duration: float, speed, turn: float, s
     U(−turn, turn), durations ~ U(segment) [s], until ``duration`` [s] is covered (then the
     last inputs hold). Driven through the unicycle (seed 001 (3.1)) the path's heading is
     continuous and its curvature piecewise constant (lines and arcs joined tangentially)."""
-    segments, t = [], 0.0
+    segments: list[tuple[float, float, float]] = []
+    t = 0.0
     while t < duration or not segments:
         d = float(rng.uniform(*segment))
         segments.append((d, float(rng.uniform(*speed)), float(rng.uniform(-turn, turn))))

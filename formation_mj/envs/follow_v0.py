@@ -30,7 +30,7 @@ from pettingzoo.utils import OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from formation_mj.control.camera import Camera, CameraSpec
-from formation_mj.control.controllers import follow_controllers
+from formation_mj.control.controllers import follow_setups
 from formation_mj.control.controllers.s004_fov import study_c_data, study_c_setup
 from formation_mj.control.follow_formations import FAMILIES, FollowFormation
 from formation_mj.control.leaders import LeaderMotion, leader_command, make_leader, random_path
@@ -116,8 +116,8 @@ _BELOW_HALF_PI = math.pi / 2 - 1e-9
 # controller name -> the keywords that set follow_v0 up in that controller's own terms (each
 # controller's `FollowSetup.keywords`; for one read from a scenario file, that file's name)
 CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
-    name: {"source": cls.follow.source} if cls.follow.source else cls.follow.keywords()
-    for name, cls in follow_controllers().items()}
+    name: {"source": setup.source} if setup.source else setup.keywords()
+    for name, setup in follow_setups().items()}
 
 
 def _obstacle_list(field: str, value: Any) -> tuple:
@@ -141,15 +141,15 @@ def _camera_spec(field: str, value: Any) -> CameraSpec | None:
 def controller_setup(name: str) -> dict[str, Any]:
     """The keywords ``controller=name`` sets: the registered controller's own
     `FollowSetup.keywords` (a fresh dict each call)."""
-    controllers = follow_controllers()
-    if name not in controllers:
+    setups = follow_setups()
+    if name not in setups:
         raise ConfigError(f"{NAME}.controller", f"unknown controller {name!r}; allowed: "
-                                                f"{', '.join(controllers)}")
-    return controllers[name].follow.keywords()
+                                                f"{', '.join(setups)}")
+    return setups[name].keywords()
 
 
 def _controller_setup(field: str, value: Any) -> str | None:
-    return None if value is None else check_choice(field, value, tuple(follow_controllers()))
+    return None if value is None else check_choice(field, value, tuple(follow_setups()))
 
 
 ARGUMENTS = [
@@ -341,7 +341,7 @@ class FollowEnv(FormationEnvBase, ParallelEnv):
 
     def __init__(self, **kwargs: Any):
         setup = kwargs.get("controller")
-        if isinstance(setup, str) and setup in follow_controllers():
+        if isinstance(setup, str) and setup in follow_setups():
             kwargs = {**controller_setup(setup), **kwargs}
         p = self._configure(kwargs)
         n = p["n_followers"]

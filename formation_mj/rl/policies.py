@@ -76,7 +76,7 @@ from formation_mj.control.controllers import (
     CONTROLLERS,
     Controller,
     Observation,
-    follow_controllers,
+    follow_setups,
     make_controller,
 )
 from formation_mj.control.controllers.s000_saturated import PENTAGON_BURGER_GAINS, s000_default_gains
@@ -85,7 +85,7 @@ from formation_mj.maths import to_world_frame, wrap_angle
 from formation_mj.physics.robots import RobotSpec
 
 __all__ = ["PENTAGON_BURGER_GAINS", "ControllerPolicy", "FollowControllerPolicy", "Policy", "SB3Policy",
-           "TaskView", "follow_controllers", "from_sb3", "make", "make_follow", "s000_default_gains"]
+           "TaskView", "follow_setups", "from_sb3", "make", "make_follow", "s000_default_gains"]
 
 # --- the task an environment defines ---------------------------------------------------
 class TaskView:
@@ -278,7 +278,7 @@ class ControllerPolicy(Policy):
         return self.task.to_actions(self.last_command)
 
 
-def make(name: str, env, *, source: str = "state", **params: Any) -> ControllerPolicy:
+def make(name: str, env, *, source: str = "state", **params: Any) -> Policy:
     """The registered controller ``name`` as a policy acting in ``env``.
 
     Args:
@@ -334,7 +334,7 @@ class FollowControllerPolicy(Policy):
         if source == "observations":
             # laws that read only the follower's own pose and what it knows of its predecessor
             # (Observation.known) can act on each follower's own observation
-            laws = [n for n, cls in follow_controllers().items() if cls.follow.on_observations]
+            laws = [n for n, setup in follow_setups().items() if setup.on_observations]
             if name not in laws:
                 raise ConfigError("policy.observe", f"{name} needs more than a follower's own observation "
                                                     f"holds; allowed: truth (observations: "
@@ -419,15 +419,15 @@ class FollowControllerPolicy(Policy):
 
 
 def make_follow(name: str, env, *, source: str = "state", **params: Any) -> FollowControllerPolicy:
-    """``name`` (a controller with a `FollowSetup`, `follow_controllers`) acting in a follow_v0
+    """``name`` (a controller with a `FollowSetup`, `follow_setups`) acting in a follow_v0
     env whose formation is in that controller's family (``follow_v0.parallel_env(controller=name)``
     sets one up), built by the controller's own `FollowSetup.parts`. ``params`` override the
     controller's defaults (the controllers are listed below)."""
-    controllers = follow_controllers()
-    if name not in controllers:
+    setups = follow_setups()
+    if name not in setups:
         raise ConfigError("policy.name", f"{name!r} does not act in follow_v0; allowed: "
-                                         f"{', '.join(controllers)}")
-    setup = controllers[name].follow
+                                         f"{', '.join(setups)}")
+    setup = setups[name]
     base = getattr(env, "unwrapped", env)
     family = base.formation.family
     if family != setup.family:
@@ -439,7 +439,7 @@ def make_follow(name: str, env, *, source: str = "state", **params: Any) -> Foll
 
 
 make_follow.__doc__ = (make_follow.__doc__ or "") + "\n\n" + "\n".join(
-    f"    - ``{name}``: {cls.follow.summary}." for name, cls in follow_controllers().items())
+    f"    - ``{name}``: {setup.summary}." for name, setup in follow_setups().items())
 
 
 # --- stable-baselines3 -----------------------------------------------------------------

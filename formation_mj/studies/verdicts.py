@@ -84,7 +84,7 @@ def metric_values(rows: Sequence[Mapping[str, Any]], metric: Metric) -> list:
     """The values of ``metric`` the statistics use, one per row (None where the row does not
     count: a failed episode for a ``completed`` metric; ``time_to_5cm`` censored at the
     row's horizon when never reached)."""
-    out = []
+    out: list[float | None] = []
     for r in rows:
         if metric.scope == "completed" and not r["success"]:
             out.append(None)

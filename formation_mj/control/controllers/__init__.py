@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from formation_mj.control.controllers.base import Controller, ControlOutput, Observation
+from formation_mj.control.controllers.base import Controller, ControlOutput, FollowSetup, Observation
 from formation_mj.control.controllers.s000_saturated import SaturatedTracking
 from formation_mj.control.controllers.s001_cascade import CascadeFormation
 from formation_mj.control.controllers.s001_ll import LLFormation
@@ -28,7 +28,7 @@ from formation_mj.physics.robots import RobotSpec
 CONTROLLERS: dict[str, type[Controller]] = {}
 
 __all__ = ["CONTROLLERS", "CascadeFormation", "ControlOutput", "Controller", "LLFormation",
-           "LPsiFormation", "Observation", "SaturatedTracking", "follow_controllers", "make_controller",
+           "LPsiFormation", "Observation", "SaturatedTracking", "follow_setups", "make_controller",
            "register_controller"]
 
 
@@ -54,9 +54,9 @@ for _cls in (SaturatedTracking, CascadeFormation, LPsiFormation, LLFormation, PS
     register_controller(_cls)
 
 
-def follow_controllers() -> dict[str, type[Controller]]:
-    """The registered controllers that act in follow_v0 (those with a `FollowSetup`), by name."""
-    return {name: cls for name, cls in CONTROLLERS.items() if cls.follow is not None}
+def follow_setups() -> dict[str, FollowSetup]:
+    """The `FollowSetup` of every registered controller that acts in follow_v0, by name."""
+    return {name: cls.follow for name, cls in CONTROLLERS.items() if cls.follow is not None}
 
 
 def make_controller(table: Mapping[str, Any], reference, formation, robots: Sequence[RobotSpec],

@@ -22,7 +22,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -254,7 +254,7 @@ class Controller(ABC):
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], reference, formation, robots,
-                   field: str = "controller") -> Controller:
+                   field: str = "controller") -> Self:
         """Build from a scenario's ``[controller]`` table (``name`` plus parameters, strict
         keys: an unknown or out-of-range parameter raises `ConfigError` naming
         ``<field>.<key>``), the reference trajectory, the formation (or None) and the robots'
@@ -269,7 +269,7 @@ class Controller(ABC):
     @classmethod
     @abstractmethod
     def build(cls, table: dict, params: dict[str, float], reference, formation, robots: list,
-              field: str) -> Controller:
+              field: str) -> Self:
         """The controller from its checked ``params`` and the table's ``TABLE_KEYS``
         (validated here, `ConfigError` naming ``<field>.<key>``)."""
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -149,7 +150,7 @@ class SaturatedTracking(Controller):
         self._n: int | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> SaturatedTracking:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         return cls(reference, formation, robots, **params)
 
     # --- Controller interface --------------------------------------------------------

@@ -54,6 +54,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -121,7 +122,7 @@ class CascadeFormation(Controller):
         self._n: int | None = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> CascadeFormation:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         if "leader" not in table:
             raise ConfigError(f"{field}.leader", "missing required key: the virtual reference "
                                                  "robot, e.g. {kind = \"unicycle\", v = 0.1, "

@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -219,7 +219,7 @@ class LLFormation(LeaderRobots):
         self._pose0 = None
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> LLFormation:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         n = len(robots)
         if n < 3:
             raise ConfigError(field, f"the l-l controller needs at least 3 robots, got {n}")

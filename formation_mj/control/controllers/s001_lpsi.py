@@ -82,7 +82,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -212,7 +212,8 @@ class LPsiFormation(LeaderRobots):
 
     name = "s001_lpsi"
     equations = "seed 001 (4.8)-(4.14)"
-    follow = FollowSetup("lpsi", _follow_keywords, _follow_parts, on_observations=True, summary=(
+    follow: ClassVar[FollowSetup | None] = FollowSetup(
+        "lpsi", _follow_keywords, _follow_parts, on_observations=True, summary=(
         "one l–ψ controller for every follower, its pairs the env's places moved to the offset "
         "point (`follow_lpsi_pairs`; c = 0.1 m, α1 = α2 = 0.5 1/s by default)"))
     params_type = LPsiParams

@@ -121,7 +121,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -336,7 +336,7 @@ class ConsoliniLeaderFollower(Controller):
 
     # --- construction from a scenario table -----------------------------------------
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> ConsoliniLeaderFollower:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         """Besides the `PARAMS`: ``stabilize`` (bool) and ``leader`` (a
         `formation_mj.control.leaders.make_leader` table, instead of ``v0``/``omega0``). The
         reference trajectory is not used; a formation table is refused (d, φ are here)."""

@@ -108,7 +108,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -371,7 +371,7 @@ class APFChain(Controller):
         self._dt = 0.0
 
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> APFChain:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         if not params["R_bar"] > params["r_bar"]:
             raise ConfigError(f"{field}.R_bar", f"{params['R_bar']:g} m must exceed r_bar = "
                                                 f"{params['r_bar']:g} m (seed 003 sec. 3)")

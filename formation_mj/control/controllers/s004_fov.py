@@ -162,7 +162,7 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -355,7 +355,9 @@ def _study_c_file() -> dict[str, Any]:
 
     from formation_mj.resources import shipped_scenario
 
-    with open(shipped_scenario("s004_study_c"), "rb") as fh:
+    path = shipped_scenario("s004_study_c")
+    assert path is not None  # a shipped file (tests/test_scenario_files.py)
+    with open(path, "rb") as fh:
         return tomllib.load(fh)
 
 
@@ -528,7 +530,7 @@ class FOVFollower(LeaderRobots):
 
     # --- building ---------------------------------------------------------------------
     @classmethod
-    def build(cls, table, params, reference, formation, robots, field) -> FOVFollower:
+    def build(cls, table, params, reference, formation, robots, field) -> Self:
         n = len(robots)
         raw = table.get("followers")
         overrides: dict[int, dict[str, float]] = {}
