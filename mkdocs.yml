@@ -112,5 +112,6 @@ nav:
   - Scaling: scaling.md
   - Rendering: rendering.md
   - Extending: extending.md
+  - Tasks: tasks.md
   - Contributing: contributing.md
   - Changelog: changelog.md
