@@ -1,24 +1,6 @@
-"""The ``formation-mj`` command line.
-
-    formation-mj run SCENARIO [--backend kinematic|mujoco|both] [--out DIR] [--overwrite]
-                              [--video] [--no-progress] [--time-scale S]
-    formation-mj demo [--out DIR] [--overwrite] [--compare [--left NAME] [--right NAME]]
-    formation-mj list
-    formation-mj check SCENARIO [--time-scale S]
-    formation-mj train {transport,tracking,follow} [--timesteps N] [--out DIR] [--seed S]
-                       [--n-envs K] [--workers W] [--threads T] [--resume] [--backend ...]
-                       [--preset ...] [--controller NAME (follow)]
-                       [--seeds S1,S2,... [--parallel N | --ray [ADDRESS]]] [--no-progress]
-    formation-mj evaluate MODEL [--episodes K] [--seed S] [--preset ...] [--backend ...]
-                          [--out FILE] [--video FILE.mp4] [--allow-pickle]
-    formation-mj gap --out DIR [--overwrite] [--workers N] [--duration S] [SCENARIO ...]
-    formation-mj compare --task {transport,tracking,follow} [--policies P1,P2] [--policy-file FILE]
-                         [--grid FIELD=V1,V2 ...] [--grid-file FILE] [--episodes K] [--seed S]
-                         [--max-steps N] [--out DIR] [--baseline P] [--workers N] [--ray [ADDRESS]]
-                         [--backend ...] [--preset ...] [--n-robots N] [--controller NAME]
-                         [--video CELL [--video-policies A,B] [--video-episode J]] [--no-progress]
-    formation-mj tune CONTROLLER --task {transport,follow} [--grid FIELD=V1,V2 ...] [--trials N]
-                      [--episodes K] [--seed S] [--params P1,P2] [--max-steps N] [--out DIR]
+"""The ``formation-mj`` command line. Its options are documented once, in the argparse parsers
+below: ``formation-mj COMMAND --help`` prints them and docs/gen/gen_cli.py makes the site's CLI
+reference from them; this docstring says what the commands write and their exit status.
 
 ``run`` writes trajectory.npz, metrics.json, plots/ (and video.mp4 with --video) to DIR
 (default ``runs/<scenario name>/``). DIR must be new or empty, or hold an earlier run that

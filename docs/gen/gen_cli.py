@@ -58,7 +58,7 @@ def generate() -> list:
     from formation_mj import cli
 
     parser = cli._parser()
-    doc = (cli.__doc__ or "").split("\n\n", 2)
+    doc = (cli.__doc__ or "").split("\n\n", 1)  # the title paragraph, then outputs and exit status
     lines = ["# Command line", "",
              "Every `formation-mj` command with its options, as `formation-mj COMMAND --help` prints "
              "them (this page is generated from the same argparse parser). `python -m formation_mj` "
@@ -70,8 +70,8 @@ def generate() -> list:
         if name == "gap":
             child = gap_module()._parser()
         lines += _section(f"formation-mj {name}", child, helps.get(name))
-    if len(doc) > 2:
+    if len(doc) > 1:
         lines += ["## Outputs and exit status", "", "From `formation_mj.cli`'s docstring:", "",
-                  common.escape_html(doc[2].strip().replace("``", "`")), ""]
+                  common.escape_html(doc[1].strip().replace("``", "`")), ""]
     lines.append(common.footer("docs/gen/gen_cli.py"))
     return [common.write("cli.md", "\n".join(lines))]
