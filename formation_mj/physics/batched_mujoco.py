@@ -34,7 +34,13 @@ import numpy as np
 from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
-from formation_mj.physics.mujoco_backend import MujocoSimulator, ramp_end, ramp_start, robots_may_touch
+from formation_mj.physics.mujoco_backend import (
+    MujocoSimulator,
+    ramp_end,
+    ramp_start,
+    robots_may_touch,
+    wheel_references,
+)
 from formation_mj.physics.simulator import CommandMode
 
 
@@ -69,11 +75,12 @@ class ThreadedMujocoBatch(SimulatorBatch):
         # (qpos, qvel) arrays the workers fill during a step
         self._buffers: tuple[np.ndarray, np.ndarray] | None = None
         self._constants = None  # (the copies' conditions, their gains and monitor intervals)
-        # every copy has the same model structure: one set of indices serves all
-        self._pos_idx, self._quat_idx = first._pos_idx, first._quat_idx
-        self._linvel_idx, self._yawrate_idx = first._linvel_idx, first._yawrate_idx
-        self._wheel_dof = first._wheel_dof
-        self._payload_qpos = first._payload_qpos
+        # every copy has the same model structure: one index (and robot constants) serves all
+        self.index = index = first.index
+        self._pos_idx, self._quat_idx = index.pos, index.quat
+        self._linvel_idx, self._yawrate_idx = index.linvel, index.yawrate
+        self._wheel_dof = index.wheel_dof
+        self._payload_qpos = index.payload_qpos
 
     # --- copying: the thread pool is not copied, the copy makes its own ----------------
     def __getstate__(self) -> dict:
@@ -133,24 +140,24 @@ class ThreadedMujocoBatch(SimulatorBatch):
         controller is in speed mode take the batched path: the wheel references and
         `ramp_start` computed once over [k, N, 2] (the same operations as each copy's own
         ``begin_step``, so the same bits), then each copy's ctrl written."""
-        if mode not in ("unicycle", "wheels") or any(sim._gains_for_voltage for sim in moving) or not moving:
+        if mode not in ("unicycle", "wheels") or any(sim.voltage_gains for sim in moving) or not moving:
             for sim, command in zip(moving, commands):
                 sim.begin_step(command, mode)
             return
-        first = moving[0]
-        reference = self._references(first, commands, mode)
+        first, index = moving[0], self.index
+        reference = wheel_references(commands, mode, first.robot_constants)
         qpos, qvel = self._gathered()
-        setpoint = np.stack([sim.data.act for sim in moving])[:, first._slew_act]
+        setpoint = np.stack([sim.data.act for sim in moving])[:, index.slew_act]
         gains, _ = self._per_copy_constants()
         every = len(moving) == self.n_envs  # (then no copies of the stacked arrays are needed)
         start, clamped, beyond = ramp_start(
-            reference, (qpos if every else qpos[chosen])[:, first._wheel_qpos],
-            (qvel if every else qvel[chosen])[:, first._wheel_dof], setpoint, first._dt,
+            reference, (qpos if every else qpos[chosen])[:, index.wheel_qpos],
+            (qvel if every else qvel[chosen])[:, index.wheel_dof], setpoint, first.physics_dt,
             *(g if every else g[chosen] for g in gains))
         end, slew = ramp_end(reference, start, first.control_dt)
         for k, sim in enumerate(moving):
-            sim._start_step(mode)
-            sim._write_ramp(reference[k], start[k], bool(clamped[k]), beyond[k], end[k], slew[k])
+            sim.start_step(mode)
+            sim.write_ramp(reference[k], start[k], bool(clamped[k]), beyond[k], end[k], slew[k])
 
     def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
         """Every copy's qpos and qvel, stacked once per change of state."""
@@ -166,24 +173,12 @@ class ThreadedMujocoBatch(SimulatorBatch):
         conditions = [sim.conditions for sim in self.sims]
         cached = self._constants
         if cached is None or any(a is not b for a, b in zip(cached[0], conditions)):
-            gains = [np.stack([getattr(sim, name) for sim in self.sims])
-                     for name in ("_kp_t", "_kd_t", "_motor_k", "_r_over_k", "_k_over_r", "_battery")]
+            columns = zip(*(sim.motor_constants.ramp_gains() for sim in self.sims))
+            gains = [np.stack(column) for column in columns]
             intervals = [sim.monitor.watched_intervals() for sim in self.sims]
             monitor = (np.stack([row[2] for row in intervals]), np.stack([row[3] for row in intervals]))
             self._constants = cached = (conditions, gains, monitor)
         return cached[1], cached[2]
-
-    @staticmethod
-    def _references(first: MujocoSimulator, commands: np.ndarray, mode: str) -> np.ndarray:
-        """`MujocoSimulator.wheel_references` of commands [k, N, 2], vectorised."""
-        if mode == "unicycle":
-            reference = commands[..., 1:2] * first._turn_gain
-            reference += commands[..., 0:1] * first._inv_radius
-        else:
-            reference = commands.copy()
-        np.minimum(reference, first._wheel_limit, out=reference)
-        np.maximum(reference, -first._wheel_limit, out=reference)
-        return reference
 
     def _suspects(self, moving: Sequence[MujocoSimulator], chosen: np.ndarray) -> np.ndarray:
         """Indices (into ``moving``) of the copies whose ``end_step`` could raise: MuJoCo
@@ -191,7 +186,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         pre-test runs over all copies at once; only these copies run their ``end_step``."""
         if not moving:
             return np.zeros(0, dtype=int)
-        warned = np.stack([sim._warnings for sim in moving]).any(axis=1)
+        warned = np.stack([sim.warning_counts for sim in moving]).any(axis=1)
         q_index, v_index, _, _ = moving[0].monitor.watched_intervals()
         _, (centre, inv_half) = self._per_copy_constants()
         qpos, qvel = self._gathered()
@@ -243,9 +238,9 @@ class ThreadedMujocoBatch(SimulatorBatch):
         """[B, N]: as `MujocoSimulator.robot_contacts`, MuJoCo's contact list read only in the
         copies where two robots are close enough to touch (`robots_may_touch`)."""
         qpos = self._qpos()
-        first = self.sims[0]
+        constants = self.sims[0].robot_constants
         close = robots_may_touch(qpos[:, self._pos_idx[:, :2]], qpos[:, self._quat_idx],
-                                 first._touch_reach, first._touch_height)
+                                 constants.touch_reach, constants.touch_height)
         touching = np.zeros((self.n_envs, self.n_robots), dtype=bool)
         for b in np.flatnonzero(close):
             touching[b] = self.sims[b].robot_contacts()

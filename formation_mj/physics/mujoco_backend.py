@@ -51,7 +51,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import mujoco
 import numpy as np
@@ -196,6 +195,174 @@ NO_COLLISIONS = Collisions((), ())
 TOUCH_MARGIN = 1e-3  # [m]
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class ModelIndex:
+    """Where robot i's state and inputs live in the MjModel/MjData arrays of a compiled
+    scene: index arrays over the robots in order, wheels ``[..., 2]`` left then right. Built
+    once per model by `MujocoSimulator` (``sim.index``); every copy of the same robots,
+    payload and obstacles has equal indices, so a batch stepper may use one copy's index
+    for all. The arrays are read-only; use them to index ``data.qpos`` etc., e.g.
+    ``data.qpos[index.pos[:, :2]]`` are the robots' (x, y) [m].
+
+    Attributes:
+        qpos_adr, dof_adr: [N] each robot's free joint: its first qpos / qvel address.
+        pos: [N, 3] qpos of the body origin (x, y, z) [m], world frame.
+        quat: [N, 4] qpos of the orientation quaternion (w, x, y, z).
+        linvel: [N, 3] qvel of the linear velocity [m/s], world frame.
+        yawrate: [N] qvel of the yaw rate [rad/s] (the free joint's angular velocity is in the
+            body frame: its z component).
+        wheel_qpos, wheel_dof: [N, 2] qpos (angle θ [rad]) / qvel (speed ω [rad/s]) of each
+            wheel joint.
+        actuator: [N, 2] actuator id of each wheel's motor (rows of ``model.actuator_*``,
+            ``data.actuator_force``).
+        ctrl: [N, 2] ctrl address of each motor's first input: the voltage (discrete loop)
+            or the position setpoint (physics loop).
+        ctrl_speed, ctrl_voltage: [N, 2] physics loop: ctrl of the speed setpoint ω_ref and
+            of the raw voltage input (``ctrl + 1``, ``ctrl + 2``).
+        slew_act: [N, 2] act address of each motor's slewed position setpoint θ_ref (physics
+            loop).
+        slew_prm: [2N] each motor's slew limit (``actuator_dynprm[actuator, 7]``) as an index
+            into ``model.actuator_dynprm.reshape(-1)``, wheels in ``actuator.ravel()`` order.
+        payload_qpos, payload_dof: the payload's free joint (first qpos / qvel address; its
+            pose is ``qpos[payload_qpos:payload_qpos + 7]``), or None without a payload.
+    """
+
+    qpos_adr: np.ndarray
+    dof_adr: np.ndarray
+    pos: np.ndarray
+    quat: np.ndarray
+    linvel: np.ndarray
+    yawrate: np.ndarray
+    wheel_qpos: np.ndarray
+    wheel_dof: np.ndarray
+    actuator: np.ndarray
+    ctrl: np.ndarray
+    ctrl_speed: np.ndarray
+    ctrl_voltage: np.ndarray
+    slew_act: np.ndarray
+    slew_prm: np.ndarray
+    payload_qpos: int | None
+    payload_dof: int | None
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, n_robots: int) -> ModelIndex:
+        """The index of ``model``, a scene of `formation_mj.physics.scene.build_scene` with
+        ``n_robots`` robots (``robot_i/…``) and, if it has one, a payload (``payload/…``)."""
+        m, n = model, n_robots
+        qpos_adr = np.empty(n, dtype=int)
+        dof_adr = np.empty(n, dtype=int)
+        wheel_dof = np.empty((n, 2), dtype=int)
+        wheel_qpos = np.empty((n, 2), dtype=int)
+        actuator = np.empty((n, 2), dtype=int)
+        for i in range(n):
+            p = robot_prefix(i)
+            root = m.joint(f"{p}root")
+            qpos_adr[i], dof_adr[i] = root.qposadr[0], root.dofadr[0]
+            for side, name in enumerate(("left", "right")):
+                wheel_dof[i, side] = m.joint(f"{p}{name}_wheel").dofadr[0]
+                wheel_qpos[i, side] = m.joint(f"{p}{name}_wheel").qposadr[0]
+                actuator[i, side] = m.actuator(f"{p}{name}_wheel_motor").id
+        # physics loop: a motor's controls are (position, speed, voltage) from its ctrladr on
+        ctrl = m.actuator_ctrladr[actuator]
+        payload_qpos = payload_dof = None
+        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "payload/root") >= 0:
+            joint = m.joint("payload/root")
+            payload_qpos, payload_dof = int(joint.qposadr[0]), int(joint.dofadr[0])
+        return cls(
+            qpos_adr=qpos_adr, dof_adr=dof_adr,
+            pos=qpos_adr[:, None] + np.arange(3), quat=qpos_adr[:, None] + np.arange(3, 7),
+            linvel=dof_adr[:, None] + np.arange(3), yawrate=dof_adr + 5,
+            wheel_qpos=wheel_qpos, wheel_dof=wheel_dof, actuator=actuator,
+            ctrl=ctrl, ctrl_speed=ctrl + 1, ctrl_voltage=ctrl + 2,
+            slew_act=m.actuator_actadr[actuator],
+            slew_prm=actuator.ravel() * m.actuator_dynprm.shape[1] + 7,
+            payload_qpos=payload_qpos, payload_dof=payload_dof)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RobotConstants:
+    """Per-robot constants of a control step that the robot types fix (``sim.robots``), as
+    `MujocoSimulator` uses them (``sim.robot_constants``; equal in every copy of the same
+    robots). Arrays over the robots in order, read-only.
+
+    Attributes:
+        wheel_limit: [N, 2] the firmware's wheel-speed limit [rad/s].
+        turn_gain: [N, 2] (−L/2r, +L/2r): ω_l,r per unit yaw rate [rad/rad] (L the wheel
+            separation, r the wheel radius).
+        inv_radius: [N, 1] 1/r [1/m]: ω per unit forward speed.
+        touch_reach: [N, N] the sum of two robots' body radii plus `TOUCH_MARGIN` [m] above the
+            diagonal, −inf on and below it (`robots_may_touch`).
+        touch_height: [N] each robot's top-plate height [m] (`robots_may_touch`).
+    """
+
+    wheel_limit: np.ndarray
+    turn_gain: np.ndarray
+    inv_radius: np.ndarray
+    touch_reach: np.ndarray
+    touch_height: np.ndarray
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            getattr(self, field.name).setflags(write=False)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MotorConstants:
+    """The motor and speed-loop constants of every wheel [N, 2] under the current conditions
+    (``sim.motor_constants``). `MujocoSimulator.apply_conditions` replaces the record (a new
+    object, never changed in place), so read it after the conditions are set; arrays are
+    read-only.
+
+    Attributes:
+        kp_t: [N·m/rad] the physics loop's gain on θ_ref − θ (NaN with the discrete loop,
+            whose PID is `WheelSpeedLoop`).
+        kd_t: [N·m·s/rad] the physics loop's gain on ω_ref − ω (NaN with the discrete loop).
+        motor_k: K [V·s/rad], the motor constant.
+        r_over_k: R/K, with R the winding resistance [Ω] scaled by the torque scale.
+        k_over_r: K/R, torque per volt [N·m/V].
+        battery: V [V], the battery voltage (nominal times the voltage scale): the clamp.
+    """
+
+    kp_t: np.ndarray
+    kd_t: np.ndarray
+    motor_k: np.ndarray
+    r_over_k: np.ndarray
+    k_over_r: np.ndarray
+    battery: np.ndarray
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            getattr(self, field.name).setflags(write=False)
+
+    def ramp_gains(self) -> tuple[np.ndarray, ...]:
+        """(kp_t, kd_t, motor_k, r_over_k, k_over_r, battery): `ramp_start`'s gains, in its
+        order."""
+        return self.kp_t, self.kd_t, self.motor_k, self.r_over_k, self.k_over_r, self.battery
+
+
+def wheel_references(command: np.ndarray, mode: str, constants: RobotConstants) -> np.ndarray:
+    """Wheel-speed setpoints ω_ref [..., N, 2] (rad/s) for unicycle or wheel commands
+    ``command`` [..., N, 2] (one world or a leading batch axis), clamped at the firmware's
+    wheel-speed limit. Unicycle (v [m/s], ω [rad/s]): ω_l,r = (v ∓ ω L/2)/r, seed 001 (3.2),
+    computed as ω·turn_gain + v·inv_radius; ``"wheels"``: the commanded wheel speeds. The same
+    operations for any leading shape, so a batch gets each world's numbers bit for bit."""
+    if mode == "unicycle":
+        reference = command[..., 1:2] * constants.turn_gain
+        reference += command[..., 0:1] * constants.inv_radius
+    else:
+        reference = command.copy()
+    limit = constants.wheel_limit
+    np.minimum(reference, limit, out=reference)
+    np.maximum(reference, -limit, out=reference)
+    return reference
+
+
 def robots_may_touch(xy: np.ndarray, quat: np.ndarray, reach: np.ndarray, height: np.ndarray) -> np.ndarray:
     """Whether any two robots are close enough to touch, for poses of shape [..., N]:
     positions ``xy`` [..., N, 2], orientations ``quat`` [..., N, 4] (w, x, y, z), ``reach``
@@ -226,6 +393,33 @@ class MujocoSimulator(Simulator):
         physics_steps_per_control: physics steps in one control step.
         single_call: whether a control step is one ``mj_step(model, data,
             physics_steps_per_control)`` between `begin_step` and `end_step` (see there).
+        index: `ModelIndex`, where each robot's state and inputs live in ``model``/``data``.
+        robot_constants: `RobotConstants`, the per-robot constants the robot types fix.
+        motor_constants: `MotorConstants` under the current conditions (a new record after
+            `apply_conditions`).
+        physics_dt: the physics timestep [s] (``model.opt.timestep``).
+        warning_counts: [mjNWARNING] MuJoCo's warning counters of ``data`` (a view of
+            ``data.warning.number``, re-bound by `reset` and on unpickling): any nonzero in a
+            control step makes `end_step` raise. Read-only.
+        voltage_gains: whether the physics loop's controller holds the gains of ``voltage``
+            commands (kp_t = 0, kd_t = K²/R) rather than the speed PI's: the next wheel-speed
+            command must go through `begin_step`, which switches back. Read-only.
+
+    Stepping protocol for a batch stepper (`formation_mj.physics.batched_mujoco`), per copy
+    and control step, on a `single_call` simulator:
+
+    1. ``begin_step(command, mode)``; or, for ``"unicycle"``/``"wheels"`` commands with the
+       physics loop and ``not voltage_gains``, the same computed by the caller (over a batch
+       axis, bit for bit): ``start_step(mode)``, then ``reference = wheel_references(command,
+       mode, robot_constants)``, ``start, clamped, beyond = ramp_start(reference,
+       qpos[index.wheel_qpos], qvel[index.wheel_dof], act[index.slew_act], physics_dt,
+       *motor_constants.ramp_gains())``, ``end, slew = ramp_end(reference, start,
+       control_dt)`` and ``write_ramp(reference, start, clamped, beyond, end, slew)``.
+    2. ``mujoco.mj_step(model, data, physics_steps_per_control)`` on this ``model``/``data``.
+    3. ``count_physics_steps(physics_steps_per_control)``.
+    4. ``end_step()``; it raises only if ``warning_counts.any()`` or ``monitor.check`` finds
+       the state implausible, so a caller that has tested both (the monitor through
+       `StateMonitor.watched_intervals`) may skip it for the copies where neither holds.
     """
 
     def __init__(self, placements: Sequence[RobotPlacement], control_dt: float,
@@ -263,8 +457,9 @@ class MujocoSimulator(Simulator):
             kd=self._per_wheel([r.speed_loop.kd for r in self.robots]),
             n_filter=self._per_wheel([r.speed_loop.derivative_filter for r in self.robots]),
             k_emf=self._per_wheel([r.motor.motor_constant for r in self.robots]),
-            u_max=self._battery, period=c.speed_loop_period)
-        self._gains_for_voltage = False  # the physics loop's gains as compiled (speed commands)
+            u_max=self._per_wheel([r.motor.voltage * c.voltage_scale for r in self.robots]),
+            period=c.speed_loop_period)
+        self.voltage_gains = False  # the physics loop's gains as compiled (speed commands)
         self._set_motor_parameters(c)
         self.reset()
 
@@ -275,50 +470,52 @@ class MujocoSimulator(Simulator):
         at one update per control step. ``voltage`` commands are one call in any case."""
         return self.physics_loop or self.loops_per_control == 1
 
+    # --- old private names of index entries (tests and benchmarks read them) -----------
+    @property
+    def _qpos_adr(self) -> np.ndarray:
+        return self.index.qpos_adr
+
+    @property
+    def _dof_adr(self) -> np.ndarray:
+        return self.index.dof_adr
+
+    @property
+    def _pos_idx(self) -> np.ndarray:
+        return self.index.pos
+
+    @property
+    def _linvel_idx(self) -> np.ndarray:
+        return self.index.linvel
+
+    @property
+    def _wheel_dof(self) -> np.ndarray:
+        return self.index.wheel_dof
+
+    @property
+    def _slew_act(self) -> np.ndarray:
+        return self.index.slew_act
+
     # --- set-up ---------------------------------------------------------------------
     def _per_wheel(self, values) -> np.ndarray:
         return np.repeat(np.asarray(values, dtype=float)[:, None], 2, axis=1)
 
     def _index_model(self) -> None:
+        """`index` and `robot_constants`, and the private indices of the readers."""
         m = self.model
         n = self.n_robots
-        self._qpos_adr = np.empty(n, dtype=int)
-        self._dof_adr = np.empty(n, dtype=int)
-        self._wheel_dof = np.empty((n, 2), dtype=int)
-        self._wheel_qpos = np.empty((n, 2), dtype=int)
-        self._actuator = np.empty((n, 2), dtype=int)
-        for i in range(n):
-            p = robot_prefix(i)
-            root = m.joint(f"{p}root")
-            self._qpos_adr[i], self._dof_adr[i] = root.qposadr[0], root.dofadr[0]
-            for side, name in enumerate(("left", "right")):
-                self._wheel_dof[i, side] = m.joint(f"{p}{name}_wheel").dofadr[0]
-                self._wheel_qpos[i, side] = m.joint(f"{p}{name}_wheel").qposadr[0]
-                self._actuator[i, side] = m.actuator(f"{p}{name}_wheel_motor").id
-        # ctrl index of each motor's first input: the voltage (discrete loop) or the position
-        # setpoint, then the velocity setpoint and the voltage (physics loop)
-        self._ctrl = m.actuator_ctrladr[self._actuator]
-        # physics loop: a motor's controls are (position, speed, voltage) from its ctrladr on
-        self._ctrl_speed, self._ctrl_voltage = self._ctrl + 1, self._ctrl + 2
-        self._slew_act = m.actuator_actadr[self._actuator]  # the slewed position setpoint (physics loop)
-        self._motor_k = self._per_wheel([r.motor.motor_constant for r in self.robots])
-        self._pos_idx = self._qpos_adr[:, None] + np.arange(3)
-        self._quat_idx = self._qpos_adr[:, None] + np.arange(3, 7)
-        self._linvel_idx = self._dof_adr[:, None] + np.arange(3)
-        self._yawrate_idx = self._dof_adr + 5  # free-joint angular velocity is in the body frame
+        self.index = ix = ModelIndex.of(m, n)
         body = np.array([r.body_radius for r in self.robots])
-        self._touch_reach = np.where(np.triu(np.ones((n, n), dtype=bool), k=1),
-                                     body[:, None] + body[None, :] + TOUCH_MARGIN, -np.inf)
-        self._touch_height = np.array([r.top_plate_height for r in self.robots])
         self._radius = np.array([r.wheel_radius for r in self.robots])
         self._signed_half_track = (np.array([r.wheel_separation / 2 for r in self.robots])[:, None]
                                    * np.array([-1.0, 1.0]))
-        self._half_track = np.array([r.wheel_separation / 2 for r in self.robots])
-        self._wheel_limit = self._per_wheel([r.wheel_speed_limit for r in self.robots])
-        self._inv_radius = 1.0 / self._radius[:, None]
-        self._turn_gain = (self._half_track / self._radius)[:, None] * np.array([-1.0, 1.0])
-        self._battery = self._per_wheel([r.motor.voltage * self.conditions.voltage_scale
-                                         for r in self.robots])
+        half_track = np.array([r.wheel_separation / 2 for r in self.robots])
+        self.robot_constants = RobotConstants(
+            wheel_limit=self._per_wheel([r.wheel_speed_limit for r in self.robots]),
+            turn_gain=(half_track / self._radius)[:, None] * np.array([-1.0, 1.0]),
+            inv_radius=1.0 / self._radius[:, None],
+            touch_reach=np.where(np.triu(np.ones((n, n), dtype=bool), k=1),
+                                 body[:, None] + body[None, :] + TOUCH_MARGIN, -np.inf),
+            touch_height=np.array([r.top_plate_height for r in self.robots]))
         # geom id -> index of the robot it belongs to, -1 for the floor, payload, obstacles
         self._geom_robot = np.full(m.ngeom, -1, dtype=int)
         for i in range(n):
@@ -340,24 +537,20 @@ class MujocoSimulator(Simulator):
         self._floor_geom = m.geom("floor").id
         self._castor_geoms = [g for g in range(m.ngeom) if m.geom(g).name.split("/")[-1].startswith("caster")
                               and (m.geom_contype[g] or m.geom_conaffinity[g])]
-        self._payload_qpos = None
         self._payload_geom = None
         self._payload_sensors = None
         if self.scene.payload is not None:
-            self._payload_qpos = m.joint("payload/root").qposadr[0]
             self._payload_geom = m.geom("payload/box").id
             body = m.geom_bodyid[self._payload_geom]
             self._payload_inertial = (float(m.body_mass[body]), m.body_inertia[body].copy())
             carriers = self.scene.payload.carriers or tuple(range(n))
             self._payload_sensors = [(c, m.sensor(f"payload_contact_{c}").adr[0]) for c in carriers]
-        payload_joint = m.joint("payload/root") if self._payload_qpos is not None else None
         self.monitor = StateMonitor(
-            self.robots, self.conditions, self._qpos_adr, self._dof_adr, self._wheel_dof,
-            payload_qpos=None if payload_joint is None else payload_joint.qposadr[0],
-            payload_dof=None if payload_joint is None else payload_joint.dofadr[0],
+            self.robots, self.conditions, ix.qpos_adr, ix.dof_adr, ix.wheel_dof,
+            payload_qpos=ix.payload_qpos, payload_dof=ix.payload_dof,
             payload_start_height=self.scene.payload_start_height)
-        self._warnings = self.data.warning.number
-        self._dt = float(m.opt.timestep)
+        self.warning_counts = self.data.warning.number
+        self.physics_dt = float(m.opt.timestep)
         self._bind_views()
 
     @staticmethod
@@ -375,7 +568,7 @@ class MujocoSimulator(Simulator):
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._warnings = self.data.warning.number  # a view into MjData: re-bind to the copy's
+        self.warning_counts = self.data.warning.number  # a view into MjData: re-bind to the copy's
         self._bind_views()
 
     def _bind_views(self) -> None:
@@ -387,14 +580,13 @@ class MujocoSimulator(Simulator):
         self._dynprm = self.model.actuator_dynprm.reshape(-1)  # a view: dynprm is C-contiguous
         if not np.shares_memory(self._dynprm, self.model.actuator_dynprm):
             raise RuntimeError("actuator_dynprm is not contiguous: the slew limits would not reach MuJoCo")
-        self._slew_prm = self._actuator.ravel() * self.model.actuator_dynprm.shape[1] + 7
 
     def reset(self, poses: np.ndarray | None = None) -> None:
         mujoco.mj_resetData(self.model, self.data)
         if poses is not None:
             self._place_robots(np.asarray(poses, dtype=float))
         mujoco.mj_forward(self.model, self.data)
-        self._warnings = self.data.warning.number
+        self.warning_counts = self.data.warning.number
         self.speed_loop.reset()
         self._voltage = np.zeros((self.n_robots, 2))
         self._saturated = np.zeros((self.n_robots, 2), dtype=bool)
@@ -411,17 +603,17 @@ class MujocoSimulator(Simulator):
         if poses.shape != (self.n_robots, 3) or not np.all(np.isfinite(poses)):
             raise ValueError(f"poses must be finite with shape ({self.n_robots}, 3), got {poses.shape}")
         qpos = self.data.qpos
-        qpos[self._pos_idx[:, 0]] = poses[:, 0]
-        qpos[self._pos_idx[:, 1]] = poses[:, 1]
+        qpos[self.index.pos[:, 0]] = poses[:, 0]
+        qpos[self.index.pos[:, 1]] = poses[:, 1]
         half = poses[:, 2] / 2.0
         quats = np.zeros((self.n_robots, 4))
         quats[:, 0], quats[:, 3] = np.cos(half), np.sin(half)
-        qpos[self._quat_idx] = quats
-        if self._payload_qpos is not None:
+        qpos[self.index.quat] = quats
+        if self.index.payload_qpos is not None:
             payload = self.scene.payload
             assert payload is not None  # a payload joint comes from the scene's payload
             carriers = list(payload.carriers or range(self.n_robots))
-            qpos[self._payload_qpos:self._payload_qpos + 2] = poses[carriers, :2].mean(axis=0)
+            qpos[self.index.payload_qpos:self.index.payload_qpos + 2] = poses[carriers, :2].mean(axis=0)
 
     def apply_conditions(self, conditions: Conditions) -> None:
         """Change the conditions that need no new model — friction of floor, castors and
@@ -435,7 +627,7 @@ class MujocoSimulator(Simulator):
         m = self.model
         m.geom_friction[self._floor_geom, 0] = conditions.floor_friction
         m.geom_friction[self._castor_geoms, 0] = conditions.castor_friction
-        m.dof_frictionloss[self._wheel_dof.ravel()] = conditions.wheel_stiction
+        m.dof_frictionloss[self.index.wheel_dof.ravel()] = conditions.wheel_stiction
         if self._payload_geom is not None:
             m.geom_friction[self._payload_geom, 0] = conditions.payload_friction
             # from the compiled values, not the current ones: repeated changes must not drift
@@ -455,36 +647,41 @@ class MujocoSimulator(Simulator):
         `SpeedLoopGains.physics_gains`). With the discrete loop the battery is the voltage
         input's ctrlrange."""
         m = self.model
-        self._battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
-        self.speed_loop.set_voltage_limit(self._battery)
+        battery = self._per_wheel([r.motor.voltage * conditions.voltage_scale for r in self.robots])
+        self.speed_loop.set_voltage_limit(battery)
         resistance = self._per_wheel([r.motor.resistance / conditions.torque_scale for r in self.robots])
-        m.actuator_gainprm[self._actuator, 0] = resistance
-        self._k_over_r = self._motor_k / resistance  # torque per volt [N·m/V]
-        self._r_over_k = resistance / self._motor_k
+        m.actuator_gainprm[self.index.actuator, 0] = resistance
+        motor_k = self._per_wheel([r.motor.motor_constant for r in self.robots])
+        kp_t = kd_t = np.full_like(motor_k, np.nan)  # (the discrete loop's PID is WheelSpeedLoop)
         if self.physics_loop:
             gains = [r.speed_loop.physics_gains(r.motor, conditions.torque_scale) for r in self.robots]
-            self._kp_t = self._per_wheel([g[0] for g in gains])  # [N·m/rad] on θ_ref − θ
-            self._kd_t = self._per_wheel([g[1] for g in gains])  # [N·m·s/rad] on ω_ref − ω
-            if not np.all(self._kp_t > 0):
+            kp_t = self._per_wheel([g[0] for g in gains])  # [N·m/rad] on θ_ref − θ
+            kd_t = self._per_wheel([g[1] for g in gains])  # [N·m·s/rad] on ω_ref − ω
+        self.motor_constants = MotorConstants(
+            kp_t=kp_t, kd_t=kd_t, motor_k=motor_k,
+            r_over_k=resistance / motor_k, k_over_r=motor_k / resistance,  # K/R: torque per volt [N·m/V]
+            battery=battery)
+        if self.physics_loop:
+            if not np.all(kp_t > 0):
                 raise ConfigError("robots", "the physics wheel-speed loop needs K_I > 0 for every robot type")
-            m.actuator_gainprm[self._actuator, 7] = self._battery
+            m.actuator_gainprm[self.index.actuator, 7] = battery
             self._write_gains()
         else:
-            m.actuator_ctrlrange[self._ctrl, 0] = -self._battery
-            m.actuator_ctrlrange[self._ctrl, 1] = self._battery
+            m.actuator_ctrlrange[self.index.ctrl, 0] = -battery
+            m.actuator_ctrlrange[self.index.ctrl, 1] = battery
 
     def _write_gains(self) -> None:
         """The physics loop's controller gains for the kind of command being held: the speed
         PI, or for voltage commands kp_t = 0 and kd_t = K²/R, which with ω_ref = 0 make the
         controller's drive voltage (R/K)(−K²/R ω) + K ω vanish, leaving the raw voltage input
         (MuJoCo's migration note for its controller redesign: add K²/R to kd)."""
-        gainprm = self.model.actuator_gainprm
-        if self._gains_for_voltage:
-            gainprm[self._actuator, 4] = 0.0
-            gainprm[self._actuator, 6] = self._motor_k * self._k_over_r
+        gainprm, actuator, mc = self.model.actuator_gainprm, self.index.actuator, self.motor_constants
+        if self.voltage_gains:
+            gainprm[actuator, 4] = 0.0
+            gainprm[actuator, 6] = mc.motor_k * mc.k_over_r
         else:
-            gainprm[self._actuator, 4] = self._kp_t
-            gainprm[self._actuator, 6] = self._kd_t
+            gainprm[actuator, 4] = mc.kp_t
+            gainprm[actuator, 6] = mc.kd_t
 
     @property
     def time(self) -> float:
@@ -493,15 +690,9 @@ class MujocoSimulator(Simulator):
     # --- stepping -------------------------------------------------------------------
     def wheel_references(self, command: np.ndarray, mode: CommandMode) -> np.ndarray:
         """Wheel-speed setpoints [N, 2] for a unicycle or wheel command, clamped at the
-        firmware's wheel-speed limit. Unicycle: ω_l,r = (v ∓ ω L/2)/r, seed 001 (3.2)."""
-        if mode == "unicycle":
-            reference = command[:, 1:2] * self._turn_gain
-            reference += command[:, 0:1] * self._inv_radius
-        else:
-            reference = command.copy()
-        np.minimum(reference, self._wheel_limit, out=reference)
-        np.maximum(reference, -self._wheel_limit, out=reference)
-        return reference
+        firmware's wheel-speed limit: the module's `wheel_references` with this simulator's
+        `robot_constants`. Unicycle: ω_l,r = (v ∓ ω L/2)/r, seed 001 (3.2)."""
+        return wheel_references(command, mode, self.robot_constants)
 
     def _validated(self, command, mode: CommandMode) -> np.ndarray:
         command = np.asarray(command, dtype=float)
@@ -521,14 +712,14 @@ class MujocoSimulator(Simulator):
             return
         # the discrete loop, several updates per control step
         command = self._validated(command, mode)
-        self._start_step(mode)
+        self.start_step(mode)
         d = self.data
-        reference = self.wheel_references(command, mode)
+        reference = wheel_references(command, mode, self.robot_constants)
         feedforward = self.speed_loop.k_emf * reference
         for _ in range(self.loops_per_control):
-            self._voltage = self.speed_loop.update(reference, feedforward, d.qvel[self._wheel_dof],
+            self._voltage = self.speed_loop.update(reference, feedforward, d.qvel[self.index.wheel_dof],
                                                    self._saturated)
-            d.ctrl[self._ctrl] = self._voltage
+            d.ctrl[self.index.ctrl] = self._voltage
             self._advance(self.steps_per_loop)
         self.end_step()
 
@@ -544,26 +735,31 @@ class MujocoSimulator(Simulator):
         if mode != "voltage" and not self.single_call:
             raise RuntimeError(f"the discrete speed loop runs {self.loops_per_control} updates per control "
                                "step here (speed_loop_rate above the control rate): use step()")
-        self._start_step(mode)
+        self.start_step(mode)
         d = self.data
         ctrl = d.ctrl
         if mode == "voltage":
-            self._voltage = np.clip(command, -self._battery, self._battery)
+            battery = self.motor_constants.battery
+            self._voltage = np.clip(command, -battery, battery)
             self._saturated |= self._voltage != command
             if self.physics_loop:
                 self._begin_voltage()
-                ctrl[self._ctrl_voltage] = self._voltage
+                ctrl[self.index.ctrl_voltage] = self._voltage
             else:
-                ctrl[self._ctrl] = self._voltage
+                ctrl[self.index.ctrl] = self._voltage
         elif self.physics_loop:
-            self._begin_physics_loop(self.wheel_references(command, mode))
+            self._begin_physics_loop(wheel_references(command, mode, self.robot_constants))
         else:
-            reference = self.wheel_references(command, mode)
+            reference = wheel_references(command, mode, self.robot_constants)
             self._voltage = self.speed_loop.update(reference, self.speed_loop.k_emf * reference,
-                                                   d.qvel[self._wheel_dof], self._saturated)
-            ctrl[self._ctrl] = self._voltage
+                                                   d.qvel[self.index.wheel_dof], self._saturated)
+            ctrl[self.index.ctrl] = self._voltage
 
-    def _start_step(self, mode: CommandMode) -> None:
+    def start_step(self, mode: CommandMode) -> None:
+        """Open a control step in ``mode``: note the time and physics-step count that `end_step`
+        reports a divergence against, and clear the saturation flags. `begin_step` calls it
+        first; a batch stepper that writes the ramp itself calls it, then `write_ramp` (see
+        the class docstring)."""
         self._time_before, self._steps_before = self.data.time, self._physics_steps
         self._saturated[:] = False
         self._last_mode = mode
@@ -571,50 +767,51 @@ class MujocoSimulator(Simulator):
     def _begin_voltage(self) -> None:
         """Physics loop, voltage command: switch the controller off (`_write_gains`), keep the
         setpoint where it is, and remember the lead θ_ref − θ for the next speed command."""
-        d = self.data
-        if not self._gains_for_voltage:
-            self._held_lead = d.act[self._slew_act] - d.qpos[self._wheel_qpos]
-            self._gains_for_voltage = True
+        d, ix = self.data, self.index
+        if not self.voltage_gains:
+            self._held_lead = d.act[ix.slew_act] - d.qpos[ix.wheel_qpos]
+            self.voltage_gains = True
             self._write_gains()
-        d.ctrl[self._ctrl] = d.act[self._slew_act]
-        d.ctrl[self._ctrl_speed] = 0.0
-        self.model.actuator_dynprm[self._actuator, 7] = _HOLD_SLEW
+        d.ctrl[ix.ctrl] = d.act[ix.slew_act]
+        d.ctrl[ix.ctrl_speed] = 0.0
+        self.model.actuator_dynprm[ix.actuator, 7] = _HOLD_SLEW
         self._readout_current = True
 
     def _begin_physics_loop(self, reference: np.ndarray) -> None:
         """Physics loop, wheel-speed setpoints ``reference`` [N, 2] (rad/s): ramp the position
         setpoint from θ_ref(t0) to θ_ref(t0) + ω_ref·control_dt at the slew limit |ω_ref|, with
         the velocity setpoint ω_ref. Anti-windup first (see the module docstring)."""
-        if self._gains_for_voltage:  # back from voltage commands: the lead as it was left
-            self._gains_for_voltage = False
+        ix = self.index
+        if self.voltage_gains:  # back from voltage commands: the lead as it was left
+            self.voltage_gains = False
             self._write_gains()
-            self._act[self._slew_act] = self._qpos[self._wheel_qpos] + self._held_lead
-            self._ctrl_all[self._ctrl_voltage] = 0.0
-        start, clamped, beyond = ramp_start(reference, *self._ramp_inputs())
-        self._write_ramp(reference, start, bool(clamped), beyond)
+            self._act[ix.slew_act] = self._qpos[ix.wheel_qpos] + self._held_lead
+            self._ctrl_all[ix.ctrl_voltage] = 0.0
+        mc = self.motor_constants
+        start, clamped, beyond = ramp_start(
+            reference, self._qpos[ix.wheel_qpos], self._qvel[ix.wheel_dof], self._act[ix.slew_act],
+            self.physics_dt, mc.kp_t, mc.kd_t, mc.motor_k, mc.r_over_k, mc.k_over_r, mc.battery)
+        self.write_ramp(reference, start, bool(clamped), beyond)
 
-    def _ramp_inputs(self) -> tuple[Any, ...]:
-        """The state and gains `ramp_start` takes after the reference, in its order (a batch
-        stepper stacks them over its copies)."""
-        return (self._qpos[self._wheel_qpos], self._qvel[self._wheel_dof], self._act[self._slew_act],
-                self._dt, self._kp_t, self._kd_t, self._motor_k, self._r_over_k, self._k_over_r,
-                self._battery)
-
-    def _write_ramp(self, reference: np.ndarray, start: np.ndarray, clamped: bool, beyond: np.ndarray,
-                    end: np.ndarray | None = None, slew: np.ndarray | None = None) -> None:
-        """Write `ramp_start`'s result: the activation (where a demand was beyond the clamp),
-        the ramp's ``end`` θ_ref + ω_ref·control_dt and the speed setpoint into ctrl, the
-        ``slew`` limits (a batch stepper passes ``end`` and ``slew`` computed for all its
-        copies at once, by `ramp_end`)."""
+    def write_ramp(self, reference: np.ndarray, start: np.ndarray, clamped: bool, beyond: np.ndarray,
+                   end: np.ndarray | None = None, slew: np.ndarray | None = None) -> None:
+        """Write `ramp_start`'s result for wheel-speed setpoints ``reference`` [N, 2]: the
+        activation ``start`` (only if ``clamped``: a demand was beyond the clamp, and the
+        ``beyond`` wheels count as saturated), the ramp's ``end`` θ_ref + ω_ref·control_dt
+        and the speed setpoint into ctrl, and the ``slew`` limits (`ramp_end`; a batch
+        stepper passes ``end`` and ``slew``, given together, computed for all its copies at
+        once). Only in speed mode (``not voltage_gains``), after `start_step`; see the
+        class docstring."""
+        ix = self.index
         if clamped:
-            self._act[self._slew_act] = start
+            self._act[ix.slew_act] = start
             self._saturated |= beyond
         if end is None or slew is None:  # (given together)
             end, slew = ramp_end(reference, start, self.control_dt)
         ctrl = self._ctrl_all
-        ctrl[self._ctrl] = end
-        ctrl[self._ctrl_speed] = reference
-        self._dynprm[self._slew_prm] = slew.reshape(-1)
+        ctrl[ix.ctrl] = end
+        ctrl[ix.ctrl_speed] = reference
+        self._dynprm[ix.slew_prm] = slew.reshape(-1)
         self._reference = reference
         self._readout_current = False
 
@@ -627,7 +824,7 @@ class MujocoSimulator(Simulator):
     def end_step(self) -> None:
         """Last part of a control step: raise `SimulationDiverged` if MuJoCo warned during it
         or the state is implausible (`formation_mj.physics.monitor`)."""
-        if self._warnings.any():
+        if self.warning_counts.any():
             self._check_divergence(self._time_before)
         d = self.data
         implausible = self.monitor.check(d.qpos, d.qvel)
@@ -658,24 +855,24 @@ class MujocoSimulator(Simulator):
     def robot_poses(self) -> np.ndarray:
         qpos = self.data.qpos
         poses = np.empty((self.n_robots, 3))
-        poses[:, :2] = qpos[self._pos_idx[:, :2]]
-        poses[:, 2] = yaw_from_quat(qpos[self._quat_idx])
+        poses[:, :2] = qpos[self.index.pos[:, :2]]
+        poses[:, 2] = yaw_from_quat(qpos[self.index.quat])
         return poses
 
     def body_velocities(self) -> np.ndarray:
         qvel = self.data.qvel
-        yaw = yaw_from_quat(self.data.qpos[self._quat_idx])
-        lin = qvel[self._linvel_idx]
+        yaw = yaw_from_quat(self.data.qpos[self.index.quat])
+        lin = qvel[self.index.linvel]
         out = np.empty((self.n_robots, 2))
         out[:, 0] = lin[:, 0] * np.cos(yaw) + lin[:, 1] * np.sin(yaw)
-        out[:, 1] = qvel[self._yawrate_idx]
+        out[:, 1] = qvel[self.index.yawrate]
         return out
 
     def wheel_speeds(self) -> np.ndarray:
-        return self.data.qvel[self._wheel_dof].copy()
+        return self.data.qvel[self.index.wheel_dof].copy()
 
     def wheel_angles(self) -> np.ndarray:
-        return self.data.qpos[self._wheel_qpos].copy()
+        return self.data.qpos[self.index.wheel_qpos].copy()
 
     def motor_voltages(self) -> np.ndarray:
         """The terminal voltage [V]: the discrete loop's held output or the voltage command
@@ -687,7 +884,7 @@ class MujocoSimulator(Simulator):
         return self._voltage.copy()
 
     def motor_torques(self) -> np.ndarray:
-        return self.data.actuator_force[self._actuator].copy()
+        return self.data.actuator_force[self.index.actuator].copy()
 
     def motor_saturated(self) -> np.ndarray:
         """Whether the voltage hit the battery clamp in the last control step. With the
@@ -700,24 +897,24 @@ class MujocoSimulator(Simulator):
     def _physics_readout(self) -> None:
         if self._readout_current:
             return
-        d = self.data
-        omega = d.qvel[self._wheel_dof]
+        d, ix, mc = self.data, self.index, self.motor_constants
+        omega = d.qvel[ix.wheel_dof]
         # the setpoint one step ahead, as MuJoCo applies it (actearly), the command held on
-        lead = d.act[self._slew_act] - d.qpos[self._wheel_qpos]
-        lead += self._reference * self._dt
-        tau = self._kp_t * lead
-        tau += self._kd_t * (self._reference - omega)
-        raw = self._r_over_k * tau
-        raw += self._motor_k * omega
-        self._voltage = np.clip(raw, -self._battery, self._battery)
-        self._saturated |= np.abs(raw) >= self._battery
+        lead = d.act[ix.slew_act] - d.qpos[ix.wheel_qpos]
+        lead += self._reference * self.physics_dt
+        tau = mc.kp_t * lead
+        tau += mc.kd_t * (self._reference - omega)
+        raw = mc.r_over_k * tau
+        raw += mc.motor_k * omega
+        self._voltage = np.clip(raw, -mc.battery, mc.battery)
+        self._saturated |= np.abs(raw) >= mc.battery
         self._readout_current = True
 
     def slip_ratios(self) -> np.ndarray:
         velocity = self.body_velocities()
         ground = velocity[:, 1:2] * self._signed_half_track  # wheel centres' forward speed
         ground += velocity[:, 0:1]
-        wheel = self.data.qvel[self._wheel_dof]
+        wheel = self.data.qvel[self.index.wheel_dof]
         wheel *= self._radius[:, None]
         scale = np.maximum(np.abs(wheel), np.abs(ground))
         moving = scale > SLIP_SPEED_FLOOR
@@ -732,7 +929,7 @@ class MujocoSimulator(Simulator):
 
     def _camera_point(self, i: int) -> np.ndarray:
         """Robot ``i``'s centre (x, y) at its sensor sites' height z [m], world frame."""
-        x, y = self.data.qpos[self._pos_idx[i, :2]]
+        x, y = self.data.qpos[self.index.pos[i, :2]]
         return np.array([x, y, self.data.site_xpos[self._camera_site[i], 2]])
 
     def line_of_sight(self, i: int, j: int) -> bool:
@@ -741,7 +938,7 @@ class MujocoSimulator(Simulator):
         True unless it hits one before reaching robot j. An obstacle lower than the sensor
         height does not block."""
         start = self._camera_point(int(i))
-        delta = self.data.qpos[self._pos_idx[int(j), :2]] - start[:2]
+        delta = self.data.qpos[self.index.pos[int(j), :2]] - start[:2]
         length = float(math.hypot(delta[0], delta[1]))
         if length == 0.0:
             return True
@@ -762,7 +959,7 @@ class MujocoSimulator(Simulator):
             raise ValueError(f"bearing_min {bearing_min} is above bearing_max {bearing_max}")
         nray = max(1, int(math.ceil(width / FAN_SPACING - 1e-9)) + 1)
         bearings = np.linspace(bearing_min, bearing_max, nray) if nray > 1 else np.array([bearing_min])
-        theta = float(yaw_from_quat(self.data.qpos[self._quat_idx[i]]))
+        theta = float(yaw_from_quat(self.data.qpos[self.index.quat[i]]))
         vec = np.zeros((nray, 3))
         vec[:, 0], vec[:, 1] = np.cos(theta + bearings), np.sin(theta + bearings)
         geomid = np.empty(nray, dtype=np.int32)
@@ -776,16 +973,16 @@ class MujocoSimulator(Simulator):
         return float(dist[k]), float(bearings[k])
 
     def robot_tilts(self) -> np.ndarray:
-        quat = self.data.qpos[self._quat_idx]
+        quat = self.data.qpos[self.index.quat]
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
         return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
 
     def robot_contacts(self) -> np.ndarray:
         """[N] bool, as `Simulator.robot_contacts`; MuJoCo's contact list is read only when
         two robots are close enough to touch (`robots_may_touch`), which they rarely are."""
-        qpos = self.data.qpos
-        if not robots_may_touch(qpos[self._pos_idx[:, :2]], qpos[self._quat_idx], self._touch_reach,
-                                self._touch_height):
+        qpos, constants = self.data.qpos, self.robot_constants
+        if not robots_may_touch(qpos[self.index.pos[:, :2]], qpos[self.index.quat], constants.touch_reach,
+                                constants.touch_height):
             return np.zeros(self.n_robots, dtype=bool)
         return super().robot_contacts()
 
@@ -807,9 +1004,9 @@ class MujocoSimulator(Simulator):
         return Collisions(tuple(sorted(robot_pairs)), tuple(sorted(obstacle_pairs)))
 
     def payload_pose(self) -> np.ndarray | None:
-        if self._payload_qpos is None:
+        if self.index.payload_qpos is None:
             return None
-        return self.data.qpos[self._payload_qpos:self._payload_qpos + 7].copy()
+        return self.data.qpos[self.index.payload_qpos:self.index.payload_qpos + 7].copy()
 
     def payload_tilt(self) -> float | None:
         pose = self.payload_pose()
