@@ -81,9 +81,10 @@ def run_one(changes: dict, seconds: float) -> dict:
         for _ in range(scenario.n_steps):
             out = controller.compute(Observation(sim.time, sim.robot_poses(), sim.body_velocities()))
             sim.step(out.cmd, "unicycle")
-            peaks["speed"] = max(peaks["speed"], float(np.linalg.norm(d.qvel[sim._linvel_idx], axis=1).max()))
-            peaks["wheel"] = max(peaks["wheel"], float(np.abs(d.qvel[sim._wheel_dof]).max()))
-            z = d.qpos[sim._pos_idx[:, 2]]
+            speed = float(np.linalg.norm(d.qvel[sim.index.linvel], axis=1).max())
+            peaks["speed"] = max(peaks["speed"], speed)
+            peaks["wheel"] = max(peaks["wheel"], float(np.abs(d.qvel[sim.index.wheel_dof]).max()))
+            z = d.qpos[sim.index.pos[:, 2]]
             peaks["z_min"], peaks["z_max"] = (min(peaks["z_min"], float(z.min())),
                                               max(peaks["z_max"], float(z.max())))
             peaks["payload_rise"] = max(peaks["payload_rise"], float(sim.payload_pose()[2] - start))

@@ -56,7 +56,7 @@ def lifted_wheel_step(robot, conditions: Conditions, seconds: float = 1.0, contr
     if target is None:
         target = 0.5 * min(robot.wheel_speed_limit, robot.motor.no_load_speed)
     sim = MujocoSimulator([RobotPlacement(robot)], control_dt, conditions)
-    q, v = sim._qpos_adr[0], sim._dof_adr[0]
+    q, v = sim.index.qpos_adr[0], sim.index.dof_adr[0]
     held = sim.data.qpos[q:q + 7].copy()
     held[2] = 0.5
     times, speeds = [0.0], [0.0]

@@ -82,7 +82,7 @@ def test_a_robot_flung_at_50_m_per_s_is_stopped_naming_it():
     """Finite and far below MuJoCo's 1e10 warning threshold: before the monitor this ran on."""
     sim = pentagon()
     sim.step(np.zeros((5, 2)))
-    sim.data.qvel[sim._linvel_idx[2]] = [50.0, 0.0, 0.0]  # as a non-converged solve leaves it
+    sim.data.qvel[sim.index.linvel[2]] = [50.0, 0.0, 0.0]  # as a non-converged solve leaves it
     with pytest.raises(SimulationDiverged) as info:
         sim.step(np.zeros((5, 2)))
     reason = info.value.reason
@@ -105,11 +105,11 @@ def test_a_sunken_robot_and_a_spinning_wheel_are_named():
     sim = pentagon()
     sim.step(np.zeros((5, 2)))
     qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()
-    sim.data.qpos[sim._pos_idx[3, 2]] = -0.03  # robot 3's origin 3 cm into the floor
+    sim.data.qpos[sim.index.pos[3, 2]] = -0.03  # robot 3's origin 3 cm into the floor
     reason = sim.monitor.check(sim.data.qpos, sim.data.qvel)
     assert reason == "robot_3 sank through the floor: z = -0.03 m, below -0.0165 m (half its wheel radius)"
     sim.data.qpos[:] = qpos
-    sim.data.qvel[sim._wheel_dof[1, 1]] = 40.0  # rad/s; the bound is 3 x 0.591 / 0.033 = 17.9
+    sim.data.qvel[sim.index.wheel_dof[1, 1]] = 40.0  # rad/s; the bound is 3 x 0.591 / 0.033 = 17.9
     reason = sim.monitor.check(sim.data.qpos, sim.data.qvel)
     assert reason.startswith("robot_1 right wheel speed 40 rad/s exceeds the bound 17.9 rad/s")
     sim.data.qvel[:] = qvel
@@ -129,9 +129,9 @@ def test_a_diagonal_speed_just_under_the_bound_passes_the_component_pre_test():
     """The hot path tests components against bound/sqrt(3); the exact speed decides."""
     sim = MujocoSimulator([RobotPlacement(BURGER)], 0.02)
     bound = sim.monitor.speed_bound
-    sim.data.qvel[sim._linvel_idx[0]] = np.array([1.0, 1.0, 0.0]) * 0.99 * bound / np.sqrt(2)
+    sim.data.qvel[sim.index.linvel[0]] = np.array([1.0, 1.0, 0.0]) * 0.99 * bound / np.sqrt(2)
     assert sim.monitor.check(sim.data.qpos, sim.data.qvel) is None
-    sim.data.qvel[sim._linvel_idx[0]] *= 1.02 / 0.99
+    sim.data.qvel[sim.index.linvel[0]] *= 1.02 / 0.99
     assert "robot_0 body speed" in sim.monitor.check(sim.data.qpos, sim.data.qvel)
 
 
@@ -165,8 +165,8 @@ def test_the_corners_of_the_allowed_solver_settings_give_physics_or_a_flag(cone)
                     try:
                         for k in range(50):
                             sim.step(np.tile([0.1, 0.3 * (k % 10 < 5)], (5, 1)))
-                            speed = np.linalg.norm(sim.data.qvel[sim._linvel_idx], axis=1).max()
-                            lowest = sim.data.qpos[sim._pos_idx[:, 2]].min()
+                            speed = np.linalg.norm(sim.data.qvel[sim.index.linvel], axis=1).max()
+                            lowest = sim.data.qpos[sim.index.pos[:, 2]].min()
                             assert speed < 2 * v0 and lowest > -0.01, (conditions, speed, lowest)
                             assert sim.payload_pose()[2] < start + 0.01, conditions
                     except SimulationDiverged:
@@ -181,7 +181,7 @@ def peak_speed_ratio(sim, command, seconds, mode="voltage") -> float:
     peak = 0.0
     for k in range(int(round(seconds / sim.control_dt))):
         sim.step(command(k, sim) if callable(command) else command, mode)
-        peak = max(peak, np.linalg.norm(sim.data.qvel[sim._linvel_idx], axis=1).max())
+        peak = max(peak, np.linalg.norm(sim.data.qvel[sim.index.linvel], axis=1).max())
     return peak / sim.monitor.speed_bound
 
 
@@ -219,7 +219,7 @@ def test_a_200_kg_box_on_five_burgers_sinks_but_passes():
     lowest = 0.0
     for _ in range(150):
         sim.step(rng.choice([-FULL, FULL], size=(5, 2)), "voltage")
-        lowest = min(lowest, sim.data.qpos[sim._pos_idx[:, 2]].min())
+        lowest = min(lowest, sim.data.qpos[sim.index.pos[:, 2]].min())
     assert -0.5 * BURGER.wheel_radius < lowest < -0.004  # 6.7 mm measured: soft contacts, loaded
 
 

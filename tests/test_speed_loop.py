@@ -125,12 +125,12 @@ def test_the_position_setpoint_ramps_at_the_commanded_wheel_speed_inside_mujoco(
     sim = MujocoSimulator([RobotPlacement(BURGER)], 0.05, Conditions(physics_timestep=0.001))
     wheels = np.array([[1.5, -2.5]])
     sim.step(wheels, "wheels")  # from rest: not saturated, so no anti-windup correction
-    start = sim.data.act[sim._slew_act].copy()
+    start = sim.data.act[sim.index.slew_act].copy()
     sim.begin_step(wheels, "wheels")
     ramp = []
     for _ in range(sim.physics_steps_per_control):
         mujoco.mj_step(sim.model, sim.data)
-        ramp.append(sim.data.act[sim._slew_act].copy())
+        ramp.append(sim.data.act[sim.index.slew_act].copy())
     sim.count_physics_steps(sim.physics_steps_per_control)
     sim.end_step()
     increments = np.diff(np.concatenate([start[None], np.array(ramp)]), axis=0)

@@ -470,31 +470,6 @@ class MujocoSimulator(Simulator):
         at one update per control step. ``voltage`` commands are one call in any case."""
         return self.physics_loop or self.loops_per_control == 1
 
-    # --- old private names of index entries (tests and benchmarks read them) -----------
-    @property
-    def _qpos_adr(self) -> np.ndarray:
-        return self.index.qpos_adr
-
-    @property
-    def _dof_adr(self) -> np.ndarray:
-        return self.index.dof_adr
-
-    @property
-    def _pos_idx(self) -> np.ndarray:
-        return self.index.pos
-
-    @property
-    def _linvel_idx(self) -> np.ndarray:
-        return self.index.linvel
-
-    @property
-    def _wheel_dof(self) -> np.ndarray:
-        return self.index.wheel_dof
-
-    @property
-    def _slew_act(self) -> np.ndarray:
-        return self.index.slew_act
-
     # --- set-up ---------------------------------------------------------------------
     def _per_wheel(self, values) -> np.ndarray:
         return np.repeat(np.asarray(values, dtype=float)[:, None], 2, axis=1)
