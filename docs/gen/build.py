@@ -12,7 +12,7 @@ Each page comes from the code's own specs, so it cannot drift from them:
   the MJCF (`gen_robots.py`);
 - ``envs``: one card per environment from the env class's docstring and a live instance,
   with a short video of a controller acting in it (`gen_envs.py`);
-- ``papers``: one page per seed 000-004 from the controller modules' docstrings, the
+- ``papers``: one page per seed 000-004 from the hand-written sections (docs/gen/papers/), the
   references, the scenarios and their rows of the gap table (`gen_papers.py`).
 
 Videos and pictures are cached in docs/generated/ under a key of the inputs they depend on

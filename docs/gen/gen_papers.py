@@ -1,13 +1,15 @@
-"""One page per paper (seed 000-004): the reference, what is implemented (each controller
-module's docstring, which cites its equations one by one and the readings the text extraction
-forced), what is reproduced and the command that makes it (docs/gen/papers/sNNN.md, written by
-hand), and the rows of the gap table (docs/results/gap.md) for the paper's scenarios."""
+"""One page per paper (seed 000-004): the reference; what is implemented, equation by
+equation, with the readings the text extraction forced (one hand-written section per
+controller module, docs/gen/papers/<module>.md; the module docstrings keep a summary, the
+equation tags and a line per reading); what is reproduced and the command that makes it
+(docs/gen/papers/sNNN.md, written by hand); and the rows of the gap table (docs/results/gap.md)
+for the paper's scenarios."""
 
 from __future__ import annotations
 
-import ast
-
 import common
+
+PAPERS_DIR = common.DOCS / "gen" / "papers"  # the hand-written parts
 
 # seed -> reference as the extraction gives it (../shared/seeds/README.md of the project), the
 # controller modules, and what the project takes from it
@@ -85,18 +87,21 @@ def generate() -> list:
                 f"`shared/seeds/{seed}_*.txt`. See also `CITATION.cff` for citing this testbed.", "",
                 f"**What the project takes from it:** {paper['takes']}.", "",
                 "**Controllers:** " + ", ".join(f"`{n}`" for n in names) + ".", ""]
-        page += [(common.DOCS / "gen" / "papers" / f"s{seed}.md").read_text().strip(), ""]
+        page += ["## What is implemented, equation by equation", "",
+                 "Equation tags as in the text extraction. Where the extraction lost something "
+                 "(a sign, a digit, a fraction bar), the section says what was read and why; "
+                 "each module's docstring (in the [API reference](../../api/control.md)) keeps "
+                 "the summary, the tags and one line per reading.", ""]
+        for module in paper["modules"]:
+            page += [f"### `formation_mj.control.controllers.{module}`", "",
+                     f"Source: `formation_mj/control/controllers/{module}.py`.", "",
+                     (PAPERS_DIR / f"{module}.md").read_text().strip(), ""]
+        page += ["## What is reproduced, and the command that makes it", "",
+                 (PAPERS_DIR / f"s{seed}.md").read_text().strip(), ""]
         page += ["## The gap the unicycle hides", "",
                  "This paper's scenarios on both backends, from the [gap table](../../results/gap.md) "
                  "(`formation-mj gap --out runs/gap --workers 2`; the columns are explained there):", "",
                  *gap_rows(seed), ""]
-        page += ["## What is implemented, equation by equation", ""]
-        for module in paper["modules"]:
-            path = common.ROOT / "formation_mj" / "control" / "controllers" / f"{module}.py"
-            doc = ast.get_docstring(ast.parse(path.read_text())) or ""
-            page += [f"### `formation_mj.control.controllers.{module}`", "",
-                     "The module's docstring (equation tags as in the extraction):", "",
-                     "```text", doc.strip(), "```", ""]
         page.append(common.footer("docs/gen/gen_papers.py"))
         written.append(common.write(f"papers/s{seed}.md", "\n".join(page)))
         index.append(f"| [{seed}](s{seed}.md) | {paper['title']} | {', '.join(f'`{n}`' for n in names)} |")
