@@ -1,40 +1,36 @@
 """Saturated trajectory-tracking and virtual-structure formation controller of seed 000.
 
-Single robot, seed 000 (2)-(8). With the reference (x_d(t), y_d(t)) [m] and the robot pose
-(x, y, θ) [m, m, rad]:
+Single robot, seed 000 (2)-(8), with the reference (x_d, y_d) [m], the pose (x, y, θ)
+[m, m, rad] and the control step τ [s]:
 
-    e_x = x_d − x,  e_y = y_d − y  [m],   D = sqrt(e_x² + e_y²)  [m]
-    θ_d = atan2(e_y, e_x)|unwrap  [rad]                                     seed 000 (2)
-    e_θ = θ_d − θ  [rad]
-    θ̂̇_d(t) = (θ_d(t) − θ_d(t − τ)) / τ  [rad/s], τ the control step [s]     seed 000 (6)
+    e_x = x_d − x,  e_y = y_d − y,  D = sqrt(e_x² + e_y²)  [m]
+    θ_d = atan2(e_y, e_x)|unwrap,  e_θ = θ_d − θ  [rad]                      seed 000 (2)
+    θ̂̇_d(t) = (θ_d(t) − θ_d(t − τ)) / τ  [rad/s]                             seed 000 (6)
     v = v_max cos(e_θ) η_v D / (1 + η_v D)  [m/s]                           seed 000 (7)
     ω = (ω_max − Ω_max) tanh(η_ω e_θ) + θ̂̇_d  [rad/s]                       seed 000 (8)
 
-v_max [m/s], ω_max [rad/s]: the robot's speed limits; η_v [1/m], η_ω [1/rad]: gains;
-Ω_max [rad/s]: the bound assumed on |θ̂̇_d|; ε_θ [rad/s]: the margin of (9)-(10). Defaults
-are seed 000 Table 1. With the gain conditions (9)-(10), |v| ≤ v_max and, as long as
-|θ̂̇_d| ≤ Ω_max, |ω| ≤ ω_max: the output is returned as computed, never clipped.
+v_max [m/s], ω_max [rad/s]: the speed limits; η_v [1/m], η_ω [1/rad]: gains; Ω_max [rad/s]:
+the bound assumed on |θ̂̇_d|; ε_θ [rad/s]: the margin of the gain conditions (9)-(10).
+Defaults: seed 000 Table 1. Under (9)-(10) the output is within the limits and never clipped.
 
-N robots, seed 000 (14)-(19): robot i tracks its place B_i^des(t) of the circular virtual
-structure (15) around the virtual leader with the same law, (18)-(19) being (7)-(8) with
-e_x,i, e_y,i, D_i, e_θ,i of robot i. (19) prints θ̂̇_d without index; each robot uses the
-estimate (6) of its own θ_d,i (the only reading under which (19) is the law of (8) for
-robot i). The theorem applies the law "∀i ∈ {0, 1, …, N}": with the formation's default
-``leader = "unicycle"`` the virtual leader (i = 0) is a unicycle (1) run here by the same
-law toward the reference, integrated with RK4 over τ with its command held (see
-`formation_mj.control.formation`); with ``leader = "reference"`` it rides on the reference.
-Without a formation every robot tracks the reference itself.
+N robots, seed 000 (14)-(19): robot i tracks its place of the circular virtual structure (15)
+with the same law ((18)-(19)); the virtual leader (i = 0) is a unicycle (1) run by the law
+too (``[formation] leader = "unicycle"``, default; `formation_mj.control.formation`) or
+rides on the reference (``leader = "reference"``). Without a formation every robot tracks the
+reference itself.
 
-Choices the slides leave open (documented, tested):
+Readings and choices (one line each; the argument is on the seed 000 page of the docs,
+docs/gen/papers/s000_saturated.md):
 
-- Unwrapping (2): θ_d,i(t) = θ_d,i(t − τ) + wrap(atan2(e_y, e_x) − θ_d,i(t − τ)), so θ_d is
-  continuous. The measured θ (wrapped to (-π, π] by the simulators) is unwrapped the same
-  way, so e_θ = θ_d − θ does not jump by 2π. At the first step θ_d is taken on the branch
-  nearest to the robot's heading, so e_θ(0) ∈ (-π, π].
-- First step of (6): there is no θ_d(−τ); it is taken equal to θ_d(0), so θ̂̇_d(0) = 0
-  (a zero-initialised memory would instead inject θ_d(0)/τ, e.g. 10 rad/s in Example 1).
-- D = 0 (the leader starts exactly on the reference): atan2(0, 0) is undefined; θ_d keeps
-  its previous value (at the first step: the robot's heading, so e_θ = 0 and v = 0).
+- (19) prints θ̂̇_d without index: each robot uses the estimate (6) of its own θ_d,i.
+- (2) is unwrapped (θ_d continuous, the measured θ unwrapped the same way; first step on the
+  branch nearest the heading).
+- The first step of (6) takes θ_d(−τ) = θ_d(0), so θ̂̇_d(0) = 0.
+- D = 0 (atan2(0, 0) undefined): θ_d keeps its previous value.
+
+Table (``[controller]``, as envs/s000_ex2_pentagon.toml): ``name = "s000_saturated_tracking"``,
+``v_max``, ``omega_max``, ``eta_v``, ``eta_omega``, ``Omega_max``, ``epsilon_theta`` (the
+`SaturatedTrackingParams` fields); the formation is the scenario's ``[formation]`` table.
 """
 
 from __future__ import annotations

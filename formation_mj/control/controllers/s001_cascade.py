@@ -1,47 +1,28 @@
 """Cascade formation-tracking controller of seed 001 §4.1 ([PLNS98] extended by [LA06]).
 
-A virtual reference robot (x_r, y_r, φ_r) [m, m, rad] runs the unicycle (3.1) with inputs
-v_r(t) [m/s], ω_r(t) [rad/s] (`formation_mj.control.leaders`). Robot i (pose x_i, y_i, φ_i) keeps
-the formation vector d_ri = (d_xri, d_yri) [m], given in GLOBAL coordinates, from it: its
-place is (x_r − d_xri, y_r − d_yri). The extended error coordinates are
+Implements seed 001 (4.2)-(4.5): a virtual reference robot (x_r, y_r, φ_r) [m, m, rad] runs the
+unicycle (3.1) with inputs v_r(t) [m/s], ω_r(t) [rad/s] (`formation_mj.control.leaders`);
+robot i (pose x_i, y_i, φ_i) keeps the formation vector d_ri = (d_xri, d_yri) [m], in GLOBAL
+coordinates, from it (its place is (x_r − d_xri, y_r − d_yri)). With the errors (4.5)
 
-    [x_ei]   [ cos φ_i   sin φ_i  0] [x_r − x_i − d_xri]
-    [y_ei] = [−sin φ_i   cos φ_i  0] [y_r − y_i − d_yri]      [m, m, rad]     seed 001 (4.5)
-    [φ_ei]   [    0         0     1] [    φ_r − φ_i    ]
+    (x_ei, y_ei) = Rot(φ_i)ᵀ (x_r − x_i − d_xri, y_r − y_i − d_yri)  [m],  φ_ei = φ_r − φ_i  [rad]
 
-((4.1) with d_ri = 0), with the error dynamics (4.2)
-
-    ẋ_e = ω y_e − v + v_r cos φ_e,   ẏ_e = −ω x_e + v_r sin φ_e,   φ̇_e = ω_r − ω,
-
-and every robot applies Theorem 1's law
+every robot applies Theorem 1's law
 
     v_i = v_r + c2 x_ei   [m/s],     ω_i = ω_r + c1 φ_ei   [rad/s]          seed 001 (4.3)
 
-with c1 > 0 [1/s], c2 > 0 [1/s]. Theorem 1: if ω_r, ω̇_r, v_r are bounded and ω_r is
-persistently exciting,
+with c1, c2 > 0 [1/s]; globally K-exponentially stable when ω_r is persistently exciting
+(4.4) over a window δ [s] (a straight line, ω_r = 0, is not covered, §4.1.3).
 
-    ∃ δ, k > 0:  ∫_t^{t+δ} ω_r(τ)² dτ ≥ k   ∀ t ≥ t_0,                       seed 001 (4.4)
+Readings and choices (one line each; the argument and the numbers are on the seed 001 page of
+the docs, docs/gen/papers/s001_cascade.md):
 
-the closed loop is globally K-exponentially stable. A straight-line reference (ω_r = 0) is
-not covered (seed 001 §4.1.3). Since d_ri is a constant global offset, the place of robot i
-is itself a unicycle trajectory with the same (v_r, ω_r, φ_r), so Theorem 1 applies robot by
-robot.
-
-Readings and choices (seed 001 gives no gains):
-
-- φ_ei is wrapped to (−π, π] (the reference and the robots' headings are angles; (4.3) with
-  an unwrapped φ_e would make a robot turn whole laps).
-- Defaults c1 = 1 1/s, c2 = 0.1 1/s. Near the reference (φ_e = 0) the position errors obey
-  ẋ_e = ω_r y_e − c2 x_e, ẏ_e = −ω_r x_e, whose characteristic polynomial is
-  λ² + c2 λ + ω_r²: with the paper's ω_r = 0.05 rad/s, c2 = 2ω_r = 0.1 1/s is the critically
-  damped (fastest non-oscillating) choice, a double root at −0.05 1/s (time constant 20 s);
-  c2 = 1 would leave a slow root at ≈ −ω_r²/c2 = −0.0025 1/s (400 s). `feasibility` prints
-  that rate.
-- The virtual robot's pose is exact at every t (`LeaderMotion.pose`), so nothing needs the
-  control step. Every robot computes the reference itself (it is known to all, no messages):
-  ``leaders_of`` is empty.
-- ``target`` is each robot's place (x_r − d_xri, y_r − d_yri); ``info`` holds x_e, y_e,
-  phi_e (4.5) and e_norm = sqrt(x_e² + y_e²).
+- φ_ei is wrapped to (−π, π] (an unwrapped φ_e would make a robot turn whole laps).
+- Seed 001 gives no gains: c1 = 1 1/s, c2 = 0.1 1/s = 2ω_r (critically damped near the
+  reference for the paper's ω_r = 0.05 rad/s); `feasibility` prints the resulting rate.
+- The reference is exact at every t and known to all: no messages, ``leaders_of`` is empty.
+- ``target`` is each robot's place; ``info`` holds x_e, y_e, phi_e (4.5) and
+  e_norm = sqrt(x_e² + y_e²).
 
 Table (``[controller]``): ``name = "s001_cascade"``, ``leader = {kind = "unicycle", v = 0.1,
 omega = 0.05, pose = [0.0, -2.0, 0.0]}`` (any `formation_mj.control.leaders` kind; ``pose`` is

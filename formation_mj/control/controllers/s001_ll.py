@@ -1,46 +1,28 @@
 """l–l leader–follower controller of seed 001 §4.3 ([DOK98], input–output linearisation).
 
-One follower (robot 3 of the paper, index ``follower`` here) keeps the distances l13, l23
-[m] of its point P_3 = p_3 + c (cos φ_3, sin φ_3), at the offset c [m] ahead of its axle, from
-two leaders 1 and 2 (positions p_k, headings φ_k, speeds v_k [m/s]):
+Implements seed 001 (4.16)-(4.18). One follower (robot 3 of the paper, index ``follower``
+here) keeps the distances l13, l23 [m] of its point P_3 = p_3 + c (cos φ_3, sin φ_3), at the
+offset c [m] ahead of its axle, from two leaders 1 and 2 (positions p_k, headings φ_k, speeds
+v_k [m/s]); ψ_k3 [rad] is the bearing of P_3 − p_k in leader k's frame and
+γ_k = φ_k + ψ_k3 − φ_3 (4.16). The law (4.17) gives l̇_k3 = α_k (l_k3^d − l_k3) (4.18), with
+α1, α2 > 0 [1/s] (seed 001 §4.3.2: 1, 1); it needs lengths above c and the follower off the
+line through the two leaders (sin(γ1 − γ2) = 0 there). The leader robots are driven by a
+`formation_mj.control.leaders` reference; the follower gets both leaders' poses and speeds
+through `Observation.known(follower, k)` and ``leaders_of(follower)`` is both leaders (a lost
+message from either skips the update). The controller keeps no memory.
 
-    l_k3 = ‖P_3 − p_k‖,  ψ_k3 = angle of (P_3 − p_k) in leader k's frame (as (4.12))
-    l̇_13 = v_3 cos γ1 − v_1 cos ψ13 + c ω_3 sin γ1
-    l̇_23 = v_3 cos γ2 − v_2 cos ψ23 + c ω_3 sin γ2,   γ_k = φ_k + ψ_k3 − φ_3       (4.16)
+Readings and choices (one line each; the argument is on the seed 001 page of the docs,
+docs/gen/papers/s001_ll.md):
 
-Input–output linearisation gives
+- ψ_k3 is the signed angle, as in `formation_mj.control.controllers.s001_lpsi`.
+- v_3 of (4.17) is computed by Cramer's rule on the same two equations (no division by
+  cos γ1; equal wherever cos γ1 ≠ 0, tested); sin(γ1 − γ2) is held at ±1e-6 at the paper's
+  own singularity.
+- The offset c is not given by seed 001: default 0.1 m, as for l–ψ.
 
-    ω_3 = [α1 (l13^d − l13) cos γ2 + v_1 cos ψ13 cos γ2
-           − α2 (l23^d − l23) cos γ1 − v_2 cos ψ23 cos γ1] / (c sin(γ1 − γ2))
-    v_3 = (α1 (l13^d − l13) + v_1 cos ψ13 − c ω_3 sin γ1) / cos γ1                (4.17)
-
-and l̇_13 = α1 (l13^d − l13), l̇_23 = α2 (l23^d − l23) (4.18), α1, α2 > 0 [1/s] (seed 001
-§4.3.2: α1 = α2 = 1). The lengths must exceed c and the follower must not lie on the line
-through the two leaders (sin(γ1 − γ2) = 0 there). Theorem 4: for leaders on parallel straight
-lines at the same speed (v_1 = v_2 = K, ω_1 = ω_2 = 0, φ_10 = φ_20 = φ_0), φ_3 → φ_0 locally
-exponentially and ψ_13, ψ_23 keep their initial values.
-
-The leader robots are driven by a `formation_mj.control.leaders` reference (their command is exactly
-(v_r(t), ω_r(t))). The follower needs both leaders' poses and speeds (seed 001 §4.3.1):
-`Observation.known(follower, k)`; ``leaders_of(follower)`` is both leaders (a lost message from
-either skips the follower's update). The controller keeps no memory.
-
-Readings and choices:
-
-- ψ_k3 is the signed angle (as in `formation_mj.control.controllers.s001_lpsi`); only γ_k and ψ_k3
-  enter (4.17), and γ_k = β_k − φ_3 with β_k the global bearing of P_3 − p_k.
-- v_3 of (4.17) divides by cos γ1; `compute` uses Cramer's rule on the same two equations,
-  v_3 = (A sin γ2 − B sin γ1) / sin(γ2 − γ1) with A = α1 (l13^d − l13) + v_1 cos ψ13 and
-  B = α2 (l23^d − l23) + v_2 cos ψ23, equal to (4.17) wherever cos γ1 ≠ 0 (tested). Its only
-  singularity is the paper's own, sin(γ1 − γ2) = 0 (follower on the leaders' line); there the
-  divisor is held at ±1e-6 so the output stays finite.
-- The offset c is not given by seed 001; default 0.1 m as for l–ψ.
-- ``target``: for the follower, the centre that puts P_3 on the intersection of the circles
-  of radii l13^d, l23^d around the two leaders on the side P_3 is on (P^d − c (cos φ_3,
-  sin φ_3)); when the circles do not meet, the point on the leaders' line that splits the
-  gap in proportion. For a leader robot: its nominal pose from its initial pose.
-- ``info``: l13, l23 (per robot, 0 except the follower), e_l13, e_l23, sin_g12 =
-  sin(γ1 − γ2).
+``target``: for the follower, the centre that puts P_3 on the intersection of the circles of
+radii l13^d, l23^d around the leaders; for a leader robot, its nominal pose. ``info``: l13,
+l23, e_l13, e_l23, sin_g12 = sin(γ1 − γ2).
 
 Table (``[controller]``)::
 

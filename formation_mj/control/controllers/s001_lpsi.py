@@ -1,66 +1,30 @@
 """l–ψ leader–follower controller of seed 001 §4.2 ([DOK98], input–output linearisation).
 
-A follower i keeps the distance l [m] and the bearing ψ [rad] of its point P_i = p_i +
-c (cos φ_i, sin φ_i), the point at the offset c [m] AHEAD of its wheel axle, as seen from its
-leader j (position p_j, heading φ_j, inputs v_j [m/s], ω_j [rad/s]):
+Implements seed 001 (4.8)-(4.13). A follower i keeps the distance l [m] and the bearing ψ
+[rad] of its point P_i = p_i + c (cos φ_i, sin φ_i), the offset c [m] AHEAD of its axle, as
+seen from its leader j (position p_j, heading φ_j, inputs v_j [m/s], ω_j [rad/s]); ψ is
+counter-clockwise from the leader's heading (4.12)-(4.13), γ = φ_j + ψ − φ_i (4.8). The law
+(4.9)-(4.10), with gains α1, α2 > 0 [1/s] (seed 001 §4.2.2: 0.5, 0.5), gives the closed loop
+l̇ = α1 (l^d − l), ψ̇ = α2 (ψ^d − ψ) (4.11); it requires l > c. Robots that are nobody's
+follower are leader robots driven by a `formation_mj.control.leaders` reference (v_r, ω_r).
+The followers get the leader's pose and inputs through `Observation.known(i, j)`;
+``leaders_of(i)`` is (j,), so a lost message skips the update (§4.2.2).
 
-    l = ‖P_i − p_j‖,   ψ = angle of (P_i − p_j) in the leader's frame, CCW from its heading
-                                                                     seed 001 (4.12)-(4.13)
-    l̇ = v_i cos γ − v_j cos ψ + c ω_i sin γ
-    ψ̇ = (v_j sin ψ − v_i sin γ + c ω_i cos γ − l ω_j) / l,   γ = φ_j + ψ − φ_i    (4.8)
+Readings the extraction forced (one line each; the argument and the numbers are on the seed
+001 page of the docs, docs/gen/papers/s001_lpsi.md):
 
-Input–output linearisation gives the follower's law
+- ψ of (4.12) is printed as an arccos; read as the SIGNED angle (atan2, in [0, 2π)), which
+  (4.8) is the kinematics of and which holds ψ^d = 210°.
+- ψ^d − ψ is wrapped to (−π, π].
+- (4.9)-(4.10) are evaluated multiplied out, without the division by cos γ (equal wherever
+  cos γ ≠ 0, tested).
+- Theorem 2's β1 of (4.14) is read from the steady state of (4.9) as printed, with
+  (K2 l − K1 sin ψ^d); the runs settle on the "+" branch where the paper prints "−".
+- The offset c is not given by seed 001: default 0.1 m.
 
-    ρ   = (α1 (l^d − l) + v_j cos ψ) / cos γ                                      (4.10)
-    ω_i = (cos γ / c) (α2 l (ψ^d − ψ) − v_j sin ψ + l ω_j + ρ sin γ)
-    v_i = ρ − c ω_i tan γ                                                         (4.9)
-
-and the closed loop l̇ = α1 (l^d − l), ψ̇ = α2 (ψ^d − ψ) (4.11), with α1, α2 > 0 [1/s]
-(seed 001 §4.2.2: 0.5, 0.5). It requires l > c (4.8) ("to avoid a collision").
-
-The leader robots (robots that are nobody's follower) are driven by a `formation_mj.control.leaders`
-reference: their command is exactly (v_r(t), ω_r(t)).
-
-Readings the extraction forces (checked by tests):
-
-- ψ in (4.12) is printed as an arccos, whose range [0, π] cannot hold the paper's
-  ψ^d = 210°. (4.8) is the kinematics of ψ = the SIGNED angle of P_i − p_j in the leader's
-  frame (derived: with P_i − p_j = l (cos(φ_j + ψ), sin(φ_j + ψ)), d/dt gives exactly (4.8)),
-  so ψ = atan2 of that vector, reported in [0, 2π): 210° is behind-right of the leader, 150°
-  behind-left, which is where (4.15) and (5.2) place those followers.
-- ψ^d − ψ is wrapped to (−π, π] (an angle error).
-- (4.9)-(4.10) divide by cos γ; multiplying out gives the same law without that singularity,
-
-      ω_i = [(a + v_j cos ψ) sin γ + (b l + l ω_j − v_j sin ψ) cos γ] / c
-      v_i = (a + v_j cos ψ) cos γ − (b l + l ω_j − v_j sin ψ) sin γ
-
-  with a = α1 (l^d − l), b = α2 (ψ^d − ψ); it is equal to (4.9)-(4.10) wherever cos γ ≠ 0
-  (tested) and is what `compute` evaluates.
-- Theorem 2's (4.14) prints β1 with (K2 l + K1 sin ψ^d); the steady state of (4.9) as printed
-  gives c K2 = (K2 l − K1 sin ψ^d) cos γ + K1 cos ψ^d sin γ, i.e. β1 =
-  sqrt((K2 l − K1 sin ψ^d)² + (K1 cos ψ^d)²)/c and β2 = atan2(K1 cos ψ^d, K2 l − K1 sin ψ^d),
-  with the follower heading φ_i → φ_j + ψ^d − β2 ± arccos(K2/β1). `feasibility` uses this
-  (consistent) reading. The (4.15) runs settle on the "+" branch (measured: −17.596° and
-  −23.456° for ψ^d = 210° and 150°, equal to the formula to 1e-8°), where the paper prints
-  "−"; the sign conventions of [DOK98] differ from the seed's (4.8)-(4.9).
-- The offset c is not given by seed 001; default 0.1 m: l^d = 0.3 m > c, and with it the
-  commands of the (4.15) transient stay near a TurtleBot3 Burger's limits (peak |ω| ≈ 2.7
-  rad/s against 2.84; c = 0.05 m asks for 5.4 rad/s). The sampling results of §4.2.2 (10 Hz
-  close to continuous, 0.5 Hz not converging) hold for c = 0.05 ... 0.2 m (measured).
-- The followers need the leader's pose and inputs (v_j, ω_j) (seed 001 §4.2.1); they get
-  them through `Observation.known(i, j)` (the last message), their own pose from
-  ``observation.poses[i]``. ``leaders_of(i)`` is (j,): with a lossy channel the runner
-  skips the follower's update when the leader's message is lost (§4.2.2). The controller
-  keeps no memory, so a skipped update changes nothing inside it. A leader robot's command
-  is (v_r, ω_r) sampled at the controller's sample times (so with a controller_rate a
-  breakpoint of the leader's motion takes effect at the next sample: the 20 Hz line-arc
-  leader ends its 180° arc 0.02 rad short).
-- ``target``: for a follower, the centre position that puts P_i on its desired place
-  P_i^d = p_j + l^d (cos(φ_j + ψ^d), sin(φ_j + ψ^d)) with its current heading, i.e.
-  P_i^d − c (cos φ_i, sin φ_i), so the run's position error |p_i − target_i| is ‖P_i − P_i^d‖;
-  for a leader robot, its nominal pose under (v_r, ω_r) from its initial pose (exact).
-- ``info``: l, psi [rad, in [0, 2π)], e_l = l^d − l, e_psi = wrap_angle(ψ^d − ψ), gamma; 0 for
-  leader robots.
+``target``: for a follower, the centre that puts P_i on its desired place P_i^d with its
+current heading; for a leader robot, its nominal pose. ``info``: l, psi [rad, in [0, 2π)],
+e_l, e_psi, gamma (0 for leader robots).
 
 Table (``[controller]``)::
 

@@ -2,115 +2,30 @@
 the hysteresis of §4.4.1 and the emergency stop of §5.2.3.
 
 Each follower i runs the l–ψ law of seed 001 (4.8)-(4.13) (`LPsiFormation`, unchanged) with
-TIME-VARYING desired values l^d_1i(t) [m], ψ^d_1i(t) [rad] that evolve from the robot's three
-range (PSD) readings PSD_F, PSD_L, PSD_R [m] (front, left, right; 0.8 m = nothing seen):
+TIME-VARYING desired values l^d_1i(t) [m], ψ^d_1i(t) [rad] that move by (4.20),
+l̇^d_1i = k1 u1, ψ̇^d_1i = k2 u2 (k1 [m/s], k2 [rad/s]), from their initial values l^d_1i0,
+ψ^d_1i0. The switches u1, u2 ∈ {−1, 0, +1} of (4.21) look at the robot's three range (PSD)
+readings PSD_F, PSD_L, PSD_R [m] (front, left, right; 0.8 m = nothing seen) against the
+thresholds ε_F, ε_L, ε_R [m]: both sides or the front blocked raise l^d (drop back), one side
+blocked moves ψ^d away from it, and return clauses bring l^d, ψ^d back to their initial values.
+A follower whose front reading is below d_crit_front [m], or a side reading below d_crit_side
+[m], is stopped (§5.2.3) while (4.20) runs on. Leader robots have no avoidance.
 
-    l̇^d_1i = k1 u1,   ψ̇^d_1i = k2 u2,   l^d_1i(0) = l^d_1i0,  ψ^d_1i(0) = ψ^d_1i0     (4.20)
+Readings and choices (one line each; the argument, the full (4.21) and the measurements are on
+the seed 001 page of the docs, docs/gen/papers/s001_psd_avoid.md):
 
-with k1 [m/s], k2 [rad/s]. Write F, L, R for "blocked" (PSD_F < ε_F, PSD_L < ε_L,
-PSD_R < ε_R, thresholds ε [m]), Ff, Lf, Rf for "far" (PSD > ε + h_ε, the threshold hysteresis
-h_ε [m]; h_ε = 0: "beyond the threshold" of the seed), x^d ≷ x^d_0 ± h for a comparison with
-the initial value outside the band h (h_l [m], h_ψ [rad]). Then
+- (4.20)'s printed l^d_1i = k1 u1 is read as the ODE l̇^d_1i = k1 u1 (forward Euler over the
+  controller period).
+- (4.21)'s u2: a printed row that duplicates the +1 case is dropped, and the last −1 clause
+  (printed ψ^d > l^d_0) is read as the return clause ψ^d > ψ^d_0.
+- The hysteresis of §4.4.1 is not specified: two bands, h_l, h_ψ around the initial values
+  and h_ε on the thresholds.
+- The seed's single critical distance of §5.2.3 is split into d_crit_front and d_crit_side.
+- Thresholds and gains are not given by seed 001: the defaults fit the TurtleBot3 Burger.
 
-    u1 = +1  if (L and R) or F                                 (situations 3 and 4)
-             or (¬L and ¬R and ¬F and l^d < l^d_0 − h_l)       (return from below)
-         −1  if ¬(L and R) and Ff and l^d > l^d_0 + h_l        (return)
-          0  else                                                                    (4.21)
-    u2 = +1  if (L and ¬R)                                     (situation 1)
-             or (Rf and ¬L and ψ^d < ψ^d_0 − h_ψ)              (return)
-         −1  if (R and ¬L)                                     (situation 2)
-             or (Lf and ¬R and ψ^d > ψ^d_0 + h_ψ)              (return)
-          0  else
-
-ψ is the l–ψ controller's bearing, counter-clockwise from the leader's heading (150° =
-behind-left, 210° = behind-right), so raising ψ^d moves a follower behind its leader to the
-RIGHT, lowering it to the LEFT: away from an obstacle on the left (u2 = +1) or on the right
-(u2 = −1), the paper's first two situations; the third (both sides blocked) and the fourth
-(front blocked) raise l^d (the robot drops back). "If the hazard from an obstacle is gone, the
-desired values are forced to reach the initial values": the return clauses. The +1 and −1
-cases of each u are disjoint, so the law is well defined.
-
-How the extraction of the seed is read (it garbled (4.20)-(4.21)):
-
-- (4.20) prints ``l^d_1i = k1 u1`` next to ``ψ̇^d_1i = k2 u2`` and initial conditions for both:
-  read as l̇^d_1i = k1 u1. An initial condition only makes sense for an ODE; l^d = k1 u1 would
-  make l^d ∈ {−k1, 0, k1}, a length that is zero or negative whenever u1 ≤ 0, and the text
-  says the desired length "is increased" and is "forced to reach" its initial value, i.e. it
-  moves in time. Integrated with forward Euler over the controller period T (the ``dt`` given
-  to ``reset``, 1/controller_rate): x^d_{k+1} = x^d_k + T k u_k; the command at sample k uses
-  x^d_k, so x^d(0) = x^d_0 exactly.
-- u1 as printed: +1 if (PSD_L < ε_L and PSD_R < ε_R) or PSD_F < ε_F or (all three beyond
-  their thresholds and l^d < l^d_0); −1 if (PSD_L > ε_L OR PSD_R > ε_R) and PSD_F > ε_F and
-  l^d > l^d_0, i.e. "not both sides blocked": with one side blocked the angle (u2) does the
-  avoiding while the length returns.
-- u2: the printed array has four rows. Its second row, ``−1 if (PSD_L > ε_L and PSD_R > ε_R
-  and ψ^d < ψ^d_0)``, repeats the +1 case's second clause word for word (stray
-  ``\\end{pmatrix}`` included) and would contradict it: an extraction duplicate, dropped.
-  The last −1 clause prints ``(PSD_L > ε_L and PSD_R < ε_R and ψ^d > l^d_0)``: it compares
-  an angle with a length and is a subset of the first −1 clause; by symmetry with the +1 case
-  and the text it is the return clause (PSD_L > ε_L and PSD_R > ε_R and ψ^d > ψ^d_0).
-  So, as printed: u2 = +1 if (L and ¬R) or (¬L and ¬R and ψ^d < ψ^d_0); −1 if (¬L and R)
-  or (¬L and ¬R and ψ^d > ψ^d_0). u2 does not look at PSD_F (as printed).
-
-Hysteresis (§4.4.1: "the initial values are only reached if ... exactly the same as the
-initial ones. For practical purposes a hysteresis is applied to this controller in order to
-avoid consistently changing in the desired values"). The seed does not say which; two bands:
-
-- Around the initial values: the return clauses compare with l^d_0 ± h_l, ψ^d_0 ± h_ψ, and
-  when no hazard clause acts (u1: not (L and R) and not F; u2: L = R) a value inside the band
-  is set to the initial value itself. So after an obstacle the desired values come back to
-  l^d_0, ψ^d_0 exactly and stay there, with no ±1 flipping around them. (With a constant
-  Euler step the return lands on x^d_0 + m k T anyway; the band makes it exact whatever the
-  rounding or the step.)
-- On the thresholds, h_ε: a hazard starts below ε, but a return clause waits until the sensor
-  on the side the robot then moves to reads above ε + h_ε (the other side must merely not be
-  blocked). Between ε and ε + h_ε the desired values hold, so a follower that has moved away
-  from a wall stays there rather than drifting straight back into it; measured on
-  s001_avoid_wall (kinematic): 0.083 m of body clearance to the wall with h_ε = 0.03 m, 0.058 m
-  with h_ε = 0. With h_ε = 0 and zero bands the law is (4.21) as printed, except that a
-  return moving the robot toward one side does not ask the other side to be beyond its
-  threshold, only not blocked. Without that (both sides "far", as printed, with h_ε > 0) a
-  follower whose neighbour reads between ε and ε + h_ε after the wall never returns
-  (measured on MuJoCo: ψ^d_13 stuck at 197°).
-
-Emergency stop (§5.2.3: "If the measured distance is below a critical distance, which is lower
-than the thresholds defined in Section 4.4.1, the robot is forced to stop"): a follower whose
-front reading is below d_crit_front [m] or a side reading below d_crit_side [m] gets the
-command (0, 0) at that sample (the l–ψ command otherwise); (4.20) keeps running meanwhile, so a
-blocked front keeps raising l^d and the robot starts again with a larger length once the gap
-has opened. d_crit_front < ε_F and d_crit_side < ε_L, ε_R are enforced. Two critical
-distances rather than one, because stopping helps only against what the robot drives into: two
-followers side by side that both stop stay stopped forever, and so does one stopped beside a
-wall (measured on MuJoCo with d_crit = 0.12 m on all three sensors: both followers of
-s001_avoid_wall stop at t = 28.7 s for good, while (4.20) keeps winding their ψ^d). So
-d_crit_side is set near contact; with d_crit_side = d_crit_front the stop is the seed's
-single critical distance.
-
-Thresholds and gains are not given by seed 001 (the EyeBot PSD values are not printed); the
-defaults fit the TurtleBot3 Burger of this project: range sites 0.04 m ahead of the axle and
-0.07 m to the sides, body radius 0.125 m; the kinematic backend casts rays against the other
-robots' body circles, MuJoCo against their geoms (a 0.138 m chassis box), so MuJoCo reads a
-neighbour up to 0.05 m farther away:
-
-- ε_L = ε_R = 0.17 m and h_ε = 0.03 m: ε + h_ε = 0.20 m stays below the 0.209 m (kinematic;
-  0.261 m on MuJoCo) a side sensor reads of the other follower in the (4.22) formation
-  (l^d = 0.4 m, ψ^d = 150°/210°, centres 0.4 m apart), so the nominal formation is "far" on
-  both sides and is not disturbed. A side reading of 0.17 m is 0.115 m between the body circle
-  and a wall.
-- ε_F = 0.2 m (far: 0.23 m): below the 0.235 m (MuJoCo 0.259 m) a follower at l = 0.3 m,
-  ψ = 180° reads of its leader ((5.5)), so only a robot closer than that raises l^d. A 0.2 m
-  front reading is 0.365 m between centres, 0.115 m above the 0.25 m collision distance (sum of
-  the body radii).
-- d_crit_front = 0.12 m: a centre distance of 0.285 m (kinematic: the stop is instantaneous),
-  0.035 m above the collision distance. d_crit_side = 0.07 m: 0.015 m between body circles.
-- k1 = 0.1 m/s, k2 = 0.1 rad/s: the l–ψ loop (α2 = 0.5 1/s, a 2 s time constant) follows a
-  ramp of ψ^d k2/α2 = 0.2 rad behind, and whatever ψ^d has run ahead when the reading clears
-  is overshoot that swings the follower back toward the wall: s001_avoid_wall (kinematic)
-  keeps 0.083 m of body clearance with k2 = 0.1, 0.043 / 0.031 / 0.024 m with k2 = 0.15 /
-  0.3 / 0.5 rad/s (measured). At l = 0.4 m, k2 = 0.1 rad/s moves a follower sideways at up to
-  0.04 m/s, enough for a wall closing in at 8.5° at 0.1 m/s.
-- h_l = 0.01 m, h_ψ = 0.02 rad (1.15°): wider than one Euler step (k1 T = 0.001 m,
-  k2 T = 0.001 rad at 100 Hz; 0.005 at 20 Hz), so a return step always lands in the band.
+``info`` adds, per robot: l_d [m], psi_d [rad] (the desired values used at this sample), u1,
+u2 and stop (1 while the emergency stop holds the robot). ``target`` is `LPsiFormation`'s with
+the current l^d, ψ^d.
 
 Table (``[controller]``): the keys of ``s001_lpsi`` (``c``, ``alpha1``, ``alpha2``,
 ``leader``, ``pairs``; the pairs' l_d, psi_d_deg are the initial values l^d_1i0, ψ^d_1i0) plus::
@@ -126,12 +41,6 @@ Table (``[controller]``): the keys of ``s001_lpsi`` (``c``, ``alpha1``, ``alpha2
     d_crit_side = 0.07    # m, emergency stop on a side reading
     band_l = 0.01         # m, h_l
     band_psi = 0.02       # rad, h_ψ
-
-``info`` adds, per robot: l_d [m], psi_d [rad] (the desired values used at this sample; 0 for
-leader robots), u1, u2 (the switches of (4.21) at this sample) and stop (1 while the emergency
-stop holds the robot). ``target`` is `LPsiFormation`'s with the current l^d, ψ^d, so a run's
-position error measures how well a follower tracks its moving desired place. Leader robots
-have no avoidance: they drive (v_r(t), ω_r(t)).
 """
 
 from __future__ import annotations

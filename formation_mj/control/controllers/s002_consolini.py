@@ -1,119 +1,38 @@
 """Leader–follower (d, φ)-formation with input constraints of seed 002 (Consolini, Morbidi,
 Prattichizzo, Tosques).
 
-Robot 0 is the leader R_0, driven by (v_0(t), ω_0(t)) (constant by default, seed 002 Sect. 5);
-its command is exactly that. Robot 1 is the follower R_1. Notation of the paper:
-τ(θ) = (cos θ, sin θ), ν(θ) = (−sin θ, cos θ), a ∧ b = min, a ∨ b = max, β = θ_0 − θ_1 [rad]
-(wrapped to (−π, π]), κ = ω/v [rad/m] the curvature of a robot's path.
+Implements seed 002 (2)-(13), Theorem 1's feasibility conditions (4)-(7) and control (8), and
+Theorem 2's stabilizer (18)-(29). Robot 0 is the leader R_0, driven by (v_0(t), ω_0(t))
+(constant by default, Sect. 5); robot 1 the follower R_1. The leader is seen from the
+follower at distance d [m] and angle φ [rad] (|φ| < π/2, in the FOLLOWER's frame):
+P_0 = P_1 + d τ(θ_1 + φ) (2), with the error vector E [m] (3). β = θ_0 − θ_1 [rad];
+κ = ω/v [rad/m] a path's curvature. The leader satisfies the constraint (V_0, K_0⁻, K_0⁺)
+(10), every robot (V_p, K_p⁻, K_p⁺) (11): speed in (0, V] [m/s], curvature in [K⁻, K⁺]. (8)
+keeps the formation, v_1 = v_0 cos(β − φ)/cos φ, ω_1 = v_0 sin β/(d cos φ); (27)-(28) reach
+it from any pose: phase 1 (β outside the arc Γ_ε) turns at full speed and extreme curvature,
+phase 2 adds η E to (8) with the time-varying gain η [1/s] of (29), capped at M [1/s], under
+(18) 0 < W_0 ≤ v_0 [m/s] and the margin ε [rad/m] of (24)-(26).
 
-(d, φ)-formation, seed 002 Definition 3, (2)-(3): the leader is seen from the follower at
-distance d [m] and at angle φ [rad] (|φ| < π/2, counter-clockwise from the follower's heading,
-i.e. measured in the FOLLOWER's frame {τ(θ_1), ν(θ_1)}):
+Readings the extraction forced (it lost every "−", "+", "2", "²", fraction bar and most
+superscripts; one line each, the derivations are on the seed 002 page of the docs,
+docs/gen/papers/s002_consolini.md):
 
-    P_0 = P_1 + d τ(θ_1 + φ)                                                  (2)
-    E = P_0 − (P_1 + d τ(θ_1 + φ))   [m], the error vector                     (3)
+- (2) is read with "+φ" (the proofs of (4) and (17) need it), which fixes the bounds of (4).
+- (7) is read with the squares and the exponent −1/2; where it is the spurious root, (5) is
+  evaluated with the bound it really imposes, sign(K_p^±)·∞ (`k_bar_exact`).
+- (27)-(28) get the denominators cos φ and d cos φ; (28) phase 1 turns at V_p K_p⁺ if
+  K_p⁺ ≥ 0, else V_p K_p⁻.
+- (29): the Γ_ε term is completed with v_0 cos φ and the curvature terms with K_p^± d E_τ.
+- Sect. 5's numbers are rebuilt from the lost 2s and minus signs (V_0 = 2 m/s, K_0⁻ = −1,
+  K_p⁻ = −2 rad/m, M = 1 1/s, R_0 = (5, 2, π/2), ...).
+- φ = −π/3 (printed "π/3"): +π/3 breaks (5) and (24) with Sect. 5's numbers.
+- Γ_ε is the arc around 0 only; a leader reading outside (10), (18) is projected onto them;
+  η is floored at 0; the phase is decided afresh at every step.
 
-Trajectory constraint (V, K⁻, K⁺) (Definition 2): 0 < v(t) ≤ V, K⁻ ≤ κ(t) ≤ K⁺. The leader
-satisfies (V_0, K_0⁻, K_0⁺) (10); every robot the physical constraint (V_p, K_p⁻, K_p⁺) (11).
-
-Theorem 1 (necessary and sufficient for keeping the formation): with α^± = arcsin(K_0^± d cos φ)
-
-    φ ≥ 0: −1/d ≤ K_0⁻ ≤ K_0⁺ ≤ 1/(d cos φ);  φ < 0: −1/(d cos φ) ≤ K_0⁻ ≤ K_0⁺ ≤ 1/d    (4)
-    K̄_0⁻ ≤ K_0⁻ ≤ K_0⁺ ≤ K̄_0⁺                                                        (5)
-    V_0 cos(0 ∨ (α⁻ − φ) ∨ (φ − α⁺)) ≤ V_p cos φ                                     (6)
-    K̄_0^± = (sign K_p^±) (((K_p^±)⁻¹ − d sin φ)² + d² cos² φ)^(−1/2)   [rad/m]       (7)
-
-and the control that keeps it (from (12)-(13)):
-
-    v_1 = v_0 cos(β − φ) / cos φ,   ω_1 = v_0 sin β / (d cos φ)                     (8)
-
-under which α⁻ ≤ β(t) ≤ α⁺ (9) and the follower's curvature κ_1 = sin β / (d cos(β − φ))
-stays in [K_p⁻, K_p⁺].
-
-Theorem 2 (asymptotic stabilisation from any initial pose), under (18) 0 < W_0 ≤ v_0(t), the
-strict versions (19)-(21) of (4)-(6) and ε > 0 small enough for (24)-(26) ((4)-(6) with K_0⁻ − ε,
-K_0⁺ + ε, strict). Γ_ε is the arc of S¹ around 0 on which β may lie (see "Choices" below):
-
-    Γ_ε = [arcsin((K_0⁻ − ε) d cos φ), arcsin((K_0⁺ + ε) d cos φ)]
-
-    phase 1, β ∉ Γ_ε:   v_1 = V_p,   ω_1 = V_p K_p⁺ if K_p⁺ ≥ 0, else V_p K_p⁻    (27), (28)
-    phase 2, β ∈ Γ_ε:   v_1 = (v_0 cos(β − φ) + η E_τ) / cos φ                        (27)
-                        ω_1 = (v_0 sin β + η E_ν) / (d cos φ)                         (28)
-
-with E_τ = ⟨E, τ(θ_1 + φ)⟩, E_ν = ⟨E, ν(θ_1)⟩ [m] (Fig. 3: E = (E_τ τ(θ_1) + E_ν ν(θ_1 + φ)) /
-cos φ, so that in phase 2 Ė = −η E) and the time-varying gain [1/s] (1/0 = ∞)
-
-    η = (v_0 − W_0/2) cos(β − φ) / |E_τ|                        (v_1 ≥ W_0 cos(β − φ)/(2 cos φ))
-      ∧ v_0 d cos φ [(K_0⁺ + ε/2 − κ_0) ∧ (κ_0 − K_0⁻ + ε/2)] / |E_ν|      (Γ_ε invariant)
-      ∧ (V_p cos φ − v_0 cos(β − φ)) / |E_τ|                                (v_1 ≤ V_p)
-      ∧ v_0 (K_p⁺ d cos(β − φ) − sin β) / |E_ν − K_p⁺ d E_τ|               (κ_1 ≤ K_p⁺)
-      ∧ v_0 (sin β − K_p⁻ d cos(β − φ)) / |E_ν − K_p⁻ d E_τ|               (κ_1 ≥ K_p⁻)
-      ∧ M                                                                    (29)
-
-M [1/s] the gain constant. Phase 1 turns the follower at its extreme curvature at full speed
-(β̇ ≤ −ε W_0) until β enters Γ_ε; then ‖E‖ decreases as d‖E‖/dt = −η‖E‖, exponentially at
-rate M once the other terms exceed M (33), while 0 < v_1 ≤ V_p and K_p⁻ ≤ κ_1 ≤ K_p⁺.
-
-Reconstruction (the seed's text extraction lost every "−", "+", "2", "²", fraction bar and
-most superscripts; each item below is rebuilt from the paper's own derivations and checked
-here by re-deriving it):
-
-- Sign convention of (2): P_0 = P_1 + d τ(θ_1 + φ). The proof of (4) for φ > 0 obtains
-  lim v_1 = V_0(√(1 − (K_0⁻ d cos φ)²) + K_0⁻ d sin φ) < 0 "since K_0⁻ < 0 and 1 < (K_0⁻ d)²";
-  that sign needs v_1 = v_0 cos(β − φ)/cos φ, i.e. "+φ" in (2). The proof of (17) (β − φ ≥
-  arcsin(−cos φ) − φ = −π/2 from K_0⁻ d ≥ −1) confirms it, and fixes (4): the lower bound is
-  −1/d and the upper 1/(d cos φ) for φ ≥ 0 (the proof's property a) of (15), used for the upper
-  one, needs κ_0 d cos φ > 1), mirrored for φ < 0.
-- (7) with the exponent −1/2 and the squares: it is the inverse of the follower's limit
-  curvature {sign(K) √(K⁻² − d² cos² φ) + d sin φ}⁻¹ printed in the proof of (5). It solves the
-  squared equation, and the proof of (5) tacitly needs (K_p^±)⁻¹ − d sin φ to have the sign of
-  K_p^±; where it has not, (7) is the spurious root and (5) is evaluated with the bound it
-  really imposes, sign(K_p^±)·∞ (`k_bar_exact`; the report prints both). Sect. 5 is such a case
-  on the lower side: (7) gives K̄_0⁻ = −1.61 rad/m, but no leader curvature allowed by (4) makes
-  the follower's curvature go below −1/(d |sin φ|) = −1.15 > K_p⁻ = −2 rad/m.
-- (27)-(28): the /cos φ and /(d cos φ) come from (8) and from Ė = −ηE (the decomposition of
-  Fig. 3 has the denominators cos φ). (28) phase 1: "V_p K_p⁺ if K_p⁺ ≥ 0, V_p K_p⁻ if K_p⁺ < 0"
-  (the proof: "suppose K_p⁺ ≥ 0, then β̇ = κ_0 v_0 − K_p⁺ V_p ≤ … ≤ −ε W_0").
-- (29): each term is the largest η for which one constraint of the proof holds; two printed
-  terms are dimensionally incomplete and are completed by that derivation: the Γ_ε term needs
-  the factor v_0 cos φ (the proof's claim β̇ ≤ −ε v_0/2 on the boundary of Γ_ε needs η|E_ν| ≤
-  v_0 d cos φ (K_0⁺ + ε/2 − κ_0)), and the curvature terms need K_p^± d E_τ (not K_p^± E_τ) in the
-  denominators (κ_1 ≤ K_p⁺ ⟺ η(E_ν − K_p⁺ d E_τ) ≤ v_0(K_p⁺ d cos(β − φ) − sin β)). With d = 1 m
-  (Sect. 5) the second completion changes no number.
-- Sect. 5 numbers: the lost glyph is the digit 2 ("Das et al., 00" is 2002) and the minus sign.
-  W_0 = 1 m/s, V_0 = 2 m/s, K_0⁻ = −1 rad/m, K_0⁺ = 0.5 rad/m, V_p = 4 m/s, K_p⁻ = −2 rad/m,
-  K_p⁺ = 3 rad/m, ε = 0.05 rad/m, M = 1 (printed "rad/m"; η is in 1/s, so M is too),
-  R_0 = (5, 2, π/2) (printed "(5, , π/)"), R_1 = (3, 1.5, π/8). A number printed empty is made
-  of lost glyphs only ("." survives, as in "0.5"): V_0 ∈ {2, 22, …}, and 22 breaks (6), so
-  V_0 = 2. K_0⁻ (printed "1") must be ≤ K_0⁺ = 0.5 and ≥ −2 by (4): −1. K_p⁻ (printed empty)
-  is negative (+2 would forbid the follower's steady 0.35 rad/m); −2 rather than −22 (a 4.5 cm
-  turning radius on a metre-scale set-up; both pass). M (printed "1") ∈ {1, 12, 21, …}: M = 1
-  reproduces "in formation approximately at t = 6 s" (‖E‖ < 0.01 m at 6.1 s; M = 2 gives
-  4.6 s, M = 12 3.7 s). R_0 = (5, 2, π/2) with ω_0 > 0 puts the leader's circle (centre
-  (1.25, 2), radius 3.75 m) in x ∈ [−2.5, 5], y ∈ [−1.75, 5.75]: Fig. 4's ticks "0 4" (x) and
-  "6 4 … 0" (y) are −2, 0, 2, 4 and 6, 4, 2, 0, −2 with the 2s lost.
-- φ = −π/3 (printed "π/3"): with K_0⁻ = −1 = −1/d, φ = +π/3 breaks the paper's claim that its
-  numbers satisfy (24)-(26): (24) needs −1/d < K_0⁻ − ε, and (5) fails (K̄_0⁻ = −0.69 > K_0⁻; a
-  leader turning right at 1 m radius leaves a follower 1 m to its right-behind at v_1 → 0 and
-  κ_1 → −∞). With φ = −π/3 (the leader 60° to the RIGHT of the follower's heading, the follower
-  on the leader's left) every condition holds with margin. The minus is lost like that of
-  K_0⁻ and K_p⁻. The run agrees: with −π/3 the error components start at (1.21, 1.11) m and
-  stay inside Fig. 5's 0…1 m axis after the first turn, ‖E‖ = 0.011 m at 6 s; with +π/3 E_x
-  grows to 2.5 m and ‖E‖ = 0.16 m at 6 s. Set ``phi = 1.0471975511965976`` to see the failing
-  report.
-
-Choices the paper leaves open (documented, tested):
-
-- Γ_ε: the paper writes {x ∈ S¹ | (K_0⁻ − ε) d cos φ ≤ sin x ≤ (K_0⁺ + ε) d cos φ}, which on S¹ has
-  a second arc around π where cos(β − φ) can be ≤ 0 (v_1 of (27) ≤ 0). The proof uses only the
-  arc around 0 ((23), (32)), which is the one taken here; on the other arc phase 1 runs on.
-- The leader's (v_0, ω_0) come from what the follower knows of it (``observation.known(1, 0)``).
-  A reading outside the hypotheses (10), (18) — e.g. the zero velocity simulators report before
-  their first step, or a stale message — is projected onto them for the law: v̂_0 = clip(v_0,
-  W_0, V_0), κ̂_0 = clip(ω_0/v̂_0, K_0⁻, K_0⁺). Inside the hypotheses (every step of Sect. 5 but
-  the first) this is the identity. η is floored at 0 (the correction is switched off, never
-  reversed, if a hypothesis fails).
-- The phase is decided afresh at every step from β (memoryless, as (27)-(28)).
+Table (``[controller]``, as envs/s002_consolini.toml, Sect. 5): ``name = "s002_consolini"``,
+``v0`` [m/s], ``omega0`` [rad/s], ``d`` [m], ``phi`` [rad], ``W0``, ``V0``, ``V_p`` [m/s],
+``K0_minus``, ``K0_plus``, ``Kp_minus``, ``Kp_plus``, ``epsilon`` [rad/m], ``M`` [1/s],
+``stabilize`` (true: Theorem 2 (27)-(29); false: Theorem 1's (8) only).
 """
 
 from __future__ import annotations

@@ -2,89 +2,35 @@
 (Kiełczewski, Kowalczyk, Krysiak; MTracker robots).
 
 A chain R0 → R1 → … → RN: R0 is a virtual leader (a unicycle whose inputs (v0, ω0) generate
-the reference, seed 003 §2), R1 is the physical leader tracking R0, and every robot R_i
-(index i−1 in the scenario's robot list) tracks its predecessor R_{i−1} at the displacement
-(d_x^{i−1,i}, d_y^{i−1,i}) [m], given in the GLOBAL frame, while avoiding all other robots.
+the reference, seed 003 §2, (19) or (22)), R1 the physical leader tracking R0, and every robot
+R_i (index i−1 in the scenario's robot list) tracks its predecessor at the displacement
+(d_x, d_y) [m], GLOBAL frame, while avoiding all other robots. Implements the errors (5)-(6)
+[m, m, rad] with their dynamics (8); the potentials (2)-(3) on the distance l_ij [m] between
+r̄ < R̄ [m] and the corrected errors E_ix, E_iy [m] (9)-(13); the control (14)-(15),
 
-Errors, seed 003 (5)-(6) (x, y [m], θ [rad]; poses from the localization, every robot's)::
+    v_i = v_{i−1} cos e_iθ + k1 E_ix,   ω_i = ω_{i−1} + k2 sgn(v_{i−1}) E_iy + k3 e_iθ   (14)
 
-    p_ix = x_{i−1} − x_i − d_x,   p_iy = y_{i−1} − y_i − d_y,   p_iθ = θ_{i−1} − θ_i      (5)
-    [e_ix, e_iy, e_iθ] = Rot(θ_i)ᵀ [p_ix, p_iy, p_iθ]                                        (6)
+with k1 [1/s], k2 [rad/(m·s)], k3 [1/s] > 0 (sgn is 1 when the v_{i−1} used is 0); the freeze
+of Assumption 2 (inside R̄ of another robot: (18), desired coordinates held, refreshed every
+t_u [s]); Assumption 4's minimum speed v_t [m/s] (16), (20); the software wheel limit (§5.2),
+before ``cmd`` is recorded. A follower gets its predecessor's (v, ω) by message
+(``leaders_of(i)``), every position from the localization.
 
-with error dynamics (8) ė_ix = e_iy ω_i − v_i + v_{i−1} cos e_iθ, ė_iy = −e_ix ω_i +
-v_{i−1} sin e_iθ, ė_iθ = ω_{i−1} − ω_i (p_iθ is wrapped to (−π, π]).
+Readings of the text extraction (one line each; the argument is on the seed 003 page of the
+docs, docs/gen/papers/s003_apf_chain.md):
 
-Artificial potential functions, seed 003 (2)-(3), l_ij = ‖p_j − p_i‖ [m], r̄ < R̄ [m]::
+- (2)'s exponent lost its minus: read exp(−(l − r̄)/(R̄ − l)).
+- (2)'s B = 0 for l < r̄ (a collision) is kept as printed; the runs check no pair gets there.
+- (21) A_i = Σ_j |dV_aij/dl| ((11) is a rotation).
+- t_u is not given: default 1 s (10 periods at the paper's 10 Hz).
+- (5) for R1 uses its own pair d_x0, d_y0 (default 0).
+- (19)'s x0(t) was lost with Figure 6: read as the straight x0 = x_start + x_speed·t.
 
-    B_aij(l) = exp(−(l − r̄)/(R̄ − l))  for r̄ ≤ l < R̄,   0 otherwise                       (2)
-    V_aij(l) = B_aij / (1 − B_aij)                                                        (3)
-
-so dV/dl = −B (R̄ − r̄) / ((R̄ − l)² (1 − B)²) ≤ 0 and ∂V_aij/∂x_i = dV/dl · (x_i − x_j)/l_ij.
-Position correction variables (9), their robot-frame form (10)-(13) with the gradient
-transformed by (11)::
-
-    P_ix = p_ix − Σ_j ∂V_aij/∂x_i,   P_iy = p_iy − Σ_j ∂V_aij/∂y_i                           (9)
-    [∂V/∂e_ix; ∂V/∂e_iy] = [[−cos θ_i, −sin θ_i], [sin θ_i, −cos θ_i]] [∂V/∂x_i; ∂V/∂y_i]    (11)
-    E_ix = e_ix + Σ_j ∂V_aij/∂e_ix,   E_iy = e_iy + Σ_j ∂V_aij/∂e_iy                          (13)
-
-Control, seed 003 (14)-(15), gains k1 [1/s], k2 [rad/(m·s)], k3 [1/s] > 0::
-
-    v_i = v_{i−1} cos e_iθ + k1 E_ix
-    ω_i = ω_{i−1} + k2 sgn(v_{i−1}) E_iy + k3 e_iθ                                          (14)
-
-"for v_{i−1} replaced by zero ... keep the second term as k2 E_iy in order to avoid possible
-deadlock": whenever the v_{i−1} used is 0 (frozen, or a predecessor that reports exactly 0)
-the factor sgn(v_{i−1}) is 1.
-
-Assumption 2 (the freeze): while robot i is inside the avoidance region of any other robot
-(l_ij < R̄ for some j ≠ i — the paper's freeze threshold is R̄), its controller uses
-v_{i−1} = ω_{i−1} = 0 (seed 003 (18)) and its desired coordinates (x_{i−1} − d_x,
-y_{i−1} − d_y, θ_{i−1}) are held, refreshed every ``t_u`` [s] (counted from entering the
-region); on leaving the region they are live again at once.
-
-Assumption 4 (minimum speed): if |v_i| < v_t then v_i := S(v_i) v_t with S = −1 for v_i < 0,
-+1 otherwise (16); Q_i = 1 at such a sample (20).
-
-Wheel limit (seed 003 §5.2, "the maximum angular velocity of the wheels was set to 16 rad/s"
-in the robots' software): after (14) and Assumption 4 the command is turned into wheel speeds
-ω_L,R = (v ∓ ω b/2)/r with the robot's r, b, each is clipped to ±``wheel_limit`` [rad/s] and
-(v, ω) recomputed. The recorded ``cmd`` is therefore after this software limit (the project's
-kinematic backend does not clip by default); ``info_wheel_demand`` is the largest |wheel speed|
-(14) asked for before it.
-
-Inputs: R1 runs the virtual leader R0 itself (pose and (v0, ω0) exact at t). A follower gets
-its predecessor's (v, ω) over the message channel (`Observation.known`, so seed 001's delay and
-loss apply; ``leaders_of(i)`` = its predecessor, a lost message holds its previous command);
-the project's channel carries measured velocities, which on the kinematic backend are the
-predecessor's previous command — the paper sends the commanded velocities. Positions of every
-robot come from the localization (``observation.poses``).
-
-Readings of the text extraction:
-
-- (2) prints exp((l − r̄)/(R̄ − l)), whose exponent → +∞ as l → R̄⁻: B would not lie in
-  ⟨0, 1⟩ as the text says, nor vanish at R̄, nor be 1 at r̄ (where (3) must be infinite, (4)).
-  The minus sign was lost: read exp(−(l − r̄)/(R̄ − l)), which has all three properties.
-- (2) gives B = 0 for l < r̄ (inside the robot body, a collision): kept as printed; the runs
-  check that no pair ever gets there.
-- (21) A_i = Σ_j ‖[∂V_aij/∂e_ix, ∂V_aij/∂e_iy]‖ = Σ_j |dV_aij/dl| ((11) is a rotation).
-- t_u is not given ("relatively large in comparison to the main control loop sample time"):
-  default 1 s = 10 periods at the paper's 10 Hz.
-- (5) for R1: d^{0,1} is its own pair ``d_x0``, ``d_y0`` (default 0: "R1 ... tracks the
-  reference trajectory"); Assumption 1 does not depend on it.
-
-Virtual leader (table ``leader``), R0's trajectory in closed form with θ0 = atan2(ẏ0, ẋ0),
-v0 = ‖ṗ0‖, ω0 = (ẋ0 ÿ0 − ẏ0 ẍ0)/v0²:
-
-- ``{kind = "ellipse", A, B, omega, center = [0, 0]}``: seed 003 (22), x0 = c_x + A cos ωt,
-  y0 = c_y + B sin ωt (EX2: A = B = 0.5 m, ω = 0.4 rad/s).
-- ``{kind = "polynomial", coefficients = [a1, …, a7], time_scale = T_s, x_start, x_speed}``:
-  seed 003 (19), y0 = Σ a_k (T_s t)^{7−k}; x0(t) was lost with Figure 6, read as the straight
-  x0 = x_start + x_speed·t [m] (see envs/s003_ex1_polynomial.toml).
-
-``info`` (per robot, as seed 003 Figs. 6-7 l-o): freeze (Assumption 2 active), assumption4
-(Q_i (20)), avoidance (A_i (21)), dmin (distance to the nearest other robot [m]; all pairwise
-distances follow from ``pose``), e_x, e_y [m], e_theta [rad] (6), E_x, E_y [m] (13),
-wheel_demand [rad/s]. ``target``: the live desired position (x_{i−1} − d_x, y_{i−1} − d_y).
+Virtual leader (table ``leader``): ``{kind = "ellipse", A, B, omega, center = [0, 0]}``
+(22), or ``{kind = "polynomial", coefficients = [a1, …, a7], time_scale = T_s, x_start,
+x_speed}`` (19). ``info`` (per robot, as Figs. 6-7 l-o): freeze, assumption4 (Q_i (20)),
+avoidance (A_i (21)), dmin [m], e_x, e_y, e_theta (6), E_x, E_y (13), wheel_demand [rad/s].
+``target``: the live desired position (x_{i−1} − d_x, y_{i−1} − d_y).
 
 Table (``[controller]``)::
 

@@ -2,137 +2,34 @@
 avoidance and leader-loss recovery: seed 004 (diploma thesis, after its reference [1]).
 
 Each follower F sees the robot it follows, L (its ``leaders_of(i)[0]``: the leader robot or
-another follower, e.g. seed 004 Study B's snake F2 → F1 → L), only through its on-board camera
-(`formation_mj.control.camera`): range ρ [m] and bearing α [rad] of L in F's frame {F}, and
-the nearest obstacle point within the field of view and out to ρ_o,sen (distance ρ_o [m],
-bearing α_o [rad]). It uses nothing else but its own pose and velocity
-(``observation.poses[i]``, ``velocities[i]``): never L's true pose, never a message.
+another follower, e.g. Study B's snake F2 → F1 → L), only through its on-board camera
+(`formation_mj.control.camera`): range ρ [m] and bearing α [rad] of L in F's frame, and the
+nearest obstacle point in view out to ρ_o,sen (ρ_o [m], α_o [rad]); besides, only its own
+pose and velocity, never L's true pose, never a message. Implements:
 
-Leader tracking, seed 004 §3.1
-------------------------------
-Bounded barrier functions on ρ ∈ [ρ_min, ρ_max] (2.10) and α ∈ [α_min, α_max] (2.11), with
-design constants β_ρ, β_α > 0 (3.3)-(3.4)::
+- §3.1 tracking: the barriers B_ρ, B_α (3.1)-(3.4) on [ρ_min, ρ_max] × [α_min, α_max], the law
+  (3.5)-(3.6) (δ_ρ, δ_α, k_ρ, k_α > 0; ū_L [m/s] the bound of L's speed) with the pair's
+  kinematics (2.8)-(2.9), the gain conditions (3.7)-(3.12); saturation at ±ū_F, ±ω̄_F.
+- §3.2 avoidance: the regions R_TF, R_TB, R_SF, R_SB (3.13)-(3.18), the bearing barrier (3.19)
+  with critical angle α_od [rad], the avoidance velocities (3.20)-(3.23), Tables 1 and 2.
+- §3.3 leader loss: the frame {T} of the last detection (3.24), the straight path to L's last
+  detected position and virtual-target path following (3.25)-(3.36); F stops at the goal.
 
-    B_ρ(ρ) = β_ρ (ρ − ρ_d)² / (ρ_max − ρ_d)²,   ρ_d < ρ ≤ ρ_max
-           = β_ρ (ρ − ρ_d)² / (ρ_d − ρ_min)²,   ρ_min ≤ ρ ≤ ρ_d                        (3.1)
-    B_α(α) = β_α (α − α_d)² / (α_max − α_d)²,   α_d < α ≤ α_max
-           = β_α (α − α_d)² / (α_d − α_min)²,   α_min ≤ α ≤ α_d                        (3.2)
+Readings the extraction forced (one line each; the argument and the numbers are on the seed
+004 page of the docs, docs/gen/papers/s004_fov.md):
 
-so B = 0 at the desired value, β at either bound (3.3)-(3.4), increasing in |ρ − ρ_d|
-(|α − α_d|) on each side. The extraction garbled (3.1)-(3.2) (the α case carries the ρ
-span, and the first α case lost its fraction); read as above, the only form that meets (3.3),
-(3.4), the text's "0 at ρ_d, β_ρ at ρ_max or ρ_min, increasing" and the gradient bounds
-(3.10), (3.12): ∇B_ρ = 2 β_ρ (ρ − ρ_d)/span², |∇B_ρ| ≤ 2 β_ρ / span on each side.
+- (3.1)-(3.2), garbled: read as quadratic barriers normalized by each side's span.
+- (2.9)'s −(u_F/ρ) sin α: read +, as derived from (2.7) and cancelled by (3.6).
+- (3.8) as printed (the tables satisfy it); the report's note gives the stricter bound.
+- (3.30)'s cos ᵀθ_F: read cos ᵛθ_F, the heading relative to the path.
+- Beyond the thesis: F remembers the obstacle points it saw for ``obstacle_memory`` [s]
+  (Table 1 needs the regions behind F; 0 is the bare camera contract).
 
-Tracking law (3.5)-(3.6), δ_ρ [m/s·m], δ_α [rad/s] > 0, k_ρ [m²/s], k_α [rad²/s] > 0,
-ū_L [m/s] the bound of L's speed (known to F)::
-
-    u_F,t = (1/cos α) [k_ρ ∇B_ρ + ū_L tanh(ū_L ∇B_ρ / δ_ρ)]                            (3.5)
-    ω_F,t = (u_F/ρ) sin α + (ū_L/ρ) tanh(ū_L ∇B_α / (ρ δ_α)) + k_α ∇B_α               (3.6)
-
-with u_F the linear command applied (u_F,t, after saturation). Kinematics of the pair
-(2.8)-(2.9): ρ̇ = −u_F cos α + u_L cos(θ_L − θ_F − α) and, derived from (2.7),
-α̇ = −ω_F + (u_F/ρ) sin α + (u_L/ρ) sin(θ_L − θ_F − α). The extraction prints (2.9) with
-−(u_F/ρ) sin α; the derivation (and (3.6), whose first term cancels exactly that term) gives
-+, which is what the tests integrate. Gain conditions (3.7)-(3.12)::
-
-    k_ρ ≤ (ū_F ξ_ρ − ū_L)/G_ρ,       ξ_ρ = min{cos α_min, cos α_max}                    (3.7), (3.9)
-    k_α ≤ (ω̄_F ρ_min − ū_L − ū_F ξ_α)/(G_α ρ_min), ξ_α = min{sin α_min, sin α_max}  (3.8), (3.11)
-    G_ρ = max{2β_ρ/(ρ_max − ρ_d), 2β_ρ/(ρ_d − ρ_min)},  G_α = same with α             (3.10), (3.12)
-
-(3.7) bounds |u_F,t| ≤ ū_F inside the field of view. (3.8) as printed, with the signed ξ_α,
-is what the thesis's tables satisfy (Study A: k_α = 0.39 ≤ 0.692); for a field of view
-symmetric about 0 ξ_α < 0 and the printed bound is LARGER than the one a term-by-term bound
-of (3.6) needs, with max{|sin α_min|, |sin α_max|} (Study A: 0.224). `feasibility` reports
-(3.8) as printed and gives in its note that stricter bound and the maximum of |ω_F,t| over
-the field of view (`tracking_bounds`; Study A 1.69 rad/s ≤ 2, Study B's F2 2.07 > 2). The
-command is saturated at ±ū_F, ±ω̄_F and every step records the unsaturated law
-(``u_law``, ``omega_law``) and whether the saturation acted (``saturated``).
-
-Unknown-obstacle avoidance, seed 004 §3.2
------------------------------------------
-Regions of the nearest obstacle point p' (ρ' = ρ_o its distance, α_o its bearing in {F},
-(3.14)-(3.17)), ρ_o,safe < ρ_o,sen (3.18)::
-
-    R_TF: ρ_o,safe < ρ' ≤ ρ_o,sen, |α_o| ≤ π/2      R_TB: same range, |α_o| > π/2       (3.13)
-    R_SF: ρ' ≤ ρ_o,safe, |α_o| ≤ π/2                R_SB: ρ' ≤ ρ_o,safe, |α_o| > π/2
-
-Bearing barrier (3.19), critical angle α_od [rad], β_αo > 0::
-
-    B_αo(α_o) = β_αo (α_o − α_od)²/α_od²,  0 < α_o ≤ α_od
-              = β_αo (α_o + α_od)²/α_od²,  −α_od ≤ α_o ≤ 0       (0 for |α_o| > α_od)
-
-(largest, β_αo, for an obstacle dead ahead, 0 at ±α_od). Avoidance velocities
-u_F,a = u_avoid (3.20), ω_F,a = k_αo ∇B_αo (3.21): an obstacle on the left (α_o > 0) gives
-ω_F,a < 0 (turn right, away). Conditions |u_avoid| ≤ ū_F (3.22), k_αo ≤ ω̄_F/G_αo with
-G_αo = 2 β_αo/α_od (3.23). Table 1 (tracking) and Table 2 (recovering), with (u_b, ω_b)
-the tracking (u_F,t, ω_F,t) or path-following (u_F,p, ω_F,p) part::
-
-    R_TF: u_F = u_b, ω_F = min{ω_b + ω_F,a, ω̄_F}     R_TB: u_F = u_b, ω_F = ω_b
-    R_SF: u_F = 0,   ω_F = ω_F,a                      R_SB: u_F = u_F,a, ω_F = 0
-    none (ρ_o > ρ_o,sen or no obstacle seen): u_F = u_b, ω_F = ω_b
-
-The camera contract measures obstacles only inside the field of view (|α_o| ≤ α_max < π/2 in
-every study: "F detects the nearest obstacle within the FOV"), yet Table 1 needs the
-regions behind F: in R_SF F "rotates so that the obstacle is transferred to R_SB, where F
-maintains its heading angle and moves away". With the in-view point alone the obstacle
-vanishes as soon as it leaves the field of view at ±α_max, tracking resumes with the
-obstacle beside F, and F drives into it (seen in the Study A workspace). So F remembers
-the points it saw, in the world frame of its own pose measurement, for ``obstacle_memory``
-seconds (a static obstacle stays where it was seen), and the nearest obstacle of (3.13)-(3.17)
-is the nearer of the camera's current point and the remembered ones. ``obstacle_memory =
-0`` is the bare contract (only the in-view point).
-
-Leader loss, seed 004 §3.3
---------------------------
-When L, visible at the previous sample, is not detected, the temporary frame {T} is F's
-frame at the last detection (3.24) (F's own pose then, from ``observation.poses[i]``); the
-goal is the last detected leader position ᵀp_L = ρ (cos α, sin α). The camera gives no
-heading of L, so the goal is a position only. With zero minimum turning radius the shortest
-path is the straight segment ᵀp_V(l) = l (cos ψ, sin ψ), ψ = ᵀθ_V = atan2(ᵀy_L, ᵀx_L),
-0 ≤ l ≤ ‖ᵀp_L‖. Virtual-target path following (3.25)-(3.34) (after [26])::
-
-    ᵛp_F = R(ψ)ᵀ (ᵀp_F − ᵀp_V(l)),  ᵛθ_F = ᵀθ_F − ᵀθ_V                               (3.27), (3.29)
-    ᵛẋ_F = −l̇ + u_F,p cos ᵛθ_F,  ᵛẏ_F = u_F,p sin ᵛθ_F,  ᵛθ̇_F = ω_F,p                  (3.28)
-    l̇ = u_F,p cos ᵛθ_F + k_1 ᵛx_F                                                     (3.30)
-    u_F,p = u_follow                                                                  (3.31)
-    ω_F,p = δ̇ − γ tanh(ᵛy_F)[1 − tanh²(ᵛy_F)] u_F,p (sin ᵛθ_F − sin δ)/(ᵛθ_F − δ)
-            − k_2 tanh(ᵛθ_F − δ)                                                       (3.32)
-    δ = −θ_δ tanh(β_δ ᵛy_F),  δ̇ = −θ_δ [1 − tanh²(β_δ ᵛy_F)] β_δ ᵛẏ_F                 (3.33)-(3.34)
-
-with u_follow ≤ ū_F (3.35) and k_2 + θ_δ β_δ u_F,p + (2√3/9) γ u_F,p ≤ ω̄_F (3.36) (2√3/9
-is the maximum of tanh(y)(1 − tanh²y)). (3.30) prints cos ᵀθ_F; read cos ᵛθ_F, the heading
-relative to the path, which makes ᵛẋ_F = −k_1 ᵛx_F as the convergence claim requires (on
-the straight path of this strategy ᵀθ_V = ψ is constant). l is integrated by explicit Euler
-over the control period and held in [0, ‖ᵀp_L‖]. (sin a − sin b)/(a − b) is cos b at a = b.
-Obstacle avoidance acts on top per Table 2. When F reaches the goal (within
-``goal_tolerance`` of it, or past the normal through it) without seeing L it stops (mode
-"stopped") — Study C's failure. As soon as L is detected again, tracking resumes.
-
-The law and every condition of the report are homogeneous in time:
-`formation_mj.pipeline.time_scale` slows a run by s with the same paths (its docstring has
-the check), which is how the studies run on MuJoCo's TurtleBot3s.
-
-Records (``info``, one number per robot; the runner writes ``info_<key>``; every value
-finite; leader robots and robots that watch nobody: mode −1 and zeros):
-
-- ``visible`` 1/0: L detected at this sample;
-- ``rho`` [m], ``alpha`` [rad]: the camera's ρ, α (when L is not visible: the last
-  detection, held — the truth follows from ``pose``);
-- ``mode``: 0 tracking, 1 avoiding (Table 1/2 cases R_TF, R_SF, R_SB), 2 recovering (path
-  following, Table 2 default/R_TB), 3 stopped (goal reached, or lost before any detection);
-  ``recovering`` 1/0: the leader-loss strategy is active (also while avoiding);
-- ``region``: 0 none, 1 R_TF, 2 R_TB, 3 R_SF, 4 R_SB (3.13);
-- ``obstacle_seen`` 1/0 (the camera's in-view point); ``obstacle_remembered`` 1/0 (the
-  nearest point used is a remembered one); ``obstacle_distance`` [m]: ρ_o of the point used,
-  capped at ρ_o,sen (ρ_o,sen: nothing nearer known — a censored value);
-  ``obstacle_bearing`` [rad]: its α_o, 0 when none;
-- ``u_law`` [m/s], ``omega_law`` [rad/s]: the law's (u_F, ω_F) before saturation;
-  ``saturated`` 1/0: |u_law| > ū_F or |ω_law| > ω̄_F (then cmd is clipped);
-- ``B_rho``, ``B_alpha``: (3.1)-(3.2) at the detection; ``path_l`` [m]: l of (3.30).
-
-``target``: the place ρ_d behind the detected L along its bearing (tracking), the goal
-(recovering), or where F is (stopped).
+``info`` (one number per robot, finite): visible, rho, alpha, mode (0 tracking, 1 avoiding,
+2 recovering, 3 stopped; −1 leader robots), recovering, region (0 none, 1-4 R_TF, R_TB, R_SF,
+R_SB), obstacle_seen, obstacle_remembered, obstacle_distance, obstacle_bearing, u_law,
+omega_law, saturated, B_rho, B_alpha, path_l. The law is homogeneous in time
+(`formation_mj.pipeline.time_scale`).
 
 Table (``[controller]``), defaults = seed 004 Study A (Tables 3-6)::
 
@@ -144,15 +41,9 @@ Table (``[controller]``), defaults = seed 004 Study A (Tables 3-6)::
                  {follower = 2, leader = 1, u_F_bar = 1.3, u_L_bar = 0.8, k_rho = 0.0024}]
 
 ``followers`` (optional; default: robot i ≥ 1 follows robot i − 1) gives each follower its
-predecessor and any per-follower values of the non-camera parameters (seed 004 Tables 8-10
-differ per follower). The camera parameters (ρ_min, ρ_max, α_min, α_max, ρ_o,sen) are the
-same for every follower (`CameraSpec`: all robots alike). For a follower led by another
-follower, ū_L is that follower's ū_F (Table 8: "ū_F2 must be greater than ū_F1").
-
-Seed 004's Simulation Studies A-C are envs/s004_study_a.toml, s004_study_b.toml and
-s004_study_c.toml (their comments say what was lost with the figures and what was chosen);
-tests/test_s004_studies.py checks the thesis's claims on them and baselines/s004_figures.py
-draws Figures 7-28 from a run folder.
+predecessor and per-follower values of the non-camera parameters (Tables 8-10); the camera
+parameters are common (`CameraSpec`); a follower led by a follower takes that one's ū_F as ū_L.
+Studies A-C: envs/s004_study_{a,b,c}.toml (docs/gen/papers/s004_fov.md).
 """
 
 from __future__ import annotations
