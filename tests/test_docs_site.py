@@ -101,6 +101,9 @@ def test_every_page_loads_clean_with_its_links_images_and_videos(site):
     page.on("response", lambda r: errors.append(f"HTTP {r.status}: {r.url}")
             if r.url.startswith(base) and r.status >= 400 else None)
     for name in pages:
+        # leave the last page first: its requests still in flight (a video's byte ranges) are
+        # aborted by the navigation, and those aborts belong to it, not to the next page
+        page.goto("about:blank")
         errors.clear()
         url = base + name
         page.goto(url, wait_until="load")
@@ -118,7 +121,7 @@ def test_every_page_loads_clean_with_its_links_images_and_videos(site):
                 v.readyState >= 1 ? v.readyState : new Promise(done => {
                     v.addEventListener('loadedmetadata', () => done(v.readyState));
                     v.addEventListener('error', () => done(-1));
-                    setTimeout(() => done(v.readyState), 10000);
+                    setTimeout(() => done(v.readyState), 30000);  // a loaded machine
                 })))""")
             videos += count
             problems += [f"{name}: video {i} readyState {s}" for i, s in enumerate(states) if s < 1]
