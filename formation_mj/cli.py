@@ -58,15 +58,28 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TypedDict
 
 from formation_mj.errors import ConfigError
 from formation_mj.resources import shipped_scenarios
 
 DEMO_SCENARIO = "transport_pentagon"  # a shipped scenario, found by name
+
+
+class DemoCompare(TypedDict):
+    """The pair, length, floor and seed of ``demo --compare`` (`DEMO_COMPARE`)."""
+
+    left: str
+    right: str
+    seconds: float
+    preset: str
+    seed: int
+
+
 # demo --compare: the seed 000 controller against the shipped nominal policy (its seed 0), side
 # by side on the slippery floor (formation_mj.studies.side_by_side), into DIR/compare.mp4
-DEMO_COMPARE = dict(left="s000_saturated_tracking", right="ppo_transport_nominal", seconds=20.0,
-                    preset="slippery", seed=0)
+DEMO_COMPARE = DemoCompare(left="s000_saturated_tracking", right="ppo_transport_nominal",
+                           seconds=20.0, preset="slippery", seed=0)
 ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: they are pickles, and "
                      "loading one runs whatever code it carries (only for files you trust; run folders "
                      "in the safe format, policy.json, need no such flag)")
