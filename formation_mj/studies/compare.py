@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import json
 import math
 import sys
@@ -256,7 +257,7 @@ def load_grid_file(path: str | Path) -> list[tuple[str, list]]:
         table = table["grid"]
     if not isinstance(table, dict) or not table:
         raise ConfigError(f"--grid-file {path}", "no grid axis: give a [grid] table of field = [values]")
-    out = []
+    out: list[tuple[str, Any]] = []
     for name, values in table.items():
         if name == "randomize" and isinstance(values, dict):
             out.extend((RANDOMIZE_PREFIX + k, v) for k, v in values.items())
@@ -384,7 +385,7 @@ def window_errors(records: Mapping[str, np.ndarray], horizon_s: float) -> dict[s
     error = position_errors(records["pose"], records["target"])  # [T, N]
     late = error[t >= horizon_s / 2.0 - 1e-9]
     times = [time_below(t, error[:, i], SETTLING_THRESHOLD) for i in range(error.shape[1])]
-    reached = None if any(x is None for x in times) else max(times)
+    reached = None if any(x is None for x in times) else max(x for x in times if x is not None)
     return {"rms_error": float(np.sqrt(np.mean(late ** 2))) if late.size else None,
             "max_error": float(late.max()) if late.size else None, "time_to_5cm": reached}
 
@@ -585,7 +586,7 @@ class Comparison:
         """Ids of the tasks whose result file holds a valid result (this task's id, its rows
         with their columns). A file that does not is recomputed, with a one-line note on
         stderr and in the log; a folder in a task file's place is refused (`ConfigError`)."""
-        found = set()
+        found: set[str] = set()
         if not self.tasks_dir.is_dir():
             return found
         expected = {spec["id"]: spec for spec in self.task_specs()}
@@ -775,6 +776,8 @@ class Comparison:
             if ref.kind == "controller" and ref.param_set:
                 path = shipped_param_set(ref.param_set)
                 try:
+                    if path is None:  # the set is gone: no record to read, as for an unreadable one
+                        raise FileNotFoundError(ref.param_set)
                     record = json.loads((path.parent / "tuning.json").read_text())
                     trials, episodes = record["trials"], record["episodes_per_trial"]
                     tuned_steps = episodes * trials * record.get("steps_per_episode", 0)
@@ -841,7 +844,7 @@ class Comparison:
         for ref in plan["policies"]:
             shown = f"{names[ref.label]} {ref.label}" + ("" if ref.train_seed is None
                                                          else f" (seed {ref.train_seed})")
-            specs.append(PolicySpec(ref.member, shown, factory=lambda env, ref=ref: build_policy(ref, env),
+            specs.append(PolicySpec(ref.member, shown, factory=functools.partial(build_policy, ref),
                                     env_kwargs=dict(ref.env_kwargs)))
         kwargs = cell_env_kwargs(self.env_kwargs, cell)
         dt = float(kwargs.get("control_dt", self._facts()["control_dt"]))

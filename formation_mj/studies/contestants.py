@@ -237,11 +237,12 @@ def _seed_folders(root: Path, where: str) -> list[Path]:
     over its seeds)."""
     seeds = sorted((int(d.name[5:]), d) for d in root.iterdir()
                    if d.is_dir() and d.name.startswith("seed_") and d.name[5:].isdigit())
-    missing = [d.name for _, d in seeds if policy_file(d) is None]
+    files = [policy_file(d) for _, d in seeds]
+    missing = [d.name for (_, d), file in zip(seeds, files) if file is None]
     if missing:
         raise ConfigError(where, f"{root}: {', '.join(missing)} of the family has no policy (policy.json "
                                  f"or model.zip); every seed folder needs one (or remove the folder)")
-    return [policy_file(d) for _, d in seeds]
+    return [file for file in files if file is not None]  # all of them: none is missing
 
 
 def _model_files(target: str, where: str) -> list[Path] | None:
@@ -331,6 +332,9 @@ def resolve(entry: Mapping[str, Any], task: str, allow_pickle: bool = False) -> 
             model = target
     if controller is not None:
         return [_controller_ref(entry, controller, observe, task, where)]
+    # an entry names a target (parse_policy_names) or exactly one of controller and model
+    # (load_policy_file): with no controller, it names a model
+    assert model is not None
     files = _model_files(model, where)
     if files is None:
         raise ConfigError(where, f"unknown policy {model!r}: not a registered controller "

@@ -287,8 +287,8 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
             print(f"[{finished}/{len(jobs)}] {row['scenario']} on {row['backend']}: "
                   f"{row['status']} ({time.perf_counter() - start:.0f} s)", file=log, flush=True)
 
-    specs = [{"index": i, "path": path, "backend": backend, "duration": duration}
-             for i, (path, backend, duration) in enumerate(jobs)]
+    specs: list[dict[str, Any]] = [{"index": i, "path": path, "backend": backend, "duration": duration}
+                                   for i, (path, backend, duration) in enumerate(jobs)]
     if workers:  # longest runs first, so that the workers finish together; the rows keep job order
         specs.sort(key=lambda spec: -_cost(Path(spec["path"]), spec["backend"], duration))
     from formation_mj.studies.gap import _task  # by its import name, also under ``python -m``

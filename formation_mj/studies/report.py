@@ -32,7 +32,7 @@ import math
 import re
 import shutil
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +92,8 @@ def _value_text(value) -> str:
 # --- contestants ----------------------------------------------------------------------------
 def tags(comparison) -> dict[str, str]:
     """Short names for the table: A1, A2 … analytical, L1, L2 … learned, in order."""
-    out, counts = {}, Counter()
+    out: dict[str, str] = {}
+    counts: Counter[str] = Counter()
     for label in comparison.labels:
         kind = "L" if comparison.learned[label] else "A"
         counts[kind] += 1
@@ -130,7 +131,7 @@ def describe(comparison) -> list[dict[str, Any]]:
     out = []
     for label, members in group(comparison.policies).items():
         ref = members[0]
-        record = {"tag": names[label], "label": label, "observe": ref.observe}
+        record: dict[str, Any] = {"tag": names[label], "label": label, "observe": ref.observe}
         if ref.kind == "controller":
             full, guarantee = comparison.controller_facts(ref)
             origin = (f"the shipped tuned set `{ref.param_set}`" if ref.param_set else
@@ -382,7 +383,7 @@ def _text_color(rgba) -> str:
     return "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
 
 
-def _matrix(comparison, index, label: str, metric: str, key: str, extra):
+def _matrix(comparison, index, label: str, metric: str, key: Callable[[str, int, str], Any], extra):
     grid = comparison.grid
     down = grid.axes[0][1]
     across = grid.axes[1][1] if len(grid.axes) > 1 else (None,)
@@ -502,6 +503,8 @@ def _pareto(path: Path, comparison, index) -> bool:
     for k, d in enumerate(down):
         ax = axes[0][k]
         for p, label in enumerate(comparison.labels):
+            xerr: list[list[float]]  # [below, above] of each point
+            yerr: list[list[float]]
             xs, ys, xerr, yerr, names_at = [], [], [[], []], [[], []], []
             for ci, cell in enumerate(comparison.cells):
                 if _value_text(cell[down_field]) != _value_text(d):

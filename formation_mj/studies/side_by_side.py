@@ -206,7 +206,8 @@ def _overview(env, seconds: float):
     points = (np.column_stack([path, np.zeros(len(path))])[:, None, :] + np.array(ring)[None]).reshape(-1, 3)
     heading = np.asarray(env.reference.velocity(np.zeros(1)), dtype=float).reshape(-1)[:2]
     fovy = float(env.sim.model.vis.global_.fovy) if hasattr(env.sim, "model") else 45.0
-    view = overview_view(points, *HALF_SIZE, fovy, elevation=ELEVATION, heading=heading)
+    # overview_view takes the heading as a sequence of floats: the same two numbers as a list
+    view = overview_view(points, *HALF_SIZE, fovy, elevation=ELEVATION, heading=heading.tolist())
     if env.sim.payload_pose() is not None:
         marker_z = float(env.now.box[0, 2]) + float(env.params["payload_size"][2]) / 2 + 0.01
     else:
@@ -243,7 +244,7 @@ def side_by_side_video(left_policy: str | PolicySpec, right_policy: str | Policy
     labels = list(labels) + [None] * (2 - len(labels))
     specs = [p if isinstance(p, PolicySpec) else resolve_policy(p, label)
              for p, label in zip((left_policy, right_policy), labels)]
-    base = {"preset": preset} if env_kwargs is None else dict(env_kwargs)
+    base: dict[str, Any] = {"preset": preset} if env_kwargs is None else dict(env_kwargs)
     dt = float(base.setdefault("control_dt", 0.1))
     base["max_cycles"] = max(1, int(math.ceil(seconds / dt - 1e-9)))
     sides = []
@@ -276,6 +277,7 @@ def side_by_side_video(left_policy: str | PolicySpec, right_policy: str | Policy
                     while not side.done and side.steps < due:
                         side.step()
                     if side.picture is None:
+                        assert side.renderer is not None  # every side got one before the loop
                         side.picture = side.renderer.render([
                             Polyline(path),
                             Markers(np.column_stack([side.env.now.places[0],
@@ -291,6 +293,7 @@ def side_by_side_video(left_policy: str | PolicySpec, right_policy: str | Policy
                 if j in still_frames:
                     import imageio.v3 as iio
 
+                    assert stills_dir is not None  # refused above when there are stills to save
                     Path(stills_dir).mkdir(parents=True, exist_ok=True)
                     iio.imwrite(Path(stills_dir) / f"frame_t{j / fps:06.2f}.png", frame)
                 bar.update(1)

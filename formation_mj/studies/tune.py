@@ -158,8 +158,10 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=seed))
-    study.enqueue_trial({name: float(np.clip(paper_params.get(name, np.sqrt(low * high)), low, high))
-                         for name, (low, high) in space.items()})  # trial 0: the paper's set
+    # trial 0: the paper's set (the geometric middle for a parameter the paper does not set)
+    study.enqueue_trial({name: float(np.clip(paper_params.get(name, float(np.sqrt(low * high))),
+                                             low, high))
+                         for name, (low, high) in space.items()})
     bar = None
     if progress:
         from tqdm.auto import tqdm
