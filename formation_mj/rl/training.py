@@ -24,7 +24,7 @@ import re
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -39,6 +39,9 @@ from formation_mj.rl.policy_files import (  # noqa: F401 (NormalizedPolicy, Obse
     check_train_config,
 )
 from formation_mj.rl.vec_env import BatchedVecEnv, make_parallel_vec_env
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 CONFIG_FILE = "train_config.json"
 CURVE_FILE = "learning_curve.csv"
@@ -144,7 +147,7 @@ class TqdmCallback(BaseCallback):
         super().__init__()
         self.total = total
         self.initial = initial
-        self.bar = None
+        self.bar: tqdm | None = None  # made in _on_training_start
         self._episodes: collections.deque = collections.deque(maxlen=100)
 
     def _on_training_start(self) -> None:
@@ -154,6 +157,7 @@ class TqdmCallback(BaseCallback):
                         dynamic_ncols=True, desc="PPO")
 
     def _on_step(self) -> bool:
+        assert self.bar is not None  # SB3 starts the training (_on_training_start) before any step
         self.bar.update(self.training_env.num_envs)
         for info in self.locals.get("infos", []):
             if "episode" in info:
@@ -163,6 +167,7 @@ class TqdmCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self._episodes:
             returns, lengths = zip(*self._episodes)
+            assert self.bar is not None  # made in _on_training_start, before any rollout
             self.bar.set_postfix(ret=f"{np.mean(returns):.4g}", len=f"{np.mean(lengths):.0f}")
 
     def _on_training_end(self) -> None:
@@ -187,7 +192,9 @@ def latest_checkpoint(out_dir: str | Path) -> Path | None:
 
 
 def _vecnormalize_of(checkpoint: Path) -> Path:
-    steps = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", checkpoint.name).group(1)
+    match = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", checkpoint.name)
+    assert match is not None  # checkpoints are found (_checkpoints) or named by that pattern
+    steps = match.group(1)
     return checkpoint.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{steps}_steps.pkl")
 
 
@@ -244,9 +251,8 @@ def _make_training_env(env_name: str, n_envs: int, n_workers: int, env_kwargs: d
 
     make_tracking_env(**env_kwargs).close()
     cls = SubprocVecEnv if n_workers > 0 else DummyVecEnv
-    venv = make_vec_env(make_tracking_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
-                        env_kwargs=env_kwargs)
-    return venv, 1
+    return make_vec_env(make_tracking_env, n_envs=n_envs, seed=seed, vec_env_cls=cls,
+                        env_kwargs=env_kwargs), 1
 
 
 def _cut_curve(path: Path, timesteps: int) -> None:
@@ -402,8 +408,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
             model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
                         reset_num_timesteps=checkpoint is None, tb_log_name="PPO")
         final = out_dir / CHECKPOINT_DIR / f"{CHECKPOINT_PREFIX}_{model.num_timesteps}_steps.zip"
-        saves = [(model, final), (model, out_dir / MODEL_FILE)]
-        stats = {}
+        saves: list[tuple[PPO | VecNormalize, Path]] = [(model, final), (model, out_dir / MODEL_FILE)]
+        stats: dict[str, Any] = {}  # save_safe's obs_rms, clip_obs, epsilon
         if isinstance(venv, VecNormalize):
             saves += [(venv, _vecnormalize_of(final)), (venv, out_dir / VECNORM_FILE)]
             if venv.norm_obs:
@@ -432,7 +438,8 @@ def train_ppo(env_name: str, total_timesteps: int, out_dir: str | Path, seed: in
     return model
 
 
-def _starting_point(out_dir: Path, env_name: str, resume: bool, env_kwargs: Mapping[str, Any] | None):
+def _starting_point(out_dir: Path, env_name: str, resume: bool, env_kwargs: Mapping[str, Any] | None
+                    ) -> tuple[Path | None, dict[str, Any], dict[str, Any]]:
     """Where a run into ``out_dir`` starts: (the checkpoint to resume or None, the saved
     train_config or {}, the env keywords — a resumed run's own, overridden by those given).
     `ConfigError` for a resume without a checkpoint or of another task, and for a fresh run
@@ -613,7 +620,9 @@ def _load_pickled(path: Path, checkpoint: bool):
     except Exception as err:  # noqa: BLE001 — a corrupt/foreign file is bad input
         raise ConfigError("MODEL", f"{path}: not a PPO model ({type(err).__name__}: {err})") from err
     vn = _vecnormalize_of(path) if checkpoint else path.with_name(VECNORM_FILE)
-    policy = model
+    # the PPO, or the PPO behind its observation statistics; either gets the run's
+    # train_config as an attribute (load_policy's duck-typed result)
+    policy: Any = model
     if vn.exists():
         try:
             with vn.open("rb") as f:

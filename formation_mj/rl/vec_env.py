@@ -279,8 +279,10 @@ class ParallelVecEnv(VecEnv):
             for group in self._groups:
                 remote, work_remote = ctx.Pipe()
                 fns = CloudpickleWrapper([env_fns[j] for j in group])
-                proc = ctx.Process(target=_worker, args=(work_remote, remote, fns),
-                                   daemon=True)
+                # every context has Process; typeshed types get_context(str) as BaseContext,
+                # which declares none (only its fork/spawn/forkserver subclasses do)
+                proc = ctx.Process(  # type: ignore[attr-defined]
+                    target=_worker, args=(work_remote, remote, fns), daemon=True)
                 proc.start()
                 work_remote.close()
                 self._remotes.append(remote)
