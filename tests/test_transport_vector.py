@@ -114,7 +114,7 @@ def test_a_copy_that_diverges_ends_alone_and_is_reset():
     assert np.allclose(venv.batch.body_velocities()[1], 0.0, atol=1e-6)
     assert np.all(np.isfinite(obs))
     venv.step(np.zeros((3, 5, 2)))
-    assert venv._steps.tolist() == [2, 1, 2]
+    assert venv.copies.steps.tolist() == [2, 1, 2]
 
 
 def test_bad_arguments_and_actions_are_refused():

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import gymnasium
 import numpy as np
@@ -37,7 +37,9 @@ from formation_mj.envs.common import (
 )
 from formation_mj.envs.presets import ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.physics.batched import SimulatorBatch
+from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
+from formation_mj.physics.robots import RobotSpec
+from formation_mj.physics.simulator import CommandMode
 
 MAX_THREADS = 64
 
@@ -56,7 +58,8 @@ def batch_seeds(seed: int | Sequence[int] | None, num_envs: int, name: str) -> l
     copy, else ``ValueError``), None for None."""
     if seed is None:
         return None
-    seeds = [int(seed) + b for b in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
+    given: Any = seed
+    seeds = [int(given) + b for b in range(num_envs)] if np.ndim(given) == 0 else list(given)
     if len(seeds) != num_envs:
         raise ValueError(f"{name}: {len(seeds)} seeds for {num_envs} copies")
     return seeds
@@ -92,24 +95,40 @@ class Task(Protocol):
       ``begin_episodes(copies, env_ids)`` (reset the task's state, read the simulator).
     - ``commands(copies, executed)`` → [B, R, 2]: every robot's command this step, the
       agents' ``executed`` [B, N, 2] (after the channel) in their rows.
-    - ``after_step(copies, good)`` for the copies whose physics stayed sound: read them.
+    - ``after_step(copies, good, sound)`` for the copies that stepped and whose physics stayed
+      sound (``good`` their indices, ``sound`` the same as a bool [B] mask): read them.
     - ``observe(copies, b)`` → [N, size] float32 observations of copy b.
     - ``termination(copies, good)`` → name -> [B] bool failures (each ends the episode; a
       diverged copy's are False).
     - ``reward(copies, clipped, sound, failures, energy, rate)`` → (parts: name -> [B] in
       ``reward_terms`` order, per-agent infos: name -> [B, N]).
     - ``state(copies, b)`` → copy b's global state [size] float32.
+
+    Optional: ``observe_batch(copies, env_ids)`` → [len(env_ids), N, size] and
+    ``state_batch(copies)`` → [B, size], for a task that computes them across the copies at
+    once (they replace the per-copy calls); ``command_mode`` (`CommandMode`, default
+    ``"unicycle"``) and ``kinematic_batch`` (True: the kinematic backend's copies may run
+    as one numpy batch, the task reading nothing but poses, velocities and wheel speeds).
+    Without ``max_cycles`` in ``params`` the core never truncates (a Gymnasium TimeLimit
+    does).
     """
 
     NAME: str
-    params: Mapping[str, Any]
-    possible_agents: Sequence[str]
     observation_layout: ObservationLayout
     state_layout: ObservationLayout
-    reward_terms: Sequence[tuple[str, str]]
     limits: np.ndarray
     sampler: ConditionSampler
     agent_robots: slice
+
+    # read-only for the core (a task may hold any mapping or sequence there)
+    @property
+    def params(self) -> Mapping[str, Any]: ...
+    @property
+    def possible_agents(self) -> Sequence[str]: ...
+    @property
+    def reward_terms(self) -> Sequence[tuple[str, str]]: ...
+    @property
+    def robot(self) -> RobotSpec: ...
 
     def build_simulator(self): ...
     def allocate(self, n_envs: int) -> None: ...
@@ -125,11 +144,18 @@ class Task(Protocol):
     def state(self, copies: TaskCopies, b: int) -> np.ndarray: ...
 
 
-def make_batch(task: Task, num_envs: int, threads: int) -> SimulatorBatch:
+def make_batch(task: Task, num_envs: int, threads: int) -> BatchedSimulator:
     """``num_envs`` worlds of ``task``, every copy a whole simulator (tasks may read range
-    sensors, contacts and rays of each copy): MuJoCo copies in C threads where the
-    wheel-speed loop allows it, else one copy after the other."""
+    sensors, contacts and rays of each copy): the kinematic copies of a task with
+    ``kinematic_batch`` as one `BatchedKinematicSimulator`, MuJoCo copies in C threads where
+    the wheel-speed loop allows it, else one copy after the other."""
     sims = [task.build_simulator() for _ in range(num_envs)]
+    if getattr(task, "kinematic_batch", False) and task.params["backend"] == "kinematic":
+        from formation_mj.physics.batched_kinematic import BatchedKinematicSimulator
+
+        first = sims[0]
+        return BatchedKinematicSimulator(first.placements, first.control_dt, num_envs,
+                                         conditions=first.conditions)
     if num_envs > 1 and all(getattr(sim, "single_call", False) for sim in sims):
         from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
 
@@ -158,9 +184,9 @@ class TaskCopies:
     ``rngs[b]`` (replace a generator before `start` to seed it). ``observations`` [B, N, obs]
     holds every copy's latest observations (a diverged copy keeps its last good ones)."""
 
-    def __init__(self, task: Task, batch: SimulatorBatch, rngs: Sequence[np.random.Generator]):
+    def __init__(self, task: Task, batch: BatchedSimulator, rngs: Sequence[np.random.Generator]):
         self.task, self.batch = task, batch
-        self.sims = batch.sims
+        self.sims = getattr(batch, "sims", [])  # the copies' simulators (none in a numpy batch)
         b, n = batch.n_envs, len(task.possible_agents)
         self.n_envs, self.n_agents = b, n
         self.rngs = list(rngs)
@@ -170,7 +196,19 @@ class TaskCopies:
         self.t = np.zeros(b)
         self.previous_actions = np.zeros((b, n, 2))
         self.observations = np.zeros((b, n, task.observation_layout.size), dtype=np.float32)
+        self.command_mode: CommandMode = getattr(task, "command_mode", "unicycle")
+        self._observe_batch = getattr(task, "observe_batch", None)
         task.allocate(b)
+
+    def observe(self, env_ids: Sequence[int]) -> None:
+        """The task's observations of copies ``env_ids`` into `observations`."""
+        if not len(env_ids):
+            return
+        if self._observe_batch is not None:
+            self.observations[env_ids] = self._observe_batch(self, env_ids)
+        else:
+            for b in env_ids:
+                self.observations[b] = self.task.observe(self, b)
 
     def start(self, env_ids: Sequence[int]) -> None:
         """Copies ``env_ids`` begin an episode: conditions and the task's start drawn from
@@ -186,6 +224,7 @@ class TaskCopies:
             if poses is None:
                 poses = np.empty((len(env_ids),) + start.shape)
             poses[k] = start
+        assert poses is not None  # (env_ids is not empty)
         self.batch.reset(env_ids, poses)
         for b in env_ids:
             episode = self.episodes[b]
@@ -194,45 +233,67 @@ class TaskCopies:
         self.t[env_ids] = 0.0
         self.previous_actions[env_ids] = 0.0
         task.begin_episodes(self, env_ids)
-        for b in env_ids:
-            self.observations[b] = task.observe(self, b)
+        self.observe(env_ids)
 
-    def step(self, raw: np.ndarray) -> TaskStep:
-        """One control step of every copy with the agents' actions ``raw`` [B, N, 2] (refused
-        if not finite, clipped to [-1, 1], scaled, through the command channel)."""
+    def step(self, raw: np.ndarray, active: np.ndarray | None = None) -> TaskStep:
+        """One control step of the copies ``active`` (bool [B]; None: all) with the agents'
+        actions ``raw`` [B, N, 2] (refused if not finite, clipped to [-1, 1], scaled, through
+        the command channel). A copy not active keeps its state, clocks and channel; its
+        entries of the result mean nothing (its flags are False)."""
         task = self.task
         p = task.params
         check_finite(raw, task.NAME)
         clipped, n_clipped = clip_unit(raw)
-        executed, lost = self.channel.send(clipped * task.limits)
-        diverged = self.batch.step(task.commands(self, executed), "unicycle")
-        self.steps += 1
+        executed, lost = self.channel.send(clipped * task.limits, active)
+        diverged = self.batch.step(task.commands(self, executed), self.command_mode, active=active)
+        if active is None:
+            self.steps += 1
+        else:
+            self.steps[active] += 1
         self.t = self.steps * p["control_dt"]
         sound = np.array([d is None for d in diverged])
-        good = np.flatnonzero(sound).tolist()
+        stepped = sound if active is None else sound & active
+        good = np.flatnonzero(stepped).tolist()
         energy = np.zeros((self.n_envs, self.n_agents))
         if good:
             rows = task.agent_robots
             torque_scale = np.array([e.physics.torque_scale for e in self.episodes])
             energy = drawn_energy(task.robot.motor, self.batch.motor_voltages()[:, rows],
                                   self.batch.wheel_speeds()[:, rows], torque_scale, p["control_dt"])
-            energy[~sound] = 0.0
-            task.after_step(self, good, sound)
-            for b in good:
-                self.observations[b] = task.observe(self, b)
+            energy[~stepped] = 0.0
+            task.after_step(self, good, stepped)
+            self.observe(good)
         failures = task.termination(self, good)
         rate = action_change(clipped, self.previous_actions)
-        self.previous_actions = clipped
+        if active is None:
+            self.previous_actions = clipped
+        else:
+            self.previous_actions = np.where(active[:, None, None], clipped, self.previous_actions)
         parts, per_agent = task.reward(self, clipped, sound, failures, energy, rate)
         terminated = ~sound
         for failed in failures.values():
             terminated = terminated | failed
-        truncated = ~terminated & (self.steps >= p["max_cycles"])
-        return TaskStep(parts, sum(parts.values()), failures, per_agent, n_clipped, lost, terminated,
-                        truncated, diverged)
+        if active is not None:
+            terminated = terminated & active
+        limit = p.get("max_cycles")
+        if limit is None:
+            truncated = np.zeros(self.n_envs, dtype=bool)
+        else:
+            truncated = ~terminated & (self.steps >= limit)
+            if active is not None:
+                truncated = truncated & active
+        reward = cast(np.ndarray, sum(parts.values()))
+        return TaskStep(parts, reward, failures, per_agent, n_clipped, lost, terminated, truncated, diverged)
 
     def state(self, b: int) -> np.ndarray:
         return self.task.state(self, b)
+
+    def states(self) -> np.ndarray:
+        """[B, size] every copy's global state."""
+        state_batch = getattr(self.task, "state_batch", None)
+        if state_batch is not None:
+            return state_batch(self)
+        return np.stack([self.task.state(self, b) for b in range(self.n_envs)])
 
 
 # --- the envs every task gets ------------------------------------------------------------------
@@ -249,9 +310,17 @@ class TaskParallelEnv(PettingZooEnvBase):
     def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
         return dict(kwargs)
 
+    @classmethod
+    def build_task(cls, params: dict[str, Any], kwargs: Mapping[str, Any]) -> Task:
+        """The task of the parsed keywords ``params`` (``kwargs``: those the caller gave);
+        its ``params`` become the env's."""
+        return cls.TASK(params)
+
     def __init__(self, **kwargs: Any):
-        p = self._configure(self.configure(kwargs))
-        self.task = task = self.TASK(p)
+        kwargs = self.configure(kwargs)
+        p = self._configure(kwargs)
+        self.task = task = self.build_task(p, kwargs)
+        self.params = dict(task.params)
         self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
         self.possible_agents = list(task.possible_agents)
         self.agents: list[str] = []
@@ -330,8 +399,9 @@ class TaskVectorEnv:
         self.metadata = {"name": f"{name}_vector", "autoreset_mode": "same_step"}
         self.num_envs = check_count(f"{name}.num_envs", num_envs, 4096)
         self.threads = check_count(f"{name}.threads", threads, MAX_THREADS)
-        self.params = parse_arguments(single.ARGUMENTS, single.configure(kwargs), name)
-        self.task = task = single.TASK(self.params)
+        kwargs = single.configure(kwargs)
+        self.task = task = single.build_task(parse_arguments(single.ARGUMENTS, kwargs, name), kwargs)
+        self.params = dict(task.params)
         self.possible_agents = list(task.possible_agents)
         self.n_agents = len(self.possible_agents)
         self.observation_layout, self.state_layout = task.observation_layout, task.state_layout
@@ -389,7 +459,7 @@ class TaskVectorEnv:
         """[B, state] the global state of every copy (``parallel_env.state()``'s layout)."""
         if not self._ready:
             raise RuntimeError(f"{self.name}: state() before reset(); call reset() first")
-        return np.stack([self.copies.state(b) for b in range(self.num_envs)])
+        return self.copies.states()
 
     def close(self) -> None:
         self.batch.close()

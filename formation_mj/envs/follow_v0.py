@@ -232,6 +232,7 @@ class FollowEnv(TaskParallelEnv):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
     TASK = FollowTask
+    task: FollowTask
 
     @classmethod
     def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -377,6 +378,7 @@ class FollowVectorEnv(TaskVectorEnv):
     """
 
     SINGLE = FollowEnv
+    task: FollowTask
 
 
 def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any) -> FollowVectorEnv:

@@ -11,10 +11,10 @@ copy of the vector env equals the parallel env under the same seed bit for bit
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -34,7 +34,6 @@ from formation_mj.envs.common import (
     integer_in,
     number_in,
     numbers_in,
-    parse_arguments,
 )
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle, yaw_from_quat
@@ -272,7 +271,22 @@ class StepOutcome:
     @property
     def reward(self) -> np.ndarray:
         """[B] team reward: the sum of the parts in `REWARD_TERMS` order."""
-        return sum(self.parts.values())
+        return cast(np.ndarray, sum(self.parts.values()))
+
+
+def episode_failures(now: Snapshot, box_start_height: np.ndarray | None, sound: np.ndarray,
+                     contacts: np.ndarray, tilts: np.ndarray,
+                     p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[B] bool each: the box dropped (below its start height by `DROP_HEIGHT`, or tilted
+    beyond `DROP_TILT`; never without a box), two robots touch, a robot flipped (the last two
+    only where ``sound``)."""
+    if box_start_height is None:
+        dropped = np.zeros(len(now.t), dtype=bool)
+    else:
+        dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
+    collided = sound & contacts.any(axis=1)
+    flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
+    return dropped, collided, flipped
 
 
 def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start_height: np.ndarray | None,
@@ -290,12 +304,7 @@ def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start
     offset = box_offsets(now)
     moved = offset - slip_anchor
     slip = np.sqrt(moved[:, 0] ** 2 + moved[:, 1] ** 2) / p["control_dt"]
-    if box_start_height is None:
-        dropped = np.zeros(len(error), dtype=bool)
-    else:
-        dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
-    collided = sound & contacts.any(axis=1)
-    flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
+    dropped, collided, flipped = episode_failures(now, box_start_height, sound, contacts, tilts, p)
     alive = np.full(len(error), float(p["w_alive"]))
     shaping = {
         "formation": -p["w_formation"] * error.mean(axis=1),
@@ -333,7 +342,7 @@ def start_poses(reference, formation, start_lag: float, start_noise, rng: np.ran
     return poses
 
 
-def _task_from_scenario(path: str, explicit: Mapping[str, Any]) -> dict[str, Any]:
+def _task_from_scenario(path: str, explicit: Collection[str]) -> dict[str, Any]:
     """The task of a scenario file (robots, formation, reference, payload, conditions), minus
     what the caller gave explicitly as keywords."""
     from formation_mj.pipeline.scenario import load_scenario
@@ -355,19 +364,27 @@ def _task_from_scenario(path: str, explicit: Mapping[str, Any]) -> dict[str, Any
 
 
 class TransportTask:
-    """The task configured from ``transport_v0``'s keywords (a scenario file's robots,
-    formation, reference, payload and conditions merged in, explicit keywords winning): the
-    robot type, the reference and formation, the condition sampler, the action scale and
-    the layouts; `build_simulator` makes one world of it."""
+    """The transport `formation_mj.envs.core.Task`, configured from ``transport_v0``'s parsed
+    keywords ``p`` (a scenario file's robots, formation, reference, payload and conditions
+    merged in, the keywords named in ``explicit`` winning): the robot type, the reference and
+    formation, the condition sampler, the action scale and the layouts; `build_simulator`
+    makes one world of it. Over B copies it keeps the latest `Snapshot` (``now``), the box's
+    start heights and the slip anchors, and computes observations, rewards and state with
+    the batched functions of this module."""
 
-    def __init__(self, kwargs: Mapping[str, Any]):
-        p = parse_arguments(ARGUMENTS, kwargs, NAME)
-        task = _task_from_scenario(p["scenario"], kwargs) if p["scenario"] else {}
+    NAME = NAME
+    reward_terms = REWARD_TERMS
+    kinematic_batch = True  # reads poses, velocities, contacts and tilts only
+
+    def __init__(self, p: Mapping[str, Any], explicit: Collection[str] = ()):
+        p = dict(p)
+        task = _task_from_scenario(p["scenario"], explicit) if p["scenario"] else {}
         p.update({k: v for k, v in task.items() if k in p})
         self.params = p
         self.robot = get_robot(p["robot"])
         n = p["n_robots"]
         self.possible_agents = [f"robot_{i}" for i in range(n)]
+        self.agent_robots = slice(None)  # every robot is an agent
         self.reference = task.get("reference_object") or make_reference(p["reference"],
                                                                         field=f"{NAME}.reference")
         angles = task.get("angles", 2.0 * np.pi * np.arange(n) / n)
@@ -388,3 +405,90 @@ class TransportTask:
         payload = PayloadSpec(p["payload_size"]) if p["backend"] == "mujoco" else None
         return make_simulator(p["backend"], placements, p["control_dt"], self.sampler.fixed().physics,
                               payload=payload)
+
+    # --- the Task protocol over B copies (formation_mj.envs.core) ---------------------------
+    def allocate(self, n_envs: int) -> None:
+        self.now: Snapshot | None = None  # every copy's latest sound reading
+        self.box_start_height: np.ndarray | None = None  # [B] [m]; None without a box
+        self.slip_anchor = np.zeros((n_envs, 2))  # [B, 2] the box offset the slip is measured from
+        self.contacts = np.zeros((n_envs, len(self.possible_agents)), dtype=bool)
+        self.tilts = np.zeros((n_envs, len(self.possible_agents)))
+
+    def initialize_episode(self, copies, b: int, rng: np.random.Generator) -> np.ndarray:
+        p = self.params
+        return start_poses(self.reference, self.formation, p["start_lag"], p["start_noise"], rng)
+
+    def begin_episodes(self, copies, env_ids: Sequence[int]) -> None:
+        """Read the copies at their starts: snapshot, box start heights, slip anchors."""
+        started = self.read(copies)
+        if self.now is None or len(env_ids) == copies.n_envs:
+            self.now = started
+            if self.params["backend"] == "mujoco":  # the box rides on the MuJoCo robots only
+                self.box_start_height = started.box[:, 2].copy()
+        else:
+            mask = np.zeros(copies.n_envs, dtype=bool)
+            mask[env_ids] = True
+            self.now = started.where(mask, self.now)
+            if self.box_start_height is not None:
+                self.box_start_height[env_ids] = started.box[env_ids, 2]
+        self.slip_anchor[env_ids] = box_offsets(self.now)[env_ids]
+
+    def commands(self, copies, executed: np.ndarray) -> np.ndarray:
+        return executed
+
+    def after_step(self, copies, good: Sequence[int], sound: np.ndarray) -> None:
+        """A new snapshot for the sound copies (a diverged copy's last good one stands)."""
+        fresh = self.read(copies)
+        assert self.now is not None  # (begin_episodes read every copy)
+        self.now = fresh if sound.all() else fresh.where(sound, self.now)
+
+    def read(self, copies) -> Snapshot:
+        """Every copy's `Snapshot` now."""
+        batch = copies.batch
+        return read_snapshot(np.asarray(copies.t, dtype=float), batch.robot_poses(), batch.body_velocities(),
+                             batch.payload_poses(), batch.payload_tilts(), self.reference, self.formation)
+
+    def observe(self, copies, b: int) -> np.ndarray:
+        return self.observe_batch(copies, [b])[0]
+
+    def observe_batch(self, copies, env_ids: Sequence[int]) -> np.ndarray:
+        """[len(env_ids), N, size] observations of those copies (noise from each one's
+        generator), computed across every copy at once."""
+        assert self.now is not None
+        layout = self.observation_layout
+        noise = np.zeros(copies.n_envs)
+        for b in env_ids:
+            noise[b] = copies.episodes[b].sensor_noise
+        obs = finish_observations(observe(self.now, layout, self.k), noise, copies.rngs, layout)
+        return obs[env_ids]
+
+    def termination(self, copies, good: Sequence[int]) -> dict[str, np.ndarray]:
+        """The box dropped, robots touching, a robot flipped (contacts and tilts read where sound)."""
+        assert self.now is not None
+        sound = np.zeros(copies.n_envs, dtype=bool)
+        sound[good] = True
+        if good:
+            self.contacts = copies.batch.robot_contacts() & sound[:, None]
+            self.tilts = np.where(sound[:, None], copies.batch.robot_tilts(), 0.0)
+        else:
+            self.contacts = np.zeros_like(self.contacts)
+            self.tilts = np.zeros_like(self.tilts)
+        dropped, collided, flipped = episode_failures(self.now, self.box_start_height, sound,
+                                                      self.contacts, self.tilts, self.params)
+        return {"payload_dropped": dropped, "collision": collided, "flipped": flipped}
+
+    def reward(self, copies, clipped: np.ndarray, sound: np.ndarray, failures: Mapping[str, np.ndarray],
+               energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """`REWARD_TERMS` [B] and the per-robot ``place_error`` [B, N]; the slip anchors move on."""
+        assert self.now is not None
+        outcome = score(self.now, clipped, self.slip_anchor, self.box_start_height, sound, self.contacts,
+                        self.tilts, self.params, energy, rate)
+        self.slip_anchor = outcome.box_offset
+        return outcome.parts, {"place_error": outcome.place_error}
+
+    def state(self, copies, b: int) -> np.ndarray:
+        return self.state_batch(copies)[b]
+
+    def state_batch(self, copies) -> np.ndarray:
+        assert self.now is not None
+        return global_state(self.now, self.state_layout)

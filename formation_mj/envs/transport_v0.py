@@ -14,137 +14,47 @@ from typing import Any
 
 import numpy as np
 
-from formation_mj.envs.base import PettingZooEnvBase, entry_points
-from formation_mj.envs.common import (
-    action_change,
-    arguments_table,
-    draw_episode,
-    drawn_energy,
-    table,
-)
+from formation_mj.envs.base import entry_points
+from formation_mj.envs.common import arguments_table, table
+from formation_mj.envs.core import TaskParallelEnv, TaskVectorEnv
 from formation_mj.envs.transport_task import (
     ARGUMENTS,
     NAME,
     REWARD_TERMS,
     Snapshot,
     TransportTask,
-    box_offsets,
-    finish_observations,
-    global_state,
     leader_poses,
     observation_layout,
-    observe,
-    read_snapshot,
-    score,
-    start_poses,
     state_layout,
 )
-from formation_mj.envs.transport_vector import TransportVectorEnv
 
 __all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "TransportEnv", "TransportVectorEnv", "env",
            "observation_layout", "parallel_env", "raw_env", "state_layout", "vector_env"]
 
 
-class TransportEnv(PettingZooEnvBase):
+class TransportEnv(TaskParallelEnv):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
+    TASK = TransportTask
+    task: TransportTask
+
+    @classmethod
+    def build_task(cls, params: dict[str, Any], kwargs: Mapping[str, Any]) -> TransportTask:
+        return TransportTask(params, explicit=kwargs)
 
     def __init__(self, **kwargs: Any):
-        self._configure(kwargs)
-        self.task = task = TransportTask(kwargs)
-        self.params = task.params
-        self.robot, self.reference, self.formation = task.robot, task.reference, task.formation
-        self.sampler, self.k, self.limits = task.sampler, task.k, task.limits
-        self.possible_agents = list(task.possible_agents)
-        self.agents: list[str] = []
-        self._set_spaces(task.observation_layout, task.state_layout)
-        self.episode = self.sampler.fixed()
-        self.sim = task.build_simulator()
-        self.np_random = np.random.default_rng()
+        super().__init__(**kwargs)
+        task = self.task
+        self.reference, self.formation, self.k = task.reference, task.formation, task.k
 
-    # --- PettingZoo API ------------------------------------------------------------------
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        if seed is not None:
-            self.np_random = np.random.default_rng(seed)
-        rng = self.np_random
-        self.episode = episode = draw_episode(self.sampler, self.sim, rng)
-        p = self.params
-        poses = start_poses(self.reference, self.formation, p["start_lag"], p["start_noise"], rng)
-        self._start_episode(episode, poses, rng)
-        self.agents = list(self.possible_agents)
-        self.now = self._read()
-        self._box_start_height = self.now.box[:, 2].copy() if self.sim.payload_pose() is not None else None
-        self._slip_anchor = box_offsets(self.now)
-        self._previous_actions = np.zeros((len(self.possible_agents), 2))
-        self._last_observations = self._observations()
-        infos = {a: {"t": 0.0, "conditions": episode} for a in self.agents}
-        self._render_human()
-        return self._copy(self._last_observations), infos
+    @property
+    def now(self) -> Snapshot | None:
+        """The `Snapshot` of the last good state (B = 1; None before the first reset)."""
+        return self.task.now
 
-    def step(self, actions: Mapping[str, Any]):
-        self._require_reset("step")
-        if not self.agents:
-            raise RuntimeError(f"{NAME}: step() after the episode ended; call reset()")
-        clipped, n_clipped, lost = self._step_physics(self._action_rows(actions), "unicycle")
-        sound = self.diverged is None
-        if sound:
-            self.now = self._read()
-            self._last_observations = self._observations()
-            contacts, tilts = self.sim.robot_contacts()[None], self.sim.robot_tilts()[None]
-            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None],
-                                  self.sim.wheel_speeds()[None], self.episode.physics.torque_scale,
-                                  self.params["control_dt"])
-        else:  # the simulator's state means nothing: the last good snapshot and observations stand in
-            contacts = tilts = energy = np.zeros((1, len(self.possible_agents)))
-        rate = action_change(clipped, self._previous_actions)[None]
-        self._previous_actions = clipped
-        outcome = score(self.now, clipped[None], self._slip_anchor, self._box_start_height,
-                        np.array([sound]), contacts, tilts, self.params, energy, rate)
-        self._slip_anchor = outcome.box_offset
-        parts = {name: float(value[0]) for name, value in outcome.parts.items()}
-        reward = float(outcome.reward[0])
-        dropped, collided, flipped = (bool(outcome.dropped[0]), bool(outcome.collided[0]),
-                                      bool(outcome.flipped[0]))
-        terminated = dropped or collided or flipped or not sound
-        truncated = (not terminated) and self.steps >= self.params["max_cycles"]
-        divergence = self.divergence_info()
-        error = outcome.place_error[0]
-        infos = {}
-        for i, agent in enumerate(self.possible_agents):
-            infos[agent] = {"t": self.t, "place_error": float(error[i]), "action_clipped": int(n_clipped[i]),
-                            "packet_lost": bool(lost[i]), "payload_dropped": dropped,
-                            "collision": collided, "flipped": flipped, **divergence,
-                            **{f"reward_{name}": value for name, value in parts.items()}}
-        rewards = {a: reward for a in self.possible_agents}
-        terminations = {a: terminated for a in self.possible_agents}
-        truncations = {a: truncated for a in self.possible_agents}
-        if terminated or truncated:
-            self.agents = []
-        self._render_human()
-        return self._copy(self._last_observations), rewards, terminations, truncations, infos
-
-    def state(self) -> np.ndarray:
-        self._require_reset("state")
-        return global_state(self.now, self.state_layout)[0]
-
-    # --- internals ---------------------------------------------------------------------
     def leader_pose(self, t: float) -> np.ndarray:
         """The virtual leader rides on the reference: (x_d(t), y_d(t), heading of ẋ_d)."""
         return leader_poses(self.reference, np.array([t]))[0]
-
-    def _read(self) -> Snapshot:
-        sim = self.sim
-        pose = sim.payload_pose()
-        return read_snapshot(np.array([self.t]), sim.robot_poses()[None], sim.body_velocities()[None],
-                             None if pose is None else pose[None],
-                             None if pose is None else np.array([sim.payload_tilt()]),
-                             self.reference, self.formation)
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = observe(self.now, self.observation_layout, self.k)
-        obs = finish_observations(obs, np.array([self.episode.sensor_noise]), [self.np_random],
-                                  self.observation_layout)[0]
-        return {agent: obs[i] for i, agent in enumerate(self.possible_agents)}
 
 
 TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along a virtual leader's reference.
@@ -207,11 +117,60 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
     """
 
 
+class TransportVectorEnv(TaskVectorEnv):
+    """B copies of ``transport_v0`` (N robots carrying a box), stepped together.
+
+    ``reset(seed=None, options=None) -> (observations, infos)`` and
+    ``step(actions) -> (observations, rewards, terminations, truncations, infos)``, where
+
+    ===============  ================  ==========================================================
+    name             shape, dtype      meaning
+    ===============  ================  ==========================================================
+    actions          [B, N, 2]         each robot's (v, ω) as fractions of its limits (as in
+                                       ``parallel_env``); clipped to [-1, 1]; NaN/inf or another
+                                       shape raise ``ValueError``
+    observations     [B, N, obs], f32  robot i of copy b, ``parallel_env``'s observation layout
+    rewards          [B, N], f64       the team reward of the copy, for each of its robots
+    terminations     [B, N], bool      box dropped, robots touching, a robot flipped, physics
+                                       diverged (all robots of a copy together)
+    truncations      [B, N], bool      ``max_cycles`` reached (never a termination)
+    ===============  ================  ==========================================================
+
+    **Auto-reset, same step**: a copy whose episode ended is reset inside ``step``; the
+    observations returned for it are the first of its next episode, and
+    ``infos["final_observation"]`` [B, N, obs] holds the last ones of the episode that ended,
+    for the copies where ``infos["_final_observation"]`` [B] is True (Gymnasium's
+    ``AutoresetMode.SAME_STEP`` convention; what stable-baselines3 needs for bootstrapping a
+    truncated episode). A reset copy draws its next episode's conditions and start from its
+    own generator, as ``parallel_env.reset()`` without a seed would.
+
+    **infos** (dict of arrays, copy first): ``t`` [B] [s] (of the step, before any reset),
+    ``place_error`` [B, N] [m], ``action_clipped`` [B, N], ``packet_lost`` [B, N],
+    ``payload_dropped``, ``collision``, ``flipped`` [B] bool, ``diverged`` [B] (object: None
+    or what the simulator detected) with ``diverged_step`` [B] (-1 where none) and
+    ``diverged_time`` [B] (NaN where none), ``reward_<part>`` [B] for every part of
+    ``REWARD_TERMS``, ``final_observation``/``_final_observation`` as above, and
+    ``conditions``: the B copies' current `EpisodeConditions` (after any reset).
+
+    **Seeds**: ``reset(seed=s)`` seeds copy b with ``s + b``; a list of B seeds seeds each
+    copy; ``seed=None`` leaves the generators as they are (fresh entropy on the first reset).
+
+    Args:
+        num_envs: B, the number of copies (1-4096).
+        threads: threads stepping the MuJoCo copies' physics (1-64; ignored by the kinematic
+            backend and the discrete wheel-speed loop).
+        **kwargs: the keywords of ``transport_v0.parallel_env``.
+    """
+
+    SINGLE = TransportEnv
+    task: TransportTask
+
+
 parallel_env, raw_env, env = entry_points(TransportEnv, __name__)
 
 
 def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any):
     """B = ``num_envs`` copies stepped together, arrays shaped ``[B, N, …]``, the physics of
-    the MuJoCo copies in ``threads`` C threads (`formation_mj.envs.transport_vector.TransportVectorEnv`;
+    the MuJoCo copies in ``threads`` C threads (`TransportVectorEnv`;
     the keywords are ``parallel_env``'s)."""
     return TransportVectorEnv(num_envs=num_envs, threads=threads, **kwargs)
