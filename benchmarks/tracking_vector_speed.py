@@ -1,5 +1,5 @@
 """Env steps/s of ``make_vec("formation_mj/Tracking-v0", num_envs=32)`` (the vector entry point,
-`formation_mj.envs.tracking_vector.TrackingVectorEnv`) against 32 single envs in Gymnasium's
+`formation_mj.envs.tracking_v0.TrackingVectorEnv`) against 32 single envs in Gymnasium's
 ``SyncVectorEnv`` over ``gymnasium.make`` (``vectorization_mode="sync"``), same keywords, same
 seed, same pre-drawn random actions (both are the same rollouts bit for bit; auto-resets,
 next-step, are inside the timed ``step`` calls on both sides). Measured in interleaved rounds

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import data_equivalence
 import formation_mj.envs  # noqa: F401  (registers the ids)
 from formation_mj.envs import TRACKING_ID, transport_v0
 from formation_mj.envs.common import has_display
-from formation_mj.envs.tracking import TrackingEnv
+from formation_mj.envs.tracking_v0 import TrackingEnv
 from formation_mj.errors import ConfigError
 from formation_mj.maths import to_body_frame, wrap_angle
 from formation_mj.rl import policies

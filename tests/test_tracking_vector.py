@@ -17,7 +17,7 @@ from gymnasium.vector.utils import batch_space
 
 import formation_mj.envs  # noqa: F401  (registers the ids)
 from formation_mj.envs import TRACKING_ID
-from formation_mj.envs.tracking_vector import TrackingVectorEnv
+from formation_mj.envs.tracking_v0 import TrackingVectorEnv
 from formation_mj.errors import ConfigError
 
 NOISY = {"preset": "slippery+saturated",

@@ -41,7 +41,7 @@ CARDS: dict[str, dict] = {
                   "vectorization_mode=\"vector_entry_point\")` returns a `TrackingVectorEnv`: copy b of "
                   "`reset(seed=s)` is bit for bit `gymnasium.make(...)` reset with seed s + b "
                   "(`tests/test_tracking_vector.py`).",
-        "doc": "formation_mj.envs.tracking:TrackingEnv",
+        "doc": "formation_mj.envs.tracking_v0:TrackingEnv",
     },
     "follow_v0": {
         "title": "follow_v0 (l–ψ, seed 001)",
@@ -161,9 +161,9 @@ def _layout(env) -> list[str]:
 
 
 def generate() -> list:
-    from formation_mj.envs import follow_v0, tracking, transport_v0
+    from formation_mj.envs import follow_v0, tracking_v0, transport_v0
 
-    key = common.cache_key(render_video, _make, transport_v0, follow_v0, tracking)
+    key = common.cache_key(render_video, _make, transport_v0, follow_v0, tracking_v0)
     written = []
     index = ["# Environments", "",
              "One card per environment and set-up: what to import, the agents and spaces (read from a "

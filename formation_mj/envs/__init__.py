@@ -1,9 +1,9 @@
 """Gymnasium and PettingZoo environments on the physics core.
 
 - ``gymnasium.make("formation_mj/Tracking-v0", …)``: one robot tracks a reference
-  (`formation_mj.envs.tracking.TrackingEnv`); ``gymnasium.make_vec(…, num_envs=B,
+  (`formation_mj.envs.tracking_v0.TrackingEnv`); ``gymnasium.make_vec(…, num_envs=B,
   vectorization_mode="vector_entry_point")``: B copies stepped together
-  (`formation_mj.envs.tracking_vector.TrackingVectorEnv`).
+  (`formation_mj.envs.tracking_v0.TrackingVectorEnv`).
 - `formation_mj.envs.transport_v0`: N robots carry a box (PettingZoo ``parallel_env``,
   ``env``, ``raw_env``; ``pettingzoo.make("parallel", "formation_mj/Transport-v0")``).
 - `formation_mj.envs.follow_v0`: N followers keep a chain behind a leader robot (PettingZoo;
@@ -27,8 +27,8 @@ def register_envs() -> None:
     import gymnasium
 
     if TRACKING_ID not in gymnasium.registry:
-        gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking:env",
-                           vector_entry_point="formation_mj.envs.tracking_vector:TrackingVectorEnv",
+        gymnasium.register(id=TRACKING_ID, entry_point="formation_mj.envs.tracking_v0:env",
+                           vector_entry_point="formation_mj.envs.tracking_v0:TrackingVectorEnv",
                            max_episode_steps=TRACKING_MAX_EPISODE_STEPS)
     try:
         from pettingzoo.env_registry.registration import _get_registry, register

@@ -24,15 +24,23 @@ from typing import Any, Protocol, cast, runtime_checkable
 
 import gymnasium
 import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from formation_mj.envs.base import PettingZooEnvBase, agent_action_space
 from formation_mj.envs.common import (
+    RENDER_MODES,
+    Argument,
     BatchedCommandChannel,
+    FormationEnvBase,
     ObservationLayout,
+    action_array,
     action_change,
     check_finite,
     clip_unit,
     drawn_energy,
+    integer_in,
     parse_arguments,
 )
 from formation_mj.envs.presets import ConditionSampler
@@ -43,7 +51,8 @@ from formation_mj.physics.simulator import CommandMode
 
 MAX_THREADS = 64
 
-__all__ = ["Task", "TaskCopies", "TaskParallelEnv", "TaskStep", "TaskVectorEnv", "make_batch"]
+__all__ = ["Task", "TaskCopies", "TaskGymEnv", "TaskGymVectorEnv", "TaskParallelEnv", "TaskStep",
+           "TaskVectorEnv", "gym_vector_arguments", "make_batch"]
 
 
 def check_count(field: str, value: Any, high: int) -> int:
@@ -210,7 +219,7 @@ class TaskCopies:
             for b in env_ids:
                 self.observations[b] = self.task.observe(self, b)
 
-    def start(self, env_ids: Sequence[int]) -> None:
+    def start(self, env_ids: Sequence[int] | np.ndarray) -> None:
         """Copies ``env_ids`` begin an episode: conditions and the task's start drawn from
         each copy's generator, robots placed, channel and clocks reset, observed."""
         task = self.task
@@ -388,7 +397,7 @@ class TaskParallelEnv(PettingZooEnvBase):
 class TaskVectorEnv:
     """A task's vector env: `TaskCopies` at B, arrays shaped ``[B, N, …]``, auto-reset in the
     same step (``infos["final_observation"]`` where ``infos["_final_observation"]``), the
-    interface of `formation_mj.envs.transport_vector.TransportVectorEnv`. A subclass sets
+    interface of `formation_mj.envs.transport_v0.TransportVectorEnv`. A subclass sets
     ``SINGLE`` (the task's `TaskParallelEnv` class: keywords, configure and task)."""
 
     SINGLE: type[TaskParallelEnv] = TaskParallelEnv
@@ -476,3 +485,289 @@ class TaskVectorEnv:
         for name, value in out.parts.items():
             infos[f"reward_{name}"] = value
         return infos
+
+
+# --- the Gymnasium envs of a single-robot task ---------------------------------------------
+class TaskGymEnv(FormationEnvBase, gymnasium.Env):
+    """A single-robot task's Gymnasium env: `TaskCopies` at B = 1 with one agent. A subclass
+    sets ``NAME``, ``ARGUMENTS`` and ``TASK``. ``step`` returns the observation [size]
+    float32, the reward, ``terminated`` (a failure or a divergence; after a divergence the
+    env must be reset) and ``truncated`` False (time limits are Gymnasium's ``TimeLimit``);
+    ``info`` carries ``t``, the task's per-agent figures, ``action_clipped``,
+    ``packet_lost``, the failures the task reports, the divergence and ``reward_<part>``."""
+
+    metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
+    TASK: type = object
+
+    @classmethod
+    def build_task(cls, params: dict[str, Any], kwargs: Mapping[str, Any]) -> Task:
+        """The task of the parsed keywords ``params`` (its ``params`` become the env's)."""
+        return cls.TASK(params)
+
+    def __init__(self, **kwargs: Any):
+        p = self._configure(kwargs)
+        self.task = task = self.build_task(p, kwargs)
+        self.params = dict(task.params)
+        self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
+        self.observation_layout = task.observation_layout
+        self.observation_space = task.observation_layout.space()
+        self.action_space = agent_action_space()
+        self.copies = TaskCopies(task, SimulatorBatch([task.build_simulator()]), [np.random.default_rng()])
+
+    sim = property(lambda self: self.copies.sims[0], doc="the simulator")
+    episode = property(lambda self: self.copies.episodes[0], doc="this episode's EpisodeConditions")
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        copies = self.copies
+        copies.rngs[0] = self.np_random  # gymnasium.Env's generator is the copy's
+        copies.start([0])
+        self.channel = copies.channel.channels[0]
+        self.t, self.steps = 0.0, 0
+        self.diverged = None
+        self._render_human()
+        return copies.observations[0, 0].copy(), {"t": 0.0, "conditions": self.episode}
+
+    def step(self, action):
+        self._require_reset("step")
+        name = self.NAME
+        if self.diverged is not None:
+            raise RuntimeError(f"{name}: the physics diverged in the last step ({self.diverged}); "
+                               "call reset()")
+        raw = action_array(action, f"{name}: action").reshape(1, 2)
+        check_finite(raw, name)
+        copies = self.copies
+        copies.rngs[0] = self.np_random
+        out = copies.step(raw[None])
+        self.diverged = out.diverged[0]
+        self.steps = int(copies.steps[0])
+        self.t = self.steps * self.params["control_dt"]
+        failures = reported_failures(self.task, out.failures)
+        info = {"t": self.t, **{key: float(value[0, 0]) for key, value in out.per_agent.items()},
+                "action_clipped": int(out.action_clipped[0, 0]), "packet_lost": bool(out.packet_lost[0, 0]),
+                **{key: bool(out.failures[key][0]) for key in failures}, **self.divergence_info(),
+                **{f"reward_{key}": float(value[0]) for key, value in out.parts.items()}}
+        self._render_human()
+        return copies.observations[0, 0].copy(), float(out.reward[0]), bool(out.terminated[0]), False, info
+
+
+def reported_failures(task: Task, failures: Mapping[str, np.ndarray]) -> Sequence[str]:
+    """The failures a single-robot task names in its infos: ``task.reported_failures`` where
+    it has one, else every one (a failure left out still ends the episode; its figure is
+    among the per-agent infos)."""
+    names = getattr(task, "reported_failures", None)
+    return list(failures) if names is None else names
+
+
+def check_autoreset_mode(field: str, value: Any) -> AutoresetMode:
+    if isinstance(value, AutoresetMode):
+        return value
+    for mode in AutoresetMode:
+        if value in (mode.value, mode.name, mode.name.lower()):
+            return mode
+    raise ConfigError(field, f"unknown autoreset mode {value!r}; allowed: "
+                             f"{', '.join(repr(m.value) for m in AutoresetMode)} (or AutoresetMode members)")
+
+
+def gym_vector_arguments(single: Sequence[Argument], env_id: str, max_episode_steps: int) -> list[Argument]:
+    """The keywords of a `TaskGymVectorEnv`: the single env's (same checks, same defaults;
+    ``render_mode`` None only), then ``num_envs``, ``max_episode_steps`` (None: the
+    registered ``max_episode_steps``), ``autoreset_mode`` and ``threads``."""
+
+    def check_render_mode(field: str, value: Any) -> None:
+        if value is not None:
+            raise ConfigError(field, f"the vector env does not render (got {value!r}); render a single "
+                                     f"gymnasium.make('{env_id}') instead")
+        return None
+
+    def check_max_episode_steps(field: str, value: Any) -> int:
+        # gymnasium.make treats None as "the registered limit"; so does the vector env.
+        return max_episode_steps if value is None else integer_in(1, 10 ** 9)(field, value)
+
+    return [
+        *[Argument(a.name, a.default, a.doc + " (None only: the vector env does not render)",
+                   check_render_mode) if a.name == "render_mode" else a for a in single],
+        Argument("num_envs", 1, "B, the number of copies (≥ 1)", integer_in(1, 1_000_000)),
+        Argument("max_episode_steps", max_episode_steps, "truncation after this many steps of an episode "
+                 f"(make_vec passes the registered {max_episode_steps}); None: {max_episode_steps}",
+                 check_max_episode_steps),
+        Argument("autoreset_mode", AutoresetMode.NEXT_STEP.value, "'NextStep' (default), 'SameStep' or "
+                 "'Disabled' (gymnasium.vector.AutoresetMode)", check_autoreset_mode),
+        Argument("threads", 1, "worker threads of the physics batch (used by batches that have them)",
+                 integer_in(1, 1024)),
+    ]
+
+
+def _put(infos: dict, key: str, values: Any, mask: np.ndarray) -> None:
+    """``infos[key]`` and its mask ``infos["_" + key]`` as `SyncVectorEnv` would build them
+    from the single envs' infos (entries outside ``mask`` are 0, False or None); nothing
+    when no copy has the key."""
+    if not mask.any():
+        return
+    values = np.asarray(values)
+    if values.dtype == object:
+        array = np.full(len(mask), None, dtype=object)
+        array[mask] = values[mask]
+    else:
+        array = np.where(mask, values, np.zeros((), values.dtype))
+    infos[key], infos[f"_{key}"] = array, mask.copy()
+
+
+class TaskGymVectorEnv(VectorEnv):
+    """A single-robot task's Gymnasium vector env: `TaskCopies` at B, observations [B, size],
+    Gymnasium's autoreset modes (``NextStep``, ``SameStep``, ``Disabled``) and info masks,
+    truncation after ``max_episode_steps``. A subclass sets ``SINGLE`` (the task's
+    `TaskGymEnv` class) and ``ARGUMENTS`` (`gym_vector_arguments` of the single env's)."""
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    SINGLE: type[TaskGymEnv] = TaskGymEnv
+    ARGUMENTS: Sequence[Argument] = ()
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any):
+        single = self.SINGLE
+        self.name = name = single.NAME
+        p = parse_arguments(self.ARGUMENTS, {"num_envs": num_envs, **kwargs}, name)
+        self.task = task = single.build_task(p, kwargs)
+        self.params = p = dict(task.params)
+        self.num_envs = n = p["num_envs"]
+        self.max_episode_steps = p["max_episode_steps"]
+        self.autoreset_mode = p["autoreset_mode"]
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = None
+        self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
+        self.observation_layout = task.observation_layout
+        self.single_observation_space = task.observation_layout.space()
+        self.single_action_space = agent_action_space()
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.batch = make_batch(task, n, p["threads"])
+        # one generator per copy, from entropy as gymnasium.Env.np_random until seeded
+        self.copies = TaskCopies(task, self.batch, [seeding.np_random()[0] for _ in range(n)])
+        self._done = np.zeros(n, dtype=bool)  # ended last step: reset at the next (NextStep)
+        self._started = False
+
+    np_randoms = property(lambda self: self.copies.rngs, doc="the copies' generators")
+    episodes = property(lambda self: self.copies.episodes, doc="the copies' EpisodeConditions")
+    steps = property(lambda self: self.copies.steps, doc="[B] steps of each copy's episode")
+    t = property(lambda self: self.copies.t, doc="[B] time of each copy's episode [s]")
+    channel = property(lambda self: self.copies.channel, doc="the copies' command channel")
+
+    # --- reset -------------------------------------------------------------------------
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
+        n, name = self.num_envs, self.name
+        seeds: list[int | None]
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + b for b in range(n)]
+        else:
+            seeds = list(cast(Sequence[int | None], seed))
+            if len(seeds) != n:
+                raise ValueError(f"{name}: seeds passed as a list must number num_envs={n}, got {len(seeds)}")
+        mask = np.ones(n, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = options["reset_mask"]
+            if not (isinstance(mask, np.ndarray) and mask.shape == (n,) and mask.dtype == np.bool_):
+                raise ValueError(f"{name}: options['reset_mask'] must be a bool array of shape ({n},), "
+                                 f"got {mask!r}")
+            if not mask.any():
+                raise ValueError(f"{name}: options['reset_mask'] resets no copy")
+        elif not self._started:
+            self._started = True
+        if not self._started:
+            raise RuntimeError(f"{name}: reset with a reset_mask before a full reset(); call reset() first")
+        ids = np.flatnonzero(mask)
+        for b in ids:
+            if seeds[b] is not None:
+                self.copies.rngs[b], _ = seeding.np_random(seeds[b])
+        self.copies.start(ids)
+        self._done[ids] = False
+        observations = self.copies.observations[:, 0].copy()
+        infos: dict[str, Any] = {}
+        self._reset_infos(infos, mask)
+        return observations, infos
+
+    def _reset_infos(self, infos: dict, mask: np.ndarray) -> None:
+        conditions = np.full(self.num_envs, None, dtype=object)
+        for b in np.flatnonzero(mask):
+            conditions[b] = self.copies.episodes[b]
+        _put(infos, "t", self.copies.t, mask)
+        _put(infos, "conditions", conditions, mask)
+
+    # --- step --------------------------------------------------------------------------
+    def step(self, actions):
+        n, name, copies = self.num_envs, self.name, self.copies
+        if not self._started:
+            raise RuntimeError(f"{name}: step() before reset(); call reset() first")
+        actions = np.asarray(actions)
+        if actions.dtype.kind not in "iuf":
+            raise ValueError(f"{name}: actions must be real numbers (int or float), "
+                             f"got {actions.dtype} values")
+        if actions.shape != (n, 2):
+            raise ValueError(f"{name}: actions must have shape (num_envs, 2) = ({n}, 2), got {actions.shape}")
+        actions = actions.astype(float)
+        if not np.isfinite(actions).all():
+            bad = np.flatnonzero(~np.isfinite(actions).all(axis=1)).tolist()
+            check_finite(actions[bad], f"{name}: copies {bad}")  # raises, naming the copies
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+            raise RuntimeError(f"{name}: copies {np.flatnonzero(self._done).tolist()} ended; reset them "
+                               "(reset(options={'reset_mask': ...})) before stepping "
+                               "(autoreset_mode Disabled)")
+        resetting = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        stepping = ~resetting
+        if resetting.any():  # NextStep: these copies' actions are ignored
+            copies.start(np.flatnonzero(resetting))
+
+        out = copies.step(actions[:, None, :], active=stepping)
+        errors = out.diverged
+        diverged = np.array([e is not None for e in errors]) & stepping
+        observations = copies.observations[:, 0].copy()  # a diverged copy keeps its last good one
+        rewards = np.where(stepping, out.reward, 0.0)
+        terminated = out.terminated
+        truncated = stepping & (copies.steps >= self.max_episode_steps)  # the TimeLimit's rule
+
+        reasons = np.full(n, None, dtype=object)
+        steps_at, times_at = np.zeros(n, dtype=np.int64), np.zeros(n)
+        for b in np.flatnonzero(diverged):
+            error = errors[b]
+            assert error is not None
+            reasons[b], steps_at[b], times_at[b] = error.reason, error.step, error.time
+        failures = reported_failures(self.task, out.failures)
+        step_info = {"t": copies.t, **{key: value[:, 0] for key, value in out.per_agent.items()},
+                     "action_clipped": out.action_clipped[:, 0], "packet_lost": out.packet_lost[:, 0],
+                     **{key: out.failures[key] for key in failures}, "diverged": reasons,
+                     **{f"reward_{key}": value for key, value in out.parts.items()}}
+
+        infos: dict[str, Any] = {}
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            final_obs = np.full(n, None, dtype=object)
+            for b in np.flatnonzero(done):
+                final_obs[b] = observations[b].copy()
+            final_info: dict[str, Any] = {}
+            self._step_infos(final_info, step_info, done, diverged, steps_at, times_at)
+            _put(infos, "final_obs", final_obs, done)
+            infos["final_info"], infos["_final_info"] = final_info, done.copy()
+            copies.start(np.flatnonzero(done))
+            observations[done] = copies.observations[done, 0]
+            reported = stepping & ~done  # the others report their reset instead
+            self._step_infos(infos, {**step_info, "t": copies.t}, reported, diverged, steps_at, times_at)
+            self._reset_infos(infos, done)
+            infos["t"], infos["_t"] = copies.t.copy(), np.ones(n, dtype=bool)
+        else:
+            self._step_infos(infos, step_info, stepping, diverged, steps_at, times_at)
+            self._reset_infos(infos, resetting)
+            if resetting.any():
+                infos["t"], infos["_t"] = copies.t.copy(), np.ones(n, dtype=bool)
+            self._done = done
+        return observations, rewards, terminated, truncated, infos
+
+    @staticmethod
+    def _step_infos(infos, step_info, mask, diverged, steps_at, times_at) -> None:
+        for key, values in step_info.items():
+            _put(infos, key, values, mask)
+        _put(infos, "diverged_step", steps_at, diverged & mask)
+        _put(infos, "diverged_time", times_at, diverged & mask)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.batch.close()

@@ -349,8 +349,9 @@ class FollowTask:
             self.places[b] = self.formation.places(self.poses[b])
             rel = self.poses[b, self.follows, :2] - self.poses[b, 1:, :2]
             self.ranges[b] = np.hypot(rel[:, 0], rel[:, 1])
-            if self.cameras[b] is not None:
-                sample = self.cameras[b].sample(float(copies.t[b]))
+            camera = self.cameras[b]
+            if camera is not None:
+                sample = camera.sample(float(copies.t[b]))
                 self.camera_samples[b] = {key: np.array(value) for key, value in sample.items()}
 
     def observe(self, copies, b: int) -> np.ndarray:

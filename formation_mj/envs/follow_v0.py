@@ -357,7 +357,7 @@ class FollowVectorEnv(TaskVectorEnv):
     rewards [B, N] (the copy's team reward for each follower), terminations [B, N] (robots
     touching, a robot flipped, physics diverged) and truncations [B, N] (``max_cycles``).
 
-    **Auto-reset, same step**, as `formation_mj.envs.transport_vector.TransportVectorEnv`: a
+    **Auto-reset, same step**, as `formation_mj.envs.transport_v0.TransportVectorEnv`: a
     copy whose episode ended is reset inside ``step``; ``infos["final_observation"]``
     [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True.
 

@@ -108,7 +108,8 @@ class ConditionSampler:
 
     def _values(self, values: Mapping[str, Any], where: str) -> EpisodeConditions:
         physics = {k: v for k, v in values.items() if k not in CHANNEL_FIELDS}
-        channel = {k: _check_channel(k, v, where) for k, v in values.items() if k in CHANNEL_FIELDS}
+        channel: dict[str, Any] = {k: _check_channel(k, v, where) for k, v in values.items()
+                                   if k in CHANNEL_FIELDS}
         try:
             conditions = self.base.replace(**physics) if physics else self.base
         except ConfigError as err:

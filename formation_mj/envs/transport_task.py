@@ -1,10 +1,10 @@
 """The transport task: N robots carry a box along the reference of a virtual leader.
 
-Everything about the task that does not depend on how many copies run: the keywords
-(`ARGUMENTS`), the observation and state layouts, the reward terms, and the functions that
-compute observations, rewards and episode ends over a leading batch axis ``[B, …]``. The
-PettingZoo env (`formation_mj.envs.transport_v0.TransportEnv`) calls them with B = 1, the
-vector env (`formation_mj.envs.transport_vector.TransportVectorEnv`) with B copies, so a
+The keywords (`ARGUMENTS`), the observation and state layouts, the reward terms, the
+functions that compute observations, rewards and episode ends over a leading batch axis
+``[B, …]``, and `TransportTask`, the `formation_mj.envs.core.Task` that calls them. The
+PettingZoo env (`formation_mj.envs.transport_v0.TransportEnv`) is the env core at B = 1,
+the vector env (`formation_mj.envs.transport_v0.TransportVectorEnv`) the core at B, so a
 copy of the vector env equals the parallel env under the same seed bit for bit
 (dm_control's physics/task split: the simulators read the physics, this module scores it).
 """

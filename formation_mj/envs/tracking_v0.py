@@ -1,46 +1,53 @@
 """``formation_mj/Tracking-v0``: one robot tracks a reference trajectory (Gymnasium).
 
-The class docstring is generated from the specs that build the spaces and parse the
-keywords (Gymnasium v5 style: action and observation tables, reward, episode end,
-arguments).
+The task (`TrackingTask`) runs on the env core (`formation_mj.envs.core`): `TrackingEnv`,
+what ``gymnasium.make("formation_mj/Tracking-v0")`` wraps, is the core at B = 1 and
+`TrackingVectorEnv`, what ``gymnasium.make_vec(…, vectorization_mode="vector_entry_point")``
+builds, the core at B, so copy b of the vector env is the single env under seed s + b bit
+for bit. The class docstrings are generated from the specs that build the spaces and
+parse the keywords (Gymnasium v5 style: action and observation tables, reward, episode
+end, arguments).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, cast
 
-import gymnasium
 import numpy as np
 
 from formation_mj.control.trajectories import make_reference
+from formation_mj.envs import TRACKING_MAX_EPISODE_STEPS
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
-    RENDER_MODES,
     W_DIVERGED,
     Argument,
-    FormationEnvBase,
     ObservationField,
     ObservationLayout,
     a_table,
-    action_array,
-    action_change,
     action_rate_argument,
     arguments_table,
-    draw_episode,
-    drawn_energy,
+    condition_sampler,
     energy_argument,
     number_in,
     numbers_in,
     table,
 )
+from formation_mj.envs.core import TaskGymEnv, TaskGymVectorEnv, gym_vector_arguments
 from formation_mj.maths import to_body_frame, wrap_angle
 from formation_mj.physics import make_simulator
 from formation_mj.physics.robots import get_robot
+from formation_mj.physics.simulator import CommandMode
 from formation_mj.physics.world import RobotPlacement
 from formation_mj.validation import check_choice
 
+__all__ = ["ARGUMENTS", "MAX_EPISODE_STEPS", "NAME", "OBSERVATION", "REWARD_TERMS", "VECTOR_ARGUMENTS",
+           "TrackingEnv", "TrackingTask", "TrackingVectorEnv", "env", "is_terminated", "noisy_observations",
+           "reward_parts", "start_pose", "tracking_state"]
+
 NAME = "Tracking-v0"
+MAX_EPISODE_STEPS = TRACKING_MAX_EPISODE_STEPS  # the registered TimeLimit
 
 ARGUMENTS = [
     Argument("robot", "burger", "robot type (formation_mj.physics.robots.ROBOTS)",
@@ -96,82 +103,100 @@ REWARD_TERMS = [
 ]
 
 
-class TrackingEnv(FormationEnvBase, gymnasium.Env):
-    metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
-    NAME = NAME
-    ARGUMENTS = ARGUMENTS
-    observation_layout = OBSERVATION
+class TrackingTask:
+    """The tracking `formation_mj.envs.core.Task` (one robot, B copies), configured from the
+    parsed keywords: the robot, the reference, the condition sampler and the action scale
+    (``action_mode``). It keeps each copy's last good distance to the reference point and
+    heading error, and computes with the batched functions below."""
 
-    def __init__(self, **kwargs: Any):
-        p = self._configure(kwargs)
+    NAME = NAME
+    reward_terms = REWARD_TERMS
+    observation_layout = state_layout = OBSERVATION  # one robot: its observation is the state
+    possible_agents = ["robot_0"]
+    agent_robots = slice(None)
+    kinematic_batch = True  # reads poses, velocities, wheel speeds and tilts only
+    reported_failures = ("flipped",)  # "far": the distance is in the infos
+
+    def __init__(self, p: Mapping[str, Any]):
+        self.params = p
         self.robot = get_robot(p["robot"])
         self.reference = make_reference(p["reference"], field=f"{NAME}.reference")
-        self.sampler = self._condition_sampler()
+        self.sampler = condition_sampler(p, NAME)
+        self.command_mode: CommandMode = p["action_mode"]
         if p["action_mode"] == "unicycle":
             self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         else:
             self.limits = np.full(2, self.robot.wheel_speed_limit)
-        self.observation_space = OBSERVATION.space()
-        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.episode = self.sampler.fixed()
+
+    def build_simulator(self):
+        """One world: the robot on the reference's start, under the preset's fixed conditions."""
+        p = self.params
         x, y = self.reference.position(0.0)
         start = RobotPlacement(self.robot, float(x), float(y), float(self.reference.heading(0.0)))
-        self.sim = make_simulator(p["backend"], [start], p["control_dt"], self.episode.physics)
-        self._last = None  # (observation, distance, heading error) of the last good state
+        return make_simulator(p["backend"], [start], p["control_dt"], self.sampler.fixed().physics)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        rng = self.np_random
-        self.episode = episode = draw_episode(self.sampler, self.sim, rng)
-        start = start_pose(self.reference, self.params["start_noise"], rng)
-        self._start_episode(episode, start[None], rng)
-        self._previous_action = np.zeros((1, 2))
-        observation, distance, heading_error = self._observe()
-        self._last = (observation, distance, heading_error)
-        self._render_human()
-        return observation.copy(), {"t": 0.0, "conditions": episode}
+    # --- the Task protocol over B copies (formation_mj.envs.core) ---------------------------
+    def allocate(self, n_envs: int) -> None:
+        self.distance = np.zeros(n_envs)  # [B] [m] of the last good state
+        self.heading_error = np.zeros(n_envs)  # [B] [rad]
 
-    def step(self, action):
-        self._require_reset("step")
-        if self.diverged is not None:
-            raise RuntimeError(f"{NAME}: the physics diverged in the last step ({self.diverged}); "
-                               "call reset()")
-        raw = action_array(action, f"{NAME}: action").reshape(1, 2)
-        clipped, n_clipped, lost = self._step_physics(raw, self.params["action_mode"])
-        p = self.params
-        diverged = self.diverged is not None
-        if not diverged:
-            observation, distance, heading_error = self._observe()
-            flipped = bool(self.sim.robot_tilts()[0] > p["flip_angle"])
-            self._last = (observation, distance, heading_error)
-            energy = drawn_energy(self.robot.motor, self.sim.motor_voltages()[None],
-                                  self.sim.wheel_speeds()[None], self.episode.physics.torque_scale,
-                                  p["control_dt"])[:, 0]
-        else:  # the simulator's state means nothing now: the last good one stands in
-            observation, distance, heading_error = self._last
-            flipped = False
-            energy = np.zeros(1)
-        rate = action_change(clipped, self._previous_action)
-        self._previous_action = clipped
-        parts, reward = reward_parts(p, np.array([distance]), np.array([heading_error]), clipped,
-                                     np.array([diverged]), energy, rate)
-        terminated = bool(is_terminated(p, np.array([distance]), np.array([flipped]),
-                                        np.array([diverged]))[0])
-        info = {"t": self.t, "distance": distance, "heading_error": heading_error,
-                "action_clipped": int(n_clipped[0]), "packet_lost": bool(lost[0]), "flipped": flipped,
-                **self.divergence_info(), **{f"reward_{k}": float(v[0]) for k, v in parts.items()}}
-        self._render_human()
-        # Time limits are the TimeLimit wrapper's (max_episode_steps): never a termination here.
-        return observation.copy(), float(reward[0]), terminated, False, info
+    def initialize_episode(self, copies, b: int, rng: np.random.Generator) -> np.ndarray:
+        return start_pose(self.reference, self.params["start_noise"], rng)[None]
 
-    def _observe(self) -> tuple[np.ndarray, float, float]:
-        """The observation of the state now, the distance to the reference point [m] and the
-        heading error [rad] (`tracking_state` with one copy)."""
+    def begin_episodes(self, copies, env_ids: Sequence[int]) -> None:
+        pass  # (observe_batch reads the copies)
+
+    def commands(self, copies, executed: np.ndarray) -> np.ndarray:
+        return executed
+
+    def after_step(self, copies, good: Sequence[int], sound: np.ndarray) -> None:
+        pass
+
+    def observe(self, copies, b: int) -> np.ndarray:
+        return self.observe_batch(copies, [b])[0]
+
+    def observe_batch(self, copies, env_ids: Sequence[int]) -> np.ndarray:
+        """[len(env_ids), 1, size] observations of those copies now (sensor noise from each
+        one's generator); their distances and heading errors are kept."""
+        batch = copies.batch
         raw, distance, heading_error = tracking_state(
-            self.reference, np.array([self.t]), self.sim.robot_poses()[None, 0],
-            self.sim.body_velocities()[None, 0], self.sim.wheel_speeds()[None, 0])
-        observation = noisy_observations(raw, np.array([self.episode.sensor_noise]), [self.np_random])
-        return observation[0], float(distance[0]), float(heading_error[0])
+            self.reference, copies.t[env_ids], batch.robot_poses()[env_ids, 0],
+            batch.body_velocities()[env_ids, 0], batch.wheel_speeds()[env_ids, 0])
+        noise = np.array([copies.episodes[b].sensor_noise for b in env_ids])
+        observations = noisy_observations(raw, noise, [copies.rngs[b] for b in env_ids])
+        self.distance[env_ids] = distance
+        self.heading_error[env_ids] = heading_error
+        return observations[:, None]
+
+    def termination(self, copies, good: Sequence[int]) -> dict[str, np.ndarray]:
+        """``flipped`` (read where sound) and ``far`` (beyond ``max_distance``)."""
+        flipped = np.zeros(copies.n_envs, dtype=bool)
+        if good:
+            flipped[good] = copies.batch.robot_tilts()[good, 0] > self.params["flip_angle"]
+        return {"flipped": flipped, "far": self.distance > self.params["max_distance"]}
+
+    def reward(self, copies, clipped: np.ndarray, sound: np.ndarray, failures: Mapping[str, np.ndarray],
+               energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """`REWARD_TERMS` [B] and the per-agent ``distance`` and ``heading_error`` [B, 1]."""
+        parts, _ = reward_parts(self.params, self.distance, self.heading_error, clipped[:, 0], ~sound,
+                                energy[:, 0], rate[:, 0])
+        return parts, {"distance": self.distance[:, None].copy(),
+                       "heading_error": self.heading_error[:, None].copy()}
+
+    def state(self, copies, b: int) -> np.ndarray:
+        return copies.observations[b, 0].copy()
+
+
+class TrackingEnv(TaskGymEnv):
+    NAME = NAME
+    ARGUMENTS = ARGUMENTS
+    TASK = TrackingTask
+    task: TrackingTask
+    observation_layout = OBSERVATION
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(**kwargs)
+        self.reference = self.task.reference
 
 
 # --- the task's math over a leading batch axis: TrackingEnv (B = 1) and TrackingVectorEnv ---
@@ -235,7 +260,7 @@ def reward_parts(params, distance: np.ndarray, heading_error: np.ndarray, clippe
     cost = -sum(shaping.values())
     parts = {"alive": alive, **shaping, "cap": np.maximum(cost - alive, 0.0),
              "diverged": -params["w_diverged"] * diverged.astype(float)}
-    return parts, sum(parts.values())
+    return parts, cast(np.ndarray, sum(parts.values()))
 
 
 def is_terminated(params, distance: np.ndarray, flipped: np.ndarray, diverged: np.ndarray) -> np.ndarray:
@@ -256,7 +281,7 @@ def env(**kwargs: Any) -> TrackingEnv:
     return TrackingEnv(**kwargs)
 
 
-env.metadata = {**TrackingEnv.metadata, "render_modes": ["rgb_array", "human"]}
+env.metadata = {**TrackingEnv.metadata, "render_modes": ["rgb_array", "human"]}  # type: ignore[attr-defined]
 
 
 TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajectory \
@@ -298,4 +323,77 @@ TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajec
     **Arguments** (keywords; an unknown one raises ``ConfigError``):
 
 {arguments_table(ARGUMENTS)}
+    """
+
+
+# The single env's keywords (same checks, same defaults), then the vector env's own.
+VECTOR_ARGUMENTS = gym_vector_arguments(ARGUMENTS, f"formation_mj/{NAME}", MAX_EPISODE_STEPS)
+
+
+class TrackingVectorEnv(TaskGymVectorEnv):
+    SINGLE = TrackingEnv
+    ARGUMENTS = VECTOR_ARGUMENTS
+    task: TrackingTask
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any):
+        super().__init__(num_envs=num_envs, **kwargs)
+        self.reference = self.task.reference
+
+
+TrackingVectorEnv.__doc__ = f"""B copies of ``formation_mj/Tracking-v0`` stepped together \
+(a Gymnasium `VectorEnv`).
+
+    ``gymnasium.make_vec("formation_mj/Tracking-v0", num_envs=B, vectorization_mode="vector_entry_point",
+    **kwargs)`` (or ``TrackingVectorEnv(num_envs=B, **kwargs)``) takes the keywords of
+    `TrackingEnv` (same defaults, checks and presets), plus
+    ``num_envs``, ``max_episode_steps``, ``autoreset_mode`` and ``threads``. Each copy has one robot.
+
+    **Spaces**: ``single_action_space`` Box(-1, 1, (2,), float32) and ``single_observation_space``
+    (the 9 elements of TrackingEnv's table, float32); ``action_space`` and ``observation_space``
+    are their batches, (B, 2) and (B, 9).
+
+    **Returns**: ``reset()`` → (observations [B, 9] float32, infos); ``step(actions [B, 2])`` →
+    (observations [B, 9] float32, rewards [B] float64, terminations [B] bool, truncations [B]
+    bool, infos). Actions of another shape, of a non-real dtype, or with NaN or infinite values
+    raise ``ValueError`` naming the problem (and the copies); finite values outside [-1, 1] are
+    clipped and counted as in the single env.
+
+    **Same as the single env, bit for bit**: copy b of ``reset(seed=s)`` is ``gymnasium.make(
+    "formation_mj/Tracking-v0", **kwargs).reset(seed=s + b)`` (Gymnasium's vector seeding, as
+    ``SyncVectorEnv.reset``: an int s seeds copy b with s + b, a list gives one seed or None per
+    copy, None leaves each copy's generator going, or seeds it from entropy the first time), and
+    its steps return exactly (==) what that env's steps return for copy b's actions, including
+    the per-episode condition draws, start offsets, sensor noise, command delay and packet
+    loss, each from copy b's own generator (``np_randoms[b]``). Observations, distances,
+    rewards and terminations are computed over the batch by the functions TrackingEnv calls
+    with one copy; the physics runs on a `formation_mj.physics.batched.BatchedSimulator`.
+
+    **Episode end**: *terminated* as the single env (farther than ``max_distance``, flipped, or
+    the physics diverged: that copy alone ends, ``infos["diverged"]`` saying why, with
+    ``diverged_step`` and ``diverged_time``, the observation its last good one; the others go
+    on); *truncated* after ``max_episode_steps`` steps (``make_vec`` passes the registered
+    400), never terminated for time.
+
+    **Autoreset** (``metadata["autoreset_mode"]``): ``NextStep`` by default, Gymnasium's own
+    default and what ``SyncVectorEnv`` and the Gymnasium vector wrappers (observation
+    wrappers refuse ``SameStep``) expect: the step after a copy ended resets that copy
+    (without a seed: its generator goes on), ignores its action and returns its first
+    observation with reward 0 and neither flag. ``autoreset_mode="SameStep"`` (what SB3-style
+    loops want) resets in the ending step and puts the last observation and info in
+    ``infos["final_obs"]`` and ``infos["final_info"]``; ``"Disabled"`` leaves resets to
+    ``reset(options={{"reset_mask": mask}})``.
+
+    **Infos** follow Gymnasium's vector convention, exactly as ``SyncVectorEnv`` builds them
+    from the single envs' infos: a dict of arrays [B] with a bool mask ``infos["_<key>"]`` of the
+    copies that have the key (entries outside it are 0, False or None). Stepped copies have
+    ``t``, ``distance``, ``heading_error``, ``action_clipped``, ``packet_lost``, ``flipped``,
+    ``diverged`` (None while sound; an object array), ``reward_<part>`` (position, heading,
+    control, diverged) and, for copies that diverged, ``diverged_step`` and ``diverged_time``;
+    copies that were reset have ``t`` (0) and ``conditions`` (their `EpisodeConditions`).
+
+    **Not here**: rendering (``render_mode`` must be None) and pickling.
+
+    **Arguments** (keywords; an unknown one raises ``ConfigError``):
+
+{arguments_table(VECTOR_ARGUMENTS)}
     """
