@@ -1,8 +1,8 @@
 """The conformance suite (dm_control's domains_test pattern): every task × backend × single
 env / vector env passes the same checks — the PettingZoo (or Gymnasium) API test, spaces
 that contain the observations under every preset, seeding (same seed, same trajectory;
-other seeds differ), pickling mid-episode, divergence handling, and reward parts that sum
-to the reward."""
+other seeds differ), pickling mid-episode, divergence handling, reward parts that sum to
+the reward, and copy b of the vector env equal to the single env under seed s + b."""
 
 from __future__ import annotations
 
@@ -174,22 +174,39 @@ def test_gymnasium_check_env(backend):
     check_env(make("tracking", backend, "single").unwrapped, skip_render_check=True)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_escort_vector_copies_equal_single_envs(backend):
-    """The example task, single and vector: copy b is parallel_env under seed s + b."""
-    venv = escort_v0.vector_env(num_envs=2, backend=backend, max_cycles=5)
-    singles = [escort_v0.parallel_env(backend=backend, max_cycles=5) for _ in range(2)]
+@pytest.mark.parametrize("task,backend", PICKLED, ids=[f"{t}-{b}" for t, b in PICKLED])
+def test_vector_copies_equal_single_envs(task, backend):
+    """Every task, single and vector, on both backends: copy b of the vector env reset with
+    seed s is the single env reset with seed s + b, bit for bit, through episode ends and
+    the resets that follow (the vector env's in the same step)."""
+    venv = make(task, backend, "vector")
+    singles = [make(task, backend, "single") for _ in range(2)]
+    gym = task == "tracking"
+
+    def rows(obs, agents):  # a multi-agent env's observations as [N, obs]
+        return np.stack([obs[a] for a in agents])
+
     obs, _ = venv.reset(seed=9)
     for b, single in enumerate(singles):
-        assert np.array_equal(obs[b, 0], single.reset(seed=9 + b)[0]["escort_0"])
+        first, _ = single.reset(seed=9 + b)
+        assert np.array_equal(obs[b], first if gym else rows(first, single.possible_agents))
     rng = np.random.default_rng(0)
     for _ in range(12):
-        actions = rng.uniform(-1, 1, (2, 1, 2))
+        actions = rng.uniform(-1.2, 1.2, venv.action_space.shape)
         obs, rewards, terms, truncs, info = venv.step(actions)
         for b, single in enumerate(singles):
-            o, r, te, tr, _ = single.step({"escort_0": actions[b, 0]})
-            done = te["escort_0"] or tr["escort_0"]
-            last = info["final_observation"][b, 0] if done else obs[b, 0]
-            assert np.array_equal(last, o["escort_0"]) and rewards[b, 0] == r["escort_0"]
-            if done:
-                assert np.array_equal(obs[b, 0], single.reset()[0]["escort_0"])
+            if gym:
+                o, r, te, tr, _ = single.step(actions[b])
+                done = te or tr
+                last = info["final_obs"][b] if done else obs[b]
+                assert np.array_equal(last, o) and rewards[b] == r
+                if done:
+                    assert np.array_equal(obs[b], single.reset()[0])
+            else:
+                agents = single.possible_agents
+                o, r, te, tr, _ = single.step({a: actions[b, i] for i, a in enumerate(agents)})
+                done = te[agents[0]] or tr[agents[0]]
+                last = info["final_observation"][b] if done else obs[b]
+                assert np.array_equal(last, rows(o, agents)) and rewards[b, 0] == r[agents[0]]
+                if done:
+                    assert np.array_equal(obs[b], rows(single.reset()[0], agents))
