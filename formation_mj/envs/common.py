@@ -20,7 +20,7 @@ import numpy as np
 from formation_mj.envs.presets import PRESETS, ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.physics.conditions import Conditions
-from formation_mj.physics.simulator import CommandMode, Simulator
+from formation_mj.physics.simulator import Simulator
 from formation_mj.validation import check_choice, check_number
 
 
@@ -335,15 +335,6 @@ RENDER_MODES = ["rgb_array", "human"] if has_display() else ["rgb_array"]
 
 
 # --- episodes --------------------------------------------------------------------------------
-def draw_episode(sampler, sim, rng: np.random.Generator):
-    """This episode's `EpisodeConditions`, drawn from ``rng``; the simulator takes their
-    physics (in place) when they differ from what it has."""
-    episode = sampler.sample(rng)
-    if episode.physics != sim.conditions:
-        sim.apply_conditions(episode.physics)
-    return episode
-
-
 # The environments' physics under their presets: 10 ms MuJoCo steps where scenario runs keep
 # 5 ms. README "Physics settings": at 10 ms straight-line speed, slip ratio and box drift stay
 # within 0.2 % of the 1 ms reference at about half the cost of 5 ms, and the monitor's sweep
@@ -365,10 +356,10 @@ def condition_sampler(params: Mapping[str, Any], env_name: str,
 
 
 class FormationEnvBase:
-    """What both environments do the same way. A subclass sets ``NAME`` and ``ARGUMENTS``,
-    calls `_configure` first in its ``__init__`` and sets ``sim``, ``sampler`` and
-    ``limits`` (the action scale); its ``reset`` calls `_start_episode`, its ``step``
-    `_step_physics` and then builds its observation and reward.
+    """What every env of a task does the same way (`formation_mj.envs.core.TaskParallelEnv`
+    and `TaskGymEnv` stand on it). A subclass sets ``NAME`` and ``ARGUMENTS``, calls
+    `_configure` first in its ``__init__`` and has ``sim``, ``sampler`` and ``limits`` (the
+    action scale); its ``reset`` sets ``channel`` and clears ``diverged``.
 
     - **Calls before reset** raise ``RuntimeError`` saying so.
     - **Divergence**: a `SimulationDiverged` from the simulator ends the episode instead of
@@ -397,37 +388,9 @@ class FormationEnvBase:
         self.diverged: SimulationDiverged | None = None
         return self.params
 
-    def _condition_sampler(self, base: Conditions | None = None) -> ConditionSampler:
-        return condition_sampler(self.params, self.NAME, base)
-
     def _require_reset(self, call: str) -> None:
         if self.channel is None:
             raise RuntimeError(f"{self.NAME}: {call}() before reset(); call reset() first")
-
-    def _start_episode(self, episode, poses: np.ndarray, rng: np.random.Generator) -> None:
-        """Robots at ``poses`` [N, 3], at rest, a fresh channel, the clocks at zero."""
-        self.sim.reset(poses)
-        self.channel = CommandChannel(len(poses), episode.action_delay, episode.packet_loss, rng)
-        self.t, self.steps = 0.0, 0
-        self.diverged = None
-
-    def _step_physics(self, raw: np.ndarray, mode: CommandMode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One control step of actions ``raw`` [N, 2]: refused if not finite, clipped to
-        [-1, 1], scaled by ``limits``, sent through the channel and held by the simulator.
-        Returns the clipped actions, how many elements each row had clipped, and which
-        robots lost their packet. A divergence is caught into ``self.diverged``."""
-        check_finite(raw, self.NAME)
-        clipped, n_clipped = clip_unit(raw)
-        if self.channel is None:
-            raise RuntimeError(f"{self.NAME}: step() before reset(); call reset() first")
-        executed, lost = self.channel.send(clipped * self.limits)
-        try:
-            self.sim.step(executed, mode)
-        except SimulationDiverged as err:
-            self.diverged = err
-        self.steps += 1
-        self.t = self.steps * self.params["control_dt"]
-        return clipped, n_clipped, lost
 
     def divergence_info(self) -> dict[str, Any]:
         """``diverged``: None, or what the simulator detected; with it ``diverged_step``

@@ -291,20 +291,22 @@ def episode_failures(now: Snapshot, box_start_height: np.ndarray | None, sound: 
 
 def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start_height: np.ndarray | None,
           sound: np.ndarray, contacts: np.ndarray, tilts: np.ndarray, p: Mapping[str, Any],
-          energy: np.ndarray, rate: np.ndarray) -> StepOutcome:
+          energy: np.ndarray, rate: np.ndarray,
+          flags: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> StepOutcome:
     """Reward parts (`REWARD_TERMS`: the alive bonus, the shaping costs capped at it, the
     failure penalties) and episode ends of B copies. ``actions`` [B, N, 2] after clipping;
     ``sound`` [B]: the copy's physics did not diverge (a diverged copy's ``now`` is its last
     good snapshot and its contacts and tilts are not read); ``contacts`` [B, N] and ``tilts``
     [B, N] from the simulators; ``box_start_height`` [B] [m] or None without a box;
     ``energy`` [B, N] [J] (`formation_mj.envs.common.drawn_energy`, 0 where not sound) and
-    ``rate`` [B, N] (`formation_mj.envs.common.action_change`)."""
+    ``rate`` [B, N] (`formation_mj.envs.common.action_change`); ``flags``: `episode_failures`
+    of the same inputs where the caller has them already."""
     gap = now.places - now.poses[..., :2]
     error = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
     offset = box_offsets(now)
     moved = offset - slip_anchor
     slip = np.sqrt(moved[:, 0] ** 2 + moved[:, 1] ** 2) / p["control_dt"]
-    dropped, collided, flipped = episode_failures(now, box_start_height, sound, contacts, tilts, p)
+    dropped, collided, flipped = flags or episode_failures(now, box_start_height, sound, contacts, tilts, p)
     alive = np.full(len(error), float(p["w_alive"]))
     shaping = {
         "formation": -p["w_formation"] * error.mean(axis=1),
@@ -413,6 +415,7 @@ class TransportTask:
         self.slip_anchor = np.zeros((n_envs, 2))  # [B, 2] the box offset the slip is measured from
         self.contacts = np.zeros((n_envs, len(self.possible_agents)), dtype=bool)
         self.tilts = np.zeros((n_envs, len(self.possible_agents)))
+        self.flags: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this step's failures
 
     def initialize_episode(self, copies, b: int, rng: np.random.Generator) -> np.ndarray:
         p = self.params
@@ -473,8 +476,8 @@ class TransportTask:
         else:
             self.contacts = np.zeros_like(self.contacts)
             self.tilts = np.zeros_like(self.tilts)
-        dropped, collided, flipped = episode_failures(self.now, self.box_start_height, sound,
-                                                      self.contacts, self.tilts, self.params)
+        self.flags = dropped, collided, flipped = episode_failures(
+            self.now, self.box_start_height, sound, self.contacts, self.tilts, self.params)
         return {"payload_dropped": dropped, "collision": collided, "flipped": flipped}
 
     def reward(self, copies, clipped: np.ndarray, sound: np.ndarray, failures: Mapping[str, np.ndarray],
@@ -482,7 +485,7 @@ class TransportTask:
         """`REWARD_TERMS` [B] and the per-robot ``place_error`` [B, N]; the slip anchors move on."""
         assert self.now is not None
         outcome = score(self.now, clipped, self.slip_anchor, self.box_start_height, sound, self.contacts,
-                        self.tilts, self.params, energy, rate)
+                        self.tilts, self.params, energy, rate, self.flags)
         self.slip_anchor = outcome.box_offset
         return outcome.parts, {"place_error": outcome.place_error}
 

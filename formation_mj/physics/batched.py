@@ -178,6 +178,8 @@ class SimulatorBatch(BatchedSimulator):
         return diverged
 
     def _stack(self, reader: str) -> np.ndarray:
+        if len(self.sims) == 1:  # a single env's batch: a copy with the copy axis, no np.stack
+            return getattr(self.sims[0], reader)()[None].copy()
         return np.stack([getattr(sim, reader)() for sim in self.sims])
 
     def times(self):
