@@ -20,28 +20,39 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import gymnasium
 import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from formation_mj.envs.base import PettingZooEnvBase, agent_action_space
 from formation_mj.envs.common import (
+    RENDER_MODES,
+    Argument,
     BatchedCommandChannel,
+    FormationEnvBase,
     ObservationLayout,
+    action_array,
     action_change,
     check_finite,
     clip_unit,
     drawn_energy,
+    integer_in,
     parse_arguments,
 )
 from formation_mj.envs.presets import ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.physics.batched import SimulatorBatch
+from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
+from formation_mj.physics.robots import RobotSpec
+from formation_mj.physics.simulator import CommandMode
 
 MAX_THREADS = 64
 
-__all__ = ["Task", "TaskCopies", "TaskParallelEnv", "TaskStep", "TaskVectorEnv", "make_batch"]
+__all__ = ["Task", "TaskCopies", "TaskGymEnv", "TaskGymVectorEnv", "TaskParallelEnv", "TaskStep",
+           "TaskVectorEnv", "gym_vector_arguments", "make_batch"]
 
 
 def check_count(field: str, value: Any, high: int) -> int:
@@ -56,7 +67,8 @@ def batch_seeds(seed: int | Sequence[int] | None, num_envs: int, name: str) -> l
     copy, else ``ValueError``), None for None."""
     if seed is None:
         return None
-    seeds = [int(seed) + b for b in range(num_envs)] if np.ndim(seed) == 0 else list(seed)
+    given: Any = seed
+    seeds = [int(given) + b for b in range(num_envs)] if np.ndim(given) == 0 else list(given)
     if len(seeds) != num_envs:
         raise ValueError(f"{name}: {len(seeds)} seeds for {num_envs} copies")
     return seeds
@@ -92,24 +104,40 @@ class Task(Protocol):
       ``begin_episodes(copies, env_ids)`` (reset the task's state, read the simulator).
     - ``commands(copies, executed)`` → [B, R, 2]: every robot's command this step, the
       agents' ``executed`` [B, N, 2] (after the channel) in their rows.
-    - ``after_step(copies, good)`` for the copies whose physics stayed sound: read them.
+    - ``after_step(copies, good, sound)`` for the copies that stepped and whose physics stayed
+      sound (``good`` their indices, ``sound`` the same as a bool [B] mask): read them.
     - ``observe(copies, b)`` → [N, size] float32 observations of copy b.
     - ``termination(copies, good)`` → name -> [B] bool failures (each ends the episode; a
       diverged copy's are False).
     - ``reward(copies, clipped, sound, failures, energy, rate)`` → (parts: name -> [B] in
       ``reward_terms`` order, per-agent infos: name -> [B, N]).
     - ``state(copies, b)`` → copy b's global state [size] float32.
+
+    Optional: ``observe_batch(copies, env_ids)`` → [len(env_ids), N, size] and
+    ``state_batch(copies)`` → [B, size], for a task that computes them across the copies at
+    once (they replace the per-copy calls); ``command_mode`` (`CommandMode`, default
+    ``"unicycle"``) and ``kinematic_batch`` (True: the kinematic backend's copies may run
+    as one numpy batch, the task reading nothing but poses, velocities and wheel speeds).
+    Without ``max_cycles`` in ``params`` the core never truncates (a Gymnasium TimeLimit
+    does).
     """
 
     NAME: str
-    params: Mapping[str, Any]
-    possible_agents: Sequence[str]
     observation_layout: ObservationLayout
     state_layout: ObservationLayout
-    reward_terms: Sequence[tuple[str, str]]
     limits: np.ndarray
     sampler: ConditionSampler
     agent_robots: slice
+
+    # read-only for the core (a task may hold any mapping or sequence there)
+    @property
+    def params(self) -> Mapping[str, Any]: ...
+    @property
+    def possible_agents(self) -> Sequence[str]: ...
+    @property
+    def reward_terms(self) -> Sequence[tuple[str, str]]: ...
+    @property
+    def robot(self) -> RobotSpec: ...
 
     def build_simulator(self): ...
     def allocate(self, n_envs: int) -> None: ...
@@ -125,11 +153,18 @@ class Task(Protocol):
     def state(self, copies: TaskCopies, b: int) -> np.ndarray: ...
 
 
-def make_batch(task: Task, num_envs: int, threads: int) -> SimulatorBatch:
+def make_batch(task: Task, num_envs: int, threads: int) -> BatchedSimulator:
     """``num_envs`` worlds of ``task``, every copy a whole simulator (tasks may read range
-    sensors, contacts and rays of each copy): MuJoCo copies in C threads where the
-    wheel-speed loop allows it, else one copy after the other."""
+    sensors, contacts and rays of each copy): the kinematic copies of a task with
+    ``kinematic_batch`` as one `BatchedKinematicSimulator`, MuJoCo copies in C threads where
+    the wheel-speed loop allows it, else one copy after the other."""
     sims = [task.build_simulator() for _ in range(num_envs)]
+    if getattr(task, "kinematic_batch", False) and task.params["backend"] == "kinematic":
+        from formation_mj.physics.batched_kinematic import BatchedKinematicSimulator
+
+        first = sims[0]
+        return BatchedKinematicSimulator(first.placements, first.control_dt, num_envs,
+                                         conditions=first.conditions)
     if num_envs > 1 and all(getattr(sim, "single_call", False) for sim in sims):
         from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
 
@@ -158,9 +193,9 @@ class TaskCopies:
     ``rngs[b]`` (replace a generator before `start` to seed it). ``observations`` [B, N, obs]
     holds every copy's latest observations (a diverged copy keeps its last good ones)."""
 
-    def __init__(self, task: Task, batch: SimulatorBatch, rngs: Sequence[np.random.Generator]):
+    def __init__(self, task: Task, batch: BatchedSimulator, rngs: Sequence[np.random.Generator]):
         self.task, self.batch = task, batch
-        self.sims = batch.sims
+        self.sims = getattr(batch, "sims", [])  # the copies' simulators (none in a numpy batch)
         b, n = batch.n_envs, len(task.possible_agents)
         self.n_envs, self.n_agents = b, n
         self.rngs = list(rngs)
@@ -170,9 +205,21 @@ class TaskCopies:
         self.t = np.zeros(b)
         self.previous_actions = np.zeros((b, n, 2))
         self.observations = np.zeros((b, n, task.observation_layout.size), dtype=np.float32)
+        self.command_mode: CommandMode = getattr(task, "command_mode", "unicycle")
+        self._observe_batch = getattr(task, "observe_batch", None)
         task.allocate(b)
 
-    def start(self, env_ids: Sequence[int]) -> None:
+    def observe(self, env_ids: Sequence[int]) -> None:
+        """The task's observations of copies ``env_ids`` into `observations`."""
+        if not len(env_ids):
+            return
+        if self._observe_batch is not None:
+            self.observations[env_ids] = self._observe_batch(self, env_ids)
+        else:
+            for b in env_ids:
+                self.observations[b] = self.task.observe(self, b)
+
+    def start(self, env_ids: Sequence[int] | np.ndarray) -> None:
         """Copies ``env_ids`` begin an episode: conditions and the task's start drawn from
         each copy's generator, robots placed, channel and clocks reset, observed."""
         task = self.task
@@ -186,6 +233,7 @@ class TaskCopies:
             if poses is None:
                 poses = np.empty((len(env_ids),) + start.shape)
             poses[k] = start
+        assert poses is not None  # (env_ids is not empty)
         self.batch.reset(env_ids, poses)
         for b in env_ids:
             episode = self.episodes[b]
@@ -194,45 +242,67 @@ class TaskCopies:
         self.t[env_ids] = 0.0
         self.previous_actions[env_ids] = 0.0
         task.begin_episodes(self, env_ids)
-        for b in env_ids:
-            self.observations[b] = task.observe(self, b)
+        self.observe(env_ids)
 
-    def step(self, raw: np.ndarray) -> TaskStep:
-        """One control step of every copy with the agents' actions ``raw`` [B, N, 2] (refused
-        if not finite, clipped to [-1, 1], scaled, through the command channel)."""
+    def step(self, raw: np.ndarray, active: np.ndarray | None = None) -> TaskStep:
+        """One control step of the copies ``active`` (bool [B]; None: all) with the agents'
+        actions ``raw`` [B, N, 2] (refused if not finite, clipped to [-1, 1], scaled, through
+        the command channel). A copy not active keeps its state, clocks and channel; its
+        entries of the result mean nothing (its flags are False)."""
         task = self.task
         p = task.params
         check_finite(raw, task.NAME)
         clipped, n_clipped = clip_unit(raw)
-        executed, lost = self.channel.send(clipped * task.limits)
-        diverged = self.batch.step(task.commands(self, executed), "unicycle")
-        self.steps += 1
+        executed, lost = self.channel.send(clipped * task.limits, active)
+        diverged = self.batch.step(task.commands(self, executed), self.command_mode, active=active)
+        if active is None:
+            self.steps += 1
+        else:
+            self.steps[active] += 1
         self.t = self.steps * p["control_dt"]
         sound = np.array([d is None for d in diverged])
-        good = np.flatnonzero(sound).tolist()
+        stepped = sound if active is None else sound & active
+        good = np.flatnonzero(stepped).tolist()
         energy = np.zeros((self.n_envs, self.n_agents))
         if good:
             rows = task.agent_robots
             torque_scale = np.array([e.physics.torque_scale for e in self.episodes])
             energy = drawn_energy(task.robot.motor, self.batch.motor_voltages()[:, rows],
                                   self.batch.wheel_speeds()[:, rows], torque_scale, p["control_dt"])
-            energy[~sound] = 0.0
-            task.after_step(self, good, sound)
-            for b in good:
-                self.observations[b] = task.observe(self, b)
+            energy[~stepped] = 0.0
+            task.after_step(self, good, stepped)
+            self.observe(good)
         failures = task.termination(self, good)
         rate = action_change(clipped, self.previous_actions)
-        self.previous_actions = clipped
+        if active is None:
+            self.previous_actions = clipped
+        else:
+            self.previous_actions = np.where(active[:, None, None], clipped, self.previous_actions)
         parts, per_agent = task.reward(self, clipped, sound, failures, energy, rate)
         terminated = ~sound
         for failed in failures.values():
             terminated = terminated | failed
-        truncated = ~terminated & (self.steps >= p["max_cycles"])
-        return TaskStep(parts, sum(parts.values()), failures, per_agent, n_clipped, lost, terminated,
-                        truncated, diverged)
+        if active is not None:
+            terminated = terminated & active
+        limit = p.get("max_cycles")
+        if limit is None:
+            truncated = np.zeros(self.n_envs, dtype=bool)
+        else:
+            truncated = ~terminated & (self.steps >= limit)
+            if active is not None:
+                truncated = truncated & active
+        reward = cast(np.ndarray, sum(parts.values()))
+        return TaskStep(parts, reward, failures, per_agent, n_clipped, lost, terminated, truncated, diverged)
 
     def state(self, b: int) -> np.ndarray:
         return self.task.state(self, b)
+
+    def states(self) -> np.ndarray:
+        """[B, size] every copy's global state."""
+        state_batch = getattr(self.task, "state_batch", None)
+        if state_batch is not None:
+            return state_batch(self)
+        return np.stack([self.task.state(self, b) for b in range(self.n_envs)])
 
 
 # --- the envs every task gets ------------------------------------------------------------------
@@ -249,9 +319,17 @@ class TaskParallelEnv(PettingZooEnvBase):
     def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
         return dict(kwargs)
 
+    @classmethod
+    def build_task(cls, params: dict[str, Any], kwargs: Mapping[str, Any]) -> Task:
+        """The task of the parsed keywords ``params`` (``kwargs``: those the caller gave);
+        its ``params`` become the env's."""
+        return cls.TASK(params)
+
     def __init__(self, **kwargs: Any):
-        p = self._configure(self.configure(kwargs))
-        self.task = task = self.TASK(p)
+        kwargs = self.configure(kwargs)
+        p = self._configure(kwargs)
+        self.task = task = self.build_task(p, kwargs)
+        self.params = dict(task.params)
         self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
         self.possible_agents = list(task.possible_agents)
         self.agents: list[str] = []
@@ -319,7 +397,7 @@ class TaskParallelEnv(PettingZooEnvBase):
 class TaskVectorEnv:
     """A task's vector env: `TaskCopies` at B, arrays shaped ``[B, N, …]``, auto-reset in the
     same step (``infos["final_observation"]`` where ``infos["_final_observation"]``), the
-    interface of `formation_mj.envs.transport_vector.TransportVectorEnv`. A subclass sets
+    interface of `formation_mj.envs.transport_v0.TransportVectorEnv`. A subclass sets
     ``SINGLE`` (the task's `TaskParallelEnv` class: keywords, configure and task)."""
 
     SINGLE: type[TaskParallelEnv] = TaskParallelEnv
@@ -330,8 +408,9 @@ class TaskVectorEnv:
         self.metadata = {"name": f"{name}_vector", "autoreset_mode": "same_step"}
         self.num_envs = check_count(f"{name}.num_envs", num_envs, 4096)
         self.threads = check_count(f"{name}.threads", threads, MAX_THREADS)
-        self.params = parse_arguments(single.ARGUMENTS, single.configure(kwargs), name)
-        self.task = task = single.TASK(self.params)
+        kwargs = single.configure(kwargs)
+        self.task = task = single.build_task(parse_arguments(single.ARGUMENTS, kwargs, name), kwargs)
+        self.params = dict(task.params)
         self.possible_agents = list(task.possible_agents)
         self.n_agents = len(self.possible_agents)
         self.observation_layout, self.state_layout = task.observation_layout, task.state_layout
@@ -389,7 +468,7 @@ class TaskVectorEnv:
         """[B, state] the global state of every copy (``parallel_env.state()``'s layout)."""
         if not self._ready:
             raise RuntimeError(f"{self.name}: state() before reset(); call reset() first")
-        return np.stack([self.copies.state(b) for b in range(self.num_envs)])
+        return self.copies.states()
 
     def close(self) -> None:
         self.batch.close()
@@ -406,3 +485,289 @@ class TaskVectorEnv:
         for name, value in out.parts.items():
             infos[f"reward_{name}"] = value
         return infos
+
+
+# --- the Gymnasium envs of a single-robot task ---------------------------------------------
+class TaskGymEnv(FormationEnvBase, gymnasium.Env):
+    """A single-robot task's Gymnasium env: `TaskCopies` at B = 1 with one agent. A subclass
+    sets ``NAME``, ``ARGUMENTS`` and ``TASK``. ``step`` returns the observation [size]
+    float32, the reward, ``terminated`` (a failure or a divergence; after a divergence the
+    env must be reset) and ``truncated`` False (time limits are Gymnasium's ``TimeLimit``);
+    ``info`` carries ``t``, the task's per-agent figures, ``action_clipped``,
+    ``packet_lost``, the failures the task reports, the divergence and ``reward_<part>``."""
+
+    metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
+    TASK: type = object
+
+    @classmethod
+    def build_task(cls, params: dict[str, Any], kwargs: Mapping[str, Any]) -> Task:
+        """The task of the parsed keywords ``params`` (its ``params`` become the env's)."""
+        return cls.TASK(params)
+
+    def __init__(self, **kwargs: Any):
+        p = self._configure(kwargs)
+        self.task = task = self.build_task(p, kwargs)
+        self.params = dict(task.params)
+        self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
+        self.observation_layout = task.observation_layout
+        self.observation_space = task.observation_layout.space()
+        self.action_space = agent_action_space()
+        self.copies = TaskCopies(task, SimulatorBatch([task.build_simulator()]), [np.random.default_rng()])
+
+    sim = property(lambda self: self.copies.sims[0], doc="the simulator")
+    episode = property(lambda self: self.copies.episodes[0], doc="this episode's EpisodeConditions")
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        copies = self.copies
+        copies.rngs[0] = self.np_random  # gymnasium.Env's generator is the copy's
+        copies.start([0])
+        self.channel = copies.channel.channels[0]
+        self.t, self.steps = 0.0, 0
+        self.diverged = None
+        self._render_human()
+        return copies.observations[0, 0].copy(), {"t": 0.0, "conditions": self.episode}
+
+    def step(self, action):
+        self._require_reset("step")
+        name = self.NAME
+        if self.diverged is not None:
+            raise RuntimeError(f"{name}: the physics diverged in the last step ({self.diverged}); "
+                               "call reset()")
+        raw = action_array(action, f"{name}: action").reshape(1, 2)
+        check_finite(raw, name)
+        copies = self.copies
+        copies.rngs[0] = self.np_random
+        out = copies.step(raw[None])
+        self.diverged = out.diverged[0]
+        self.steps = int(copies.steps[0])
+        self.t = self.steps * self.params["control_dt"]
+        failures = reported_failures(self.task, out.failures)
+        info = {"t": self.t, **{key: float(value[0, 0]) for key, value in out.per_agent.items()},
+                "action_clipped": int(out.action_clipped[0, 0]), "packet_lost": bool(out.packet_lost[0, 0]),
+                **{key: bool(out.failures[key][0]) for key in failures}, **self.divergence_info(),
+                **{f"reward_{key}": float(value[0]) for key, value in out.parts.items()}}
+        self._render_human()
+        return copies.observations[0, 0].copy(), float(out.reward[0]), bool(out.terminated[0]), False, info
+
+
+def reported_failures(task: Task, failures: Mapping[str, np.ndarray]) -> Sequence[str]:
+    """The failures a single-robot task names in its infos: ``task.reported_failures`` where
+    it has one, else every one (a failure left out still ends the episode; its figure is
+    among the per-agent infos)."""
+    names = getattr(task, "reported_failures", None)
+    return list(failures) if names is None else names
+
+
+def check_autoreset_mode(field: str, value: Any) -> AutoresetMode:
+    if isinstance(value, AutoresetMode):
+        return value
+    for mode in AutoresetMode:
+        if value in (mode.value, mode.name, mode.name.lower()):
+            return mode
+    raise ConfigError(field, f"unknown autoreset mode {value!r}; allowed: "
+                             f"{', '.join(repr(m.value) for m in AutoresetMode)} (or AutoresetMode members)")
+
+
+def gym_vector_arguments(single: Sequence[Argument], env_id: str, max_episode_steps: int) -> list[Argument]:
+    """The keywords of a `TaskGymVectorEnv`: the single env's (same checks, same defaults;
+    ``render_mode`` None only), then ``num_envs``, ``max_episode_steps`` (None: the
+    registered ``max_episode_steps``), ``autoreset_mode`` and ``threads``."""
+
+    def check_render_mode(field: str, value: Any) -> None:
+        if value is not None:
+            raise ConfigError(field, f"the vector env does not render (got {value!r}); render a single "
+                                     f"gymnasium.make('{env_id}') instead")
+        return None
+
+    def check_max_episode_steps(field: str, value: Any) -> int:
+        # gymnasium.make treats None as "the registered limit"; so does the vector env.
+        return max_episode_steps if value is None else integer_in(1, 10 ** 9)(field, value)
+
+    return [
+        *[Argument(a.name, a.default, a.doc + " (None only: the vector env does not render)",
+                   check_render_mode) if a.name == "render_mode" else a for a in single],
+        Argument("num_envs", 1, "B, the number of copies (≥ 1)", integer_in(1, 1_000_000)),
+        Argument("max_episode_steps", max_episode_steps, "truncation after this many steps of an episode "
+                 f"(make_vec passes the registered {max_episode_steps}); None: {max_episode_steps}",
+                 check_max_episode_steps),
+        Argument("autoreset_mode", AutoresetMode.NEXT_STEP.value, "'NextStep' (default), 'SameStep' or "
+                 "'Disabled' (gymnasium.vector.AutoresetMode)", check_autoreset_mode),
+        Argument("threads", 1, "worker threads of the physics batch (used by batches that have them)",
+                 integer_in(1, 1024)),
+    ]
+
+
+def _put(infos: dict, key: str, values: Any, mask: np.ndarray) -> None:
+    """``infos[key]`` and its mask ``infos["_" + key]`` as `SyncVectorEnv` would build them
+    from the single envs' infos (entries outside ``mask`` are 0, False or None); nothing
+    when no copy has the key."""
+    if not mask.any():
+        return
+    values = np.asarray(values)
+    if values.dtype == object:
+        array = np.full(len(mask), None, dtype=object)
+        array[mask] = values[mask]
+    else:
+        array = np.where(mask, values, np.zeros((), values.dtype))
+    infos[key], infos[f"_{key}"] = array, mask.copy()
+
+
+class TaskGymVectorEnv(VectorEnv):
+    """A single-robot task's Gymnasium vector env: `TaskCopies` at B, observations [B, size],
+    Gymnasium's autoreset modes (``NextStep``, ``SameStep``, ``Disabled``) and info masks,
+    truncation after ``max_episode_steps``. A subclass sets ``SINGLE`` (the task's
+    `TaskGymEnv` class) and ``ARGUMENTS`` (`gym_vector_arguments` of the single env's)."""
+
+    metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    SINGLE: type[TaskGymEnv] = TaskGymEnv
+    ARGUMENTS: Sequence[Argument] = ()
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any):
+        single = self.SINGLE
+        self.name = name = single.NAME
+        p = parse_arguments(self.ARGUMENTS, {"num_envs": num_envs, **kwargs}, name)
+        self.task = task = single.build_task(p, kwargs)
+        self.params = p = dict(task.params)
+        self.num_envs = n = p["num_envs"]
+        self.max_episode_steps = p["max_episode_steps"]
+        self.autoreset_mode = p["autoreset_mode"]
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = None
+        self.robot, self.limits, self.sampler = task.robot, task.limits, task.sampler
+        self.observation_layout = task.observation_layout
+        self.single_observation_space = task.observation_layout.space()
+        self.single_action_space = agent_action_space()
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.batch = make_batch(task, n, p["threads"])
+        # one generator per copy, from entropy as gymnasium.Env.np_random until seeded
+        self.copies = TaskCopies(task, self.batch, [seeding.np_random()[0] for _ in range(n)])
+        self._done = np.zeros(n, dtype=bool)  # ended last step: reset at the next (NextStep)
+        self._started = False
+
+    np_randoms = property(lambda self: self.copies.rngs, doc="the copies' generators")
+    episodes = property(lambda self: self.copies.episodes, doc="the copies' EpisodeConditions")
+    steps = property(lambda self: self.copies.steps, doc="[B] steps of each copy's episode")
+    t = property(lambda self: self.copies.t, doc="[B] time of each copy's episode [s]")
+    channel = property(lambda self: self.copies.channel, doc="the copies' command channel")
+
+    # --- reset -------------------------------------------------------------------------
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
+        n, name = self.num_envs, self.name
+        seeds: list[int | None]
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + b for b in range(n)]
+        else:
+            seeds = list(cast(Sequence[int | None], seed))
+            if len(seeds) != n:
+                raise ValueError(f"{name}: seeds passed as a list must number num_envs={n}, got {len(seeds)}")
+        mask = np.ones(n, dtype=bool)
+        if options is not None and "reset_mask" in options:
+            mask = options["reset_mask"]
+            if not (isinstance(mask, np.ndarray) and mask.shape == (n,) and mask.dtype == np.bool_):
+                raise ValueError(f"{name}: options['reset_mask'] must be a bool array of shape ({n},), "
+                                 f"got {mask!r}")
+            if not mask.any():
+                raise ValueError(f"{name}: options['reset_mask'] resets no copy")
+        elif not self._started:
+            self._started = True
+        if not self._started:
+            raise RuntimeError(f"{name}: reset with a reset_mask before a full reset(); call reset() first")
+        ids = np.flatnonzero(mask)
+        for b in ids:
+            if seeds[b] is not None:
+                self.copies.rngs[b], _ = seeding.np_random(seeds[b])
+        self.copies.start(ids)
+        self._done[ids] = False
+        observations = self.copies.observations[:, 0].copy()
+        infos: dict[str, Any] = {}
+        self._reset_infos(infos, mask)
+        return observations, infos
+
+    def _reset_infos(self, infos: dict, mask: np.ndarray) -> None:
+        conditions = np.full(self.num_envs, None, dtype=object)
+        for b in np.flatnonzero(mask):
+            conditions[b] = self.copies.episodes[b]
+        _put(infos, "t", self.copies.t, mask)
+        _put(infos, "conditions", conditions, mask)
+
+    # --- step --------------------------------------------------------------------------
+    def step(self, actions):
+        n, name, copies = self.num_envs, self.name, self.copies
+        if not self._started:
+            raise RuntimeError(f"{name}: step() before reset(); call reset() first")
+        actions = np.asarray(actions)
+        if actions.dtype.kind not in "iuf":
+            raise ValueError(f"{name}: actions must be real numbers (int or float), "
+                             f"got {actions.dtype} values")
+        if actions.shape != (n, 2):
+            raise ValueError(f"{name}: actions must have shape (num_envs, 2) = ({n}, 2), got {actions.shape}")
+        actions = actions.astype(float)
+        if not np.isfinite(actions).all():
+            bad = np.flatnonzero(~np.isfinite(actions).all(axis=1)).tolist()
+            check_finite(actions[bad], f"{name}: copies {bad}")  # raises, naming the copies
+        if self.autoreset_mode == AutoresetMode.DISABLED and self._done.any():
+            raise RuntimeError(f"{name}: copies {np.flatnonzero(self._done).tolist()} ended; reset them "
+                               "(reset(options={'reset_mask': ...})) before stepping "
+                               "(autoreset_mode Disabled)")
+        resetting = self._done.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        stepping = ~resetting
+        if resetting.any():  # NextStep: these copies' actions are ignored
+            copies.start(np.flatnonzero(resetting))
+
+        out = copies.step(actions[:, None, :], active=stepping)
+        errors = out.diverged
+        diverged = np.array([e is not None for e in errors]) & stepping
+        observations = copies.observations[:, 0].copy()  # a diverged copy keeps its last good one
+        rewards = np.where(stepping, out.reward, 0.0)
+        terminated = out.terminated
+        truncated = stepping & (copies.steps >= self.max_episode_steps)  # the TimeLimit's rule
+
+        reasons = np.full(n, None, dtype=object)
+        steps_at, times_at = np.zeros(n, dtype=np.int64), np.zeros(n)
+        for b in np.flatnonzero(diverged):
+            error = errors[b]
+            assert error is not None
+            reasons[b], steps_at[b], times_at[b] = error.reason, error.step, error.time
+        failures = reported_failures(self.task, out.failures)
+        step_info = {"t": copies.t, **{key: value[:, 0] for key, value in out.per_agent.items()},
+                     "action_clipped": out.action_clipped[:, 0], "packet_lost": out.packet_lost[:, 0],
+                     **{key: out.failures[key] for key in failures}, "diverged": reasons,
+                     **{f"reward_{key}": value for key, value in out.parts.items()}}
+
+        infos: dict[str, Any] = {}
+        done = terminated | truncated
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            final_obs = np.full(n, None, dtype=object)
+            for b in np.flatnonzero(done):
+                final_obs[b] = observations[b].copy()
+            final_info: dict[str, Any] = {}
+            self._step_infos(final_info, step_info, done, diverged, steps_at, times_at)
+            _put(infos, "final_obs", final_obs, done)
+            infos["final_info"], infos["_final_info"] = final_info, done.copy()
+            copies.start(np.flatnonzero(done))
+            observations[done] = copies.observations[done, 0]
+            reported = stepping & ~done  # the others report their reset instead
+            self._step_infos(infos, {**step_info, "t": copies.t}, reported, diverged, steps_at, times_at)
+            self._reset_infos(infos, done)
+            infos["t"], infos["_t"] = copies.t.copy(), np.ones(n, dtype=bool)
+        else:
+            self._step_infos(infos, step_info, stepping, diverged, steps_at, times_at)
+            self._reset_infos(infos, resetting)
+            if resetting.any():
+                infos["t"], infos["_t"] = copies.t.copy(), np.ones(n, dtype=bool)
+            self._done = done
+        return observations, rewards, terminated, truncated, infos
+
+    @staticmethod
+    def _step_infos(infos, step_info, mask, diverged, steps_at, times_at) -> None:
+        for key, values in step_info.items():
+            _put(infos, key, values, mask)
+        _put(infos, "diverged_step", steps_at, diverged & mask)
+        _put(infos, "diverged_time", times_at, diverged & mask)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.batch.close()

@@ -232,6 +232,7 @@ class FollowEnv(TaskParallelEnv):
     NAME = NAME
     ARGUMENTS = ARGUMENTS
     TASK = FollowTask
+    task: FollowTask
 
     @classmethod
     def configure(cls, kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -356,7 +357,7 @@ class FollowVectorEnv(TaskVectorEnv):
     rewards [B, N] (the copy's team reward for each follower), terminations [B, N] (robots
     touching, a robot flipped, physics diverged) and truncations [B, N] (``max_cycles``).
 
-    **Auto-reset, same step**, as `formation_mj.envs.transport_vector.TransportVectorEnv`: a
+    **Auto-reset, same step**, as `formation_mj.envs.transport_v0.TransportVectorEnv`: a
     copy whose episode ended is reset inside ``step``; ``infos["final_observation"]``
     [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True.
 
@@ -377,6 +378,7 @@ class FollowVectorEnv(TaskVectorEnv):
     """
 
     SINGLE = FollowEnv
+    task: FollowTask
 
 
 def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any) -> FollowVectorEnv:
