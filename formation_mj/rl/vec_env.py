@@ -430,7 +430,7 @@ def make_parallel_vec_env(env_fn: Callable[[], Any], n_copies: int, n_workers: i
 
 class BatchedVecEnv(VecEnv):
     """A stable-baselines3 ``VecEnv`` over a batched multi-agent env
-    (`formation_mj.envs.transport_vector.TransportVectorEnv`): one slot per robot of every
+    (`formation_mj.envs.transport_v0.TransportVectorEnv`): one slot per robot of every
     copy, ``num_envs = B × N``, one policy for all robots (parameter sharing), the copies'
     physics stepped together in C threads.
 
