@@ -50,6 +50,11 @@ CARDS: dict[str, dict] = {
                   "\"formation_mj/Follow-v0\")",
         "kwargs": {"controller": "s001_lpsi"},
         "controller": "s001_lpsi",
+        "vector": "`follow_v0.vector_env(num_envs=32, threads=2, controller=\"s001_lpsi\")` steps B "
+                  "copies together (every family, the camera included): arrays shaped `[B, N, …]`, "
+                  "auto-reset in the same step; copy b of `reset(seed=s)` is `parallel_env(...)` reset "
+                  "with seed s + b, bit for bit (`tests/test_follow_vector.py`). `formation-mj train "
+                  "follow` trains on it.",
         "doc": "formation_mj.envs.follow_v0:FollowEnv",
     },
     "follow_v0_ll": {
