@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import load_benchmark
 
 pytest.importorskip("stable_baselines3")
