@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The README's comparison tables, made from comparison folders (nothing typed by hand).
+"""The comparison tables of docs/results/compare.md, made from comparison folders (nothing typed by hand).
 
     python baselines/compare_tables.py grid runs/compare_transport          # the default grid
     python baselines/compare_tables.py held-out --task transport \\

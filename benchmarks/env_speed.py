@@ -48,8 +48,8 @@ and, before (b), how many CPUs other processes leave idle.
 ``--what-if`` adds rows for proposals, not the shipped configuration: ``sparse`` forces the
 constraint Jacobian sparse on the instance (``sim.model.opt.jacobian = mjJAC_SPARSE``;
 MuJoCo's ``auto`` picks dense below 60 dofs and 5 Burgers + box have 46; same physics to
-round-off), ``sparse+10ms`` adds ``conditions={"physics_timestep": 0.01}`` (the README's
-speed-vs-fidelity table finds 10 ms as accurate as 5 ms on its probes).
+round-off), ``sparse+10ms`` adds ``conditions={"physics_timestep": 0.01}`` (the
+speed-vs-fidelity table of docs/physics.md finds 10 ms as accurate as 5 ms on its probes).
 
 Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/env_speed.py`` (``--quick`` for less;
 about 30 s and 2 minutes on 2 cores, with ``--what-if``).

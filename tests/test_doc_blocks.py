@@ -5,7 +5,7 @@ A fenced block is an example by its language: ``python`` blocks execute, ``toml`
 `formation-mj` commands parse with the CLI's own parser and the quick ones run
 (`QUICK_COMMANDS`; the long ones — a full comparison, a training — are run by the tests of
 each command at small size). ``text`` blocks are output and equations, not code. Pages:
-README.md, docs/**/*.md written by hand (docs/generated/ is made by docs/gen/ from the code)
+README.md, CONTRIBUTING.md, docs/**/*.md written by hand (docs/generated/ is made by docs/gen/ from the code)
 and the hand-written parts of the paper pages (docs/gen/papers/*.md)."""
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import re
 import shlex
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -22,19 +23,20 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 # docs/extending.md is one program in five blocks that registers a robot and a controller:
 # tests/test_extending.py runs it in order, in one namespace, and puts the registries back
-PAGES = sorted([REPO / "README.md",
+PAGES = sorted([REPO / "README.md", REPO / "CONTRIBUTING.md",
                 *(p for p in (REPO / "docs").rglob("*.md")
                   if "generated" not in p.parts and p.name != "extending.md"),
                 *(REPO / "docs" / "gen" / "papers").glob("*.md")])
-FENCE = re.compile(r"^```(\w+)[^\n]*\n(.*?)^```", flags=re.S | re.M)
+# a fence at the start of a line, or indented inside a list item (its body dedented)
+FENCE = re.compile(r"^( *)```(\w+)[^\n]*\n(.*?)^\1```", flags=re.S | re.M)
 # the sh commands run for real here (seconds each); every other one is parsed
 QUICK_COMMANDS = ("formation-mj check ",)
 
 
 def blocks(language: str, page: Path | None = None) -> list[tuple[Path, str]]:
-    return [(p, m.group(2)) for p in ([page] if page else PAGES)
-            for m in FENCE.finditer(p.read_text()) if m.group(1) == language
-            and "--8<--" not in m.group(2)]  # (included files: the examples, run by test_examples)
+    return [(p, textwrap.dedent(m.group(3))) for p in ([page] if page else PAGES)
+            for m in FENCE.finditer(p.read_text()) if m.group(2) == language
+            and "--8<--" not in m.group(3)]  # (included files: the examples, run by test_examples)
 
 
 def _block(marker: str) -> str:

@@ -18,7 +18,7 @@ from formation_mj.errors import ConfigError
 from formation_mj.rl import policies
 from formation_mj.rl.evaluation import evaluate
 
-SETUPS = list(follow_v0.CONTROLLER_SETUPS)
+SETUPS = list(follow_v0.controller_setups())
 KEEPING = [name for name in SETUPS if name != "s004_fov"]  # s004's Study C fails by design
 
 

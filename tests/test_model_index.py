@@ -148,3 +148,21 @@ def test_the_batch_reads_no_private_attribute_of_another_object():
                and not (node.attr.startswith("__") and node.attr.endswith("__"))
                and not (isinstance(node.value, ast.Name) and node.value.id == "self")]
     assert foreign == []
+
+
+def test_the_records_stay_read_only_in_pickled_and_deep_copies():
+    """An env pickled or deep-copied mid-episode keeps its index and constants read-only
+    (unpickling alone would restore the arrays writeable)."""
+    import copy
+    import pickle
+
+    from formation_mj.envs import transport_v0
+
+    env = transport_v0.parallel_env()
+    env.reset(seed=0)
+    for twin in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+        sim = twin.sim
+        for array in (sim.index.pos, sim.index.wheel_dof, sim.robot_constants.wheel_limit,
+                      sim.motor_constants.battery):
+            assert not array.flags.writeable
+        np.testing.assert_array_equal(sim.index.pos, env.sim.index.pos)

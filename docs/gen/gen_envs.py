@@ -197,10 +197,10 @@ def generate() -> list:
             if "kwargs" in card:
                 from formation_mj.envs import follow_v0
 
-                setup = follow_v0.CONTROLLER_SETUPS.get(card["controller"], {})
+                setup = follow_v0.controller_setups().get(card["controller"], {})
                 shown = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in setup.items()}
                 page += [f"`controller=\"{card['controller']}\"` sets the task up in that controller's "
-                         f"terms (`follow_v0.CONTROLLER_SETUPS`): `{shown}`. "
+                         f"terms (`follow_v0.controller_setups()`): `{shown}`. "
                          f"`policies.make(\"{card['controller']}\", env)` acts in it.", ""]
                 page += _layout(env)
             if "vector" in card:

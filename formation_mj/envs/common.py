@@ -336,7 +336,7 @@ RENDER_MODES = ["rgb_array", "human"] if has_display() else ["rgb_array"]
 
 # --- episodes --------------------------------------------------------------------------------
 # The environments' physics under their presets: 10 ms MuJoCo steps where scenario runs keep
-# 5 ms. README "Physics settings": at 10 ms straight-line speed, slip ratio and box drift stay
+# 5 ms. docs/physics.md ("Physics settings"): at 10 ms straight-line speed, slip ratio and box drift stay
 # within 0.2 % of the 1 ms reference at about half the cost of 5 ms, and the monitor's sweep
 # (benchmarks/conditions_sweep.py) allows steps up to 10 ms. conditions={"physics_timestep":
 # 0.005} gives the scenario runs' step; an env built from a scenario file keeps the file's.

@@ -7,7 +7,8 @@ core that runs it — per-copy generators and episode conditions, the command ch
 clipping, the physics step with divergence caught per copy, energy and action-rate costs,
 the clocks. The PettingZoo env of a task (`TaskParallelEnv`) is the core at B = 1, its
 vector env (`TaskVectorEnv`) the core at B, so copy b of the vector env is the single env
-under seed s + b bit for bit by construction. A new task is one file: the keywords, the
+under seed s + b bit for bit by construction (by test where a task runs its kinematic copies
+as one numpy batch, ``kinematic_batch``: tests/test_conformance.py). A new task is one file: the keywords, the
 layouts, a `Task` class and its entry points (docs/tasks.md; the example is
 `formation_mj.envs.escort_v0`).
 
@@ -158,13 +159,13 @@ def make_batch(task: Task, num_envs: int, threads: int) -> BatchedSimulator:
     sensors, contacts and rays of each copy): the kinematic copies of a task with
     ``kinematic_batch`` as one `BatchedKinematicSimulator`, MuJoCo copies in C threads where
     the wheel-speed loop allows it, else one copy after the other."""
-    sims = [task.build_simulator() for _ in range(num_envs)]
     if getattr(task, "kinematic_batch", False) and task.params["backend"] == "kinematic":
         from formation_mj.physics.batched_kinematic import BatchedKinematicSimulator
 
-        first = sims[0]
+        first = task.build_simulator()  # one world gives the batch its placements and step
         return BatchedKinematicSimulator(first.placements, first.control_dt, num_envs,
                                          conditions=first.conditions)
+    sims = [task.build_simulator() for _ in range(num_envs)]
     if num_envs > 1 and all(getattr(sim, "single_call", False) for sim in sims):
         from formation_mj.physics.batched_mujoco import ThreadedMujocoBatch
 

@@ -116,14 +116,15 @@ class EscortTask:
         poses, velocities = copies.batch.robot_poses(), copies.batch.body_velocities()
         self.poses[good], self.velocities[good] = poses[good], velocities[good]
 
-    def places(self) -> np.ndarray:
-        """[B, 2] the escort's desired place: ``distance`` to the escorted robot's left."""
-        lead, d = self.poses[:, 0], self.params["distance"]
+    def places(self, copies: slice = slice(None)) -> np.ndarray:
+        """[k, 2] the escort's desired place in ``copies`` (default all B): ``distance`` to the
+        escorted robot's left."""
+        lead, d = self.poses[copies, 0], self.params["distance"]
         return lead[:, :2] + d * np.stack([-np.sin(lead[:, 2]), np.cos(lead[:, 2])], axis=-1)
 
     def observe(self, copies, b: int) -> np.ndarray:
         me, theta = self.poses[b, 1], self.poses[b, 1, 2]
-        error = self.places()[b] - me[:2]
+        error = self.places(slice(b, b + 1))[0] - me[:2]  # copy b's alone: observe is per copy
         obs = np.empty((1, OBSERVATION.size))
         obs[0, OBSERVATION.slice("place_error")] = (math.cos(theta) * error[0] + math.sin(theta) * error[1],
                                                     -math.sin(theta) * error[0] + math.cos(theta) * error[1])

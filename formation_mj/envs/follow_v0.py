@@ -8,7 +8,7 @@ controller family (`formation_mj.control.follow_formations`): by default seed 00
 (§4.2, (4.12)-(4.13)), follower i keeping the distance l_i [m] and the bearing ψ_i [rad] from
 its predecessor (follower i−1, the leader for follower 0) in the predecessor's frame; or
 seed 001's l–l, seed 002's (d, φ) or seed 003's global offsets. ``controller=NAME`` sets the
-whole task up in one controller's terms (`CONTROLLER_SETUPS`: its family, formation
+whole task up in one controller's terms (`controller_setups()`: its family, formation
 parameters, robots, leader and control step).
 
 Module functions follow PettingZoo's conventions: `parallel_env` (native), `env` (AEC,
@@ -57,9 +57,9 @@ from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import Obstacle
 from formation_mj.validation import check_choice, check_number
 
-__all__ = ["ARGUMENTS", "CONTROLLER_SETUPS", "NAME", "REWARD_TERMS", "FollowEnv", "FollowVectorEnv", "env",
+__all__ = ["ARGUMENTS", "NAME", "REWARD_TERMS", "FollowEnv", "FollowVectorEnv", "env",
            "observation_layout", "parallel_env", "raw_env", "vector_env",
-           "state_layout", "controller_setup", "study_c_data", "study_c_setup"]
+           "state_layout", "controller_setup", "controller_setups", "study_c_data", "study_c_setup"]
 
 
 def _leader_table(field: str, value: Any) -> Any:
@@ -101,11 +101,12 @@ def _robot_indices(field: str, value: Any) -> tuple[int, ...] | None:
 
 _BELOW_HALF_PI = math.pi / 2 - 1e-9
 
-# controller name -> the keywords that set follow_v0 up in that controller's own terms (each
-# controller's `FollowSetup.keywords`; for one read from a scenario file, that file's name)
-CONTROLLER_SETUPS: dict[str, dict[str, Any]] = {
-    name: {"source": setup.source} if setup.source else setup.keywords()
-    for name, setup in follow_setups().items()}
+def controller_setups() -> dict[str, dict[str, Any]]:
+    """Controller name -> the keywords that set follow_v0 up in that controller's own terms:
+    every registered controller's `FollowSetup.keywords` (for one read from a scenario file,
+    that file's name), as the registry holds them now."""
+    return {name: {"source": setup.source} if setup.source else setup.keywords()
+            for name, setup in follow_setups().items()}
 
 
 def _obstacle_list(field: str, value: Any) -> tuple:
@@ -142,7 +143,7 @@ def _controller_setup(field: str, value: Any) -> str | None:
 
 ARGUMENTS = [
     Argument("controller", None, "set the task up in a leader–follower controller's own terms: "
-             "one of CONTROLLER_SETUPS (its family, formation, robots, leader, control step); "
+             "one of controller_setups() (its family, formation, robots, leader, control step); "
              "the other keywords override its settings", _controller_setup),
     Argument("n_followers", 3, "number of followers N (agents follower_0 … follower_{N-1}; "
              "robots 1 … N, robot 0 is the leader)", integer_in(1, 8)),
@@ -300,12 +301,12 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
       (the followed robot seen at d, φ in the follower's own frame).
     - ``offset`` (seed 003 (5)): p_j − (d_x, d_y), ``d_x``, ``d_y`` in the global frame.
 
-    ``controller=NAME`` sets the task up in that controller's terms, `CONTROLLER_SETUPS`
-    (the other keywords override it):
+    ``controller=NAME`` sets the task up in that controller's terms, `controller_setups`
+    (the other keywords override it; the controllers registered when the module was loaded):
 
 {table(["controller", "setup"],
        [(name, ", ".join(f"{k}={_short(v)}" for k, v in setup.items()))
-        for name, setup in CONTROLLER_SETUPS.items()])}
+        for name, setup in controller_setups().items()])}
 
     **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
     limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,

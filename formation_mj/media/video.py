@@ -11,7 +11,7 @@
 The encoding is x264 at `X264_PRESET`/`X264_CRF` in ``yuv420p`` (what every player plays),
 **pipelined** (`PIPELINED`): ffmpeg is a process of its own that encodes frame k while the
 caller simulates and renders frame k+1, and a writer thread hands it the frames through a
-bounded queue, so the pipe copy overlaps the next frame too (README "Videos" and
+bounded queue, so the pipe copy overlaps the next frame too (docs/rendering.md and
 ``benchmarks/video_speed.py`` give what each choice costs). Rendering stays on the caller's
 thread: it owns the GL context.
 """

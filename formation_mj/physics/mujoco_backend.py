@@ -51,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -195,8 +196,30 @@ NO_COLLISIONS = Collisions((), ())
 TOUCH_MARGIN = 1e-3  # [m]
 
 
+def _rebuilt(cls: type, values: dict[str, Any]) -> Any:
+    """``cls(**values)``: how `ReadOnlyArrays` records come back from pickle and deepcopy."""
+    return cls(**values)
+
+
+class ReadOnlyArrays:
+    """A frozen dataclass record whose array fields are read-only, also in its copies: pickle
+    and ``copy.deepcopy`` rebuild it through ``__init__`` (`_rebuilt`), so that its
+    ``__post_init__`` marks the copies' arrays read-only too (unpickling would otherwise
+    restore them writeable)."""
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):  # type: ignore[arg-type]  # a dataclass's mixin
+            value = getattr(self, field.name)
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+
+    def __reduce__(self):
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return _rebuilt, (type(self), values)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class ModelIndex:
+class ModelIndex(ReadOnlyArrays):
     """Where robot i's state and inputs live in the MjModel/MjData arrays of a compiled
     scene: index arrays over the robots in order, wheels ``[..., 2]`` left then right. Built
     once per model by `MujocoSimulator` (``sim.index``); every copy of the same robots,
@@ -244,12 +267,6 @@ class ModelIndex:
     payload_qpos: int | None
     payload_dof: int | None
 
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, np.ndarray):
-                value.setflags(write=False)
-
     @classmethod
     def of(cls, model: mujoco.MjModel, n_robots: int) -> ModelIndex:
         """The index of ``model``, a scene of `formation_mj.physics.scene.build_scene` with
@@ -286,7 +303,7 @@ class ModelIndex:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class RobotConstants:
+class RobotConstants(ReadOnlyArrays):
     """Per-robot constants of a control step that the robot types fix (``sim.robots``), as
     `MujocoSimulator` uses them (``sim.robot_constants``; equal in every copy of the same
     robots). Arrays over the robots in order, read-only.
@@ -307,13 +324,9 @@ class RobotConstants:
     touch_reach: np.ndarray
     touch_height: np.ndarray
 
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            getattr(self, field.name).setflags(write=False)
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class MotorConstants:
+class MotorConstants(ReadOnlyArrays):
     """The motor and speed-loop constants of every wheel [N, 2] under the current conditions
     (``sim.motor_constants``). `MujocoSimulator.apply_conditions` replaces the record (a new
     object, never changed in place), so read it after the conditions are set; arrays are
@@ -335,10 +348,6 @@ class MotorConstants:
     r_over_k: np.ndarray
     k_over_r: np.ndarray
     battery: np.ndarray
-
-    def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            getattr(self, field.name).setflags(write=False)
 
     def ramp_gains(self) -> tuple[np.ndarray, ...]:
         """(kp_t, kd_t, motor_k, r_over_k, k_over_r, battery): `ramp_start`'s gains, in its

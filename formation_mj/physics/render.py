@@ -6,7 +6,7 @@ A kinematic run is drawn in the same MuJoCo scene, its robots posed from the run
 
 `FrameRenderer` renders frames with the settings that are fastest and still look right
 through a software rasterizer (`OFFSAMPLES`: no multisampling; shadows and reflections off;
-README "Videos" gives the measurements). The camera follows the formation, or is a
+docs/rendering.md gives the measurements). The camera follows the formation, or is a
 `CameraView` fixed on the world (`overview_view` frames a set of world points steeply from
 above, as the side-by-side videos want); the payload box can be drawn semi-transparent
 (``payload_alpha``: in the rendered scene only, the model is untouched). **Decorations**

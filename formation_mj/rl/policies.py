@@ -61,7 +61,8 @@ For ``s000_saturated_tracking`` on a TurtleBot3 Burger the defaults are those of
 (0.12 + 1.25·0.08)/0.033 = 6.67 rad/s ≤ 0.22/0.033. For another robot type they are
 derived by `s000_default_gains` (the same rule, which gives the Burger's values to 3 digits
 and Table 1's v_max, ω_max for ``s000_small``). Any of them can be overridden by keywords of
-`make`; a controller without a rule here needs its parameters given.
+`make`; a controller without default gains (its `TransportSetup.default_gains`) needs its
+parameters given.
 """
 
 from __future__ import annotations
@@ -365,8 +366,8 @@ class FollowControllerPolicy(Policy):
         return Observation(task.time(infos), poses, velocities, extras)
 
     def _own_views(self, observations, infos) -> Observation:
-        """Each follower's view from its own observation, in its own frame (the laws of
-        `OBSERVATION_LAWS` are invariant to the frame): its pose (0, 0, 0), its measured
+        """Each follower's view from its own observation, in its own frame (the laws whose
+        `FollowSetup.on_observations` is set are invariant to the frame): its pose (0, 0, 0), its measured
         (v, ω), and in ``extras["received"]`` its predecessor at (r cos β, r sin β) with
         heading Δθ and the (v, ω) the predecessor broadcast. Rows nobody reads stay 0."""
         task = self.task

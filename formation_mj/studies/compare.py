@@ -722,6 +722,10 @@ class Comparison:
     def physics_timestep(self) -> float:
         return self._facts()["physics_timestep"]
 
+    def horizon(self) -> int:
+        """Control steps of every episode (``--max-steps``, else the env's own limit)."""
+        return int(self._facts()["horizon"])
+
     def horizon_text(self) -> str:
         f = self._facts()
         return f"{f['horizon']} steps of {f['control_dt']:g} s ({f['horizon'] * f['control_dt']:g} s)"

@@ -177,7 +177,7 @@ def tune(controller: str, task: str, *, out: str | Path, trials: int = 40, episo
     best_params = {name: float(best[name]) for name in space}
     comparison.policies = [PolicyRef(base_ref.label, "controller", controller, params=best_params)]
     full, guarantee = comparison.controller_facts(comparison.policies[0])
-    steps = comparison._facts()["horizon"]
+    steps = comparison.horizon()
     record = {
         "command": command, "controller": controller, "task": task, "trials": trials,
         "episodes_per_trial": episodes * len(grid.cells()),
