@@ -105,3 +105,47 @@ class DivergesAt(KinematicSimulator):
             self._x = self._x * np.nan  # the state is garbage now...
             raise SimulationDiverged(self.at, self.at * self.control_dt, "NaN in qacc (test)")
         super().step(command, mode)
+
+
+def assert_vector_copies_equal_singles(module, kwargs, copy_info, agent_info, n_envs=3, steps=30,
+                                       seed=7, threads=1) -> int:
+    """Copy b of ``module.vector_env`` against ``module.parallel_env`` reset with seed + b,
+    action for action, through auto-resets (the single env reset without a seed when its
+    episode ends): observations, rewards, flags, the infos ``copy_info`` (one value a copy)
+    and ``agent_info`` (one an agent), ``diverged`` and every copy's ``state()``. Returns how
+    many episodes ended."""
+    def rows(d, agents):
+        return np.stack([d[a] for a in agents])
+
+    venv = module.vector_env(num_envs=n_envs, threads=threads, **kwargs)
+    singles = [module.parallel_env(**kwargs) for _ in range(n_envs)]
+    obs, _ = venv.reset(seed=seed)
+    agents = singles[0].possible_agents
+    first = agents[0]
+    for b, single in enumerate(singles):
+        assert np.array_equal(obs[b], rows(single.reset(seed=seed + b)[0], agents))
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(steps):
+        actions = rng.uniform(-1.2, 1.2, (n_envs, len(agents), 2))
+        obs, rewards, terms, truncs, info = venv.step(actions)
+        for b, single in enumerate(singles):
+            o, r, te, tr, inf = single.step({a: actions[b, i] for i, a in enumerate(agents)})
+            done = te[first] or tr[first]
+            assert bool(info["_final_observation"][b]) == done
+            last = info["final_observation"][b] if done else obs[b]
+            assert np.array_equal(last, rows(o, agents))
+            assert np.array_equal(rewards[b], rows(r, agents))
+            assert (np.array_equal(terms[b], rows(te, agents))
+                    and np.array_equal(truncs[b], rows(tr, agents)))
+            for key in copy_info:
+                assert info[key][b] == inf[first][key], key
+            for key in agent_info:
+                assert np.array_equal(info[key][b], [inf[a][key] for a in agents]), key
+            assert info["diverged"][b] == inf[first]["diverged"]
+            if done:
+                ends += 1
+                assert np.array_equal(obs[b], rows(single.reset()[0], agents))
+            assert np.array_equal(venv.state()[b], single.state())
+    venv.close()
+    return ends

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import assert_vector_copies_equal_singles
 
 from formation_mj.envs import follow_v0
 from formation_mj.errors import ConfigError
@@ -17,47 +18,12 @@ INFO_SCALARS = ("t", "collision", "flipped", "reward_alive", "reward_formation",
                 "reward_diverged")
 CAMERA = {"rho_min": 0.1, "rho_max": 2.0, "alpha_min": -1.0, "alpha_max": 1.0, "obstacle_range": 1.0,
           "noise_rho": 0.01, "dropout": 0.2}
-
-
-def _rows(d, agents):
-    return np.stack([d[a] for a in agents])
+AGENT_INFO = ("place_error", "range_error", "action_clipped", "packet_lost")
 
 
 def assert_copies_equal_singles(kwargs, n_envs=3, steps=24, seed=7, threads=1):
-    """Copy b of the vector env against parallel_env(seed + b), action for action, through
-    auto-resets (the single env reset without a seed when its episode ends)."""
-    venv = follow_v0.vector_env(num_envs=n_envs, threads=threads, **kwargs)
-    singles = [follow_v0.parallel_env(**kwargs) for _ in range(n_envs)]
-    obs, _ = venv.reset(seed=seed)
-    agents = singles[0].possible_agents
-    for b, single in enumerate(singles):
-        assert np.array_equal(obs[b], _rows(single.reset(seed=seed + b)[0], agents))
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(steps):
-        actions = rng.uniform(-1.2, 1.2, (n_envs, len(agents), 2))
-        obs, rewards, terms, truncs, info = venv.step(actions)
-        for b, single in enumerate(singles):
-            o, r, te, tr, inf = single.step({a: actions[b, i] for i, a in enumerate(agents)})
-            first = agents[0]
-            done = te[first] or tr[first]
-            assert bool(info["_final_observation"][b]) == done
-            last = info["final_observation"][b] if done else obs[b]
-            assert np.array_equal(last, _rows(o, agents))
-            assert np.array_equal(rewards[b], _rows(r, agents))
-            assert (np.array_equal(terms[b], _rows(te, agents))
-                    and np.array_equal(truncs[b], _rows(tr, agents)))
-            for key in INFO_SCALARS:
-                assert info[key][b] == inf[first][key], key
-            for key in ("place_error", "range_error", "action_clipped", "packet_lost"):
-                assert np.array_equal(info[key][b], [inf[a][key] for a in agents]), key
-            assert info["diverged"][b] == inf[first]["diverged"]
-            if done:
-                ends += 1
-                assert np.array_equal(obs[b], _rows(single.reset()[0], agents))
-            assert np.array_equal(venv.state()[b], single.state())
-    venv.close()
-    return ends
+    return assert_vector_copies_equal_singles(follow_v0, kwargs, INFO_SCALARS, AGENT_INFO, n_envs, steps,
+                                              seed, threads)
 
 
 @pytest.mark.parametrize("family", ["lpsi", "dphi", "offset", "ll"])

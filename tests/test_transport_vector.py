@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import assert_vector_copies_equal_singles
 
 from formation_mj.envs import transport_v0
 from formation_mj.errors import ConfigError
@@ -17,46 +18,12 @@ RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0
 INFO_ARRAYS = ("t", "payload_dropped", "collision", "flipped", "reward_alive", "reward_formation",
                "reward_payload_slip", "reward_tilt", "reward_control", "reward_cap", "reward_collision",
                "reward_drop", "reward_diverged")
-
-
-def _rows(d, agents):
-    return np.stack([d[a] for a in agents])
+AGENT_INFO = ("place_error", "action_clipped", "packet_lost")
 
 
 def assert_copies_equal_singles(kwargs, n_envs=3, steps=30, seed=7, threads=1):
-    """Copy b of the vector env against parallel_env(seed + b), action for action, through
-    auto-resets (the single env reset without a seed when its episode ends)."""
-    venv = transport_v0.vector_env(num_envs=n_envs, threads=threads, **kwargs)
-    singles = [transport_v0.parallel_env(**kwargs) for _ in range(n_envs)]
-    obs, _ = venv.reset(seed=seed)
-    agents = singles[0].possible_agents
-    for b, single in enumerate(singles):
-        assert np.array_equal(obs[b], _rows(single.reset(seed=seed + b)[0], agents))
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(steps):
-        actions = rng.uniform(-1.2, 1.2, (n_envs, len(agents), 2))
-        obs, rewards, terms, truncs, info = venv.step(actions)
-        for b, single in enumerate(singles):
-            o, r, te, tr, inf = single.step({a: actions[b, i] for i, a in enumerate(agents)})
-            done = te["robot_0"] or tr["robot_0"]
-            assert bool(info["_final_observation"][b]) == done
-            last = info["final_observation"][b] if done else obs[b]
-            assert np.array_equal(last, _rows(o, agents))
-            assert np.array_equal(rewards[b], _rows(r, agents))
-            assert (np.array_equal(terms[b], _rows(te, agents))
-                    and np.array_equal(truncs[b], _rows(tr, agents)))
-            for key in INFO_ARRAYS:
-                assert info[key][b] == inf["robot_0"][key], key
-            for key in ("place_error", "action_clipped", "packet_lost"):
-                assert np.array_equal(info[key][b], [inf[a][key] for a in agents]), key
-            assert info["diverged"][b] == inf["robot_0"]["diverged"]
-            if done:
-                ends += 1
-                assert np.array_equal(obs[b], _rows(single.reset()[0], agents))
-        assert np.array_equal(venv.state()[0], singles[0].state())
-    venv.close()
-    return ends
+    return assert_vector_copies_equal_singles(transport_v0, kwargs, INFO_ARRAYS, AGENT_INFO, n_envs, steps,
+                                              seed, threads)
 
 
 @pytest.mark.slow
