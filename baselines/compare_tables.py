@@ -11,7 +11,7 @@ the second across, each entry every policy's mean with its marks against the ana
 rows (✓ better, ✗ worse beyond chance, Holm-adjusted; (✓) withheld: it fails more).
 
 ``held-out`` runs one comparison per held-out condition — payload 10 kg, castor friction
-0.5, sensor noise 0.02, action delay 3 steps, packet loss 0.5, 4 and 6 robots — each one
+0.5, sensor noise 0.02, command delay 0.3 s (3 steps), command loss 0.5, 4 and 6 robots — each one
 cell on top of nominal conditions, into ``OUT/<condition>/`` (resumable, like any
 comparison), and prints one table: a row per condition, per policy the RMS error [m] over
 completed episodes, the success rate, energy [J] and saturated fraction, with the marks.
@@ -33,8 +33,8 @@ HELD_OUT = {  # name -> (grid axes, env keywords)
     "payload 10 kg": ([("payload_mass", [10.0])], {}),
     "castor friction 0.5": ([("castor_friction", [0.5])], {}),
     "sensor noise 0.02": ([("sensor_noise", [0.02])], {}),
-    "action delay 3": ([("action_delay", [3])], {}),
-    "packet loss 0.5": ([("packet_loss", [0.5])], {}),
+    "command delay 0.3 s": ([("command_delay", [0.3])], {}),
+    "command loss 0.5": ([("command_loss", [0.5])], {}),
     "4 robots": ([("floor_friction", [1.0])], {"n_robots": 4}),
     "6 robots": ([("floor_friction", [1.0])], {"n_robots": 6}),
 }

@@ -26,8 +26,8 @@ per joule, ``w_action_rate`` = 0.05), on the envs' 10 ms physics:
 - ``ppo_transport_nominal``: transport_v0 (5 Burgers, mujoco) on nominal conditions;
 - ``ppo_transport_randomized``: the same with everything the comparison grid can vary drawn
   every episode: floor friction μ ∈ [0.05, 1], battery ∈ [35 %, 100 %], payload ∈ [1, 10] kg,
-  castor friction ∈ [0.02, 0.5], sensor noise ∈ [0, 0.05], action delay ∈ {0 … 3} steps and
-  packet loss ∈ [0, 0.5];
+  castor friction ∈ [0.02, 0.5], sensor noise ∈ [0, 0.05], command delay ∈ [0, 0.3] s (0 to 3
+  control steps) and command loss ∈ [0, 0.5];
 - ``ppo_follow_randomized``: follow_v0 (three Burgers following a leader Burger on a random
   smooth path in seed 001's l–ψ column, mujoco), μ and the battery drawn as for transport;
 - ``ppo_tracking``: Tracking-v0 (one Burger, mujoco), nominal;
@@ -59,7 +59,7 @@ from formation_mj.rl.training import convert_to_safe, latest_checkpoint, train_p
 PPO = {"n_steps": 64, "batch_size": 256}
 RANDOMIZE_TRANSPORT = {"floor_friction": [0.05, 1.0], "voltage_scale": [0.35, 1.0],
                        "payload_mass": [1.0, 10.0], "castor_friction": [0.02, 0.5],
-                       "sensor_noise": [0.0, 0.05], "action_delay": [0, 3], "packet_loss": [0.0, 0.5]}
+                       "sensor_noise": [0.0, 0.05], "command_delay": [0.0, 0.3], "command_loss": [0.0, 0.5]}
 POLICIES = {
     "ppo_transport_nominal": dict(env_name="transport", n_envs=16, threads=1, total_timesteps=3_000_000,
                                   env_kwargs={}, ppo_kwargs=PPO),

@@ -136,7 +136,7 @@ def configurations():
     yield ("transport vector x16 mujoco randomized", 3.0,
            lambda: ("vector16", lambda: transport_v0.vector_env(
                num_envs=16, randomize={"floor_friction": (0.05, 1.0), "voltage_scale": (0.35, 1.0),
-                                       "action_delay": (0, 3), "packet_loss": (0.0, 0.5)})))
+                                       "command_delay": (0.0, 0.3), "command_loss": (0.0, 0.5)})))
     yield ("Tracking-v0 vector x32 mujoco slippery", 2.0,
            lambda: ("vector32", lambda: gymnasium.make_vec("formation_mj/Tracking-v0", num_envs=32,
                                                            vectorization_mode="vector_entry_point",

@@ -260,7 +260,7 @@ def test_cli_compare_runs_and_resumes(tmp_path, capsys):
     (["--grid", "floor_frction=1.0,0.1"], "--grid floor_frction"),
     (["--grid", "floor_friction=1.0,abc"], "--grid floor_friction"),
     (["--grid", "floor_friction=1.0,-1"], "--grid floor_friction"),
-    (["--grid", "packet_loss=2"], "--grid packet_loss"),
+    (["--grid", "command_loss=2"], "--grid command_loss"),
     (["--grid", "floor_friction"], "--grid"),
     (["--grid", "randomize.payload_mass=1"], "--grid randomize.payload_mass"),
     (["--baseline", "nobody"], "--baseline"),

@@ -132,7 +132,7 @@ def test_every_toml_block_is_valid():
             scenario = scenario_from_dict(merged)
             checked += 1
             if "effects" in data:
-                assert scenario.effects.encoders is not None and scenario.conditions.wheel_stiction == 0.2
+                assert scenario.effects.odometry is not None and scenario.conditions.wheel_stiction == 0.2
     assert checked >= 2
 
 

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_mj.control.sensing import EncoderSpec, MessageChannel, Odometry
+from formation_mj.control.effects import EncoderSpec
+from formation_mj.control.sensing import MessageChannel, Odometry
 from formation_mj.errors import ConfigError
 from formation_mj.physics import make_simulator
 from formation_mj.physics.conditions import Conditions
@@ -100,8 +101,8 @@ def test_controller_rate_holds_the_output_between_samples():
 
 
 def test_encoders_make_the_controller_see_odometry_and_missing_ticks_break_the_formation():
-    ideal = run(pentagon({"encoders": {"ticks_per_rev": 1024}}, 100.0), progress=False, verbose=False)
-    faulty = run(pentagon({"encoders": {"ticks_per_rev": 1024, "missing_rate": [0.1, 0.1],
+    ideal = run(pentagon({"odometry": {"ticks_per_rev": 1024}}, 100.0), progress=False, verbose=False)
+    faulty = run(pentagon({"odometry": {"ticks_per_rev": 1024, "missing_rate": [0.1, 0.1],
                                         "missing_size": [1, 2]}}, 100.0), progress=False, verbose=False)
     truth = run(pentagon(duration=100.0), progress=False, verbose=False)
     assert "measured_pose" in ideal.records and "measured_pose" not in truth.records
@@ -110,10 +111,14 @@ def test_encoders_make_the_controller_see_odometry_and_missing_ticks_break_the_f
 
 
 @pytest.mark.parametrize("field, effects", [
-    ("effects.channel.loss", {"channel": {"loss": 1.5}}),
+    ("effects.message_loss", {"message_loss": 1.5}),
     ("effects.controller_rate", {"controller_rate": 30.0}),  # 1/30 s is not whole steps of 10 ms
-    ("effects.encoders.missing_size[right]", {"encoders": {"missing_size": [1, 2.5]}}),
-    ("effects.channel.delay", {"channel": {"delay": 0.015}}),
+    ("effects.odometry.missing_size[right]", {"odometry": {"missing_size": [1, 2.5]}}),
+    ("effects.message_delay", {"message_delay": 0.015}),
+    ("effects.command_delay", {"command_delay": 0.015}),
+    ("effects.sensor_dropout", {"sensor_dropout": -0.1}),
+    ("effects.channel", {"channel": {"delay": 0.1}}),          # renamed: says the new names
+    ("effects.encoders", {"encoders": {}}),
     ("effects.jitter", {"jitter": 0.1}),
 ])
 def test_bad_effects_name_the_field(field, effects):

@@ -204,7 +204,7 @@ def test_unknown_keyword_and_bad_values_fail_loudly():
 
 def test_per_episode_randomization_is_drawn_from_the_seed():
     ranges = {"floor_friction": (0.2, 1.0), "payload_mass": (1.0, 8.0), "voltage_scale": (0.6, 1.0),
-              "sensor_noise": (0.0, 0.01), "action_delay": (0, 2), "packet_loss": (0.0, 0.3)}
+              "sensor_noise": (0.0, 0.01), "command_delay": (0.0, 0.2), "command_loss": (0.0, 0.3)}
     env = transport(randomize=ranges)
     drawn = [env.reset(seed=s)[1]["robot_0"]["conditions"] for s in (5, 6, 5)]
     assert drawn[0] == drawn[2] and drawn[0] != drawn[1]
@@ -213,8 +213,8 @@ def test_per_episode_randomization_is_drawn_from_the_seed():
     assert env.sim.model.body("payload/box").mass[0] == pytest.approx(physics.payload_mass)
 
 
-def test_action_delay_and_packet_loss_reach_the_robots():
-    delayed = transport(conditions={"action_delay": 3})
+def test_command_delay_and_loss_reach_the_robots():
+    delayed = transport(effects={"command_delay": 0.3})
     delayed.reset(seed=0)
     forward = {a: np.array([1.0, 0.0], np.float32) for a in delayed.agents}
     for _ in range(3):
@@ -223,10 +223,10 @@ def test_action_delay_and_packet_loss_reach_the_robots():
     delayed.step(forward)
     assert delayed.sim.body_velocities()[:, 0].min() > 0.05
 
-    lossy = transport(conditions={"packet_loss": 1.0})
+    lossy = transport(effects={"command_loss": 1.0})
     lossy.reset(seed=0)
     _, _, _, _, infos = lossy.step(forward)
-    assert all(info["packet_lost"] for info in infos.values())
+    assert all(info["command_lost"] for info in infos.values())
     assert np.abs(lossy.sim.body_velocities()[:, 0]).max() < 0.02
 
 

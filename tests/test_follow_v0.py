@@ -81,7 +81,8 @@ def test_spaces_are_cached_and_docstring_has_the_tables():
 @pytest.mark.parametrize("backend", ["kinematic", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_same_seed_same_trajectory_and_different_seeds_differ(backend):
     kwargs = dict(backend=backend, max_cycles=80, randomize={"floor_friction": (0.3, 1.0)},
-                  conditions={"action_delay": 1, "packet_loss": 0.2, "sensor_noise": 0.01})
+                  effects={"command_delay": 0.1, "command_loss": 0.2, "message_delay": 0.1,
+                           "message_loss": 0.2, "sensor_noise": 0.01, "sensor_dropout": 0.2})
     a = rollout(follow(**kwargs), seed=3, steps=80)
     b = rollout(follow(**kwargs), seed=3, steps=80)
     c = rollout(follow(**kwargs), seed=4, steps=80)
@@ -128,7 +129,9 @@ def test_copies_go_on_as_the_original():
 @pytest.mark.parametrize("backend", ["kinematic", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_observations_stay_in_their_spaces(preset, backend):
     env = follow(preset=preset, backend=backend, max_cycles=100,
-                 randomize={"sensor_noise": (0.0, 0.05), "action_delay": (0, 2), "packet_loss": (0.0, 0.3)})
+                 randomize={"sensor_noise": (0.0, 0.05), "command_delay": (0.0, 0.2),
+                            "command_loss": (0.0, 0.3), "message_delay": (0.0, 0.2),
+                            "message_loss": (0.0, 0.3), "sensor_dropout": (0.0, 0.3)})
     space, state_space = env.observation_space("follower_0"), env.state_space
     rng = np.random.default_rng(1)
     steps, episode = 0, 0

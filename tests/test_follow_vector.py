@@ -11,14 +11,16 @@ from conftest import assert_vector_copies_equal_singles
 from formation_mj.envs import follow_v0
 from formation_mj.errors import ConfigError
 
-RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.3), "action_delay": (0, 2),
+RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "command_loss": (0.0, 0.3),
+                             "command_delay": (0.0, 0.2), "message_delay": (0.0, 0.2),
+                             "message_loss": (0.0, 0.3), "sensor_dropout": (0.0, 0.3),
                              "floor_friction": (0.3, 1.0)})
 INFO_SCALARS = ("t", "collision", "flipped", "reward_alive", "reward_formation", "reward_heading",
                 "reward_control", "reward_energy", "reward_action_rate", "reward_cap", "reward_collision",
                 "reward_diverged")
 CAMERA = {"rho_min": 0.1, "rho_max": 2.0, "alpha_min": -1.0, "alpha_max": 1.0, "obstacle_range": 1.0,
           "noise_rho": 0.01, "dropout": 0.2}
-AGENT_INFO = ("place_error", "range_error", "action_clipped", "packet_lost")
+AGENT_INFO = ("place_error", "range_error", "action_clipped", "command_lost")
 
 
 def assert_copies_equal_singles(kwargs, n_envs=3, steps=24, seed=7, threads=1):

@@ -25,7 +25,7 @@ COPIERS = {
 }
 # every source of per-episode randomness, so the generator and the channel queue matter
 NOISY = {"randomize": {"floor_friction": (0.4, 1.0), "payload_mass": (1.0, 4.0)},
-         "conditions": {"sensor_noise": 0.01, "action_delay": 2, "packet_loss": 0.2}}
+         "effects": {"sensor_noise": 0.01, "sensor_dropout": 0.1, "command_delay": 0.2, "command_loss": 0.2}}
 
 
 def _transport_actions(k):

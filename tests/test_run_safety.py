@@ -20,7 +20,7 @@ import pytest
 from conftest import DivergesAt
 
 from formation_mj.control.controllers.base import Controller, ControlOutput
-from formation_mj.control.sensing import EncoderSpec
+from formation_mj.control.effects import EncoderSpec
 from formation_mj.errors import ConfigError
 from formation_mj.physics.kinematic_backend import KinematicSimulator
 from formation_mj.physics.robots import ROBOTS
@@ -192,7 +192,7 @@ def test_record_bytes_bounds_what_a_run_records(name, encoders):
     scenario = dataclasses.replace(load_scenario(ENVS / f"{name}.toml"), duration=1.0)
     if encoders:
         scenario = dataclasses.replace(
-            scenario, effects=dataclasses.replace(scenario.effects, encoders=EncoderSpec()))
+            scenario, effects=dataclasses.replace(scenario.effects, odometry=EncoderSpec()))
     result = run(scenario, backend="kinematic", progress=False, verbose=False)
     assert ("measured_pose" in result.records) == encoders
     actual = sum(a.nbytes for a in result.records.values())

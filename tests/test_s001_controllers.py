@@ -281,7 +281,7 @@ def test_lpsi_leaders_of_and_a_lost_message_holds_only_the_follower():
     data = _toml("s001_lpsi")
     ctrl = load_scenario(ENVS / "s001_lpsi.toml").make_controller()
     assert [ctrl.leaders_of(i) for i in range(3)] == [(), (0,), (0,)]
-    data["effects"] = {"controller_rate": 10.0, "channel": {"loss": 0.5}}
+    data["effects"] = {"controller_rate": 10.0, "message_loss": 0.5}
     rec = _run(data, duration=10.0)
     np.testing.assert_array_equal(rec["cmd"][:, 0], np.tile([0.1, 0.1], (len(rec["t"]), 1)))
     samples = rec["cmd"][::10, 1]  # one row per controller sample

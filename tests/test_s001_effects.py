@@ -60,7 +60,7 @@ def test_lpsi_on_a_curving_leader_tolerates_80_percent_loss_and_fails_at_90(seed
     0 % 0.000 m, 50 % 0.016-0.017, 80 % 0.047-0.053, 90 % 0.95-1.74, 95 % 0.9-2.2."""
     rms = {}
     for loss in (0.0, 0.5, 0.8, 0.9):
-        result = run(scenario("s001_lpsi", {"controller_rate": 10.0, "channel": {"loss": loss}}, seed),
+        result = run(scenario("s001_lpsi", {"controller_rate": 10.0, "message_loss": loss}, seed),
                      progress=False, verbose=False)
         rms[loss] = rms_last_half(result.records, lpsi_place_error(result.records))
     assert rms[0.0] < 0.005
@@ -77,7 +77,7 @@ def test_more_loss_slows_the_ll_formation():
     for loss in (0.0, 0.5, 0.75):
         errors = []
         for seed in range(4):
-            result = run(scenario("s001_ll", {"controller_rate": 10.0, "channel": {"loss": loss}}, seed),
+            result = run(scenario("s001_ll", {"controller_rate": 10.0, "message_loss": loss}, seed),
                          progress=False, verbose=False)
             t = result.records["t"]
             errors.append(float(np.mean(ll_length_error(result.records)[t < 20.0])))
@@ -91,8 +91,8 @@ def test_missing_ticks_ruin_the_lpsi_formation_that_exact_encoders_keep():
     """Seed 001 Fig. 4.7: 10 % of the samples lose 1 tick (left) and 2 ticks (right). Measured
     with 1024 ticks per revolution: worst true place error over the last half 0.0008 m with
     exact encoders, 0.13 m with missing ticks (and growing), 0 on the truth."""
-    exact = run(scenario("s001_lpsi", {"encoders": {"ticks_per_rev": 1024}}), progress=False, verbose=False)
-    faulty = run(scenario("s001_lpsi", {"encoders": {"ticks_per_rev": 1024, "missing_rate": [0.1, 0.1],
+    exact = run(scenario("s001_lpsi", {"odometry": {"ticks_per_rev": 1024}}), progress=False, verbose=False)
+    faulty = run(scenario("s001_lpsi", {"odometry": {"ticks_per_rev": 1024, "missing_rate": [0.1, 0.1],
                                                       "missing_size": [1, 2]}}),
                  progress=False, verbose=False)
     truth = run(scenario("s001_lpsi", {}), progress=False, verbose=False)

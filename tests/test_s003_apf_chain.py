@@ -336,10 +336,10 @@ def test_ex1_on_mujoco_keeps_the_paper_claims():
 # --- the seed 001 channel on the chain ----------------------------------------------------------
 
 @pytest.mark.parametrize("effects, late_rms", [
-    ({"channel": {"delay": 0.3}}, 0.003),       # measured 1.2 mm
-    ({"channel": {"delay": 1.0}}, 0.005),       # 2.2 mm
-    ({"channel": {"loss": 0.6}}, 0.003),        # 0.8 mm
-    ({"channel": {"delay": 0.3, "loss": 0.3}}, 0.003),
+    ({"message_delay": 0.3}, 0.003),       # measured 1.2 mm
+    ({"message_delay": 1.0}, 0.005),       # 2.2 mm
+    ({"message_loss": 0.6}, 0.003),        # 0.8 mm
+    ({"message_delay": 0.3, "message_loss": 0.3}, 0.003),
 ])
 def test_ex2_tolerates_late_and_lost_velocities(effects, late_rms):
     """Each robot takes its predecessor's position from the localization and only (v, ω)
@@ -360,7 +360,7 @@ def test_ex2_breaks_when_nine_messages_in_ten_are_lost():
     place (late RMS 0.26 m), seed 1 lets a pair into R_bar (0.263 m) and freezes."""
     worst = []
     for seed in (0, 1):
-        rec = _records("s003_ex2_circle", effects={"channel": {"loss": 0.9}}, seed=seed)
+        rec = _records("s003_ex2_circle", effects={"message_loss": 0.9}, seed=seed)
         err = _error(rec)[rec["t"] > 30.0]
         worst.append((float(np.sqrt(np.mean(err ** 2))), float(_pair_distances(rec).min()),
                       bool((rec["info_freeze"] > 0).any())))

@@ -214,10 +214,12 @@ def test_leader_kinds_effects_and_sensors():
         scale_leader({"kind": "ellipse", "A": 1.0}, s)
     raw = _raw("c")
     raw["sensors"] = {"camera": {"rate": 10.0, "noise_rho": 0.01}}
-    raw["effects"] = {"controller_rate": 10.0, "channel": {"delay": 0.1, "loss": 0.1}}
+    raw["effects"] = {"controller_rate": 10.0, "message_delay": 0.1, "message_loss": 0.1,
+                      "command_delay": 0.1}
     out = time_scale_dict(raw, s)
     assert out["sensors"]["camera"] == {"rate": 5.0, "noise_rho": 0.01}
-    assert out["effects"] == {"controller_rate": 5.0, "channel": {"delay": 0.2, "loss": 0.1}}
+    assert out["effects"] == {"controller_rate": 5.0, "message_delay": 0.2, "message_loss": 0.1,
+                              "command_delay": 0.2}
     assert time_scale_dict(raw, 1.0) == raw                     # s = 1: nothing changes
     with pytest.raises(ConfigError, match="reference"):
         time_scale_dict({**raw, "reference": {"kind": "circle"}}, s)

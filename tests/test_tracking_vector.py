@@ -22,7 +22,7 @@ from formation_mj.errors import ConfigError
 
 NOISY = {"preset": "slippery+saturated",
          "randomize": {"floor_friction": (0.05, 1.0), "payload_mass": (1.0, 4.0), "voltage_scale": (0.5, 1.0),
-                       "sensor_noise": (0.0, 0.05), "action_delay": (0, 3), "packet_loss": (0.0, 0.4)}}
+                       "sensor_noise": (0.0, 0.05), "command_delay": (0.0, 0.3), "command_loss": (0.0, 0.4)}}
 SHORT = {"max_distance": 0.4, "max_episode_steps": 30}  # episodes end within the test
 
 
@@ -214,7 +214,7 @@ SCRIPT = textwrap.dedent("""
     import hashlib, sys, numpy as np, gymnasium, formation_mj
     vec = gymnasium.make_vec("formation_mj/Tracking-v0", num_envs=3, vectorization_mode="vector_entry_point",
                              backend=sys.argv[1], max_distance=0.5, max_episode_steps=30, preset="slippery",
-                             randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.4)})
+                             randomize={"sensor_noise": (0.0, 0.05), "command_loss": (0.0, 0.4)})
     digest = hashlib.sha256(vec.reset(seed=123)[0].tobytes())
     rng = np.random.default_rng(5)
     for _ in range(60):

@@ -13,12 +13,13 @@ from conftest import assert_vector_copies_equal_singles
 from formation_mj.envs import transport_v0
 from formation_mj.errors import ConfigError
 
-RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "packet_loss": (0.0, 0.3), "action_delay": (0, 2),
+RANDOMIZED = dict(randomize={"sensor_noise": (0.0, 0.05), "command_loss": (0.0, 0.3),
+                             "command_delay": (0.0, 0.2), "sensor_dropout": (0.0, 0.3),
                              "floor_friction": (0.3, 1.0), "payload_mass": (1.0, 4.0)})
 INFO_ARRAYS = ("t", "payload_dropped", "collision", "flipped", "reward_alive", "reward_formation",
                "reward_payload_slip", "reward_tilt", "reward_control", "reward_cap", "reward_collision",
                "reward_drop", "reward_diverged")
-AGENT_INFO = ("place_error", "action_clipped", "packet_lost")
+AGENT_INFO = ("place_error", "action_clipped", "command_lost")
 
 
 def assert_copies_equal_singles(kwargs, n_envs=3, steps=30, seed=7, threads=1):

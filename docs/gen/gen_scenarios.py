@@ -11,6 +11,32 @@ import tomllib
 import common
 
 
+def effects_table() -> list[str]:
+    """The one effects schema (`formation_mj.control.effects.EFFECT_FIELDS`), with where each
+    field is modelled: scenario runs model all of them, each env the ones its task declares."""
+    from formation_mj.control.effects import EFFECT_FIELDS, Effects
+    from formation_mj.envs import follow_task, tracking_v0, transport_task
+
+    envs = {"transport_v0": transport_task.EFFECTS, "follow_v0": follow_task.EFFECTS,
+            "Tracking-v0": tracking_v0.EFFECTS}
+    ideal = Effects()
+    lines = ["", "### `[effects]`, and an env's `effects=` keyword", "",
+             "The same fields, names and units in a scenario's `[effects]` table and in an env's "
+             "`effects={...}` keyword; an env's `randomize` takes ranges over the numeric ones. "
+             "A runner refuses a field it does not model (the error names the field and lists "
+             "what it models).", "",
+             "| field | default | allowed | unit | meaning | scenario runs | "
+             + " | ".join(f"`{e}`" for e in envs) + " |",
+             "| --- | --- | --- | --- | --- | --- | " + " | ".join("---" for _ in envs) + " |"]
+    for name, spec in EFFECT_FIELDS.items():
+        allowed = "table" if spec.unit == "table" else \
+            f"{'[' if spec.low_inclusive else '('}{spec.low:g}, {spec.high:g}]"
+        marks = " | ".join("yes" if name in supported else "—" for supported in envs.values())
+        lines.append(f"| `{name}` | `{getattr(ideal, name)!r}` | {allowed} | {spec.unit} | "
+                     f"{common.escape_html(spec.meaning)} | yes | {marks} |")
+    return lines
+
+
 def generate() -> list:
     from formation_mj.control.camera import CameraSpec
     from formation_mj.control.controllers import CONTROLLERS
@@ -51,6 +77,7 @@ def generate() -> list:
               "| field | allowed | why |", "| --- | --- | --- |"]
     for name, (low, high, why) in cond.PYRAMIDAL_RANGES.items():
         lines.append(f"| `{name}` | [{low:g}, {high:g}] | {why} |")
+    lines += effects_table()
     lines += ["", "### `[sensors.camera]`", "", "| field | default |", "| --- | --- |"]
     for f in dataclasses.fields(CameraSpec):
         lines.append(f"| `{f.name}` | `{f.default!r}` |")

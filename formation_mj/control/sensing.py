@@ -6,8 +6,8 @@
 - `MessageChannel`: every robot broadcasts its measured state (x, y, θ, v, ω) at each
   controller update; each message (sender → receiver) arrives after a delay unless it is
   lost (i.i.d., seed 001 sec. 4.2.2).
-- `Effects`: the scenario's ``[effects]`` table, validated (``controller_rate``,
-  ``[effects.channel]``, ``[effects.encoders]``).
+- `Perception`: what a controller gets under a run's `formation_mj.control.effects.Effects`
+  (odometry or the truth, with the sensor effects; the messages; ranges; the camera).
 
 All randomness comes from the generator passed in (the run's seed).
 """
@@ -15,119 +15,14 @@ All randomness comes from the generator passed in (the run's seed).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from formation_mj.errors import ConfigError
-from formation_mj.maths import TWO_PI, whole_multiple, wrap_angle
+from formation_mj.control.effects import Effects, EncoderSpec, SensorEffects
+from formation_mj.maths import TWO_PI, wrap_angle
 from formation_mj.physics.robots import RobotSpec
-from formation_mj.validation import check_keys, check_number
-
-
-@dataclass(frozen=True)
-class EncoderSpec:
-    """Wheel encoders (both robots' sides alike).
-
-    Attributes:
-        ticks_per_rev: ticks per wheel revolution (resolution 2π/ticks_per_rev rad).
-        noise: each sample's tick increment gets a uniform integer in [-noise, noise] added
-            (seed 001 sec. 4.2.2: "a uniformly, zero-mean distributed random number").
-        missing_rate: (left, right) probability per sample that ticks go missing.
-        missing_size: (left, right) number of ticks lost when they do (seed 001 Fig. 4.7:
-            rate 10 %, one tick left, two right).
-    """
-
-    ticks_per_rev: int = 2048
-    noise: int = 0
-    missing_rate: tuple[float, float] = (0.0, 0.0)
-    missing_size: tuple[int, int] = (1, 2)
-
-
-@dataclass(frozen=True)
-class Effects:
-    """Real-robot effects of a run (the scenario's ``[effects]``); the defaults are ideal.
-
-    Attributes:
-        controller_rate: Hz at which the controller samples, its output held between
-            samples (zero-order hold); None: every control step.
-        channel_delay: s from a message's sending to its arrival.
-        channel_loss: probability that one message (sender → receiver) is lost.
-        encoders: controllers see odometry from these encoders; None: the truth.
-    """
-
-    controller_rate: float | None = None
-    channel_delay: float = 0.0
-    channel_loss: float = 0.0
-    encoders: EncoderSpec | None = None
-
-    @property
-    def ideal(self) -> bool:
-        return (self.controller_rate is None and self.channel_delay == 0.0
-                and self.channel_loss == 0.0 and self.encoders is None)
-
-    def controller_period_steps(self, control_dt: float, field_name: str = "effects.controller_rate") -> int:
-        """Control steps per controller sample (1 without a controller_rate)."""
-        if self.controller_rate is None:
-            return 1
-        return whole_multiple(field_name, 1.0 / self.controller_rate, control_dt, "control_dt =",
-                              label=f"the controller period 1/{self.controller_rate:g} s")
-
-    def delay_updates(self, control_dt: float) -> int:
-        """Controller updates a message takes to arrive."""
-        period = self.controller_period_steps(control_dt) * control_dt
-        return whole_multiple("effects.channel.delay", self.channel_delay, period,
-                              "the controller period", minimum=0)
-
-    @classmethod
-    def from_mapping(cls, table: Mapping[str, Any], field_name: str = "effects") -> Effects:
-        check_keys(field_name, table, ("controller_rate", "channel", "encoders"))
-        rate = table.get("controller_rate")
-        if rate is not None:
-            rate = check_number(f"{field_name}.controller_rate", rate, 0.0, 1e4, low_inclusive=False)
-        channel = table.get("channel", {})
-        if not isinstance(channel, Mapping):
-            raise ConfigError(f"{field_name}.channel", f"expected a table, got {channel!r}")
-        check_keys(f"{field_name}.channel", channel, ("delay", "loss"))
-        delay = check_number(f"{field_name}.channel.delay", channel.get("delay", 0.0), 0.0, 60.0)
-        loss = check_number(f"{field_name}.channel.loss", channel.get("loss", 0.0), 0.0, 1.0)
-        encoders = None
-        if "encoders" in table:
-            encoders = _encoders(table["encoders"], f"{field_name}.encoders")
-        return cls(controller_rate=rate, channel_delay=delay, channel_loss=loss, encoders=encoders)
-
-
-def _pair(field_name: str, value: Any, low: float, high: float, integer: bool) -> tuple:
-    if not (isinstance(value, (list, tuple)) and len(value) == 2):
-        raise ConfigError(field_name, f"expected [left, right], got {value!r}")
-    out = []
-    for side, v in zip(("left", "right"), value):
-        number = check_number(f"{field_name}[{side}]", v, low, high)
-        if integer and number != int(number):
-            raise ConfigError(f"{field_name}[{side}]", f"expected a whole number of ticks, got {v!r}")
-        out.append(int(number) if integer else number)
-    return tuple(out)
-
-
-def _encoders(table: Any, field_name: str) -> EncoderSpec:
-    if not isinstance(table, Mapping):
-        raise ConfigError(field_name, f"expected a table, got {table!r}")
-    check_keys(field_name, table, ("ticks_per_rev", "noise", "missing_rate", "missing_size"))
-    defaults = EncoderSpec()
-    ticks = check_number(f"{field_name}.ticks_per_rev",
-                         table.get("ticks_per_rev", defaults.ticks_per_rev), 1, 1e7)
-    noise = check_number(f"{field_name}.noise", table.get("noise", defaults.noise), 0, 1e4)
-    for name, value in (("ticks_per_rev", ticks), ("noise", noise)):
-        if value != int(value):
-            raise ConfigError(f"{field_name}.{name}", f"expected a whole number, got {value:g}")
-    return EncoderSpec(
-        ticks_per_rev=int(ticks), noise=int(noise),
-        missing_rate=_pair(f"{field_name}.missing_rate", table.get("missing_rate", defaults.missing_rate),
-                           0.0, 1.0, False),
-        missing_size=_pair(f"{field_name}.missing_size", table.get("missing_size", defaults.missing_size),
-                           0, 1e4, True))
 
 
 class Odometry:
@@ -220,7 +115,8 @@ class Perception:
 
     ``sense()`` runs the low level once per control step (encoders → odometry);
     ``observation(t)`` builds the controller's `Observation` at a controller update: own
-    measured poses and velocities (odometry or truth), the messages exchanged now
+    measured poses and velocities (odometry or truth, through ``sensor_noise`` and
+    ``sensor_dropout``; the messages carry these readings), the messages exchanged now
     (``received``, ``fresh``) and, for controllers that need them, the range readings and
     the ``camera``'s sample (`formation_mj.control.camera.Camera`, its own generator).
     """
@@ -229,17 +125,22 @@ class Perception:
                  needs_ranges: bool = False, camera=None):
         self.effects, self.sim, self.dt, self.needs_ranges = effects, sim, control_dt, needs_ranges
         self.camera = camera
-        self.odometry = Odometry(effects.encoders, sim.robots, rng) if effects.encoders else None
+        self.odometry = Odometry(effects.odometry, sim.robots, rng) if effects.odometry else None
         self.channel = None
-        if effects.channel_delay > 0 or effects.channel_loss > 0:
+        if effects.message_delay > 0 or effects.message_loss > 0:
             self.channel = MessageChannel(sim.n_robots, effects.delay_updates(control_dt),
-                                          effects.channel_loss, rng)
+                                          effects.message_loss, rng)
+        self.sensors = None
+        if effects.sensor_noise > 0 or effects.sensor_dropout > 0:
+            self.sensors = SensorEffects(effects.sensor_noise, effects.sensor_dropout, rng)
 
     def reset(self) -> None:
         if self.camera is not None:
             self.camera.reset()
         if self.odometry is not None:
             self.odometry.reset(self.sim.robot_poses(), self.sim.wheel_angles())
+        if self.sensors is not None:
+            self.sensors.reset()
         if self.channel is not None:
             self.channel.reset(self._states())
 
@@ -268,6 +169,9 @@ class Perception:
             poses, velocities = truth[0].copy(), truth[1].copy()
         else:
             poses, velocities = self.measured()
+        if self.sensors is not None:  # what the controller reads: noisy, perhaps the last reading
+            states = self.sensors.apply(np.concatenate([poses, velocities], axis=1))
+            poses, velocities = states[:, :3], states[:, 3:]
         extras: dict[str, Any] = {}
         if self.channel is not None:
             self.channel.exchange(np.concatenate([poses, velocities], axis=1))

@@ -1,15 +1,15 @@
 """Pieces both environments share: one argument spec that both validates keywords and
 writes the docstring's table, the observation layout that the environment writes its
 observations with, the space bounds and the docstring table come from, and the policies
-decode with; the action checks with clip counting, the command channel (delay and packet
-loss), rendering, and `FormationEnvBase`, the step skeleton both environments run
-(divergence caught, calls before reset refused, copies by pickle and deepcopy).
+decode with; the action checks with clip counting, the condition sampler of the ``preset``,
+``conditions``, ``effects`` and ``randomize`` keywords, rendering, and `FormationEnvBase`,
+the step skeleton both environments run (divergence caught, calls before reset refused,
+copies by pickle and deepcopy).
 """
 
 from __future__ import annotations
 
 import os
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -17,7 +17,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from formation_mj.envs.presets import PRESETS, ConditionSampler
+from formation_mj.control.effects import CommandChannel
+from formation_mj.envs.presets import ENV_EFFECTS, PRESETS, ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.simulator import Simulator
@@ -108,8 +109,11 @@ def arguments_table(spec: Sequence[Argument]) -> str:
 CONDITION_ARGUMENTS = [
     Argument("preset", "nominal", f"condition preset: {', '.join(PRESETS)}",
              lambda f, v: check_choice(f, v, PRESETS)),
-    Argument("conditions", {}, "fixed Conditions / channel values on top of the preset", a_table),
-    Argument("randomize", {}, "name -> (low, high) drawn per episode (formation_mj.envs.presets)", a_table),
+    Argument("conditions", {}, "fixed physical Conditions values on top of the preset", a_table),
+    Argument("effects", {}, "real-robot effects: the fields of a scenario's [effects] that the env "
+             "models (formation_mj.control.effects; delays in s)", a_table),
+    Argument("randomize", {}, "name -> (low, high) drawn per episode, conditions or effects "
+             "(formation_mj.envs.presets)", a_table),
 ]
 W_DIVERGED = Argument("w_diverged", 10.0, "penalty when the physics diverges (the episode then "
                       "terminates)", number_in(0.0, 1e6))
@@ -236,54 +240,6 @@ def clip_unit(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return clipped, np.count_nonzero(clipped != actions, axis=-1)
 
 
-class CommandChannel:
-    """Robot commands through a channel with a delay of ``delay`` control steps and i.i.d.
-    loss of each robot's packet with probability ``loss`` (a robot that loses its packet
-    keeps executing the last command it received). Draws come from the env's generator."""
-
-    def __init__(self, n_robots: int, delay: int, loss: float, rng: np.random.Generator):
-        self.delay, self.loss, self.rng = int(delay), float(loss), rng
-        self.queue: deque[np.ndarray] = deque(np.zeros((n_robots, 2)) for _ in range(self.delay))
-        self.held = np.zeros((n_robots, 2))
-
-    def send(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Commands the robots execute now, and which robots lost this step's packet."""
-        self.queue.append(np.array(commands, dtype=float))
-        arriving = self.queue.popleft()
-        lost = self.rng.random(len(arriving)) < self.loss if self.loss > 0 else np.zeros(len(arriving), bool)
-        self.held = np.where(lost[:, None], self.held, arriving)
-        return self.held.copy(), lost
-
-
-class BatchedCommandChannel:
-    """The `CommandChannel` of B copies at once: copy b behaves exactly as its own
-    ``CommandChannel(n_robots, delay_b, loss_b, rng_b)`` (the same draws from its generator,
-    in the same order). A copy with no delay and no loss passes its commands straight
-    through without a Python call per copy (the nominal case; that channel draws nothing)."""
-
-    def __init__(self, n_envs: int, n_robots: int):
-        self.n_robots = n_robots
-        self.channels: list[CommandChannel | None] = [None] * n_envs
-        self.ideal = np.ones(n_envs, dtype=bool)
-
-    def reset(self, env_id: int, delay: int, loss: float, rng: np.random.Generator) -> None:
-        """Copy ``env_id`` starts an episode with a fresh channel (``delay`` steps, ``loss``)."""
-        self.channels[env_id] = CommandChannel(self.n_robots, delay, loss, rng)
-        self.ideal[env_id] = delay == 0 and loss == 0
-
-    def send(self, commands: np.ndarray, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Commands [B, N, 2] the robots execute now, and which robots lost their packet [B, N].
-        Copies not ``active`` (bool [B]) keep their queue as it is."""
-        executed = np.array(commands, dtype=float)
-        lost = np.zeros(executed.shape[:2], dtype=bool)
-        for b in np.flatnonzero(~self.ideal):
-            if active is None or active[b]:
-                channel = self.channels[b]
-                assert channel is not None  # every copy's is set by its reset
-                executed[b], lost[b] = channel.send(commands[b])
-        return executed, lost
-
-
 # --- rendering -------------------------------------------------------------------------------
 class EnvRenderer:
     """``rgb_array``: frames from `formation_mj.physics.render.FrameRenderer`; ``human``: MuJoCo's
@@ -343,14 +299,17 @@ RENDER_MODES = ["rgb_array", "human"] if has_display() else ["rgb_array"]
 ENV_CONDITIONS = Conditions(physics_timestep=0.01)
 
 
-def condition_sampler(params: Mapping[str, Any], env_name: str,
-                      base: Conditions | None = None) -> ConditionSampler:
-    """The sampler of the ``preset``, ``conditions`` and ``randomize`` keywords in
-    ``params`` on top of ``base`` (default `ENV_CONDITIONS`); a bad value raises
-    `ConfigError` naming the env and the keyword."""
+def condition_sampler(params: Mapping[str, Any], env_name: str, base: Conditions | None = None,
+                      supported: Sequence[str] = ENV_EFFECTS) -> ConditionSampler:
+    """The sampler of the ``preset``, ``conditions``, ``effects`` and ``randomize`` keywords
+    in ``params`` on top of ``base`` (default `ENV_CONDITIONS`), for an env that models the
+    effects ``supported`` at ``params["control_dt"]``; a bad value raises `ConfigError`
+    naming the env and the keyword."""
     try:
         return ConditionSampler(params["preset"], params["conditions"], params["randomize"],
-                                base=base or ENV_CONDITIONS)
+                                base=base or ENV_CONDITIONS, effects=params["effects"],
+                                control_dt=params["control_dt"], supported=tuple(supported),
+                                runner=env_name)
     except ConfigError as err:
         raise ConfigError(f"{env_name}.{err.field}", err.message) from None
 

@@ -29,11 +29,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from formation_mj.control.effects import BatchedCommandChannel
 from formation_mj.envs.base import PettingZooEnvBase, agent_action_space
 from formation_mj.envs.common import (
     RENDER_MODES,
     Argument,
-    BatchedCommandChannel,
     FormationEnvBase,
     ObservationLayout,
     action_array,
@@ -183,7 +183,7 @@ class TaskStep:
     failures: dict[str, np.ndarray]
     per_agent: dict[str, np.ndarray]
     action_clipped: np.ndarray
-    packet_lost: np.ndarray
+    command_lost: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
     diverged: list[SimulationDiverged | None] = field(default_factory=list)
@@ -206,19 +206,28 @@ class TaskCopies:
         self.t = np.zeros(b)
         self.previous_actions = np.zeros((b, n, 2))
         self.observations = np.zeros((b, n, task.observation_layout.size), dtype=np.float32)
+        self.dropout = np.zeros(b)  # each copy's sensor_dropout this episode
         self.command_mode: CommandMode = getattr(task, "command_mode", "unicycle")
         self._observe_batch = getattr(task, "observe_batch", None)
         task.allocate(b)
 
-    def observe(self, env_ids: Sequence[int]) -> None:
-        """The task's observations of copies ``env_ids`` into `observations`."""
+    def observe(self, env_ids: Sequence[int], first: bool = False) -> None:
+        """The task's observations of copies ``env_ids`` into `observations`. Under
+        ``sensor_dropout`` (not on an episode's ``first`` observation) an agent's new
+        observation does not come with that probability: it keeps its last one (one uniform
+        draw per agent from the copy's generator, after the task's own draws)."""
         if not len(env_ids):
             return
+        held = [] if first or not self.dropout.any() else [b for b in env_ids if self.dropout[b] > 0]
+        last = {b: self.observations[b].copy() for b in held}
         if self._observe_batch is not None:
             self.observations[env_ids] = self._observe_batch(self, env_ids)
         else:
             for b in env_ids:
                 self.observations[b] = self.task.observe(self, b)
+        for b in held:
+            dropped = self.rngs[b].random(self.n_agents) < self.dropout[b]
+            self.observations[b][dropped] = last[b][dropped]
 
     def start(self, env_ids: Sequence[int] | np.ndarray) -> None:
         """Copies ``env_ids`` begin an episode: conditions and the task's start drawn from
@@ -238,12 +247,13 @@ class TaskCopies:
         self.batch.reset(env_ids, poses)
         for b in env_ids:
             episode = self.episodes[b]
-            self.channel.reset(b, episode.action_delay, episode.packet_loss, self.rngs[b])
+            self.channel.reset(b, episode.command_delay_steps, episode.effects.command_loss, self.rngs[b])
+            self.dropout[b] = episode.effects.sensor_dropout
         self.steps[env_ids] = 0
         self.t[env_ids] = 0.0
         self.previous_actions[env_ids] = 0.0
         task.begin_episodes(self, env_ids)
-        self.observe(env_ids)
+        self.observe(env_ids, first=True)
 
     def step(self, raw: np.ndarray, active: np.ndarray | None = None) -> TaskStep:
         """One control step of the copies ``active`` (bool [B]; None: all) with the agents'
@@ -311,7 +321,7 @@ class TaskParallelEnv(PettingZooEnvBase):
     """A task's PettingZoo parallel env: `TaskCopies` at B = 1. A subclass sets ``NAME``,
     ``ARGUMENTS`` and ``TASK`` (the `Task` class, built from the parsed keywords); `configure`
     may rewrite the keywords first. Per-agent infos carry ``t``, the task's per-agent
-    figures, ``action_clipped``, ``packet_lost``, the failures, the divergence and
+    figures, ``action_clipped``, ``command_lost``, the failures, the divergence and
     ``reward_<part>``."""
 
     TASK: type = object
@@ -379,7 +389,7 @@ class TaskParallelEnv(PettingZooEnvBase):
             figures = {name: float(value[0, i]) for name, value in out.per_agent.items()}
             infos[agent] = {"t": self.t, **figures,
                             "action_clipped": int(out.action_clipped[0, i]),
-                            "packet_lost": bool(out.packet_lost[0, i]), **failures, **divergence,
+                            "command_lost": bool(out.command_lost[0, i]), **failures, **divergence,
                             **{f"reward_{name}": value for name, value in parts.items()}}
         rewards = {a: reward for a in self.possible_agents}
         terminations = {a: terminated for a in self.possible_agents}
@@ -479,7 +489,7 @@ class TaskVectorEnv:
         diverged = out.diverged
         infos: dict[str, Any] = {
             "t": t.astype(float), **out.per_agent, "action_clipped": out.action_clipped,
-            "packet_lost": out.packet_lost, **out.failures,
+            "command_lost": out.command_lost, **out.failures,
             "diverged": np.array([None if d is None else d.reason for d in diverged], dtype=object),
             "diverged_step": np.array([-1 if d is None else d.step for d in diverged]),
             "diverged_time": np.array([np.nan if d is None else d.time for d in diverged])}
@@ -495,7 +505,7 @@ class TaskGymEnv(FormationEnvBase, gymnasium.Env):
     float32, the reward, ``terminated`` (a failure or a divergence; after a divergence the
     env must be reset) and ``truncated`` False (time limits are Gymnasium's ``TimeLimit``);
     ``info`` carries ``t``, the task's per-agent figures, ``action_clipped``,
-    ``packet_lost``, the failures the task reports, the divergence and ``reward_<part>``."""
+    ``command_lost``, the failures the task reports, the divergence and ``reward_<part>``."""
 
     metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 10}
     TASK: type = object
@@ -545,7 +555,7 @@ class TaskGymEnv(FormationEnvBase, gymnasium.Env):
         self.t = self.steps * self.params["control_dt"]
         failures = reported_failures(self.task, out.failures)
         info = {"t": self.t, **{key: float(value[0, 0]) for key, value in out.per_agent.items()},
-                "action_clipped": int(out.action_clipped[0, 0]), "packet_lost": bool(out.packet_lost[0, 0]),
+                "action_clipped": int(out.action_clipped[0, 0]), "command_lost": bool(out.command_lost[0, 0]),
                 **{key: bool(out.failures[key][0]) for key in failures}, **self.divergence_info(),
                 **{f"reward_{key}": float(value[0]) for key, value in out.parts.items()}}
         self._render_human()
@@ -735,7 +745,7 @@ class TaskGymVectorEnv(VectorEnv):
             reasons[b], steps_at[b], times_at[b] = error.reason, error.step, error.time
         failures = reported_failures(self.task, out.failures)
         step_info = {"t": copies.t, **{key: value[:, 0] for key, value in out.per_agent.items()},
-                     "action_clipped": out.action_clipped[:, 0], "packet_lost": out.packet_lost[:, 0],
+                     "action_clipped": out.action_clipped[:, 0], "command_lost": out.command_lost[:, 0],
                      **{key: out.failures[key] for key in failures}, "diverged": reasons,
                      **{f"reward_{key}": value for key, value in out.parts.items()}}
 

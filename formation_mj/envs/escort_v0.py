@@ -130,7 +130,7 @@ class EscortTask:
                                                     -math.sin(theta) * error[0] + math.cos(theta) * error[1])
         obs[0, OBSERVATION.index("heading_error")] = wrap_angle(self.poses[b, 0, 2] - theta)
         obs[0, OBSERVATION.index("v")], obs[0, OBSERVATION.index("omega")] = self.velocities[b, 1]
-        noise = copies.episodes[b].sensor_noise
+        noise = copies.episodes[b].effects.sensor_noise
         if noise > 0:
             obs += copies.rngs[b].normal(0.0, noise, obs.shape)
         return np.clip(obs, OBSERVATION.low, OBSERVATION.high).astype(np.float32)

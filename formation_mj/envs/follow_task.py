@@ -24,14 +24,15 @@ from typing import Any
 import numpy as np
 
 from formation_mj.control.camera import Camera, CameraSpec
+from formation_mj.control.effects import BatchedCommandChannel
 from formation_mj.control.follow_formations import FollowFormation
 from formation_mj.control.leaders import LeaderMotion, leader_command, random_path
 from formation_mj.envs.common import (
-    BatchedCommandChannel,
     ObservationField,
     ObservationLayout,
     condition_sampler,
 )
+from formation_mj.envs.presets import ENV_EFFECTS, MESSAGE_EFFECTS
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle
 from formation_mj.physics import make_simulator
@@ -41,6 +42,8 @@ from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import Obstacle, RobotPlacement
 
 NAME = "follow_v0"
+# The effects follow_v0 models: every env's, and the predecessors' (v, ω) as messages.
+EFFECTS = ENV_EFFECTS + MESSAGE_EFFECTS
 
 
 def observation_layout(k: int, sensing_range: float = 1.0, second_leader: bool = False,
@@ -210,7 +213,7 @@ class FollowTask:
         gap = nominal[1:, :2] - nominal[self.follows, :2]
         self.range_d = np.hypot(gap[:, 0], gap[:, 1])  # distance to the followed robot at zero error
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
-        self.sampler = condition_sampler(p, NAME)
+        self.sampler = condition_sampler(p, NAME, supported=EFFECTS)
         self.possible_agents = [f"follower_{i}" for i in range(n)]
         self.agent_robots = slice(1, None)  # robot 0, the leader, is scripted
         self.k = min(p["k_neighbors"], n)
@@ -294,7 +297,7 @@ class FollowTask:
         p = self.params
         for b in env_ids:
             episode, rng = copies.episodes[b], copies.rngs[b]
-            self.broadcast.reset(b, episode.action_delay, episode.packet_loss, rng)
+            self.broadcast.reset(b, episode.message_delay_steps, episode.effects.message_loss, rng)
             if p["camera"] is not None:  # robot i + 1 watches the robot it follows; the leader none
                 self.cameras[b] = Camera(p["camera"], copies.sims[b], p["control_dt"], rng,
                                          [-1, *(int(j) for j in self.follows)], field=f"{NAME}.camera")
@@ -401,7 +404,7 @@ class FollowTask:
             obs[i, layout.slice("neighbours")] = np.where(seen[:, None], offsets[order], 0.0).ravel()
             obs[i, layout.slice("neighbour_seen")] = seen
         obs[:, layout.slice("ranges")] = copies.sims[b].range_readings()[1:]
-        noise = copies.episodes[b].sensor_noise
+        noise = copies.episodes[b].effects.sensor_noise
         if noise > 0:
             obs += copies.rngs[b].normal(0.0, noise, obs.shape)
         return np.clip(obs, layout.low, layout.high).astype(np.float32)

@@ -309,14 +309,15 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
         for name, setup in controller_setups().items()])}
 
     **Action** (per agent): Box(-1, 1, (2,), float32) = (v, ω) as fractions of the robot's
-    limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``action_delay``,
-    ``packet_loss``). Values outside [-1, 1] are clipped and counted in
+    limits (Burger: 0.22 m/s, 2.84 rad/s), through the `CommandChannel` (``command_delay``,
+    ``command_loss``). Values outside [-1, 1] are clipped and counted in
     ``infos[agent]["action_clipped"]``; ``ValueError`` for NaN or infinite values, anything
     but two real numbers, an action for an unknown agent, a missing one.
 
     **Observation** (per agent, float32, own frame; clipped to the ranges; plus Gaussian
-    noise of std ``sensor_noise`` when set). The predecessor's (v, ω) reach the follower over
-    a channel with the same delay and loss as the commands:
+    noise of std ``sensor_noise`` when set; under ``sensor_dropout`` an agent keeps its last
+    one). The predecessor's (v, ω) reach the follower as messages, through ``message_delay``
+    and ``message_loss``:
 
 {observation_layout(2).table()}
 
@@ -337,7 +338,7 @@ FollowEnv.__doc__ = f"""N followers keep a chain formation (l–ψ) behind a lea
     (``infos[agent]["diverged"]``); they are *truncated* after ``max_cycles`` steps (never a
     termination). ``infos[agent]`` also carries ``t`` [s], ``place_error`` [m],
     ``range_error`` [m] (distance to the followed robot minus its value at zero error),
-    ``packet_lost``, ``collision``, ``flipped``; after reset the episode's ``conditions``.
+    ``command_lost``, ``collision``, ``flipped``; after reset the episode's ``conditions``.
 
     **Arguments** (keywords; an unknown one raises ``ConfigError``):
 
@@ -363,7 +364,7 @@ class FollowVectorEnv(TaskVectorEnv):
     [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True.
 
     **infos** (dict of arrays, copy first): ``t`` [B] [s] (of the step, before any reset),
-    ``place_error``, ``range_error``, ``action_clipped``, ``packet_lost`` [B, N],
+    ``place_error``, ``range_error``, ``action_clipped``, ``command_lost`` [B, N],
     ``collision``, ``flipped`` [B], ``diverged`` [B] (object: None or what the simulator
     detected) with ``diverged_step`` [B] (-1 where none) and ``diverged_time`` [B] (NaN where
     none), ``reward_<part>`` [B] for every part of ``REWARD_TERMS``, and ``conditions``: the

@@ -35,6 +35,7 @@ from formation_mj.envs.common import (
     table,
 )
 from formation_mj.envs.core import TaskGymEnv, TaskGymVectorEnv, gym_vector_arguments
+from formation_mj.envs.presets import ENV_EFFECTS
 from formation_mj.maths import to_body_frame, wrap_angle
 from formation_mj.physics import make_simulator
 from formation_mj.physics.robots import get_robot
@@ -47,6 +48,7 @@ __all__ = ["ARGUMENTS", "MAX_EPISODE_STEPS", "NAME", "OBSERVATION", "REWARD_TERM
            "reward_parts", "start_pose", "tracking_state"]
 
 NAME = "Tracking-v0"
+EFFECTS = ENV_EFFECTS  # the effects Tracking-v0 models (one robot: no messages)
 MAX_EPISODE_STEPS = TRACKING_MAX_EPISODE_STEPS  # the registered TimeLimit
 
 ARGUMENTS = [
@@ -121,7 +123,7 @@ class TrackingTask:
         self.params = p
         self.robot = get_robot(p["robot"])
         self.reference = make_reference(p["reference"], field=f"{NAME}.reference")
-        self.sampler = condition_sampler(p, NAME)
+        self.sampler = condition_sampler(p, NAME, supported=EFFECTS)
         self.command_mode: CommandMode = p["action_mode"]
         if p["action_mode"] == "unicycle":
             self.limits = np.array([self.robot.v_max, self.robot.omega_max])
@@ -162,7 +164,7 @@ class TrackingTask:
         raw, distance, heading_error = tracking_state(
             self.reference, copies.t[env_ids], batch.robot_poses()[env_ids, 0],
             batch.body_velocities()[env_ids, 0], batch.wheel_speeds()[env_ids, 0])
-        noise = np.array([copies.episodes[b].sensor_noise for b in env_ids])
+        noise = np.array([copies.episodes[b].effects.sensor_noise for b in env_ids])
         observations = noisy_observations(raw, noise, [copies.rngs[b] for b in env_ids])
         self.distance[env_ids] = distance
         self.heading_error[env_ids] = heading_error
@@ -299,7 +301,7 @@ TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajec
     (shape (1, 2), strings, complex numbers), raise ``ValueError``.
 
     **Observation** (float32, robot frame, clipped to the ranges; plus Gaussian noise of std
-    ``sensor_noise`` when set):
+    ``sensor_noise`` when set; under ``sensor_dropout`` the last one is kept):
 
 {OBSERVATION.table()}
 
@@ -313,7 +315,7 @@ TrackingEnv.__doc__ = f"""One differential-drive robot tracks a reference trajec
     ``diverged_step`` and ``diverged_time``; the observation returned is the last good one,
     and the env must be reset before it steps again); *truncated* by the registered
     TimeLimit after 400 steps (``max_episode_steps``), never terminated for time. ``info``
-    carries ``t``, ``distance``, ``heading_error``, ``packet_lost``, ``flipped``,
+    carries ``t``, ``distance``, ``heading_error``, ``command_lost``, ``flipped``,
     ``diverged`` (None while the physics is sound); after reset, the drawn ``conditions``.
 
     **Copies**: the env pickles and deep-copies mid-episode; the copy goes on exactly as the
@@ -386,7 +388,7 @@ TrackingVectorEnv.__doc__ = f"""B copies of ``formation_mj/Tracking-v0`` stepped
     **Infos** follow Gymnasium's vector convention, exactly as ``SyncVectorEnv`` builds them
     from the single envs' infos: a dict of arrays [B] with a bool mask ``infos["_<key>"]`` of the
     copies that have the key (entries outside it are 0, False or None). Stepped copies have
-    ``t``, ``distance``, ``heading_error``, ``action_clipped``, ``packet_lost``, ``flipped``,
+    ``t``, ``distance``, ``heading_error``, ``action_clipped``, ``command_lost``, ``flipped``,
     ``diverged`` (None while sound; an object array), ``reward_<part>`` (position, heading,
     control, diverged) and, for copies that diverged, ``diverged_step`` and ``diverged_time``;
     copies that were reset have ``t`` (0) and ``conditions`` (their `EpisodeConditions`).

@@ -35,6 +35,7 @@ from formation_mj.envs.common import (
     number_in,
     numbers_in,
 )
+from formation_mj.envs.presets import ENV_EFFECTS
 from formation_mj.errors import ConfigError
 from formation_mj.maths import wrap_angle, yaw_from_quat
 from formation_mj.physics import make_simulator
@@ -43,6 +44,7 @@ from formation_mj.physics.world import PayloadSpec, RobotPlacement
 from formation_mj.validation import check_choice
 
 NAME = "transport_v0"
+EFFECTS = ENV_EFFECTS  # the effects transport_v0 models (no messages between robots)
 DROP_HEIGHT = 0.05  # [m] below its start height the box counts as dropped (as in metrics)
 DROP_TILT = 0.5  # [rad]
 
@@ -391,7 +393,7 @@ class TransportTask:
                                                                         field=f"{NAME}.reference")
         angles = task.get("angles", 2.0 * np.pi * np.arange(n) / n)
         self.formation = CircularFormation(p["formation_radius"], angles, leader="reference")
-        self.sampler = condition_sampler(p, NAME, base=task.get("base_conditions"))
+        self.sampler = condition_sampler(p, NAME, base=task.get("base_conditions"), supported=EFFECTS)
         self.k = min(p["k_neighbors"], n - 1)
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         self.observation_layout = observation_layout(self.k)
@@ -461,7 +463,7 @@ class TransportTask:
         layout = self.observation_layout
         noise = np.zeros(copies.n_envs)
         for b in env_ids:
-            noise[b] = copies.episodes[b].sensor_noise
+            noise[b] = copies.episodes[b].effects.sensor_noise
         obs = finish_observations(observe(self.now, layout, self.k), noise, copies.rngs, layout)
         return obs[env_ids]
 

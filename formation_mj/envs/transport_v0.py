@@ -70,11 +70,11 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
     motors as scenario runs. Values outside [-1, 1] (however large) are clipped and counted in
     ``infos[agent]["action_clipped"]``. ``ValueError`` for: NaN or infinite values, anything
     but two real numbers (shape (1, 2), strings, complex numbers), an action for an agent
-    that is not in the episode, a missing one. With ``action_delay`` or ``packet_loss`` the
-    command passes the `CommandChannel` first.
+    that is not in the episode, a missing one. With ``command_delay`` or ``command_loss``
+    (``effects``) the command passes the `CommandChannel` first.
 
     **Observation** (per agent, float32, own frame; clipped to the ranges; plus Gaussian noise
-    of std ``sensor_noise`` when set):
+    of std ``sensor_noise`` when set; under ``sensor_dropout`` an agent keeps its last one):
 
 {observation_layout(2).table()}
 
@@ -101,7 +101,7 @@ TransportEnv.__doc__ = f"""Five (N) differential-drive robots carry a box along 
     ``infos[agent]["diverged"]`` says what it detected, with ``diverged_step`` and
     ``diverged_time``; the observations and ``state()`` are those of the last good state);
     they are *truncated* after ``max_cycles`` steps (never a termination). ``infos[agent]``
-    also carries ``t`` [s], ``place_error`` [m], ``packet_lost``, ``payload_dropped``,
+    also carries ``t`` [s], ``place_error`` [m], ``command_lost``, ``payload_dropped``,
     ``collision``, ``flipped``, ``diverged`` (None while the physics is sound); after reset,
     the episode's drawn ``conditions``. ``step()`` and ``state()`` before the first
     ``reset()`` raise ``RuntimeError``.
@@ -145,7 +145,7 @@ class TransportVectorEnv(TaskVectorEnv):
     own generator, as ``parallel_env.reset()`` without a seed would.
 
     **infos** (dict of arrays, copy first): ``t`` [B] [s] (of the step, before any reset),
-    ``place_error`` [B, N] [m], ``action_clipped`` [B, N], ``packet_lost`` [B, N],
+    ``place_error`` [B, N] [m], ``action_clipped`` [B, N], ``command_lost`` [B, N],
     ``payload_dropped``, ``collision``, ``flipped`` [B] bool, ``diverged`` [B] (object: None
     or what the simulator detected) with ``diverged_step`` [B] (-1 where none) and
     ``diverged_time`` [B] (NaN where none), ``reward_<part>`` [B] for every part of

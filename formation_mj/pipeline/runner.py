@@ -14,12 +14,15 @@
        out = controller.compute(obs)           # cmd recorded here, BEFORE any saturation
        sim.step(out.cmd, "unicycle")           # the simulator clips to the hardware
 
-   With the scenario's ``[effects]`` (seed 001's real-robot effects,
-   `formation_mj.control.sensing`) the controller samples every ``1/controller_rate`` s and
-   its output is held in between (the recorded ``cmd`` and ``target`` are the held ones);
-   it sees odometry instead of the truth when encoders are modelled, and its robots'
-   messages pass a channel with delay and loss — a robot that lost a message of one of its
-   leaders (``Controller.leaders_of``) keeps its previous command at that sample. A
+   With the scenario's ``[effects]`` (`formation_mj.control.effects`; seed 001's real-robot
+   effects) the controller samples every ``1/controller_rate`` s and its output is held in
+   between (the recorded ``cmd`` and ``target`` are the held ones); it sees ``odometry``
+   instead of the truth when encoders are modelled, its readings through ``sensor_noise``
+   and ``sensor_dropout``, and its robots' messages pass a channel with ``message_delay``
+   and ``message_loss`` — a robot that lost a message of one of its leaders
+   (``Controller.leaders_of``) keeps its previous command at that sample. The commands
+   reach the robots through ``command_delay`` and ``command_loss`` (the recorded ``cmd`` is
+   the controller's, before the channel). A
    controller with ``needs_camera`` gets ``extras["camera"]`` (`formation_mj.control.camera`)
    from the scenario's ``[sensors.camera]``, else from its own ``camera_spec()``, each robot
    watching its first leader (−1 without one), with its own generator seeded from the
@@ -77,6 +80,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from formation_mj.control.effects import CommandChannel
 from formation_mj.control.sensing import Perception
 from formation_mj.errors import ConfigError, SimulationDiverged
 from formation_mj.pipeline.output import RunFolder
@@ -161,7 +165,7 @@ def check_memory(scenario: Scenario, backend: str) -> int:
     """The records' bytes, or `ConfigError` (naming ``duration``) when they cannot fit."""
     payload = scenario.payload is not None and backend == "mujoco"
     need = record_bytes(scenario.n_steps, scenario.n_robots, payload,
-                        scenario.effects.encoders is not None)
+                        scenario.effects.odometry is not None)
     have = available_memory()
     if need > MEMORY_FRACTION * have:
         raise ConfigError("duration", f"{scenario.duration:g} s at control_dt = "
@@ -315,8 +319,12 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
     scenario, ctrl, sim = setup.scenario, setup.controller, setup.sim
     n, dt, effects = scenario.n_robots, scenario.control_dt, scenario.effects
     every = effects.controller_period_steps(dt)  # control steps per controller sample
-    perception = Perception(effects, sim, dt, np.random.default_rng(scenario.seed),
-                            needs_ranges=ctrl.needs_ranges, camera=setup.camera)
+    rng = np.random.default_rng(scenario.seed)
+    perception = Perception(effects, sim, dt, rng, needs_ranges=ctrl.needs_ranges, camera=setup.camera)
+    commands = None  # the command channel, with a command delay or loss
+    if effects.command_delay > 0 or effects.command_loss > 0:
+        commands = CommandChannel(n, effects.steps("command_delay", dt, "control_dt ="),
+                                  effects.command_loss, rng)
     # a lone robot in an empty arena touches nothing: skip the contact query (~20 µs a step)
     can_touch = n > 1 or bool(scenario.obstacles)
     start = time.perf_counter()
@@ -350,15 +358,15 @@ def _loop(setup: _Setup, rec: Recorder, contacts: CollisionLog, writer, stop: _S
                 cmd = np.where(skipped[:, None], cmd, fresh_cmd)
                 info = {f"info_{name}": np.asarray(value, dtype=float)  # NaN where absent
                         for name, value in out.info.items() if _diagnostic(value, n)}
-            if effects.encoders is not None:
+            if effects.odometry is not None:
                 rec.put("measured_pose", perception.measured()[0])
             rec.put("t", t)
             rec.put("cmd", cmd)
             rec.put("target", target)
             rec.put_all(state)
             rec.put_all(info)
-            # a copy: whatever the simulator clips, the recorded cmd stays the controller's
-            sim.step(cmd.copy(), "unicycle")
+            # a copy: whatever the channel and the simulator do, the recorded cmd stays the controller's
+            sim.step(cmd.copy() if commands is None else commands.send(cmd)[0], "unicycle")
             perception.sense()
             rec.put_all(read_motors(sim))
             if writer is not None and writer.due():  # the frame's notes, only when one is written

@@ -45,7 +45,10 @@ Schema (see the shipped envs/*.toml)::
                                   #   direction, the first not repeated), position = [x, y]
                                   #   (m, as poses), yaw = rad in [-2π, 2π]; no robot may
                                   #   start inside one
-    [effects]                     # optional, formation_mj.control.sensing.Effects
+    [effects]                     # optional, formation_mj.control.effects.Effects fields
+                                  #   (sensor_noise, sensor_dropout, message_delay,
+                                  #   message_loss, command_delay, command_loss,
+                                  #   controller_rate; [effects.odometry] encoders)
     [sensors.camera]              # optional, formation_mj.control.camera.CameraSpec fields
                                   #   (rho_min, rho_max, alpha_min, alpha_max,
                                   #   obstacle_range, rate, noise_rho, noise_alpha,
@@ -66,7 +69,7 @@ from pathlib import Path
 from typing import Any
 
 from formation_mj.control.camera import CameraSpec
-from formation_mj.control.sensing import Effects
+from formation_mj.control.effects import Effects
 from formation_mj.errors import ConfigError
 from formation_mj.maths import whole_multiple
 from formation_mj.physics.conditions import Conditions
@@ -463,6 +466,7 @@ def _build(data: dict, source: Path | None) -> Scenario:
 
     _check_backend(backend, control_dt, conditions, placements)
     _factory("effects", effects.delay_updates, control_dt)  # rates fit the control step
+    _factory("effects", effects.steps, "command_delay", control_dt, "control_dt =")
     scenario = Scenario(name=name, description=description, duration=duration,
                         control_dt=control_dt, backend=backend, seed=seed, placements=placements,
                         reference=reference, formation=formation,

@@ -38,9 +38,9 @@ by unit — also the time-carrying parameters the table leaves out, whose defaul
 unslowed clock — and the per-follower override tables of s004_fov (``followers``); the
 leader motion tables of `formation_mj.control.leaders` (v, ω, amplitude, frequency, bias × s;
 segment durations ÷ s; lengths, radii, angles, phase unchanged); ``[sensors.camera].rate``
-× s; ``[effects].controller_rate`` × s and ``[effects.channel].delay`` ÷ s (the camera and
-the controller sample the same stretches of path; the slowed rates must still divide into
-control steps, which the scenario validation checks).
+× s; ``[effects].controller_rate`` × s, ``message_delay`` and ``command_delay`` ÷ s (the
+camera and the controller sample the same stretches of path; the slowed rates and delays
+must still divide into control steps, which the scenario validation checks).
 
 What is not: ``control_dt``. The laws are continuous-time; keeping the step while the
 motion slows samples the same path s⁻¹ times more finely, a closer approximation of the
@@ -74,6 +74,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from formation_mj.control.effects import DELAY_FIELDS
 from formation_mj.errors import ConfigError
 
 # Base symbols a Param.unit may hold, with their exponent of the second.
@@ -270,7 +271,7 @@ def time_scale_dict(data: Mapping[str, Any], factor: Any) -> dict[str, Any]:
     `formation_mj.pipeline.scenario.scenario_from_dict`) slowed by ``factor`` s ∈ (0, 1]:
     ``duration`` [s] ÷ s, ``control_dt`` unchanged, the controller table by `scale_controller`,
     ``[sensors.camera].rate`` [Hz] × s, ``[effects].controller_rate`` [Hz] × s,
-    ``[effects.channel].delay`` [s] ÷ s; the description notes the factor. The input is not
+    ``message_delay`` and ``command_delay`` [s] ÷ s; the description notes the factor. The input is not
     changed. `ConfigError` for a bad factor or for what time scaling cannot slow (module
     docstring)."""
     s = check_factor(factor)
@@ -291,9 +292,9 @@ def time_scale_dict(data: Mapping[str, Any], factor: Any) -> dict[str, Any]:
     if isinstance(effects, dict):
         if "controller_rate" in effects:
             effects["controller_rate"] = _scaled(effects["controller_rate"], s)
-        channel = effects.get("channel")
-        if isinstance(channel, dict) and "delay" in channel:
-            channel["delay"] = _scaled(channel["delay"], 1.0 / s)
+        for delay in DELAY_FIELDS:
+            if delay in effects:
+                effects[delay] = _scaled(effects[delay], 1.0 / s)
     text = f"slowed by time scale s = {s:g} (speeds x s, durations / s)"
     description = out.get("description", "")
     if isinstance(description, str):  # (anything else: the validation names it)

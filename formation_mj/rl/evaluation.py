@@ -66,6 +66,19 @@ def make_env(env_name: str, **env_kwargs: Any):
     raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
 
 
+def env_effects(env_name: str) -> tuple[str, ...]:
+    """The effects (`formation_mj.control.effects`) the env ``env_name`` models."""
+    if env_name == "transport":
+        from formation_mj.envs.transport_task import EFFECTS
+    elif env_name == "tracking":
+        from formation_mj.envs.tracking_v0 import EFFECTS
+    elif env_name == "follow":
+        from formation_mj.envs.follow_task import EFFECTS
+    else:
+        raise ConfigError("env", f"{env_name!r} is not one of {', '.join(ENV_NAMES)}")
+    return EFFECTS
+
+
 def _resolve(policy, env, env_kwargs, policy_kwargs, deterministic):
     """(env, policy, whether we own the env)."""
     if policy_kwargs and not isinstance(policy, str):

@@ -66,12 +66,13 @@ from typing import Any
 
 import numpy as np
 
-from formation_mj.envs.presets import CHANNEL_FIELDS, PRESETS, RANDOMIZABLE, ConditionSampler
+from formation_mj.control.effects import EFFECT_FIELDS, RENAMED
+from formation_mj.envs.presets import EFFECTS_RANDOMIZABLE, PRESETS, RANDOMIZABLE, ConditionSampler
 from formation_mj.errors import ConfigError
 from formation_mj.physics.conditions import Conditions
 from formation_mj.pipeline.output import LOCK_FILE, FolderLock, linked_folder
 from formation_mj.processes import run_tasks
-from formation_mj.rl.evaluation import ENV_NAMES, evaluate, make_env
+from formation_mj.rl.evaluation import ENV_NAMES, env_effects, evaluate, make_env
 from formation_mj.studies import report
 from formation_mj.studies.contestants import (
     PolicyRef,
@@ -96,9 +97,9 @@ DEFAULT_GRID: tuple[tuple[str, tuple], ...] = (
     ("floor_friction", (1.0, 0.3, 0.1, 0.05)),
     ("voltage_scale", (1.0, 0.7, 0.5, 0.35)),
 )
-# Fields a grid axis may set: every Conditions field, the channel effects, a randomization
-# range ("randomize.<field>", values low:high) and the preset.
-CONDITION_AXES = tuple(f for f in Conditions.__dataclass_fields__) + tuple(CHANNEL_FIELDS)
+# Fields a grid axis may set: every Conditions field, the numeric effects (those an env can
+# draw), a randomization range ("randomize.<field>", values low:high) and the preset.
+CONDITION_AXES = tuple(f for f in Conditions.__dataclass_fields__) + EFFECTS_RANDOMIZABLE
 STRING_AXES = ("cone", "speed_loop", "preset")
 RANDOMIZE_PREFIX = "randomize."
 PAYLOAD_AXES = ("payload_mass", "payload_friction")
@@ -135,8 +136,10 @@ class Grid:
 
 
 def _axis_kind(name: str, where: str) -> str:
+    inner = name[len(RANDOMIZE_PREFIX):] if name.startswith(RANDOMIZE_PREFIX) else name
+    if inner in RENAMED:
+        raise ConfigError(f"{where}{name}", f"renamed: use {RENAMED[inner]}")
     if name.startswith(RANDOMIZE_PREFIX):
-        inner = name[len(RANDOMIZE_PREFIX):]
         if inner not in RANDOMIZABLE:
             raise ConfigError(f"{where}{name}", f"{inner!r} cannot be randomized; allowed: "
                                                 f"{', '.join(RANDOMIZABLE)}")
@@ -183,7 +186,10 @@ def _check_axis_value(name: str, kind: str, value, where: str) -> None:
             if value not in PRESETS:
                 raise ConfigError("preset", f"unknown preset {value!r}; allowed: {', '.join(PRESETS)}")
         elif kind == "range":
-            ConditionSampler(randomize={name[len(RANDOMIZE_PREFIX):]: value})
+            ConditionSampler(randomize={name[len(RANDOMIZE_PREFIX):]: value},
+                             supported=EFFECTS_RANDOMIZABLE)
+        elif name in EFFECT_FIELDS:
+            ConditionSampler(effects={name: value}, supported=EFFECTS_RANDOMIZABLE)
         else:
             ConditionSampler(overrides={name: value})
     except ConfigError as err:
@@ -270,19 +276,24 @@ def load_grid_file(path: str | Path) -> list[tuple[str, list]]:
 
 def cell_env_kwargs(base: Mapping[str, Any], cell: Mapping[str, Any]) -> dict[str, Any]:
     """The env keywords of one cell: ``base`` with the cell's values put into
-    ``conditions``, ``randomize`` or ``preset``."""
+    ``conditions``, ``effects``, ``randomize`` or ``preset``."""
     kwargs = copy.deepcopy(dict(base))
     conditions = dict(kwargs.get("conditions", {}))
+    effects = dict(kwargs.get("effects", {}))
     randomize = dict(kwargs.get("randomize", {}))
     for name, value in cell.items():
         if name == "preset":
             kwargs["preset"] = value
         elif name.startswith(RANDOMIZE_PREFIX):
             randomize[name[len(RANDOMIZE_PREFIX):]] = tuple(value)
+        elif name in EFFECT_FIELDS:
+            effects[name] = value
         else:
-            conditions[name] = int(value) if name in ("action_delay", "solver_iterations") else value
+            conditions[name] = int(value) if name == "solver_iterations" else value
     if conditions:
         kwargs["conditions"] = conditions
+    if effects:
+        kwargs["effects"] = effects
     if randomize:
         kwargs["randomize"] = randomize
     return kwargs
@@ -962,7 +973,9 @@ def prepare(task: str, policies: Sequence[str] | str = (), grid: Grid | Iterable
         kwargs = cell_env_kwargs(env_kwargs, cell)
         try:
             ConditionSampler(kwargs.get("preset", "nominal"), kwargs.get("conditions", {}),
-                             kwargs.get("randomize", {}))
+                             kwargs.get("randomize", {}), effects=kwargs.get("effects", {}),
+                             control_dt=kwargs.get("control_dt", ConditionSampler.control_dt),
+                             supported=env_effects(task), runner=task)
         except ConfigError as err:
             where = ", ".join(f"{k} = {_show(v)}" for k, v in cell.items())
             raise ConfigError(f"grid ({where})", f"{err.field}: {err.message}") from None
