@@ -41,7 +41,7 @@ class GoToReference(Controller):
     @classmethod
     def build(cls, table, params, reference, formation, robots, field):
         controller = cls()
-        controller._set_params(params)
+        controller.set_params(params)
         controller.reference, controller.v_max = reference, robots[0].v_max
         return controller
 

@@ -50,6 +50,8 @@ from formation_mj.physics.batched import BatchedSimulator, SimulatorBatch
 from formation_mj.physics.robots import RobotSpec
 from formation_mj.physics.simulator import CommandMode
 
+# The limits of every vector env (PettingZoo and Gymnasium alike): copies, and worker threads.
+MAX_COPIES = 8192
 MAX_THREADS = 64
 
 __all__ = ["Task", "TaskCopies", "TaskGymEnv", "TaskGymVectorEnv", "TaskParallelEnv", "TaskStep",
@@ -417,7 +419,7 @@ class TaskVectorEnv:
         single = self.SINGLE
         self.name = name = single.NAME
         self.metadata = {"name": f"{name}_vector", "autoreset_mode": "same_step"}
-        self.num_envs = check_count(f"{name}.num_envs", num_envs, 4096)
+        self.num_envs = check_count(f"{name}.num_envs", num_envs, MAX_COPIES)
         self.threads = check_count(f"{name}.threads", threads, MAX_THREADS)
         kwargs = single.configure(kwargs)
         self.task = task = single.build_task(parse_arguments(single.ARGUMENTS, kwargs, name), kwargs)
@@ -598,14 +600,14 @@ def gym_vector_arguments(single: Sequence[Argument], env_id: str, max_episode_st
     return [
         *[Argument(a.name, a.default, a.doc + " (None only: the vector env does not render)",
                    check_render_mode) if a.name == "render_mode" else a for a in single],
-        Argument("num_envs", 1, "B, the number of copies (≥ 1)", integer_in(1, 1_000_000)),
+        Argument("num_envs", 1, f"B, the number of copies (1-{MAX_COPIES})", integer_in(1, MAX_COPIES)),
         Argument("max_episode_steps", max_episode_steps, "truncation after this many steps of an episode "
                  f"(make_vec passes the registered {max_episode_steps}); None: {max_episode_steps}",
                  check_max_episode_steps),
         Argument("autoreset_mode", AutoresetMode.NEXT_STEP.value, "'NextStep' (default), 'SameStep' or "
                  "'Disabled' (gymnasium.vector.AutoresetMode)", check_autoreset_mode),
         Argument("threads", 1, "worker threads of the physics batch (used by batches that have them)",
-                 integer_in(1, 1024)),
+                 integer_in(1, MAX_THREADS)),
     ]
 
 

@@ -374,7 +374,7 @@ class FollowVectorEnv(TaskVectorEnv):
     copy; ``seed=None`` leaves the generators as they are.
 
     Args:
-        num_envs: B, the number of copies (1-4096).
+        num_envs: B, the number of copies (1-8192, `formation_mj.envs.core.MAX_COPIES`).
         threads: threads stepping the MuJoCo copies' physics (1-64).
         **kwargs: the keywords of ``follow_v0.parallel_env``.
     """

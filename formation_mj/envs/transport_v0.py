@@ -156,7 +156,7 @@ class TransportVectorEnv(TaskVectorEnv):
     copy; ``seed=None`` leaves the generators as they are (fresh entropy on the first reset).
 
     Args:
-        num_envs: B, the number of copies (1-4096).
+        num_envs: B, the number of copies (1-8192, `formation_mj.envs.core.MAX_COPIES`).
         threads: threads stepping the MuJoCo copies' physics (1-64; ignored by the kinematic
             backend and the discrete wheel-speed loop).
         **kwargs: the keywords of ``transport_v0.parallel_env``.

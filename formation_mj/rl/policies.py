@@ -81,6 +81,7 @@ from formation_mj.control.controllers import (
     make_controller,
 )
 from formation_mj.control.controllers.s000_saturated import PENTAGON_BURGER_GAINS, s000_default_gains
+from formation_mj.envs.follow_task import FollowTask
 from formation_mj.errors import ConfigError
 from formation_mj.maths import to_world_frame, wrap_angle
 from formation_mj.physics.robots import RobotSpec
@@ -89,6 +90,12 @@ __all__ = ["PENTAGON_BURGER_GAINS", "ControllerPolicy", "FollowControllerPolicy"
            "TaskView", "follow_setups", "from_sb3", "make", "make_follow", "s000_default_gains"]
 
 # --- the task an environment defines ---------------------------------------------------
+def is_follow_env(env) -> bool:
+    """Whether ``env`` (unwrapped) runs follow_v0's task, whose controllers `make_follow`
+    builds for its followers."""
+    return isinstance(getattr(env, "task", None), FollowTask)
+
+
 class TaskView:
     """What a policy may read of an environment: its kind, agents, task definition and
     action scaling. ``env`` may be a PettingZoo ParallelEnv or a (wrapped) Gymnasium env;
@@ -108,9 +115,12 @@ class TaskView:
             raise TypeError("a PettingZoo env needs state(); use the parallel form of transport_v0")
         self.agents: list[str] = list(base.possible_agents) if self.multi_agent else []
         self.n = len(self.agents) if self.multi_agent else 1
-        # the simulator's robots the agents drive (follow_v0: 1 … N, robot 0 is its leader)
-        self.follow = getattr(base, "NAME", None) == "follow_v0"
-        self.agent_robots = np.arange(1, self.n + 1) if self.follow else np.arange(self.n)
+        # the simulator's robots the agents drive, as the task says (follow_v0: 1 … N, robot 0
+        # is its scripted leader)
+        self.follow = is_follow_env(base)
+        task = getattr(base, "task", None)
+        first = (task.agent_robots.start or 0) if task is not None else 0  # a slice of robot rows
+        self.agent_robots = np.arange(first, first + self.n)
         self.reference = base.reference
         self.formation = getattr(base, "formation", None) if self.multi_agent else None
         self.robot: RobotSpec = base.robot
@@ -296,7 +306,7 @@ def make(name: str, env, *, source: str = "state", **params: Any) -> Policy:
     """
     if name not in CONTROLLERS:
         raise ConfigError("policy.name", f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
-    if getattr(getattr(env, "unwrapped", env), "NAME", None) == "follow_v0":
+    if is_follow_env(getattr(env, "unwrapped", env)):
         return make_follow(name, env, source=source, **params)
     task = TaskView(env)
     setup = CONTROLLERS[name].transport

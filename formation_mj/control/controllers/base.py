@@ -11,7 +11,7 @@ field a float with its default, and in its metadata the `Param` (unit, meaning, 
 range, search range). The controller holds its values as ``self.p`` (typed: ``self.p.eta_v``);
 ``PARAMS`` (name → `Param`) is derived from the fields. The base class reads them from a
 scenario's ``[controller]`` table (`Controller.from_table`), fills the defaults of direct
-construction (`Controller._set_params`) and reports them (`Controller.params`), so a default
+construction (`Controller.set_params`) and reports them (`Controller.params`), so a default
 or a range is written in one place only.
 """
 
@@ -232,7 +232,7 @@ class Controller(ABC):
     transport: ClassVar[TransportSetup | None] = None
 
 
-    p: ControllerParams  # the parameters' values, set by `_set_params`
+    p: ControllerParams  # the parameters' values, set by `set_params`
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -273,7 +273,7 @@ class Controller(ABC):
         """The controller from its checked ``params`` and the table's ``TABLE_KEYS``
         (validated here, `ConfigError` naming ``<field>.<key>``)."""
 
-    def _set_params(self, params: Mapping[str, float]) -> None:
+    def set_params(self, params: Mapping[str, float]) -> None:
         """Set ``self.p``, a ``params_type`` with every parameter: the given value (as a
         float), else its default. `TypeError` for a name that is not a parameter (a typo must
         fail loudly)."""

@@ -141,7 +141,7 @@ class SaturatedTracking(Controller):
         self.reference = reference
         self.formation = formation
         self.robots = list(robots)
-        self._set_params(params)
+        self.set_params(params)
         self._dt: float | None = None
         self._n: int | None = None
 

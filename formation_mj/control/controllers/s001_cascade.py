@@ -99,7 +99,7 @@ class CascadeFormation(Controller):
         self.pose0 = np.asarray(pose0, dtype=float).reshape(3)
         self.offsets = np.asarray(offsets, dtype=float).reshape(-1, 2)
         self.robots = list(robots)
-        self._set_params(params)
+        self.set_params(params)
         self._n: int | None = None
 
     @classmethod

@@ -196,7 +196,7 @@ class LLFormation(LeaderRobots):
         self.l_d = tuple(float(x) for x in l_d)
         self.motions = dict(motions)
         self.robots = list(robots)
-        self._set_params(params)
+        self.set_params(params)
         self._n = None
         self._pose0 = None
 

@@ -190,7 +190,7 @@ class LPsiFormation(LeaderRobots):
         self.pairs = [(int(f), int(j), float(l_d), float(p_d)) for f, j, l_d, p_d in pairs]
         self.motions = dict(motions)
         self.robots = list(robots)
-        self._set_params(params)
+        self.set_params(params)
         self._leader = {f: j for f, j, _, _ in self.pairs}
         self._n = None
         self._pose0 = None

@@ -235,7 +235,7 @@ class ConsoliniLeaderFollower(Controller):
                  **params: float):
         self.robots = list(robots)
         self.leader = leader
-        self._set_params(params)
+        self.set_params(params)
         self.stabilize = bool(stabilize)
         if not self.p.d > 0:
             raise ValueError("d must be positive")

@@ -309,7 +309,7 @@ class APFChain(Controller):
         self.leader = leader
         self.robots = list(robots)
         self.avoidance = bool(avoidance)
-        self._set_params(params)
+        self.set_params(params)
         if not self.p.R_bar > self.p.r_bar:
             raise ValueError(f"R_bar = {self.p.R_bar:g} m must exceed r_bar = {self.p.r_bar:g} m "
                              "(seed 003 sec. 3)")

@@ -405,7 +405,7 @@ class FOVFollower(LeaderRobots):
                  per_follower: Mapping[int, Mapping[str, float]] | None = None, **params: float):
         self.pairs = [(int(f), int(j)) for f, j in pairs]
         self.motions = dict(motions)
-        self._set_params(params)
+        self.set_params(params)
         self._leader = {f: j for f, j in self.pairs}
         per_follower = {int(f): dict(v) for f, v in (per_follower or {}).items()}
         for f, values in per_follower.items():
