@@ -156,6 +156,8 @@ def _gap_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     (["--duration", "nan"], "--duration: nan is not a time"),
     (["--duration", "-3"], "--duration: -3.0 is not a time"),
     (["no_such_scenario"], "no such scenario file, and no shipped scenario of that name"),
+    (["--physics-timestep", "0.02"], "--physics-timestep: "),
+    (["--physics-timestep", "0.004"], "--physics-timestep: the speed-loop period 1/100 s must be a whole"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, message):
     out = tmp_path / "gap"
@@ -198,6 +200,20 @@ def test_gap_table_refuses_bad_arguments_before_any_run():
 @pytest.fixture(scope="module")
 def short_rows():
     return gap.gap_table(PAIR, duration=SHORT, workers=0)
+
+
+@pytest.mark.slow
+def test_physics_timestep_changes_the_mujoco_rows_only(short_rows):
+    """At the envs' 10 ms step the kinematic rows are the same; the mujoco rows run, at the
+    new step, to figures within millimetres of the 5 ms ones over these 3 s runs."""
+    coarse = gap.gap_table(PAIR, duration=SHORT, physics_timestep=0.01)
+    for fine, row in zip(short_rows, coarse):
+        assert (row["scenario"], row["backend"], row["status"]) == (fine["scenario"], fine["backend"], "ok")
+        if row["backend"] == "kinematic":
+            assert row == fine
+        else:
+            assert row != fine
+            assert row["rms_error_m"] == pytest.approx(fine["rms_error_m"], abs=0.002)
 
 
 @pytest.mark.slow
@@ -281,8 +297,27 @@ def test_the_command_writes_both_files(tmp_path):
 GAP_PAGE = REPO / "docs" / "results" / "gap.md"
 
 
+TIMESTEP_HEADING = "## At the envs' 10 ms physics"
+
+
 def _gap_section() -> str:
-    return GAP_PAGE.read_text()
+    """The page's main table and its text (before the 10 ms section)."""
+    return GAP_PAGE.read_text().split(TIMESTEP_HEADING)[0]
+
+
+def test_the_gap_page_says_which_scenarios_hold_at_10_ms():
+    """The 10 ms section (baselines/gap_timesteps.py) has one row per shipped scenario and its
+    count of those that hold agrees with the rows."""
+    from formation_mj.resources import shipped_scenarios
+
+    section = GAP_PAGE.read_text().split(TIMESTEP_HEADING)[1]
+    assert "python baselines/gap_timesteps.py --out runs/gap_timesteps --workers 2" in section
+    rows = [[c.strip() for c in line.strip("|").split(" | ")] for line in section.splitlines()
+            if line.startswith("| `")]
+    assert [r[0] for r in rows] == [f"`{p.stem}`" for p in shipped_scenarios()]
+    held = sum(r[-1] == "yes" for r in rows)
+    assert f"{held} of the {len(rows)} hold" in section
+    assert [r[0] for r in rows if r[-1] != "yes"] == ["`s000_ex2_pentagon`"]
 
 
 def test_the_gap_page_holds_the_full_table():

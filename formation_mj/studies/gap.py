@@ -8,7 +8,12 @@ ordinary run loop (`formation_mj.pipeline.runner.run`, nothing written per run),
 one row per scenario × backend; `write_gap` writes the rows as ``gap.csv`` and ``gap.md``.
 From the command line (exit 2 with one ``error: …`` line on bad input, nothing written)::
 
-    python -m formation_mj.studies.gap --out runs/gap [--overwrite] --workers 2 [--duration S] [SCENARIO ...]
+    python -m formation_mj.studies.gap --out runs/gap [--overwrite] --workers 2 [--duration S]
+        [--physics-timestep S] [SCENARIO ...]
+
+``--physics-timestep`` runs the mujoco rows at that MuJoCo step instead of each scenario's
+own (its ``[conditions] physics_timestep``, 5 ms by default): the paper scenarios' figures
+at the envs' 10 ms. A scenario whose loops do not divide into it gets ``cannot run``.
 
 Row fields (units in the names; `COLUMNS` in order; None — an empty CSV cell — where a
 figure does not exist: a run that could not start has none, ``time_to_5cm_s`` is None when
@@ -166,7 +171,8 @@ def _row_of(result, row: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _job(path: str, backend: str, duration: float | None) -> dict[str, Any]:
+def _job(path: str, backend: str, duration: float | None,
+         physics_timestep: float | None = None) -> dict[str, Any]:
     """One scenario on one backend → its row. Runs in a worker process (or in place).
 
     Raises `GapInterrupted` when a signal stopped the run (its figures would cover part of
@@ -181,6 +187,9 @@ def _job(path: str, backend: str, duration: float | None) -> dict[str, Any]:
         scenario = scenario.replace(duration=float(duration))
     row = _empty_row(scenario, file, backend, scenario.duration)
     try:
+        if physics_timestep is not None and backend == "mujoco":
+            scenario = scenario.replace(conditions=scenario.conditions.replace(
+                physics_timestep=physics_timestep))
         result = run(scenario, backend=backend, progress=False, verbose=False)
     except ConfigError as err:
         row.update(status="cannot run", note=" ".join(str(err).splitlines()))
@@ -196,7 +205,8 @@ def _job(path: str, backend: str, duration: float | None) -> dict[str, Any]:
 
 def _task(spec: dict[str, Any]) -> dict[str, Any]:
     """`_job` as a task of `formation_mj.processes.run_tasks`: the spec's index with its row."""
-    return {"index": spec["index"], "row": _job(spec["path"], spec["backend"], spec["duration"])}
+    return {"index": spec["index"],
+            "row": _job(spec["path"], spec["backend"], spec["duration"], spec["physics_timestep"])}
 
 
 # --- the table --------------------------------------------------------------------------
@@ -257,8 +267,21 @@ def _cost(path: Path, backend: str, duration: float | None) -> float:
     return steps * s.n_robots * _COST.get(backend, 1.0)
 
 
+def _check_timestep(physics_timestep: float | None) -> float | None:
+    if physics_timestep is None:
+        return None
+    from formation_mj.physics.conditions import Conditions
+
+    try:
+        return Conditions(physics_timestep=physics_timestep).physics_timestep
+    except (ConfigError, TypeError) as err:
+        message = err.message if isinstance(err, ConfigError) else str(err)
+        raise ConfigError("--physics-timestep", message) from None
+
+
 def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | None = None,
-              workers: int = 0, *, log: TextIO | None = None) -> list[dict[str, Any]]:
+              workers: int = 0, *, log: TextIO | None = None,
+              physics_timestep: float | None = None) -> list[dict[str, Any]]:
     """Run each scenario on both backends; one row per scenario × backend (module docstring).
 
     Args:
@@ -269,12 +292,14 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
         workers: run in this many processes (0: one after the other in this process); the
             rows are the same either way.
         log: where to print one line per finished run (None: nowhere).
+        physics_timestep: the MuJoCo step [s] of the mujoco rows (None: each scenario's).
 
     Rows come in scenario order, kinematic before mujoco. Raises `ConfigError` on bad input
     (before any run) and `GapInterrupted` when a signal stopped a run.
     """
     duration = _check_duration(duration)
     workers = _check_workers(workers)
+    physics_timestep = _check_timestep(physics_timestep)
     paths = _resolve(scenarios)
     jobs = [(str(p), b, duration) for p in paths for b in BACKENDS_COMPARED]
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
@@ -287,7 +312,8 @@ def gap_table(scenarios: Iterable[str | Path] | None = None, duration: float | N
             print(f"[{finished}/{len(jobs)}] {row['scenario']} on {row['backend']}: "
                   f"{row['status']} ({time.perf_counter() - start:.0f} s)", file=log, flush=True)
 
-    specs: list[dict[str, Any]] = [{"index": i, "path": path, "backend": backend, "duration": duration}
+    specs: list[dict[str, Any]] = [{"index": i, "path": path, "backend": backend, "duration": duration,
+                                    "physics_timestep": physics_timestep}
                                    for i, (path, backend, duration) in enumerate(jobs)]
     if workers:  # longest runs first, so that the workers finish together; the rows keep job order
         specs.sort(key=lambda spec: -_cost(Path(spec["path"]), spec["backend"], duration))
@@ -487,6 +513,8 @@ def _parser(prog: str = "formation-mj gap") -> argparse.ArgumentParser:
                         help="worker processes (default 0: run in this process)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="shorten every run to at most S seconds")
+    parser.add_argument("--physics-timestep", type=float, default=None, metavar="S",
+                        help="the MuJoCo step of the mujoco rows (default: each scenario's own)")
     return parser
 
 
@@ -503,8 +531,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check_workers(args.workers)
         _check_duration(args.duration)
+        _check_timestep(args.physics_timestep)
         check_out_dir(args.out, args.overwrite)
-        rows = gap_table(args.scenarios or None, args.duration, args.workers, log=sys.stderr)
+        rows = gap_table(args.scenarios or None, args.duration, args.workers, log=sys.stderr,
+                         physics_timestep=args.physics_timestep)
         files = write_gap(rows, args.out, args.overwrite)
     except ConfigError as err:
         print("error: " + " ".join(str(err).splitlines()), file=sys.stderr)
