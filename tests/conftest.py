@@ -145,6 +145,7 @@ def assert_vector_copies_equal_singles(module, kwargs, copy_info, agent_info, n_
             assert info["diverged"][b] == inf[first]["diverged"]
             if done:
                 ends += 1
+                assert np.array_equal(info["final_state"][b], single.state())  # before its reset
                 assert np.array_equal(obs[b], rows(single.reset()[0], agents))
             assert np.array_equal(venv.state()[b], single.state())
     venv.close()

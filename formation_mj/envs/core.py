@@ -397,8 +397,10 @@ class TaskParallelEnv(PettingZooEnvBase):
 
 class TaskVectorEnv:
     """A task's vector env: `TaskCopies` at B, arrays shaped ``[B, N, …]``, auto-reset in the
-    same step (``infos["final_observation"]`` where ``infos["_final_observation"]``), the
-    interface of `formation_mj.envs.transport_v0.TransportVectorEnv`. A subclass sets
+    same step (``infos["final_observation"]`` where ``infos["_final_observation"]``; in a step
+    where a copy's episode ended, also ``infos["final_state"]`` [B, state], its ``state()``
+    before the reset, zeros for the other copies), the interface of
+    `formation_mj.envs.transport_v0.TransportVectorEnv`. A subclass sets
     ``SINGLE`` (the task's `TaskParallelEnv` class: keywords, configure and task)."""
 
     SINGLE: type[TaskParallelEnv] = TaskParallelEnv
@@ -456,6 +458,9 @@ class TaskVectorEnv:
         infos["_final_observation"] = done
         infos["final_observation"] = np.where(done[:, None, None], obs, 0.0).astype(np.float32)
         if done.any():
+            # the global state at the episode's end, before the reset replaces it: a centralized
+            # critic bootstraps a truncated episode from it (the reset copy's state() is the next one's)
+            infos["final_state"] = np.where(done[:, None], copies.states(), 0.0).astype(np.float32)
             ended = np.flatnonzero(done)
             copies.start(ended)
             obs[ended] = copies.observations[ended]

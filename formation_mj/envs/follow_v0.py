@@ -360,7 +360,8 @@ class FollowVectorEnv(TaskVectorEnv):
 
     **Auto-reset, same step**, as `formation_mj.envs.transport_v0.TransportVectorEnv`: a
     copy whose episode ended is reset inside ``step``; ``infos["final_observation"]``
-    [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True.
+    [B, N, obs] holds its last observations where ``infos["_final_observation"]`` [B] is True,
+    and ``infos["final_state"]`` [B, state] (in such a step) its ``state()`` before the reset.
 
     **infos** (dict of arrays, copy first): ``t`` [B] [s] (of the step, before any reset),
     ``place_error``, ``range_error``, ``action_clipped``, ``packet_lost`` [B, N],

@@ -149,7 +149,8 @@ class TransportVectorEnv(TaskVectorEnv):
     ``payload_dropped``, ``collision``, ``flipped`` [B] bool, ``diverged`` [B] (object: None
     or what the simulator detected) with ``diverged_step`` [B] (-1 where none) and
     ``diverged_time`` [B] (NaN where none), ``reward_<part>`` [B] for every part of
-    ``REWARD_TERMS``, ``final_observation``/``_final_observation`` as above, and
+    ``REWARD_TERMS``, ``final_observation``/``_final_observation`` as above (and, in a step
+    where an episode ended, ``final_state`` [B, state]: ``state()`` before the reset), and
     ``conditions``: the B copies' current `EpisodeConditions` (after any reset).
 
     **Seeds**: ``reset(seed=s)`` seeds copy b with ``s + b``; a list of B seeds seeds each
