@@ -15,6 +15,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
 DOCS_STAMP := $(VENV)/.installed-docs
+BENCHMARL_STAMP := $(VENV)/.installed-benchmarl
 # torch comes first and pinned (a CPU build; a local wheel folder is used when the machine has
 # one) so that stable-baselines3 never pulls a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -40,6 +41,12 @@ $(RAY_STAMP): $(STAMP)
 	$(VPY) -m pip install -c constraints.txt -e '.[ray]'
 	touch $(RAY_STAMP)
 
+# BenchMARL with TorchRL and TensorDict (formation_mj.benchmarl and its tests): the test
+# targets add it; torch is already pinned by the base install, so pip keeps the CPU build
+$(BENCHMARL_STAMP): $(STAMP)
+	$(VPY) -m pip install -c constraints.txt -e '.[benchmarl]'
+	touch $(BENCHMARL_STAMP)
+
 # MkDocs, Material, mkdocstrings and Playwright (for the site's browser test): `make docs` and
 # the test targets add them
 $(DOCS_STAMP): $(STAMP)
@@ -49,10 +56,10 @@ $(DOCS_STAMP): $(STAMP)
 demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
-test: $(RAY_STAMP) $(DOCS_STAMP)
+test: $(RAY_STAMP) $(DOCS_STAMP) $(BENCHMARL_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS)
 
-test-quick: $(RAY_STAMP) $(DOCS_STAMP)
+test-quick: $(RAY_STAMP) $(DOCS_STAMP) $(BENCHMARL_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 lint: .venv
@@ -74,7 +81,7 @@ latest:
 	test -x .venv-latest/bin/python || $(PYTHON) -m venv .venv-latest
 	.venv-latest/bin/python -m pip install --upgrade pip
 	.venv-latest/bin/python -m pip install $(TORCH_LINKS) $(TORCH)
-	.venv-latest/bin/python -m pip install --upgrade -e '.[dev,rl,ray]'
+	.venv-latest/bin/python -m pip install --upgrade -e '.[dev,rl,ray,benchmarl]'
 	.venv-latest/bin/python -m pip freeze --exclude-editable | sed 's/+cpu$$//' | sort > .venv-latest/freeze.txt
 	@echo "== moved from constraints.txt:"; grep -v '^#' constraints.txt | sort | comm -13 - .venv-latest/freeze.txt || true
 	$(GL) .venv-latest/bin/python -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"

@@ -12,8 +12,10 @@ import formation_mj
 
 PACKAGE_DIR = Path(formation_mj.__file__).resolve().parent
 # Rooms from the bottom up: a module may import its own room and the rooms below it only.
+# `benchmarl` (the tasks in BenchMARL/TorchRL, an optional extra) sits beside `rl`, above the envs it
+# wraps and the policy files it may write, below the studies that may load its policies.
 ROOMS = ["errors", "versions", "processes", "resources", "validation", "maths", "physics", "media", "control",
-         "pipeline", "envs", "rl", "studies", "cli"]
+         "pipeline", "envs", "rl", "benchmarl", "studies", "cli"]
 
 
 def _module_name(path: Path) -> str:
