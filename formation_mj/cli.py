@@ -67,7 +67,11 @@ ALLOW_PICKLE_HELP = ("also load SB3 .zip models and VecNormalize .pkl files: the
                      "in the safe format, policy.json, need no such flag)")
 # module -> the optional extra (pyproject.toml) that installs it
 OPTIONAL_MODULES = {"stable_baselines3": "rl", "torch": "rl", "optuna": "rl", "supersuit": "rl",
-                    "tensorboard": "rl", "ray": "ray", "mujoco_warp": "warp"}
+                    "tensorboard": "rl", "ray": "ray", "mujoco_warp": "warp", "benchmarl": "benchmarl",
+                    "torchrl": "benchmarl", "tensordict": "benchmarl"}
+# `train --library benchmarl --algorithm ...` (formation_mj.benchmarl.train.ALGORITHMS, named here
+# so that the parser does not import BenchMARL)
+BENCHMARL_ALGORITHMS = ("mappo", "ippo")
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 1
 EXIT_SIGNAL_BASE = 128  # the shell's convention: 128 + signal number (130 SIGINT, 143 SIGTERM)
@@ -356,7 +360,8 @@ def _follow_setups() -> str:
 
 
 def _add_training_parsers(sub) -> None:
-    train = sub.add_parser("train", help="train PPO (stable-baselines3) on an environment")
+    train = sub.add_parser("train", help="train PPO (stable-baselines3), or MAPPO/IPPO (BenchMARL), on an "
+                                         "environment")
     train.add_argument("env", choices=("transport", "tracking", "follow"),
                        help="transport: transport_v0 (PettingZoo, parameter sharing); "
                             "tracking: formation_mj/Tracking-v0 (Gymnasium); follow: follow_v0 "
@@ -388,11 +393,25 @@ def _add_training_parsers(sub) -> None:
                        help=f"follow: set the task up in this controller's terms ({_follow_setups()})")
     train.add_argument("--normalize", action="store_true", help="VecNormalize observations "
                                                                 "and rewards")
-    train.add_argument("--checkpoint-every", type=int, default=50_000, metavar="N",
-                       help="timesteps between checkpoints (what --resume continues from)")
+    train.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                       help="timesteps between checkpoints (what --resume continues from; default 50000; "
+                            "benchmarl: env-steps, a multiple of the frames per batch, default: at the end)")
     train.add_argument("--ppo", metavar="JSON", default=None,
                        help='PPO keywords, e.g. \'{"n_steps": 512, "batch_size": 64}\'')
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--library", choices=("sb3", "benchmarl"), default="sb3",
+                       help="sb3: PPO, one policy shared by every robot (default); benchmarl: BenchMARL's "
+                            "Experiment on transport or follow (the 'benchmarl' extra), --timesteps counting "
+                            "env-steps (all robots of one copy), --n-envs the batched copies")
+    train.add_argument("--algorithm", choices=("ppo", *BENCHMARL_ALGORITHMS), default=None,
+                       help="ppo (sb3; the default there); with --library benchmarl: mappo (centralized "
+                            "critic on the env's state; the default) or ippo")
+    train.add_argument("--benchmarl", metavar="JSON", default=None,
+                       help='--library benchmarl: ExperimentConfig fields, e.g. \'{"lr": 0.0003, '
+                            '"on_policy_collected_frames_per_batch": 2000}\'')
+    train.add_argument("--task-config", metavar="FILE.yaml", default=None,
+                       help="--library benchmarl: the task's keywords (the env's, and threads) over its "
+                            "defaults (formation_mj/benchmarl/conf/<env>.yaml)")
 
     evaluate = sub.add_parser("evaluate", help="evaluate a saved PPO model")
     evaluate.add_argument("model", help="run folder (the safe format: policy.json), its policy.json, or an "
@@ -424,7 +443,90 @@ def _env_overrides(args, task: str | None = None) -> dict:
     return out
 
 
+def _checkpoint_every(args) -> int:
+    return 50_000 if args.checkpoint_every is None else args.checkpoint_every
+
+
+def _json_option(option: str, text: str | None) -> dict:
+    """A JSON object given on the command line (`ConfigError` naming ``option`` otherwise)."""
+    import json
+
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(option, f"not JSON: {err}") from None
+    if not isinstance(value, dict):
+        raise ConfigError(option, "expected a JSON object")
+    return value
+
+
+def _seed_list(args) -> list[int]:
+    text = args.seeds if args.seeds is not None else str(args.seed)
+    try:
+        return [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ConfigError("--seeds", f"expected comma-separated integers, got {text!r}") from None
+
+
+def _train_benchmarl(args) -> int:
+    """``train ENV --library benchmarl [--algorithm mappo|ippo]``: BenchMARL's Experiment
+    (`formation_mj.benchmarl.train`), one run folder per seed with --seeds (OUT/seed_<s>/)."""
+    if args.env not in ("transport", "follow"):
+        raise ConfigError("env", "BenchMARL trains the multi-agent tasks transport and follow, "
+                                 f"not {args.env!r}")
+    algorithm = args.algorithm or "mappo"
+    if algorithm not in BENCHMARL_ALGORITHMS:
+        raise ConfigError("--algorithm", f"{algorithm!r} is not a BenchMARL algorithm here; allowed: "
+                                         f"{', '.join(BENCHMARL_ALGORITHMS)}")
+    for option, given in (("--workers", args.workers), ("--normalize", args.normalize), ("--ppo", args.ppo),
+                          ("--ray", args.ray is not None), ("--parallel", args.parallel)):
+        if given:
+            raise ConfigError(option, "not an option of --library benchmarl (sb3 only)")
+    if args.timesteps < 1 or args.n_envs < 1:
+        raise ConfigError("--timesteps" if args.timesteps < 1 else "--n-envs", "must be >= 1")
+    task = dict(_env_overrides(args, args.env), threads=args.threads)
+    if args.task_config is not None:
+        import yaml
+
+        path = Path(args.task_config)
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as err:
+            raise ConfigError("--task-config", f"{path}: cannot read a YAML table ({err})") from None
+        if not isinstance(loaded, dict):
+            raise ConfigError("--task-config", f"{path}: expected a table of keywords")
+        task = {**loaded, **task}
+    experiment = {"max_n_frames": args.timesteps, "on_policy_n_envs_per_worker": args.n_envs,
+                  **_json_option("--benchmarl", args.benchmarl)}
+    if args.checkpoint_every is not None:
+        experiment["checkpoint_interval"] = args.checkpoint_every
+    from formation_mj.benchmarl.train import train
+
+    out = Path(args.out) if args.out is not None else Path("runs") / f"{algorithm}_{args.env}"
+    seeds = _seed_list(args)
+    if args.resume and len(seeds) > 1:
+        raise ConfigError("--resume", "resume one seed's run folder at a time (--out OUT/seed_<s>)")
+    for seed in seeds:
+        folder = out / f"seed_{seed}" if args.seeds is not None else out
+        record = train(args.env, algorithm, folder, seed=seed, task_overrides=task,
+                       experiment_overrides=experiment, resume=args.resume)
+        curve = record["collection_return"] or [float("nan")]
+        print(f"{algorithm} on {args.env}, seed {seed}: {record['frames']} env-steps in "
+              f"{record['wall_s']:.0f} s; mean return {curve[0]:.4g} -> {curve[-1]:.4g}; "
+              f"marl-eval JSON: {record['marl_eval_json']}")
+    return 0
+
+
 def _train(args) -> int:
+    if args.library == "benchmarl":
+        return _train_benchmarl(args)
+    if args.algorithm not in (None, "ppo"):
+        raise ConfigError("--algorithm", f"{args.algorithm} trains with --library benchmarl; sb3 trains ppo")
+    for option, given in (("--benchmarl", args.benchmarl), ("--task-config", args.task_config)):
+        if given is not None:
+            raise ConfigError(option, "an option of --library benchmarl")
     from formation_mj.rl.training import train_ppo
 
     env_kwargs = _env_overrides(args, args.env)
@@ -444,7 +546,7 @@ def _train(args) -> int:
     model = train_ppo(args.env, args.timesteps, out, seed=args.seed, n_envs=args.n_envs,
                       n_workers=args.workers, threads=args.threads, env_kwargs=env_kwargs, resume=args.resume,
                       ppo_kwargs=ppo_kwargs, progress=not args.no_progress,
-                      checkpoint_every=args.checkpoint_every, normalize=args.normalize)
+                      checkpoint_every=_checkpoint_every(args), normalize=args.normalize)
     print(f"trained {model.num_timesteps} timesteps; model: {out / 'model.zip'}")
     return 0
 
@@ -460,15 +562,11 @@ def _train_seeds(args, out: Path, env_kwargs: dict, ppo_kwargs) -> int:
         raise ConfigError("--parallel", "use --parallel (local processes) or --ray, not both")
     if args.parallel < 0:
         raise ConfigError("--parallel", f"{args.parallel} must be >= 0")
-    text = args.seeds if args.seeds is not None else str(args.seed)
-    try:
-        seeds = [int(s) for s in text.split(",")]
-    except ValueError:
-        raise ConfigError("--seeds", f"expected comma-separated integers, got {text!r}") from None
+    seeds = _seed_list(args)
     records = train_seeds(args.env, args.timesteps, out, seeds, ray=args.ray, parallel=args.parallel,
                           n_envs=args.n_envs, n_workers=args.workers, threads=args.threads,
                           env_kwargs=env_kwargs, ppo_kwargs=ppo_kwargs,
-                          checkpoint_every=args.checkpoint_every, normalize=args.normalize)
+                          checkpoint_every=_checkpoint_every(args), normalize=args.normalize)
     print(f"trained {len(records)} seeds into {out}/seed_<s>/; summary: {out / 'seeds.json'}")
     return 0
 
