@@ -95,10 +95,16 @@ def test_the_supersuit_block_imports_what_it_uses():
 
 def test_every_python_block_runs():
     """Every python block executes as written (the SuperSuit block trains PPO for 100k steps:
-    tests/test_supersuit.py runs that path; here it is compiled, above)."""
+    tests/test_supersuit.py runs that path; here it is compiled, above; the BenchMARL block
+    runs where the `benchmarl` extra is installed)."""
+    import importlib.util
+
+    has_benchmarl = importlib.util.find_spec("benchmarl") is not None
     for page, block in blocks("python"):
         if "import supersuit" in block:
             continue
+        if "formation_mj.benchmarl" in block and not has_benchmarl:
+            continue  # (the `benchmarl` extra; make test installs it)
         exec(compile(block, str(page), "exec"), {})
 
 
