@@ -14,12 +14,20 @@ import pytest
 
 pytest.importorskip("benchmarl")
 import torch  # noqa: E402
-from torchrl.envs.utils import check_env_specs, step_mdp  # noqa: E402
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type, step_mdp  # noqa: E402
 
 from formation_mj.benchmarl import GROUP, FormationTask, FormationTorchEnv  # noqa: E402
 from formation_mj.benchmarl.env import VECTOR_ENVS  # noqa: E402
-from formation_mj.benchmarl.train import RUN_FILE, read_curves, task_from_config, train  # noqa: E402
+from formation_mj.benchmarl.export import actor_weights, export_policy  # noqa: E402
+from formation_mj.benchmarl.train import (  # noqa: E402
+    RUN_FILE,
+    make_experiment,
+    read_curves,
+    task_from_config,
+    train,
+)
 from formation_mj.errors import ConfigError  # noqa: E402
+from formation_mj.rl.policy_files import SAFE_FILE, WEIGHTS_FILE, is_safe, load_safe  # noqa: E402
 
 # an easy set-up that learns in seconds: ideal unicycles, 50-step episodes, 8 copies, lr 3e-4;
 # an iteration is one episode of every copy
@@ -174,6 +182,7 @@ def test_mappo_learns_on_an_easy_set_up(task, tmp_path):
     runs = marl_eval["formation_mj"][task]["mappo"]["seed_0"]
     assert len(runs["step_0"]["return"]) == 4 and "absolute_metrics" in runs
     assert json.loads((tmp_path / RUN_FILE).read_text())["task_config"]["max_cycles"] == 50
+    assert is_safe(tmp_path) and json.loads((tmp_path / "train_config.json").read_text())["env_name"] == task
     assert read_curves(folder)["eval_return"] == record["eval_return"] and len(record["eval_return"]) == 11
 
 
@@ -241,6 +250,71 @@ def test_the_cli_trains_mappo_and_resumes_it(tmp_path):
     assert "300 env-steps" in proc.stdout
     proc = _cli("train", "follow", "--library", "benchmarl", "--out", "run", "--resume", cwd=tmp_path)
     assert proc.returncode == 2 and proc.stderr.startswith("error: checkpoint.task: ")
+    # the trained actor is a policy of evaluate and compare (the safe format), on its own task only
+    proc = _cli("evaluate", "run", "--episodes", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "run" / "evaluation_nominal_0.json").read_text())
+    assert result["episodes"] == 2 and result["mean_length"] == 25 and np.isfinite(result["mean_return"])
+    compare = ["compare", "--policies", "s000_saturated_tracking,mappo=run", "--episodes", "1",
+               "--max-steps", "10", "--backend", "kinematic", "--grid", "floor_friction=1.0", "--out", "cmp"]
+    proc = _cli(*compare, "--task", "transport", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "mappo" in (tmp_path / "cmp" / "episodes.csv").read_text()
+    proc = _cli(*compare[:-1], "cmp_follow", "--task", "follow", cwd=tmp_path)
+    assert proc.returncode == 2 and "trained on 'transport', not 'follow'" in proc.stderr
+
+
+def _untrained(task: str, tmp_path, **experiment):
+    overrides = {**easy_experiment(1), "evaluation": False, **experiment}
+    return make_experiment(task, "mappo", tmp_path / "exp", task_overrides=EASY_TASK,
+                           experiment_overrides=overrides)
+
+
+@pytest.mark.parametrize("task", ["transport", "follow"])
+def test_the_exported_actor_acts_as_benchmarls_deterministic_policy(task, tmp_path):
+    experiment = _untrained(task, tmp_path)
+    config = task_from_config(task, EASY_TASK).config
+    paths = export_policy(experiment, tmp_path / "policy", task=task, task_config=config, algorithm="mappo",
+                          seed=3)
+    assert sorted(p.name for p in paths) == ["policy.json", "policy_weights.pt", "train_config.json"]
+    policy = load_safe(tmp_path / "policy")
+    assert policy.train_config["env_name"] == task and "threads" not in policy.train_config["env_kwargs"]
+    td = experiment.test_env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        expected = experiment.policy(td.clone())[GROUP, "action"].numpy()
+    observations = td[GROUP, "observation"].numpy()
+    got = np.stack([policy.predict(obs, deterministic=True)[0] for obs in observations])
+    assert got.shape == expected.shape and np.abs(got - expected).max() < 1e-6
+    assert np.abs(expected).max() > 1e-3  # (an untrained actor, but not a zero one)
+    with pytest.raises(ValueError, match="deterministically"):
+        policy.predict(observations[0], deterministic=False)
+    experiment.close()
+
+
+def test_a_policy_the_safe_format_cannot_hold_is_refused_naming_the_field(tmp_path):
+    experiment = _untrained("follow", tmp_path, share_policy_params=False)
+    with pytest.raises(ConfigError) as caught:
+        actor_weights(experiment)
+    assert caught.value.field == "experiment.share_policy_params"
+    experiment.close()
+
+
+def test_a_tampered_export_is_refused_naming_the_field(tmp_path):
+    experiment = _untrained("follow", tmp_path)
+    folder = tmp_path / "policy"
+    export_policy(experiment, folder, task="follow", task_config=task_from_config("follow", EASY_TASK).config,
+                  algorithm="mappo", seed=0)
+    experiment.close()
+    weights = torch.load(folder / WEIGHTS_FILE, weights_only=True)
+    torch.save({**weights, "4.weight": weights["4.weight"][:3]}, folder / WEIGHTS_FILE)
+    with pytest.raises(ConfigError) as caught:
+        load_safe(folder)
+    assert caught.value.field.endswith("policy_weights.pt: 4.weight")
+    table = json.loads((folder / SAFE_FILE).read_text())
+    (folder / SAFE_FILE).write_text(json.dumps({**table, "policy_class": "Pickled"}))
+    with pytest.raises(ConfigError) as caught:
+        load_safe(folder)
+    assert caught.value.field.endswith("policy.json: policy_class")
 
 
 def test_the_cli_names_the_algorithms_train_has():

@@ -10,6 +10,9 @@ runs it into a run folder:
     OUT/benchmarl_run.json                  what ran: task, its config, algorithm, seed, the
                                             experiment folder (written before the run, so a
                                             resume can refuse a checkpoint of another task)
+    OUT/policy.json, policy_weights.pt,     the trained actor in the safe format with its task
+    OUT/train_config.json                   (`formation_mj.benchmarl.export`): what
+                                            ``evaluate`` and ``compare`` load
     OUT/<experiment>/<experiment>.json      marl-eval JSON (BenchMARL's ``create_json``)
     OUT/<experiment>/<experiment>/scalars/  CSV logs, one file per scalar
     OUT/<experiment>/checkpoints/*.pt       BenchMARL checkpoints (``--resume`` continues one)
@@ -33,6 +36,7 @@ from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models.mlp import MlpConfig
 
 from formation_mj.benchmarl.env import VECTOR_ENVS
+from formation_mj.benchmarl.export import export_policy
 from formation_mj.benchmarl.task import FormationTask
 from formation_mj.errors import ConfigError
 
@@ -163,9 +167,10 @@ def train(task: str, algorithm: str, out: Path, *, seed: int = 0,
     start = time.perf_counter()
     try:
         experiment.run()
+        wall = time.perf_counter() - start
+        export_policy(experiment, out, task=task, task_config=task_config, algorithm=algorithm, seed=seed)
     finally:
         experiment.close()
-    wall = time.perf_counter() - start
     return {**record, "wall_s": wall, "frames": int(experiment.total_frames),
             "marl_eval_json": str(folder / f"{folder.name}.json"), **read_curves(folder)}
 
