@@ -135,6 +135,8 @@ def test_the_yaml_configs_pass_keywords_through_to_the_env():
     ("follow", {"preset": "no_such_preset"}, "follow_v0.preset"),
     ("transport", {"threads": 0}, "transport_v0.threads"),
     ("tracking", {}, "task"),
+    ("follow", {"group_map": {"leaders": ["follower_0"], "followers": ["follower_1", "follower_2"]}},
+     "follow_v0.group_map"),
 ])
 def test_a_bad_task_config_names_the_field(task, config, field):
     with pytest.raises(ConfigError) as caught:

@@ -56,6 +56,11 @@ def check_task_config(task: str, config: Mapping[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"{ENV_NAME}/{task}", f"expected a table of keywords, got {config!r}")
     checked = copy.deepcopy(dict(config))
     single = VECTOR_ENVS[task].SINGLE
+    for key in ("group_map", "groups"):
+        if key in checked:
+            raise ConfigError(f"{single.NAME}.{key}", f"the task has one group, {GROUP!r}, of every agent "
+                                                      f"the env has ({single.NAME}'s possible_agents); its "
+                                                      "group layout is not configurable")
     check_count(f"{single.NAME}.threads", checked.get("threads", 1), 64)
     env_kwargs = {k: v for k, v in checked.items() if k != "threads"}
     parse_arguments(single.ARGUMENTS, single.configure(env_kwargs), single.NAME)
