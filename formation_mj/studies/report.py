@@ -11,6 +11,7 @@
   learned vs learned): the paired difference, its interval, p, Holm-adjusted p and the
   verdict for the first policy (``better``, ``worse``, ``same``; ``withheld`` /
   ``worse_withheld``: it / the other was better but fails more often, so not marked);
+- ``marl_eval.json``: the episodes in marl-eval's layout (`formation_mj.studies.marl_eval`);
 - ``report.md``: who was compared and what each saw, what was held fixed, how to read it,
   the verdicts in brief, a table per metric (the first grid axis down, the second across;
   further axes: one table per combination), the end reasons, the learning curves;
@@ -39,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from formation_mj.pipeline.output import written_aside
+from formation_mj.studies.marl_eval import marl_eval_json
 from formation_mj.studies.verdicts import METRIC_BY_NAME, METRICS
 
 HEATMAP_DIR = "heatmaps"
@@ -639,7 +641,7 @@ def write_figures(comparison, cells, pairs) -> list[Path]:
     return written
 
 
-REPORT_FILES = ("episodes.csv", "cells.csv", "comparisons.csv", "report.md")
+REPORT_FILES = ("episodes.csv", "cells.csv", "comparisons.csv", "report.md", "marl_eval.json")
 FIGURE_FILES = ("pareto.png", "learning_curves.png")  # beside the heatmaps' folder
 
 
@@ -676,4 +678,5 @@ def _write_all(comparison, rows, cells, pairs) -> list[Path]:
     figures = write_figures(comparison, cells, pairs)
     shown = [str(p.relative_to(out)) for p in figures if p.parent == out or p.name.startswith("abs_")]
     atomic_write(paths[3], report_markdown(comparison, rows, cells, pairs, shown))
+    atomic_write(paths[4], marl_eval_json(comparison.task, comparison.grid.fields, rows))
     return paths + figures
