@@ -4,7 +4,7 @@
 the task: the ``metadata`` (from ``NAME``), the cached spaces (one object per env, the same
 for every agent and call, as PettingZoo asks), the global ``state_space``, the check that
 turns an action dict into rows in ``possible_agents`` order (`_action_rows`), the copies of
-the observations an env hands out (`_copy`), and — from `FormationEnvBase` — the refusal of
+the observations an env hands out (`_agent_rows`), and — from `FormationEnvBase` — the refusal of
 calls before reset, divergence handling and copying by pickle. `entry_points` makes a task
 module's ``parallel_env``, ``raw_env`` and ``env`` (PettingZoo's conventions; the module
 functions are what the registry in `formation_mj.envs` points at).
@@ -65,6 +65,9 @@ class PettingZooEnvBase(FormationEnvBase, ParallelEnv):
     def _action_rows(self, actions: Mapping[str, Any]) -> np.ndarray:
         """[N, 2] actions in ``possible_agents`` order; an action for an agent that is not
         in the episode, a missing one or a malformed one raises ``ValueError``."""
+        rows = self._action_rows_fast(actions)
+        if rows is not None:
+            return rows
         name = self.NAME
         if not isinstance(actions, Mapping):
             raise ValueError(f"{name}: actions must be a dict agent -> action, got {type(actions).__name__}")
@@ -77,13 +80,25 @@ class PettingZooEnvBase(FormationEnvBase, ParallelEnv):
             raise ValueError(f"{name}: no action for {', '.join(missing)}")
         return np.stack([action_array(actions[a], f"{name}: action of {a}") for a in self.possible_agents])
 
-    @staticmethod
-    def _copy(observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {agent: obs.copy() for agent, obs in observations.items()}
+    def _action_rows_fast(self, actions: Any) -> np.ndarray | None:
+        """The common case of `_action_rows` in a few checks: a dict with exactly every
+        agent's action, each a real numpy array of shape (2,), all agents in the episode.
+        None for anything else (the full checks then run, and raise where they should)."""
+        agents = self.possible_agents
+        if type(actions) is not dict or len(actions) != len(agents) or len(self.agents) != len(agents):
+            return None
+        values = []
+        for agent in agents:
+            value = actions.get(agent)
+            if type(value) is not np.ndarray or value.shape != (2,) or value.dtype.kind not in "iuf":
+                return None
+            values.append(value)
+        return np.array(values, dtype=float)  # what np.stack of each as float gives
 
-    def _agent_dict(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        """Rows [N, …] as agent -> row."""
-        return {agent: rows[i] for i, agent in enumerate(self.possible_agents)}
+    def _agent_rows(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Rows [N, …] as agent -> row, the rows views of one copy of ``rows`` (one copy for
+        all agents instead of one per agent; each agent's row is still the caller's own)."""
+        return dict(zip(self.possible_agents, rows.copy()))
 
 
 def entry_points(make: Callable[..., ParallelEnv], module: str) -> tuple[Callable, Callable, Callable]:

@@ -359,36 +359,46 @@ class TaskParallelEnv(PettingZooEnvBase):
         self.agents = list(self.possible_agents)
         infos = {a: {"t": 0.0, "conditions": self.episode} for a in self.agents}
         self._render_human()
-        return self._copy(self._agent_dict(copies.observations[0])), infos
+        return self._agent_rows(copies.observations[0]), infos
 
     def step(self, actions: Mapping[str, Any]):
         self._require_reset("step")
         if not self.agents:
             raise RuntimeError(f"{self.NAME}: step() after the episode ended; call reset()")
-        out = self.copies.step(self._action_rows(actions)[None])
+        copies = self.copies
+        out = copies.step(self._action_rows(actions)[None])
         self.diverged = out.diverged[0]
-        self.steps = int(self.copies.steps[0])
-        self.t = self.steps * self.params["control_dt"]
-        parts = {name: float(value[0]) for name, value in out.parts.items()}
+        self.steps = int(copies.steps[0])
+        self.t = t = self.steps * self.params["control_dt"]
         reward = float(out.reward[0])
         terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
-        failures = {name: bool(value[0]) for name, value in out.failures.items()}
-        divergence = self.divergence_info()
+        # every agent's info: "t", the task's per-agent figures, action_clipped, packet_lost,
+        # then what all agents share (failures, divergence, reward parts), read out of the
+        # [1, …] arrays with one tolist() per array instead of a float() per element
+        shared: dict[str, Any] = {name: bool(value[0]) for name, value in out.failures.items()}
+        shared.update(self.divergence_info())
+        shared.update({f"reward_{name}": float(value[0]) for name, value in out.parts.items()})
+        names = list(out.per_agent)
+        columns = [value[0].astype(float).tolist() for value in out.per_agent.values()]
+        clipped = out.action_clipped[0].astype(int).tolist()
+        lost = out.packet_lost[0].astype(bool).tolist()
         infos = {}
         for i, agent in enumerate(self.possible_agents):
-            figures = {name: float(value[0, i]) for name, value in out.per_agent.items()}
-            infos[agent] = {"t": self.t, **figures,
-                            "action_clipped": int(out.action_clipped[0, i]),
-                            "packet_lost": bool(out.packet_lost[0, i]), **failures, **divergence,
-                            **{f"reward_{name}": value for name, value in parts.items()}}
-        rewards = {a: reward for a in self.possible_agents}
-        terminations = {a: terminated for a in self.possible_agents}
-        truncations = {a: truncated for a in self.possible_agents}
+            info = {"t": t}
+            for name, column in zip(names, columns):
+                info[name] = column[i]
+            info["action_clipped"] = clipped[i]
+            info["packet_lost"] = lost[i]
+            info.update(shared)
+            infos[agent] = info
+        agents = self.possible_agents
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
         if terminated or truncated:
             self.agents = []
         self._render_human()
-        observations = self._copy(self._agent_dict(self.copies.observations[0]))
-        return observations, rewards, terminations, truncations, infos
+        return self._agent_rows(copies.observations[0]), rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         self._require_reset("state")
