@@ -26,6 +26,19 @@ def wrap_angle(theta):
     return theta - TWO_PI * np.ceil((theta - math.pi) / TWO_PI)
 
 
+def clip(x, low, high, out=None):
+    """``np.clip(x, low, high)`` for ``low <= high``, bit for bit (NaN passes through, as
+    there), as the two ufuncs it is made of: np.clip's Python layers cost several µs a call,
+    which per-step code pays many times."""
+    return np.minimum(np.maximum(x, low, out=out), high, out=out)
+
+
+def mean(x: np.ndarray, axis: int) -> np.ndarray:
+    """``x.mean(axis)`` of a float array, bit for bit (np.mean's sum, then a division by the
+    count), without np.mean's Python layers."""
+    return np.add.reduce(x, axis=axis) / x.shape[axis]
+
+
 def yaw_from_quat(quat) -> np.ndarray:
     """Yaw [rad] (rotation about the world z axis) of unit quaternions (w, x, y, z) [..., 4]."""
     quat = np.asarray(quat, dtype=float)

@@ -8,6 +8,8 @@ loss), rendering, and `FormationEnvBase`, the step skeleton both environments ru
 
 from __future__ import annotations
 
+import builtins
+import functools
 import os
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -19,6 +21,7 @@ import numpy as np
 
 from formation_mj.envs.presets import PRESETS, ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.maths import clip
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.simulator import Simulator
 from formation_mj.validation import check_choice, check_number
@@ -199,6 +202,12 @@ class ObservationLayout:
             raise ValueError(f"{name} has {where.stop - where.start} elements; use slice({name!r})")
         return where.start
 
+    @functools.cached_property
+    def positions(self) -> dict[str, builtins.slice | int]:
+        """Every field's `slice`, or `index` for a one-element field, by name (for code that
+        writes all fields every step)."""
+        return {f.name: self.index(f.name) if f.size == 1 else self.slice(f.name) for f in self.fields}
+
     def space(self) -> gymnasium.spaces.Box:
         return gymnasium.spaces.Box(self.low, self.high, dtype=np.float32)
 
@@ -232,7 +241,7 @@ def check_finite(actions: np.ndarray, env_name: str) -> None:
 
 def clip_unit(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Actions clipped to [-1, 1] and, per row, how many elements were outside."""
-    clipped = np.clip(actions, -1.0, 1.0)
+    clipped = clip(actions, -1.0, 1.0)
     return clipped, np.count_nonzero(clipped != actions, axis=-1)
 
 

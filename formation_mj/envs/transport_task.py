@@ -19,7 +19,7 @@ from typing import Any, cast
 import numpy as np
 
 from formation_mj.control.formation import CircularFormation
-from formation_mj.control.trajectories import make_reference
+from formation_mj.control.trajectories import Trajectory, make_reference
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
@@ -36,7 +36,7 @@ from formation_mj.envs.common import (
     numbers_in,
 )
 from formation_mj.errors import ConfigError
-from formation_mj.maths import wrap_angle, yaw_from_quat
+from formation_mj.maths import clip, mean, wrap_angle, yaw_from_quat
 from formation_mj.physics import make_simulator
 from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import PayloadSpec, RobotPlacement
@@ -170,17 +170,29 @@ class Snapshot:
 def leader_poses(reference, t: np.ndarray) -> np.ndarray:
     """The virtual leader rides on the reference: [B, 3] (x_d(t), y_d(t), heading of ẋ_d)
     at times ``t`` [B] [s]."""
+    return leader_motion(reference, t)[0]
+
+
+def leader_motion(reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`leader_poses` [B, 3] and the reference velocity (ẋ_d, ẏ_d) [B, 2] at times ``t`` [B]
+    [s], the velocity computed once for both where the reference's heading is the
+    direction of its velocity (`Trajectory.heading`, every shipped reference)."""
     t = np.asarray(t, dtype=float)
     out = np.empty((t.size, 3))
     out[:, :2] = reference.position(t)
-    out[:, 2] = reference.heading(t)
-    return out
+    velocity = reference.velocity(t)
+    if getattr(type(reference), "heading", None) is Trajectory.heading:
+        out[:, 2] = np.arctan2(velocity[..., 1], velocity[..., 0])
+    else:
+        out[:, 2] = reference.heading(t)
+    return out, velocity
 
 
 def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation) -> Snapshot:
     """The snapshot of B copies from their simulator readings (``payload_poses`` [B, 7] and
     ``payload_tilts`` [B], or None on the kinematic backend)."""
-    leader = leader_poses(reference, t)
+    t = np.asarray(t, dtype=float)
+    leader, leader_velocity = leader_motion(reference, t)
     box = np.empty((len(leader), 5))
     if payload_poses is None:  # kinematic: a virtual box rides level on the centroid, leader's heading
         box[:, :2] = poses[..., :2].mean(axis=1)
@@ -191,13 +203,13 @@ def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference,
         box[:, :3] = payload_poses[:, :3]
         box[:, 3] = yaw_from_quat(payload_poses[:, 3:7])
         box[:, 4] = payload_tilts
-    return Snapshot(t=np.asarray(t, dtype=float), poses=poses, velocities=velocities, leader=leader,
-                    leader_velocity=reference.velocity(t), places=formation.targets_batch(leader), box=box)
+    return Snapshot(t=t, poses=poses, velocities=velocities, leader=leader,
+                    leader_velocity=leader_velocity, places=formation.targets_batch(leader), box=box)
 
 
 def box_offsets(now: Snapshot) -> np.ndarray:
     """[B, 2] box centre minus the robots' centroid [m] (zero on the kinematic backend)."""
-    return now.box[:, :2] - now.poses[..., :2].mean(axis=1)
+    return now.box[:, :2] - mean(now.poses[..., :2], 1)
 
 
 def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
@@ -207,26 +219,36 @@ def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
     b, n = theta.shape
     offsets = xy[:, None, :, :] - xy[:, :, None, :]  # [b, i, j] = p_j − p_i
     distance = offsets[..., 0] ** 2 + offsets[..., 1] ** 2
-    distance[:, np.arange(n), np.arange(n)] = np.inf
+    diagonal = np.arange(n)
+    distance[:, diagonal, diagonal] = np.inf
     nearest = np.argsort(distance, axis=2)[..., :k]
-    neighbours = np.take_along_axis(offsets, nearest[..., None], axis=2)  # [B, N, k, 2]
+    # every planar vector of robot i, to be rotated into its frame at once: [B, N, 3 + k, 2]
+    vectors = np.empty((b, n, 3 + k, 2))
+    np.subtract(now.places, xy, out=vectors[:, :, 0])
+    vectors[:, :, 1] = now.leader_velocity[:, None, :]
+    np.subtract(now.box[:, None, :2], xy, out=vectors[:, :, 2])
+    vectors[:, :, 3:] = offsets[np.arange(b)[:, None, None], diagonal[None, :, None], nearest]
     c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
-    # every planar vector of robot i rotated into its frame at once: [B, N, m, 2]
-    vectors = np.concatenate([(now.places - xy)[:, :, None],
-                              np.broadcast_to(now.leader_velocity[:, None, None, :], (b, n, 1, 2)),
-                              (now.box[:, None, None, :2] - xy[:, :, None]), neighbours], axis=2)
-    body = np.stack([c * vectors[..., 0] + s * vectors[..., 1],
-                     -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
+    x, y = vectors[..., 0], vectors[..., 1]
+    body = np.empty(vectors.shape)
+    np.add(c * x, s * y, out=body[..., 0])
+    np.add(-s * x, c * y, out=body[..., 1])
+    # the two angles relative to the own heading, wrapped in one call
+    angles = np.empty((b, n, 2))
+    np.subtract(now.leader[:, 2:3], theta, out=angles[..., 0])
+    np.subtract(now.box[:, 3:4], theta, out=angles[..., 1])
+    angles = wrap_angle(angles)
     obs = np.empty((b, n, layout.size))
-    obs[..., layout.slice("place_error")] = body[:, :, 0]
-    obs[..., layout.index("heading_error")] = wrap_angle(now.leader[:, 2:3] - theta)
-    obs[..., layout.index("v")] = now.velocities[..., 0]
-    obs[..., layout.index("omega")] = now.velocities[..., 1]
-    obs[..., layout.slice("leader_velocity")] = body[:, :, 1]
-    obs[..., layout.slice("payload_offset")] = body[:, :, 2]
-    obs[..., layout.index("payload_yaw")] = wrap_angle(now.box[:, 3:4] - theta)
-    obs[..., layout.index("payload_tilt")] = now.box[:, 4:5]
-    obs[..., layout.slice("neighbours")] = body[:, :, 3:].reshape(b, n, 2 * k)
+    at = layout.positions
+    obs[..., at["place_error"]] = body[:, :, 0]
+    obs[..., at["heading_error"]] = angles[..., 0]
+    obs[..., at["v"]] = now.velocities[..., 0]
+    obs[..., at["omega"]] = now.velocities[..., 1]
+    obs[..., at["leader_velocity"]] = body[:, :, 1]
+    obs[..., at["payload_offset"]] = body[:, :, 2]
+    obs[..., at["payload_yaw"]] = angles[..., 1]
+    obs[..., at["payload_tilt"]] = now.box[:, 4:5]
+    obs[..., at["neighbours"]] = body[:, :, 3:].reshape(b, n, 2 * k)
     return obs
 
 
@@ -235,7 +257,7 @@ def finish_observations(obs: np.ndarray, noise: np.ndarray, rngs, layout: Observ
     ``rngs[b]``), clipped to the layout's ranges, as float32."""
     for b in np.flatnonzero(noise > 0):
         obs[b] += rngs[b].normal(0.0, noise[b], obs.shape[1:])
-    np.clip(obs, layout.low, layout.high, out=obs)
+    clip(obs, layout.low, layout.high, out=obs)
     return obs.astype(np.float32)
 
 
@@ -309,12 +331,12 @@ def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start
     dropped, collided, flipped = flags or episode_failures(now, box_start_height, sound, contacts, tilts, p)
     alive = np.full(len(error), float(p["w_alive"]))
     shaping = {
-        "formation": -p["w_formation"] * error.mean(axis=1),
+        "formation": -p["w_formation"] * mean(error, 1),
         "payload_slip": -p["w_payload_slip"] * slip,
         "tilt": -p["w_tilt"] * now.box[:, 4],
-        "control": -p["w_control"] * np.mean(np.sum(actions ** 2, axis=2), axis=1),
-        "energy": -p["w_energy"] * energy.mean(axis=1),
-        "action_rate": -p["w_action_rate"] * rate.mean(axis=1),
+        "control": -p["w_control"] * mean(np.add.reduce(actions ** 2, axis=2), 1),
+        "energy": -p["w_energy"] * mean(energy, 1),
+        "action_rate": -p["w_action_rate"] * mean(rate, 1),
     }
     cost = -sum(shaping.values())
     parts = {

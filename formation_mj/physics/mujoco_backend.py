@@ -57,7 +57,7 @@ import mujoco
 import numpy as np
 
 from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.maths import whole_multiple, yaw_from_quat
+from formation_mj.maths import clip, whole_multiple, yaw_from_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.monitor import StateMonitor, check_in_arena
 from formation_mj.physics.raycast import MAX_RANGE
@@ -382,7 +382,7 @@ def robots_may_touch(xy: np.ndarray, quat: np.ndarray, reach: np.ndarray, height
     gap = xy[..., :, None, :] - xy[..., None, :, :]
     distance = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
     tilt2 = quat[..., 1] ** 2 + quat[..., 2] ** 2  # sin²(φ/2)
-    lean = height * (2.0 * np.sqrt(np.clip(tilt2 * (1.0 - tilt2), 0.0, None)))  # h·sin φ
+    lean = height * (2.0 * np.sqrt(np.maximum(tilt2 * (1.0 - tilt2), 0.0)))  # h·sin φ
     return (distance < reach + lean[..., :, None] + lean[..., None, :]).any(axis=(-2, -1))
 
 
@@ -890,7 +890,7 @@ class MujocoSimulator(Simulator):
         tau += mc.kd_t * (self._reference - omega)
         raw = mc.r_over_k * tau
         raw += mc.motor_k * omega
-        self._voltage = np.clip(raw, -mc.battery, mc.battery)
+        self._voltage = clip(raw, -mc.battery, mc.battery)
         self._saturated |= np.abs(raw) >= mc.battery
         self._readout_current = True
 
@@ -959,7 +959,7 @@ class MujocoSimulator(Simulator):
     def robot_tilts(self) -> np.ndarray:
         quat = self.data.qpos[self.index.quat]
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
-        return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+        return np.arccos(clip(cos_tilt, -1.0, 1.0))
 
     def robot_contacts(self) -> np.ndarray:
         """[N] bool, as `Simulator.robot_contacts`; MuJoCo's contact list is read only when
@@ -997,7 +997,7 @@ class MujocoSimulator(Simulator):
         if pose is None:
             return None
         _, x, y = pose[3], pose[4], pose[5]
-        return float(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+        return float(np.arccos(clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
 
     def payload_contact_forces(self) -> np.ndarray | None:
         if self._payload_sensors is None:
