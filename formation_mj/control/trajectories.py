@@ -110,14 +110,20 @@ class Ellipse(Trajectory):
     def _angle(self, t):
         return self.rate * np.asarray(t, dtype=float) + self.phase
 
+    # (filled in place rather than np.stack-ed: the same numbers, in a few µs less per call)
     def position(self, t) -> np.ndarray:
         s = self._angle(t)
-        return np.stack([self.center[0] + self.a * np.cos(s),
-                         self.center[1] + self.b * np.sin(s)], axis=-1)
+        out = np.empty(np.shape(s) + (2,))
+        out[..., 0] = self.center[0] + self.a * np.cos(s)
+        out[..., 1] = self.center[1] + self.b * np.sin(s)
+        return out
 
     def velocity(self, t) -> np.ndarray:
         s, w = self._angle(t), self.rate
-        return np.stack([-self.a * w * np.sin(s), self.b * w * np.cos(s)], axis=-1)
+        out = np.empty(np.shape(s) + (2,))
+        out[..., 0] = -self.a * w * np.sin(s)
+        out[..., 1] = self.b * w * np.cos(s)
+        return out
 
     def acceleration(self, t) -> np.ndarray:
         s, w2 = self._angle(t), self.rate ** 2

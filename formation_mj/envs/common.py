@@ -146,7 +146,7 @@ def drawn_energy(motor, voltage: np.ndarray, wheel_speed: np.ndarray, torque_sca
     scale = np.asarray(torque_scale, dtype=float).reshape(-1, 1, 1)
     power = motor.electrical_power(np.asarray(voltage, dtype=float), np.asarray(wheel_speed, dtype=float),
                                    scale)
-    return np.maximum(power, 0.0).sum(axis=-1) * dt
+    return np.add.reduce(np.maximum(power, 0.0), axis=-1) * dt
 
 
 def action_change(actions: np.ndarray, previous: np.ndarray) -> np.ndarray:
@@ -242,7 +242,8 @@ def check_finite(actions: np.ndarray, env_name: str) -> None:
 def clip_unit(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Actions clipped to [-1, 1] and, per row, how many elements were outside."""
     clipped = clip(actions, -1.0, 1.0)
-    return clipped, np.count_nonzero(clipped != actions, axis=-1)
+    # np.count_nonzero(..., axis=-1) is this sum, behind several Python calls
+    return clipped, np.add.reduce(clipped != actions, axis=-1, dtype=np.intp)
 
 
 class CommandChannel:

@@ -263,16 +263,18 @@ class TaskCopies:
         self.t = self.steps * p["control_dt"]
         sound = np.array([d is None for d in diverged])
         stepped = sound if active is None else sound & active
-        good = np.flatnonzero(stepped).tolist()
-        energy = np.zeros((self.n_envs, self.n_agents))
+        good = [b for b, ok in enumerate(stepped.tolist()) if ok]
         if good:
             rows = task.agent_robots
             torque_scale = np.array([e.physics.torque_scale for e in self.episodes])
             energy = drawn_energy(task.robot.motor, self.batch.motor_voltages()[:, rows],
                                   self.batch.wheel_speeds()[:, rows], torque_scale, p["control_dt"])
-            energy[~stepped] = 0.0
+            if len(good) < self.n_envs:
+                energy[~stepped] = 0.0
             task.after_step(self, good, stepped)
             self.observe(good)
+        else:
+            energy = np.zeros((self.n_envs, self.n_agents))
         failures = task.termination(self, good)
         rate = action_change(clipped, self.previous_actions)
         if active is None:

@@ -306,8 +306,8 @@ def episode_failures(now: Snapshot, box_start_height: np.ndarray | None, sound: 
         dropped = np.zeros(len(now.t), dtype=bool)
     else:
         dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
-    collided = sound & contacts.any(axis=1)
-    flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
+    collided = sound & np.logical_or.reduce(contacts, axis=1)
+    flipped = sound & np.logical_or.reduce(tilts > p["flip_angle"], axis=1)
     return dropped, collided, flipped
 
 
@@ -492,7 +492,10 @@ class TransportTask:
         assert self.now is not None
         sound = np.zeros(copies.n_envs, dtype=bool)
         sound[good] = True
-        if good:
+        if len(good) == copies.n_envs:  # every copy sound: nothing to mask
+            self.contacts = copies.batch.robot_contacts()
+            self.tilts = copies.batch.robot_tilts()
+        elif good:
             self.contacts = copies.batch.robot_contacts() & sound[:, None]
             self.tilts = np.where(sound[:, None], copies.batch.robot_tilts(), 0.0)
         else:
