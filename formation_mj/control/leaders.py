@@ -143,6 +143,8 @@ class LeaderMotion:
             segs.append(Segment(t, math.inf, v, w))
         self.segments: tuple[Segment, ...] = tuple(segs)
         self._starts = np.array([s.start for s in self.segments])
+        # pose0 -> the poses at the ends of segments 0, 1, … integrated whole (`pose`)
+        self._segment_ends: dict[tuple[float, ...], list[np.ndarray]] = {}
 
     # --- inputs -------------------------------------------------------------------------
     @property
@@ -202,14 +204,26 @@ class LeaderMotion:
 
     # --- pose ---------------------------------------------------------------------------
     def pose(self, t: float, pose0: Sequence[float] | np.ndarray) -> np.ndarray:
-        """Exact (x, y, φ) at time ``t`` ≥ 0 [s] from ``pose0`` at t = 0 (φ not wrapped)."""
+        """Exact (x, y, φ) at time ``t`` ≥ 0 [s] from ``pose0`` at t = 0 (φ not wrapped):
+        the segments integrated one after the other. The poses at the ends of the whole
+        segments passed are kept (per ``pose0``), so an env asking at every step integrates
+        one segment, not all since t = 0 (the same numbers: the same integrations)."""
         t = float(t)
         pose = np.asarray(pose0, dtype=float).copy()
-        for s in self.segments:
+        kept = self.__dict__.setdefault("_segment_ends", {})  # (absent from older pickles)
+        if len(kept) > 8:  # a few start poses at a time
+            kept.clear()
+        ends = kept.setdefault(tuple(pose.tolist()), [])
+        for k, s in enumerate(self.segments):
             if t <= s.start:
                 break
+            if t >= s.end and k < len(ends):  # a whole segment integrated before
+                pose = ends[k].copy()
+                continue
             h = min(t, s.end) - s.start
             pose = integrate_unicycle(pose, s.v, s.omega, h)
+            if t >= s.end and k == len(ends):  # (every segment before it whole, too)
+                ends.append(pose.copy())
         return pose
 
     def poses(self, ts, pose0: Sequence[float] | np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ from formation_mj.envs.common import (
     condition_sampler,
 )
 from formation_mj.errors import ConfigError
-from formation_mj.maths import wrap_angle
+from formation_mj.maths import clip, mean, wrap_angle
 from formation_mj.physics import make_simulator
 from formation_mj.physics.footprints import disc_obstacle_gap
 from formation_mj.physics.raycast import MAX_RANGE
@@ -307,7 +307,7 @@ class FollowTask:
         commands = np.empty((copies.n_envs, len(self.possible_agents) + 1, 2))
         commands[:, 1:] = executed
         for b in range(copies.n_envs):
-            commands[b, 0] = np.clip(self.leader_command(copies, b), -self.limits, self.limits)
+            commands[b, 0] = clip(self.leader_command(copies, b), -self.limits, self.limits)
         return commands
 
     def after_step(self, copies, good: Sequence[int], sound: np.ndarray) -> None:
@@ -361,6 +361,9 @@ class FollowTask:
         xy, theta = poses[:, :2], poses[:, 2]
         obs = np.empty((n, layout.size))
         second = self.formation.family == "ll"
+        at = layout.positions
+        seen_at = layout.slice("neighbour_seen")  # (a slice, also for k = 1)
+        others_of = self._others(n + 1)
         camera = self.camera_samples[b]
         ranges, places = self.ranges[b], self.places[b]
         received, velocities = self.received[b], self.velocities[b]
@@ -370,41 +373,50 @@ class FollowTask:
             rot = np.array([[c, sn], [-sn, c]])  # world → own frame
             to_pred = rot @ (xy[pred] - xy[me])
             if camera is None:
-                obs[i, layout.index("leader_range")] = ranges[i]
-                obs[i, layout.index("leader_bearing")] = math.atan2(to_pred[1], to_pred[0])
-                obs[i, layout.index("leader_heading")] = wrap_angle(theta[pred] - theta[me])
-                obs[i, layout.slice("place_error")] = rot @ (places[i] - xy[me])
+                obs[i, at["leader_range"]] = ranges[i]
+                obs[i, at["leader_bearing"]] = math.atan2(to_pred[1], to_pred[0])
+                obs[i, at["leader_heading"]] = wrap_angle(theta[pred] - theta[me])
+                obs[i, at["place_error"]] = rot @ (places[i] - xy[me])
             else:
                 seen = bool(camera["visible"][me])
-                obs[i, layout.index("leader_visible")] = float(seen)
-                obs[i, layout.index("leader_range")] = camera["rho"][me] if seen else 0.0
-                obs[i, layout.index("leader_bearing")] = camera["alpha"][me] if seen else 0.0
+                obs[i, at["leader_visible"]] = float(seen)
+                obs[i, at["leader_range"]] = camera["rho"][me] if seen else 0.0
+                obs[i, at["leader_bearing"]] = camera["alpha"][me] if seen else 0.0
                 near = bool(camera["obstacle_seen"][me])
-                obs[i, layout.index("obstacle_seen")] = float(near)
-                obs[i, layout.index("obstacle_distance")] = (camera["obstacle_distance"][me] if near
-                                                             else self.params["camera"].obstacle_range)
-                obs[i, layout.index("obstacle_bearing")] = camera["obstacle_bearing"][me] if near else 0.0
+                obs[i, at["obstacle_seen"]] = float(near)
+                obs[i, at["obstacle_distance"]] = (camera["obstacle_distance"][me] if near
+                                                   else self.params["camera"].obstacle_range)
+                obs[i, at["obstacle_bearing"]] = camera["obstacle_bearing"][me] if near else 0.0
             if second:
                 other = self.formation.second_leader(i)
                 to_second = rot @ (xy[other] - xy[me]) if other >= 0 else np.zeros(2)
-                obs[i, layout.index("leader2_range")] = math.hypot(*to_second)
-                obs[i, layout.index("leader2_bearing")] = math.atan2(to_second[1], to_second[0])
-            obs[i, layout.index("leader_v")] = received[i, 0]
-            obs[i, layout.index("leader_omega")] = received[i, 1]
-            obs[i, layout.index("v")] = velocities[me, 0]
-            obs[i, layout.index("omega")] = velocities[me, 1]
-            others = np.delete(np.arange(n + 1), me)
+                obs[i, at["leader2_range"]] = math.hypot(*to_second)
+                obs[i, at["leader2_bearing"]] = math.atan2(to_second[1], to_second[0])
+            obs[i, at["leader_v"]] = received[i, 0]
+            obs[i, at["leader_omega"]] = received[i, 1]
+            obs[i, at["v"]] = velocities[me, 0]
+            obs[i, at["omega"]] = velocities[me, 1]
+            others = others_of[me]
             offsets = (xy[others] - xy[me]) @ rot.T
             dist = np.hypot(offsets[:, 0], offsets[:, 1])
             order = np.argsort(dist, kind="stable")[:k]
             seen = dist[order] <= s
-            obs[i, layout.slice("neighbours")] = np.where(seen[:, None], offsets[order], 0.0).ravel()
-            obs[i, layout.slice("neighbour_seen")] = seen
-        obs[:, layout.slice("ranges")] = copies.sims[b].range_readings()[1:]
+            obs[i, at["neighbours"]] = np.where(seen[:, None], offsets[order], 0.0).ravel()
+            obs[i, seen_at] = seen
+        obs[:, at["ranges"]] = copies.sims[b].range_readings()[1:]
         noise = copies.episodes[b].sensor_noise
         if noise > 0:
             obs += copies.rngs[b].normal(0.0, noise, obs.shape)
-        return np.clip(obs, layout.low, layout.high).astype(np.float32)
+        return clip(obs, layout.low, layout.high).astype(np.float32)
+
+    def _others(self, count: int) -> list[np.ndarray]:
+        """``np.delete(np.arange(count), i)`` for every robot i, made once."""
+        others = self.__dict__.get("_others_cache")
+        if others is None or len(others) != count:
+            others = self._others_cache = [np.delete(np.arange(count), i) for i in range(count)]
+            for row in others:
+                row.setflags(write=False)
+        return others
 
     def reward(self, copies, clipped: np.ndarray, sound: np.ndarray, failures: Mapping[str, np.ndarray],
                energy: np.ndarray, rate: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -414,11 +426,11 @@ class FollowTask:
         gap = self.places - self.poses[:, 1:, :2]
         error = np.hypot(gap[..., 0], gap[..., 1])
         heading = np.abs(wrap_angle(self.poses[:, follows, 2] - self.poses[:, 1:, 2]))
-        shaping = {"formation": -p["w_formation"] * error.mean(axis=1),
-                   "heading": -p["w_heading"] * heading.mean(axis=1),
-                   "control": -p["w_control"] * np.mean(np.sum(clipped ** 2, axis=2), axis=1),
-                   "energy": -p["w_energy"] * energy.mean(axis=1),
-                   "action_rate": -p["w_action_rate"] * rate.mean(axis=1)}
+        shaping = {"formation": -p["w_formation"] * mean(error, 1),
+                   "heading": -p["w_heading"] * mean(heading, 1),
+                   "control": -p["w_control"] * mean(np.add.reduce(clipped ** 2, axis=2), 1),
+                   "energy": -p["w_energy"] * mean(energy, 1),
+                   "action_rate": -p["w_action_rate"] * mean(rate, 1)}
         cost = -sum(shaping.values())
         alive = np.full(copies.n_envs, float(p["w_alive"]))
         parts = {"alive": alive, **shaping, "cap": np.maximum(cost - alive, 0.0),
