@@ -215,7 +215,10 @@ class TaskCopies:
         if not len(env_ids):
             return
         if self._observe_batch is not None:
-            self.observations[env_ids] = self._observe_batch(self, env_ids)
+            if self.n_envs == 1:  # (env_ids is [0]: no fancy indexing)
+                self.observations[...] = self._observe_batch(self, env_ids)
+            else:
+                self.observations[env_ids] = self._observe_batch(self, env_ids)
         else:
             for b in env_ids:
                 self.observations[b] = self.task.observe(self, b)

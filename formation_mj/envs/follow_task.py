@@ -342,7 +342,7 @@ class FollowTask:
     def _read(self, copies, env_ids: Sequence[int]) -> None:
         """Read copies ``env_ids`` once: poses, velocities, places, ranges to the followed
         robots, and this step's camera sample (every robot's row; the leader's watches nobody)."""
-        poses, velocities = copies.batch.robot_poses(), copies.batch.body_velocities()
+        poses, velocities = copies.batch.robot_states()
         for b in env_ids:
             self.poses[b] = poses[b]
             self.velocities[b] = velocities[b]

@@ -45,6 +45,7 @@ from formation_mj.validation import check_choice
 NAME = "transport_v0"
 DROP_HEIGHT = 0.05  # [m] below its start height the box counts as dropped (as in metrics)
 DROP_TILT = 0.5  # [rad]
+LEADER_KEPT = 10_000  # times whose leader poses and places a single env keeps (`TransportTask.leader_at`)
 
 
 def _scenario_path(field: str, value: Any) -> str | None:
@@ -188,23 +189,30 @@ def leader_motion(reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, velocity
 
 
-def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation) -> Snapshot:
+def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation,
+                  leader: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Snapshot:
     """The snapshot of B copies from their simulator readings (``payload_poses`` [B, 7] and
-    ``payload_tilts`` [B], or None on the kinematic backend)."""
+    ``payload_tilts`` [B], or None on the kinematic backend); ``leader``: the leader's poses,
+    its velocity and the places at ``t`` (`leader_motion` and the formation's targets) where
+    the caller has them."""
     t = np.asarray(t, dtype=float)
-    leader, leader_velocity = leader_motion(reference, t)
-    box = np.empty((len(leader), 5))
+    if leader is None:
+        leader_pose, leader_velocity = leader_motion(reference, t)
+        places = formation.targets_batch(leader_pose)
+    else:
+        leader_pose, leader_velocity, places = leader
+    box = np.empty((len(leader_pose), 5))
     if payload_poses is None:  # kinematic: a virtual box rides level on the centroid, leader's heading
         box[:, :2] = poses[..., :2].mean(axis=1)
         box[:, 2] = 0.0
-        box[:, 3] = leader[:, 2]
+        box[:, 3] = leader_pose[:, 2]
         box[:, 4] = 0.0
     else:
         box[:, :3] = payload_poses[:, :3]
         box[:, 3] = yaw_from_quat(payload_poses[:, 3:7])
         box[:, 4] = payload_tilts
-    return Snapshot(t=t, poses=poses, velocities=velocities, leader=leader,
-                    leader_velocity=leader_velocity, places=formation.targets_batch(leader), box=box)
+    return Snapshot(t=t, poses=poses, velocities=velocities, leader=leader_pose,
+                    leader_velocity=leader_velocity, places=places, box=box)
 
 
 def box_offsets(now: Snapshot) -> np.ndarray:
@@ -212,9 +220,10 @@ def box_offsets(now: Snapshot) -> np.ndarray:
     return now.box[:, :2] - mean(now.poses[..., :2], 1)
 
 
-def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
+def observe(now: Snapshot, layout: ObservationLayout, k: int, order: np.ndarray | None = None) -> np.ndarray:
     """[B, N, size] observations (float64, before noise and clipping), each in its robot's
-    frame (see `observation_layout`)."""
+    frame (see `observation_layout`); ``order``: `observation_order` of the layout, where the
+    caller keeps it."""
     xy, theta = now.poses[..., :2], now.poses[..., 2]
     b, n = theta.shape
     offsets = xy[:, None, :, :] - xy[:, :, None, :]  # [b, i, j] = p_j − p_i
@@ -223,33 +232,39 @@ def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
     distance[:, diagonal, diagonal] = np.inf
     nearest = np.argsort(distance, axis=2)[..., :k]
     # every planar vector of robot i, to be rotated into its frame at once: [B, N, 3 + k, 2]
-    vectors = np.empty((b, n, 3 + k, 2))
+    m = 3 + k
+    vectors = np.empty((b, n, m, 2))
     np.subtract(now.places, xy, out=vectors[:, :, 0])
     vectors[:, :, 1] = now.leader_velocity[:, None, :]
     np.subtract(now.box[:, None, :2], xy, out=vectors[:, :, 2])
     vectors[:, :, 3:] = offsets[np.arange(b)[:, None, None], diagonal[None, :, None], nearest]
+    # the values in the order of `observation_order`: the rotated vectors (x, y of each), the
+    # leader's and the box's heading relative to the own one (wrapped), v, ω, the box's tilt
+    values = np.empty((b, n, 2 * m + 5))
     c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
     x, y = vectors[..., 0], vectors[..., 1]
-    body = np.empty(vectors.shape)
-    np.add(c * x, s * y, out=body[..., 0])
-    np.add(-s * x, c * y, out=body[..., 1])
-    # the two angles relative to the own heading, wrapped in one call
-    angles = np.empty((b, n, 2))
+    np.add(c * x, s * y, out=values[..., 0:2 * m:2])
+    np.add(-s * x, c * y, out=values[..., 1:2 * m:2])
+    angles = values[..., 2 * m:2 * m + 2]
     np.subtract(now.leader[:, 2:3], theta, out=angles[..., 0])
     np.subtract(now.box[:, 3:4], theta, out=angles[..., 1])
-    angles = wrap_angle(angles)
-    obs = np.empty((b, n, layout.size))
-    at = layout.positions
-    obs[..., at["place_error"]] = body[:, :, 0]
-    obs[..., at["heading_error"]] = angles[..., 0]
-    obs[..., at["v"]] = now.velocities[..., 0]
-    obs[..., at["omega"]] = now.velocities[..., 1]
-    obs[..., at["leader_velocity"]] = body[:, :, 1]
-    obs[..., at["payload_offset"]] = body[:, :, 2]
-    obs[..., at["payload_yaw"]] = angles[..., 1]
-    obs[..., at["payload_tilt"]] = now.box[:, 4:5]
-    obs[..., at["neighbours"]] = body[:, :, 3:].reshape(b, n, 2 * k)
-    return obs
+    angles[...] = wrap_angle(angles)
+    values[..., 2 * m + 2:2 * m + 4] = now.velocities
+    values[..., 2 * m + 4] = now.box[:, 4:5]
+    return values[..., observation_order(layout, k) if order is None else order]
+
+
+def observation_order(layout: ObservationLayout, k: int) -> np.ndarray:
+    """Where each entry of an observation comes from in `observe`'s values: their indices in
+    the layout's order."""
+    at, m = layout.slice, 3 + k
+    sources = {"place_error": [0, 1], "leader_velocity": [2, 3], "payload_offset": [4, 5],
+               "neighbours": list(range(6, 2 * m)), "heading_error": [2 * m], "payload_yaw": [2 * m + 1],
+               "v": [2 * m + 2], "omega": [2 * m + 3], "payload_tilt": [2 * m + 4]}
+    order = np.empty(layout.size, dtype=np.intp)
+    for name, where in sources.items():
+        order[at(name)] = where
+    return order
 
 
 def finish_observations(obs: np.ndarray, noise: np.ndarray, rngs, layout: ObservationLayout) -> np.ndarray:
@@ -417,6 +432,7 @@ class TransportTask:
         self.k = min(p["k_neighbors"], n - 1)
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         self.observation_layout = observation_layout(self.k)
+        self.observation_order = observation_order(self.observation_layout, self.k)
         self.state_layout = state_layout(n)
 
     def build_simulator(self):
@@ -470,8 +486,39 @@ class TransportTask:
     def read(self, copies) -> Snapshot:
         """Every copy's `Snapshot` now."""
         batch = copies.batch
-        return read_snapshot(np.asarray(copies.t, dtype=float), batch.robot_poses(), batch.body_velocities(),
-                             batch.payload_poses(), batch.payload_tilts(), self.reference, self.formation)
+        t = np.asarray(copies.t, dtype=float)
+        poses, velocities = batch.robot_states()
+        return read_snapshot(t, poses, velocities, batch.payload_poses(), batch.payload_tilts(),
+                             self.reference, self.formation, self.leader_at(t))
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies (pickle, deepcopy) leave out the kept leader poses (`leader_at`)."""
+        state = self.__dict__.copy()
+        state.pop("_leader_kept", None)
+        return state
+
+    def leader_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The leader's poses [B, 3], its velocity [B, 2] and the places [B, N, 2] at times
+        ``t`` [B]. They depend on the time alone, and every episode passes through the same
+        times, so a single copy's (B = 1) are kept per time (read-only; up to `LEADER_KEPT`
+        times) and each is computed once, with the same calls."""
+        reference, formation = self.reference, self.formation
+        if t.size != 1:
+            leader, velocity = leader_motion(reference, t)
+            return leader, velocity, formation.targets_batch(leader)
+        kept = self.__dict__.setdefault("_leader_kept", {})
+        of = kept.get("of")
+        if of is None or of[0] is not reference or of[1] is not formation or len(kept) > LEADER_KEPT:
+            kept.clear()
+            kept["of"] = (reference, formation)
+        key = float(t[0])
+        found = kept.get(key)
+        if found is None:
+            leader, velocity = leader_motion(reference, t)
+            found = kept[key] = (leader, velocity, formation.targets_batch(leader))
+            for array in found:
+                array.setflags(write=False)
+        return found
 
     def observe(self, copies, b: int) -> np.ndarray:
         return self.observe_batch(copies, [b])[0]
@@ -484,8 +531,9 @@ class TransportTask:
         noise = np.zeros(copies.n_envs)
         for b in env_ids:
             noise[b] = copies.episodes[b].sensor_noise
-        obs = finish_observations(observe(self.now, layout, self.k), noise, copies.rngs, layout)
-        return obs[env_ids]
+        obs = finish_observations(observe(self.now, layout, self.k, self.observation_order), noise,
+                                  copies.rngs, layout)
+        return obs if copies.n_envs == 1 else obs[env_ids]  # (one copy: env_ids is [0])
 
     def termination(self, copies, good: Sequence[int]) -> dict[str, np.ndarray]:
         """The box dropped, robots touching, a robot flipped (contacts and tilts read where sound)."""

@@ -83,6 +83,10 @@ class BatchedSimulator(ABC):
     def body_velocities(self) -> np.ndarray:
         """[B, N, 2] measured (v, ω)."""
 
+    def robot_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(`robot_poses`, `body_velocities`) read together (a backend may share the work)."""
+        return self.robot_poses(), self.body_velocities()
+
     @abstractmethod
     def wheel_speeds(self) -> np.ndarray:
         """[B, N, 2] [rad/s]."""
@@ -190,6 +194,13 @@ class SimulatorBatch(BatchedSimulator):
 
     def body_velocities(self):
         return self._stack("body_velocities")
+
+    def robot_states(self):
+        together = getattr(self.sims[0], "robot_states", None)
+        if len(self.sims) == 1 and together is not None:
+            poses, velocities = together()
+            return poses[None].copy(), velocities[None].copy()
+        return self.robot_poses(), self.body_velocities()
 
     def wheel_speeds(self):
         return self._stack("wheel_speeds")

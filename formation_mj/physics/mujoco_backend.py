@@ -168,14 +168,14 @@ def ramp_start(reference, theta, omega, setpoint, dt, kp_t, kd_t, motor_k, r_ove
     drive = r_over_k * demand
     drive += back_emf  # the voltage it would drive, unclamped [V]
     beyond = np.abs(drive) > battery
-    clamped = beyond.any(axis=(-2, -1))
+    clamped = np.logical_or.reduce(beyond, axis=(-2, -1))  # beyond.any(axis=(-2, -1))
     if clamped.any():
         # the lead that puts the demand at the clamp ±V, τ = (K/R)(±V − K ω)
         tau_high = k_over_r * (battery - back_emf)
         tau_low = k_over_r * (-battery - back_emf)
         high = np.maximum((tau_high - p_term) / kp_t, 0.0)
         low = np.minimum((tau_low - p_term) / kp_t, 0.0)
-        rewritten = theta + np.clip(lead, low, high) - advance
+        rewritten = theta + clip(lead, low, high) - advance
         setpoint = np.where(clamped[..., None, None], rewritten, setpoint)
     return setpoint, clamped, beyond
 
@@ -851,6 +851,19 @@ class MujocoSimulator(Simulator):
         out[:, 0] = lin[:, 0] * np.cos(yaw) + lin[:, 1] * np.sin(yaw)
         out[:, 1] = qvel[self.index.yawrate]
         return out
+
+    def robot_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(`robot_poses`, `body_velocities`), the same numbers, the yaw computed once."""
+        qpos, qvel, ix = self.data.qpos, self.data.qvel, self.index
+        yaw = yaw_from_quat(qpos[ix.quat])
+        poses = np.empty((self.n_robots, 3))
+        poses[:, :2] = qpos[ix.pos[:, :2]]
+        poses[:, 2] = yaw
+        lin = qvel[ix.linvel]
+        velocities = np.empty((self.n_robots, 2))
+        velocities[:, 0] = lin[:, 0] * np.cos(yaw) + lin[:, 1] * np.sin(yaw)
+        velocities[:, 1] = qvel[ix.yawrate]
+        return poses, velocities
 
     def wheel_speeds(self) -> np.ndarray:
         return self.data.qvel[self.index.wheel_dof].copy()
