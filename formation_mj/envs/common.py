@@ -152,7 +152,7 @@ def drawn_energy(motor, voltage: np.ndarray, wheel_speed: np.ndarray, torque_sca
 def action_change(actions: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """[B, N] squared change ‖a − a_prev‖² of every robot's clipped action [B, N, 2]."""
     change = actions - previous
-    return np.sum(change * change, axis=-1)
+    return np.add.reduce(change * change, axis=-1)  # (np.sum's reduction, without its Python layers)
 
 
 # --- observations ----------------------------------------------------------------------------
@@ -235,7 +235,7 @@ def action_array(value: Any, where: str) -> np.ndarray:
 def check_finite(actions: np.ndarray, env_name: str) -> None:
     """A NaN or infinite action is a bug in the policy: refuse it before it reaches physics.
     (Finite values, however large, are clipped.)"""
-    if not np.isfinite(actions).all():
+    if not np.logical_and.reduce(np.isfinite(actions), axis=None):  # .all() without its Python layer
         raise ValueError(f"{env_name}: action contains NaN or infinite values: {actions.tolist()}")
 
 

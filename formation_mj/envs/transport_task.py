@@ -481,7 +481,7 @@ class TransportTask:
         """A new snapshot for the sound copies (a diverged copy's last good one stands)."""
         fresh = self.read(copies)
         assert self.now is not None  # (begin_episodes read every copy)
-        self.now = fresh if sound.all() else fresh.where(sound, self.now)
+        self.now = fresh if len(good) == copies.n_envs else fresh.where(sound, self.now)
 
     def read(self, copies) -> Snapshot:
         """Every copy's `Snapshot` now."""

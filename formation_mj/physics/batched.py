@@ -23,6 +23,7 @@ Implementations:
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
@@ -126,7 +127,7 @@ def check_commands(commands: np.ndarray, n_envs: int, n_robots: int) -> np.ndarr
     commands = np.asarray(commands, dtype=float)
     if commands.shape != (n_envs, n_robots, 2):
         raise ValueError(f"commands must have shape ({n_envs}, {n_robots}, 2), got {commands.shape}")
-    if not np.isfinite(commands.sum()):  # (a sum of huge finite values can overflow too)
+    if not math.isfinite(np.add.reduce(commands, axis=None)):  # (a huge finite sum can overflow too)
         bad = np.flatnonzero(~np.isfinite(commands).all(axis=(1, 2)))
         if bad.size:
             raise ValueError(f"commands of copies {bad.tolist()} contain NaN or infinite values")

@@ -682,7 +682,7 @@ class MujocoSimulator(Simulator):
         command = np.asarray(command, dtype=float)
         if command.shape != (self.n_robots, 2):
             raise ValueError(f"command must have shape ({self.n_robots}, 2), got {command.shape}")
-        if not math.isfinite(command.sum()):  # one reduction: NaN and ±inf both propagate
+        if not math.isfinite(np.add.reduce(command, axis=None)):  # one reduction: NaN and ±inf both propagate
             raise ValueError(f"command contains NaN or infinite values: {command.tolist()}")
         if mode not in COMMAND_MODES:
             raise ValueError(f"unknown command mode {mode!r}; allowed: {', '.join(COMMAND_MODES)}")
@@ -808,7 +808,7 @@ class MujocoSimulator(Simulator):
     def end_step(self) -> None:
         """Last part of a control step: raise `SimulationDiverged` if MuJoCo warned during it
         or the state is implausible (`formation_mj.physics.monitor`)."""
-        if self.warning_counts.any():
+        if np.logical_or.reduce(self.warning_counts, axis=None):  # (.any() without its Python layer)
             self._check_divergence(self._time_before)
         d = self.data
         implausible = self.monitor.check(d.qpos, d.qvel)
