@@ -30,10 +30,13 @@ env alike. The load average is printed at the start and the end.
 ``--baseline DIR`` runs our envs (not Ant) from two checkouts instead — this one and DIR,
 e.g. a ``git worktree`` of the parent commit — each in its own worker process, their rounds
 alternating, and prints both with the ratio of their step times, round by round (the check
-that a change slowed nothing down, measured interleaved).
+that a change slowed nothing down, measured interleaved). ``--profile`` prints where
+transport_v0's step goes instead, part by part (timers on the env's own objects, CPU time).
+The package measured is the one of this checkout (``--tree DIR``: another checkout's),
+whatever is installed.
 
-Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/step_overhead.py [--quick]
-[--baseline DIR]``.
+Run: ``MUJOCO_GL=egl .venv/bin/python benchmarks/step_overhead.py [--quick] [--baseline DIR |
+--profile] [--tree DIR]``.
 """
 
 from __future__ import annotations
@@ -47,15 +50,12 @@ import sys
 import time
 import timeit
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from vector_env_speed import PhysicsTimer  # noqa: E402
-
 PYTHON_TARGET_US = 300.0
 RATIO_TARGET = 1.2
 VECTOR_TARGET = 1.05
@@ -111,7 +111,7 @@ class Case:
         raise NotImplementedError
 
 
-def timed(call, *args) -> tuple[tuple[float, float], object]:
+def timed(call, *args) -> tuple[tuple[float, float], Any]:
     """``call(*args)`` timed: ((wall, CPU) seconds, its result)."""
     w, c = time.perf_counter(), time.thread_time()
     result = call(*args)
@@ -171,8 +171,7 @@ class Ant(Case):
     def one(self) -> tuple[float, float]:
         self.k += 1
         seconds, out = timed(self.env.step, self.actions[self.k % len(self.actions)])
-        _, _, terminated, truncated, _ = out  # type: ignore[misc]
-        if terminated or truncated:
+        if out[2] or out[3]:  # terminated or truncated
             self.env.reset()
         return seconds
 
@@ -282,8 +281,9 @@ def against_baseline(args) -> None:
     for index, (task, protocol) in enumerate(OUR_CASES):
         procs = {}
         for name, tree in trees.items():
-            env = dict(os.environ, PYTHONPATH=str(tree))
-            command = [sys.executable, str(Path(__file__).resolve()), "--worker", str(index)]
+            env = dict(os.environ, PYTHONPATH=str(tree))  # (and --tree: sys.path first)
+            command = [sys.executable, str(Path(__file__).resolve()), "--worker", str(index),
+                       "--tree", str(tree)]
             procs[name] = subprocess.Popen(command, cwd=str(tree), env=env, stdin=subprocess.PIPE,
                                            stdout=subprocess.PIPE, text=True)
         for name, proc in procs.items():
@@ -311,23 +311,105 @@ def against_baseline(args) -> None:
                   f"{statistics.median(paired):.3f}, range {min(paired):.3f}–{max(paired):.3f}")
 
 
+# --- where a step's Python goes ----------------------------------------------------------------
+PARTS = [  # (label, owner of the method: "env", "copies", "task" or "batch", method)
+    ("PettingZoo dicts, infos, action checks", None, None),
+    ("action rows", "env", "_action_rows"),
+    ("command channel", "channel", "send"),
+    ("simulator: set-up, checks (batch.step − mj_step)", "batch", "step"),
+    ("energy: motor voltages", "batch", "motor_voltages"),
+    ("energy: drawn_energy", "core", "drawn_energy"),
+    ("snapshot read (task.after_step)", "task", "after_step"),
+    ("observations (copies.observe)", "copies", "observe"),
+    ("episode ends (task.termination)", "task", "termination"),
+    ("rewards (task.reward)", "task", "reward"),
+    ("the core's own (clip, clocks, sums, TaskStep)", None, None),
+]
+
+
+def profile(args) -> None:
+    """The CPU time of each part of a transport_v0 step, by timers put on the env's own
+    objects (each adds ~2 clock reads, 1–2 µs, to its part)."""
+    import formation_mj
+    from formation_mj.envs import core
+
+    print(f"\nwhere transport_v0's step goes (5 robots; {formation_mj.__file__}): CPU µs per step, the "
+          f"round of {args.rounds} with the least Python, mj_step aside")
+    for protocol in ("near-zero", "random"):
+        case = Ours("transport", protocol)
+        env, copies = case.env, case.env.copies
+        owners = {"env": env, "copies": copies, "task": copies.task, "batch": copies.batch,
+                  "channel": copies.channel, "core": core}
+        spent: dict[str, float] = {}
+
+        def wrap(owner, name, label, spent=spent):
+            inner = getattr(owner, name)
+
+            def timed_part(*args, **kwargs):
+                start = time.thread_time()
+                try:
+                    return inner(*args, **kwargs)
+                finally:
+                    spent[label] = spent.get(label, 0.0) + time.thread_time() - start
+            setattr(owner, name, timed_part)
+
+        for label, owner, name in PARTS:
+            if owner is not None:
+                wrap(owners[owner], name, label)
+        wrap(copies, "step", "copies.step")
+        best: dict[str, float] | None = None
+        with PHYSICS:
+            case.run(20)
+            for _ in range(args.rounds):
+                spent.clear()
+                cpu = PHYSICS.cpu
+                step, _, step_cpu, phys_cpu = case.run(args.steps)
+                split = {k: 1e6 * v / args.steps for k, v in spent.items()}
+                split["python"] = 1e6 * (step_cpu - phys_cpu)
+                split["mj_step"] = 1e6 * (PHYSICS.cpu - cpu) / args.steps
+                if best is None or split["python"] < best["python"]:
+                    best = split
+        assert best is not None
+        sim = "simulator: set-up, checks (batch.step − mj_step)"
+        best[sim] -= best["mj_step"]
+        inside = sum(best[label] for label, owner, _ in PARTS if owner is not None and label != "action rows")
+        best[PARTS[-1][0]] = best["copies.step"] - best["mj_step"] - inside
+        best[PARTS[0][0]] = best["python"] - (best["copies.step"] - best["mj_step"]) - best["action rows"]
+        print(f"  {protocol}: Python {best['python']:.0f} µs per step (mj_step {best['mj_step']:.0f} µs)")
+        for label, _, _ in PARTS:
+            print(f"    {label:50s} {best[label]:6.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer rounds and steps")
     parser.add_argument("--baseline", metavar="DIR", help="another checkout to compare with, interleaved")
+    parser.add_argument("--profile", action="store_true",
+                        help="only where transport_v0's step goes, part by part (CPU time)")
+    parser.add_argument("--tree", metavar="DIR", default=str(ROOT),
+                        help="the checkout whose formation_mj to measure (default: this one)")
     parser.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    sys.path.insert(0, str(Path(args.tree).resolve()))  # that checkout's package, not an installed one
     if args.worker is not None:
         worker(args.worker)
         return
     args.steps, args.rounds = (60, 4) if args.quick else (150, 10)
+    import formation_mj
+
     print(f"formation_mj step overhead: Python {platform.python_version()}, mujoco {mujoco.__version__}, "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
+    print(f"    formation_mj from {Path(formation_mj.__file__).parent}")
+    sys.path.insert(1, str(Path(__file__).resolve().parent))
+    from vector_env_speed import PhysicsTimer  # (the wall-clock mj_step timer of that benchmark)
+
     clock_us = 1e6 * min(timeit.repeat(time.thread_time, number=10000, repeat=3)) / 10000
     print(f"    the timers add {PhysicsTimer().cost_us() + 2 * clock_us:.2f} µs per mj_step call (a CPU-time "
           f"read costs {clock_us:.2f} µs)")
     start = time.perf_counter()
-    if args.baseline:
+    if args.profile:
+        profile(args)
+    elif args.baseline:
         against_baseline(args)
     else:
         in_one_process(args)
