@@ -19,9 +19,9 @@ under two action protocols (``random``: uniform in [-1, 1]², the robots scatter
 episodes end on collisions; ``near-zero``: uniform in [-0.01, 0.01]², the robots stand,
 the cheapest physics, so the largest ratio); ``Ant-v5`` with ``action_space.sample()``.
 Actions are drawn outside the timed region; resets happen when an episode ends and are
-not timed. A row for the batched env (``transport_v0.vector_env``, 32 copies, 1 thread,
-random actions) gives its per copy-step time over its ``mj_step`` (issue 22's constraint:
-≤ 1.05).
+not timed. Rows for the batched env (``transport_v0.vector_env``, 32 copies, random actions, 1 and 2
+threads) give its per copy-step time over its ``mj_step`` (issue 22's constraint: ≤ 1.05,
+with 1 thread; with 2 the physics of two copies overlaps, so the ratio says little).
 
 Each figure is given as the best round and the median of the rounds: on a shared machine
 other processes only slow a round down, and interleaving makes a change of load hit every
@@ -143,13 +143,13 @@ class Ours(Case):
 class Vector(Case):
     per_copy = 32
 
-    def __init__(self, seed: int = 0):
+    def __init__(self, threads: int = 1, seed: int = 0):
         from formation_mj.envs import transport_v0
 
-        self.env = transport_v0.vector_env(num_envs=self.per_copy, threads=1)
+        self.env = transport_v0.vector_env(num_envs=self.per_copy, threads=threads)
         self.env.reset(seed=seed)
         self.rng = np.random.default_rng(seed)
-        self.label = f"transport_v0 vector env, {self.per_copy} copies, random"
+        self.label = f"transport_v0 vector env, {self.per_copy} copies, {threads} thread{'s' * (threads > 1)}"
 
     def one(self) -> tuple[float, float]:
         actions = self.rng.uniform(-1.0, 1.0, self.env.action_space.shape)
@@ -177,11 +177,11 @@ class Ant(Case):
 
 
 OUR_CASES = [("transport", "random"), ("transport", "near-zero"), ("follow", "random"),
-             ("follow", "near-zero"), ("vector", "random")]
+             ("follow", "near-zero"), ("vector", "1 thread"), ("vector", "2 threads")]
 
 
 def make_case(task: str, protocol: str) -> Case:
-    return Vector() if task == "vector" else Ours(task, protocol)
+    return Vector(threads=int(protocol.split()[0])) if task == "vector" else Ours(task, protocol)
 
 
 def case_steps(case: Case, steps: int) -> int:
@@ -212,6 +212,9 @@ def print_row(label: str, s: dict[str, tuple[float, float]]) -> None:
     def f(key: str, spec: str) -> str:
         best, median = s[key]
         return f"{best:{spec}} ({median:{spec}})"
+    if label.endswith("2 threads"):  # mj_step runs in two threads at once: no Python share to speak of
+        print(f"    {label:44s} {f('step', '6.0f')}  (the copies' physics in 2 threads)")
+        return
     print(f"    {label:44s} {f('step', '6.0f')}  {f('python', '5.0f')}  {f('ratio', '.3f')}  |  "
           f"{f('cpu python', '5.0f')}  {f('cpu ratio', '.3f')}")
 
@@ -255,9 +258,11 @@ def in_one_process(args) -> None:
             theirs = ant["cpu ratio"][0], ant["ratio"][0]
             print(f"    {case.label:44s} {python}step/mj_step {cpu:.3f} ({verdict(cpu, RATIO_TARGET)}; "
                   f"{below} Ant-v5's {theirs[0]:.3f}; wall {wall:.3f} against {theirs[1]:.3f})")
-        elif isinstance(case, Vector):
+        elif isinstance(case, Vector) and case.label.endswith(" 1 thread"):
             print(f"    {case.label:44s} per copy-step/mj_step {cpu:.3f} ({verdict(cpu, VECTOR_TARGET)}; "
                   f"wall {wall:.3f})")
+    threads = [results[c.label]["step"][0] for c in cases if isinstance(c, Vector)]
+    print(f"    batched env, 2 threads / 1 thread (wall, best rounds): {threads[0] / threads[1]:.2f}×")
 
 
 # --- two checkouts, interleaved --------------------------------------------------------------
