@@ -28,8 +28,8 @@ def wrap_angle(theta):
 
 def clip(x, low, high, out=None):
     """``np.clip(x, low, high)`` for ``low <= high``, bit for bit (NaN passes through, as
-    there), as the two ufuncs it is made of: np.clip's Python layers cost several µs a call,
-    which per-step code pays many times."""
+    there), as the two ufuncs it is made of: np.clip's Python layers cost more than the
+    ufuncs on the small arrays of one env's step, which calls it many times."""
     return np.minimum(np.maximum(x, low, out=out), high, out=out)
 
 

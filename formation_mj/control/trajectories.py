@@ -110,7 +110,7 @@ class Ellipse(Trajectory):
     def _angle(self, t):
         return self.rate * np.asarray(t, dtype=float) + self.phase
 
-    # (filled in place rather than np.stack-ed: the same numbers, in a few µs less per call)
+    # (filled in place rather than np.stack-ed: the same numbers in fewer calls; envs call these every step)
     def position(self, t) -> np.ndarray:
         s = self._angle(t)
         out = np.empty(np.shape(s) + (2,))
