@@ -9,6 +9,8 @@ copies by pickle and deepcopy).
 
 from __future__ import annotations
 
+import builtins
+import functools
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -20,6 +22,7 @@ import numpy as np
 from formation_mj.control.effects import CommandChannel
 from formation_mj.envs.presets import ENV_EFFECTS, PRESETS, ConditionSampler
 from formation_mj.errors import ConfigError, SimulationDiverged
+from formation_mj.maths import clip
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.simulator import Simulator
 from formation_mj.validation import check_choice, check_number
@@ -147,13 +150,13 @@ def drawn_energy(motor, voltage: np.ndarray, wheel_speed: np.ndarray, torque_sca
     scale = np.asarray(torque_scale, dtype=float).reshape(-1, 1, 1)
     power = motor.electrical_power(np.asarray(voltage, dtype=float), np.asarray(wheel_speed, dtype=float),
                                    scale)
-    return np.maximum(power, 0.0).sum(axis=-1) * dt
+    return np.add.reduce(np.maximum(power, 0.0), axis=-1) * dt
 
 
 def action_change(actions: np.ndarray, previous: np.ndarray) -> np.ndarray:
     """[B, N] squared change ‖a − a_prev‖² of every robot's clipped action [B, N, 2]."""
     change = actions - previous
-    return np.sum(change * change, axis=-1)
+    return np.add.reduce(change * change, axis=-1)  # (np.sum's reduction, without its Python layers)
 
 
 # --- observations ----------------------------------------------------------------------------
@@ -203,6 +206,12 @@ class ObservationLayout:
             raise ValueError(f"{name} has {where.stop - where.start} elements; use slice({name!r})")
         return where.start
 
+    @functools.cached_property
+    def positions(self) -> dict[str, builtins.slice | int]:
+        """Every field's `slice`, or `index` for a one-element field, by name (for code that
+        writes all fields every step)."""
+        return {f.name: self.index(f.name) if f.size == 1 else self.slice(f.name) for f in self.fields}
+
     def space(self) -> gymnasium.spaces.Box:
         return gymnasium.spaces.Box(self.low, self.high, dtype=np.float32)
 
@@ -230,14 +239,15 @@ def action_array(value: Any, where: str) -> np.ndarray:
 def check_finite(actions: np.ndarray, env_name: str) -> None:
     """A NaN or infinite action is a bug in the policy: refuse it before it reaches physics.
     (Finite values, however large, are clipped.)"""
-    if not np.isfinite(actions).all():
+    if not np.logical_and.reduce(np.isfinite(actions), axis=None):  # .all() without its Python layer
         raise ValueError(f"{env_name}: action contains NaN or infinite values: {actions.tolist()}")
 
 
 def clip_unit(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Actions clipped to [-1, 1] and, per row, how many elements were outside."""
-    clipped = np.clip(actions, -1.0, 1.0)
-    return clipped, np.count_nonzero(clipped != actions, axis=-1)
+    clipped = clip(actions, -1.0, 1.0)
+    # np.count_nonzero(..., axis=-1) is this sum, behind several Python calls
+    return clipped, np.add.reduce(clipped != actions, axis=-1, dtype=np.intp)
 
 
 # --- rendering -------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from typing import Any, cast
 import numpy as np
 
 from formation_mj.control.formation import CircularFormation
-from formation_mj.control.trajectories import make_reference
+from formation_mj.control.trajectories import Trajectory, make_reference
 from formation_mj.envs.common import (
     CONDITION_ARGUMENTS,
     RENDER_MODE,
@@ -37,7 +37,7 @@ from formation_mj.envs.common import (
 )
 from formation_mj.envs.presets import ENV_EFFECTS
 from formation_mj.errors import ConfigError
-from formation_mj.maths import wrap_angle, yaw_from_quat
+from formation_mj.maths import clip, mean, wrap_angle, yaw_from_quat
 from formation_mj.physics import make_simulator
 from formation_mj.physics.robots import get_robot
 from formation_mj.physics.world import PayloadSpec, RobotPlacement
@@ -47,6 +47,7 @@ NAME = "transport_v0"
 EFFECTS = ENV_EFFECTS  # the effects transport_v0 models (no messages between robots)
 DROP_HEIGHT = 0.05  # [m] below its start height the box counts as dropped (as in metrics)
 DROP_TILT = 0.5  # [rad]
+LEADER_KEPT = 10_000  # times whose leader poses and places a single env keeps (`TransportTask.leader_at`)
 
 
 def _scenario_path(field: str, value: Any) -> str | None:
@@ -172,64 +173,100 @@ class Snapshot:
 def leader_poses(reference, t: np.ndarray) -> np.ndarray:
     """The virtual leader rides on the reference: [B, 3] (x_d(t), y_d(t), heading of ẋ_d)
     at times ``t`` [B] [s]."""
+    return leader_motion(reference, t)[0]
+
+
+def leader_motion(reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`leader_poses` [B, 3] and the reference velocity (ẋ_d, ẏ_d) [B, 2] at times ``t`` [B]
+    [s], the velocity computed once for both where the reference's heading is the
+    direction of its velocity (`Trajectory.heading`, every shipped reference)."""
     t = np.asarray(t, dtype=float)
     out = np.empty((t.size, 3))
     out[:, :2] = reference.position(t)
-    out[:, 2] = reference.heading(t)
-    return out
+    velocity = reference.velocity(t)
+    if getattr(type(reference), "heading", None) is Trajectory.heading:
+        out[:, 2] = np.arctan2(velocity[..., 1], velocity[..., 0])
+    else:
+        out[:, 2] = reference.heading(t)
+    return out, velocity
 
 
-def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation) -> Snapshot:
+def read_snapshot(t, poses, velocities, payload_poses, payload_tilts, reference, formation,
+                  leader: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Snapshot:
     """The snapshot of B copies from their simulator readings (``payload_poses`` [B, 7] and
-    ``payload_tilts`` [B], or None on the kinematic backend)."""
-    leader = leader_poses(reference, t)
-    box = np.empty((len(leader), 5))
+    ``payload_tilts`` [B], or None on the kinematic backend); ``leader``: the leader's poses,
+    its velocity and the places at ``t`` (`leader_motion` and the formation's targets) where
+    the caller has them."""
+    t = np.asarray(t, dtype=float)
+    if leader is None:
+        leader_pose, leader_velocity = leader_motion(reference, t)
+        places = formation.targets_batch(leader_pose)
+    else:
+        leader_pose, leader_velocity, places = leader
+    box = np.empty((len(leader_pose), 5))
     if payload_poses is None:  # kinematic: a virtual box rides level on the centroid, leader's heading
         box[:, :2] = poses[..., :2].mean(axis=1)
         box[:, 2] = 0.0
-        box[:, 3] = leader[:, 2]
+        box[:, 3] = leader_pose[:, 2]
         box[:, 4] = 0.0
     else:
         box[:, :3] = payload_poses[:, :3]
         box[:, 3] = yaw_from_quat(payload_poses[:, 3:7])
         box[:, 4] = payload_tilts
-    return Snapshot(t=np.asarray(t, dtype=float), poses=poses, velocities=velocities, leader=leader,
-                    leader_velocity=reference.velocity(t), places=formation.targets_batch(leader), box=box)
+    return Snapshot(t=t, poses=poses, velocities=velocities, leader=leader_pose,
+                    leader_velocity=leader_velocity, places=places, box=box)
 
 
 def box_offsets(now: Snapshot) -> np.ndarray:
     """[B, 2] box centre minus the robots' centroid [m] (zero on the kinematic backend)."""
-    return now.box[:, :2] - now.poses[..., :2].mean(axis=1)
+    return now.box[:, :2] - mean(now.poses[..., :2], 1)
 
 
-def observe(now: Snapshot, layout: ObservationLayout, k: int) -> np.ndarray:
+def observe(now: Snapshot, layout: ObservationLayout, k: int, order: np.ndarray | None = None) -> np.ndarray:
     """[B, N, size] observations (float64, before noise and clipping), each in its robot's
-    frame (see `observation_layout`)."""
+    frame (see `observation_layout`); ``order``: `observation_order` of the layout, where the
+    caller keeps it."""
     xy, theta = now.poses[..., :2], now.poses[..., 2]
     b, n = theta.shape
     offsets = xy[:, None, :, :] - xy[:, :, None, :]  # [b, i, j] = p_j − p_i
     distance = offsets[..., 0] ** 2 + offsets[..., 1] ** 2
-    distance[:, np.arange(n), np.arange(n)] = np.inf
+    diagonal = np.arange(n)
+    distance[:, diagonal, diagonal] = np.inf
     nearest = np.argsort(distance, axis=2)[..., :k]
-    neighbours = np.take_along_axis(offsets, nearest[..., None], axis=2)  # [B, N, k, 2]
+    # every planar vector of robot i, to be rotated into its frame at once: [B, N, 3 + k, 2]
+    m = 3 + k
+    vectors = np.empty((b, n, m, 2))
+    np.subtract(now.places, xy, out=vectors[:, :, 0])
+    vectors[:, :, 1] = now.leader_velocity[:, None, :]
+    np.subtract(now.box[:, None, :2], xy, out=vectors[:, :, 2])
+    vectors[:, :, 3:] = offsets[np.arange(b)[:, None, None], diagonal[None, :, None], nearest]
+    # the values in the order of `observation_order`: the rotated vectors (x, y of each), the
+    # leader's and the box's heading relative to the own one (wrapped), v, ω, the box's tilt
+    values = np.empty((b, n, 2 * m + 5))
     c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
-    # every planar vector of robot i rotated into its frame at once: [B, N, m, 2]
-    vectors = np.concatenate([(now.places - xy)[:, :, None],
-                              np.broadcast_to(now.leader_velocity[:, None, None, :], (b, n, 1, 2)),
-                              (now.box[:, None, None, :2] - xy[:, :, None]), neighbours], axis=2)
-    body = np.stack([c * vectors[..., 0] + s * vectors[..., 1],
-                     -s * vectors[..., 0] + c * vectors[..., 1]], axis=-1)
-    obs = np.empty((b, n, layout.size))
-    obs[..., layout.slice("place_error")] = body[:, :, 0]
-    obs[..., layout.index("heading_error")] = wrap_angle(now.leader[:, 2:3] - theta)
-    obs[..., layout.index("v")] = now.velocities[..., 0]
-    obs[..., layout.index("omega")] = now.velocities[..., 1]
-    obs[..., layout.slice("leader_velocity")] = body[:, :, 1]
-    obs[..., layout.slice("payload_offset")] = body[:, :, 2]
-    obs[..., layout.index("payload_yaw")] = wrap_angle(now.box[:, 3:4] - theta)
-    obs[..., layout.index("payload_tilt")] = now.box[:, 4:5]
-    obs[..., layout.slice("neighbours")] = body[:, :, 3:].reshape(b, n, 2 * k)
-    return obs
+    x, y = vectors[..., 0], vectors[..., 1]
+    np.add(c * x, s * y, out=values[..., 0:2 * m:2])
+    np.add(-s * x, c * y, out=values[..., 1:2 * m:2])
+    angles = values[..., 2 * m:2 * m + 2]
+    np.subtract(now.leader[:, 2:3], theta, out=angles[..., 0])
+    np.subtract(now.box[:, 3:4], theta, out=angles[..., 1])
+    angles[...] = wrap_angle(angles)
+    values[..., 2 * m + 2:2 * m + 4] = now.velocities
+    values[..., 2 * m + 4] = now.box[:, 4:5]
+    return values[..., observation_order(layout, k) if order is None else order]
+
+
+def observation_order(layout: ObservationLayout, k: int) -> np.ndarray:
+    """Where each entry of an observation comes from in `observe`'s values: their indices in
+    the layout's order."""
+    at, m = layout.slice, 3 + k
+    sources = {"place_error": [0, 1], "leader_velocity": [2, 3], "payload_offset": [4, 5],
+               "neighbours": list(range(6, 2 * m)), "heading_error": [2 * m], "payload_yaw": [2 * m + 1],
+               "v": [2 * m + 2], "omega": [2 * m + 3], "payload_tilt": [2 * m + 4]}
+    order = np.empty(layout.size, dtype=np.intp)
+    for name, where in sources.items():
+        order[at(name)] = where
+    return order
 
 
 def finish_observations(obs: np.ndarray, noise: np.ndarray, rngs, layout: ObservationLayout) -> np.ndarray:
@@ -237,7 +274,7 @@ def finish_observations(obs: np.ndarray, noise: np.ndarray, rngs, layout: Observ
     ``rngs[b]``), clipped to the layout's ranges, as float32."""
     for b in np.flatnonzero(noise > 0):
         obs[b] += rngs[b].normal(0.0, noise[b], obs.shape[1:])
-    np.clip(obs, layout.low, layout.high, out=obs)
+    clip(obs, layout.low, layout.high, out=obs)
     return obs.astype(np.float32)
 
 
@@ -286,8 +323,8 @@ def episode_failures(now: Snapshot, box_start_height: np.ndarray | None, sound: 
         dropped = np.zeros(len(now.t), dtype=bool)
     else:
         dropped = (now.box[:, 2] < box_start_height - DROP_HEIGHT) | (now.box[:, 4] > DROP_TILT)
-    collided = sound & contacts.any(axis=1)
-    flipped = sound & (tilts > p["flip_angle"]).any(axis=1)
+    collided = sound & np.logical_or.reduce(contacts, axis=1)
+    flipped = sound & np.logical_or.reduce(tilts > p["flip_angle"], axis=1)
     return dropped, collided, flipped
 
 
@@ -311,12 +348,12 @@ def score(now: Snapshot, actions: np.ndarray, slip_anchor: np.ndarray, box_start
     dropped, collided, flipped = flags or episode_failures(now, box_start_height, sound, contacts, tilts, p)
     alive = np.full(len(error), float(p["w_alive"]))
     shaping = {
-        "formation": -p["w_formation"] * error.mean(axis=1),
+        "formation": -p["w_formation"] * mean(error, 1),
         "payload_slip": -p["w_payload_slip"] * slip,
         "tilt": -p["w_tilt"] * now.box[:, 4],
-        "control": -p["w_control"] * np.mean(np.sum(actions ** 2, axis=2), axis=1),
-        "energy": -p["w_energy"] * energy.mean(axis=1),
-        "action_rate": -p["w_action_rate"] * rate.mean(axis=1),
+        "control": -p["w_control"] * mean(np.add.reduce(actions ** 2, axis=2), 1),
+        "energy": -p["w_energy"] * mean(energy, 1),
+        "action_rate": -p["w_action_rate"] * mean(rate, 1),
     }
     cost = -sum(shaping.values())
     parts = {
@@ -397,6 +434,7 @@ class TransportTask:
         self.k = min(p["k_neighbors"], n - 1)
         self.limits = np.array([self.robot.v_max, self.robot.omega_max])
         self.observation_layout = observation_layout(self.k)
+        self.observation_order = observation_order(self.observation_layout, self.k)
         self.state_layout = state_layout(n)
 
     def build_simulator(self):
@@ -445,13 +483,44 @@ class TransportTask:
         """A new snapshot for the sound copies (a diverged copy's last good one stands)."""
         fresh = self.read(copies)
         assert self.now is not None  # (begin_episodes read every copy)
-        self.now = fresh if sound.all() else fresh.where(sound, self.now)
+        self.now = fresh if len(good) == copies.n_envs else fresh.where(sound, self.now)
 
     def read(self, copies) -> Snapshot:
         """Every copy's `Snapshot` now."""
         batch = copies.batch
-        return read_snapshot(np.asarray(copies.t, dtype=float), batch.robot_poses(), batch.body_velocities(),
-                             batch.payload_poses(), batch.payload_tilts(), self.reference, self.formation)
+        t = np.asarray(copies.t, dtype=float)
+        poses, velocities = batch.robot_states()
+        return read_snapshot(t, poses, velocities, batch.payload_poses(), batch.payload_tilts(),
+                             self.reference, self.formation, self.leader_at(t))
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Copies (pickle, deepcopy) leave out the kept leader poses (`leader_at`)."""
+        state = self.__dict__.copy()
+        state.pop("_leader_kept", None)
+        return state
+
+    def leader_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The leader's poses [B, 3], its velocity [B, 2] and the places [B, N, 2] at times
+        ``t`` [B]. They depend on the time alone, and every episode passes through the same
+        times, so a single copy's (B = 1) are kept per time (read-only; up to `LEADER_KEPT`
+        times) and each is computed once, with the same calls."""
+        reference, formation = self.reference, self.formation
+        if t.size != 1:
+            leader, velocity = leader_motion(reference, t)
+            return leader, velocity, formation.targets_batch(leader)
+        kept = self.__dict__.setdefault("_leader_kept", {})
+        of = kept.get("of")
+        if of is None or of[0] is not reference or of[1] is not formation or len(kept) > LEADER_KEPT:
+            kept.clear()
+            kept["of"] = (reference, formation)
+        key = float(t[0])
+        found = kept.get(key)
+        if found is None:
+            leader, velocity = leader_motion(reference, t)
+            found = kept[key] = (leader, velocity, formation.targets_batch(leader))
+            for array in found:
+                array.setflags(write=False)
+        return found
 
     def observe(self, copies, b: int) -> np.ndarray:
         return self.observe_batch(copies, [b])[0]
@@ -464,15 +533,19 @@ class TransportTask:
         noise = np.zeros(copies.n_envs)
         for b in env_ids:
             noise[b] = copies.episodes[b].effects.sensor_noise
-        obs = finish_observations(observe(self.now, layout, self.k), noise, copies.rngs, layout)
-        return obs[env_ids]
+        obs = finish_observations(observe(self.now, layout, self.k, self.observation_order), noise,
+                                  copies.rngs, layout)
+        return obs if copies.n_envs == 1 else obs[env_ids]  # (one copy: env_ids is [0])
 
     def termination(self, copies, good: Sequence[int]) -> dict[str, np.ndarray]:
         """The box dropped, robots touching, a robot flipped (contacts and tilts read where sound)."""
         assert self.now is not None
         sound = np.zeros(copies.n_envs, dtype=bool)
         sound[good] = True
-        if good:
+        if len(good) == copies.n_envs:  # every copy sound: nothing to mask
+            self.contacts = copies.batch.robot_contacts()
+            self.tilts = copies.batch.robot_tilts()
+        elif good:
             self.contacts = copies.batch.robot_contacts() & sound[:, None]
             self.tilts = np.where(sound[:, None], copies.batch.robot_tilts(), 0.0)
         else:

@@ -23,6 +23,7 @@ Implementations:
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
@@ -83,6 +84,10 @@ class BatchedSimulator(ABC):
     def body_velocities(self) -> np.ndarray:
         """[B, N, 2] measured (v, ω)."""
 
+    def robot_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(`robot_poses`, `body_velocities`) read together (a backend may share the work)."""
+        return self.robot_poses(), self.body_velocities()
+
     @abstractmethod
     def wheel_speeds(self) -> np.ndarray:
         """[B, N, 2] [rad/s]."""
@@ -122,7 +127,7 @@ def check_commands(commands: np.ndarray, n_envs: int, n_robots: int) -> np.ndarr
     commands = np.asarray(commands, dtype=float)
     if commands.shape != (n_envs, n_robots, 2):
         raise ValueError(f"commands must have shape ({n_envs}, {n_robots}, 2), got {commands.shape}")
-    if not np.isfinite(commands.sum()):  # (a sum of huge finite values can overflow too)
+    if not math.isfinite(np.add.reduce(commands, axis=None)):  # (a huge finite sum can overflow too)
         bad = np.flatnonzero(~np.isfinite(commands).all(axis=(1, 2)))
         if bad.size:
             raise ValueError(f"commands of copies {bad.tolist()} contain NaN or infinite values")
@@ -190,6 +195,13 @@ class SimulatorBatch(BatchedSimulator):
 
     def body_velocities(self):
         return self._stack("body_velocities")
+
+    def robot_states(self):
+        together = getattr(self.sims[0], "robot_states", None)
+        if len(self.sims) == 1 and together is not None:
+            poses, velocities = together()
+            return poses[None].copy(), velocities[None].copy()
+        return self.robot_poses(), self.body_velocities()
 
     def wheel_speeds(self):
         return self._stack("wheel_speeds")

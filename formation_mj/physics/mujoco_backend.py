@@ -57,7 +57,7 @@ import mujoco
 import numpy as np
 
 from formation_mj.errors import ConfigError, SimulationDiverged
-from formation_mj.maths import whole_multiple, yaw_from_quat
+from formation_mj.maths import clip, whole_multiple, yaw_from_quat
 from formation_mj.physics.conditions import Conditions
 from formation_mj.physics.monitor import StateMonitor, check_in_arena
 from formation_mj.physics.raycast import MAX_RANGE
@@ -168,14 +168,14 @@ def ramp_start(reference, theta, omega, setpoint, dt, kp_t, kd_t, motor_k, r_ove
     drive = r_over_k * demand
     drive += back_emf  # the voltage it would drive, unclamped [V]
     beyond = np.abs(drive) > battery
-    clamped = beyond.any(axis=(-2, -1))
+    clamped = np.logical_or.reduce(beyond, axis=(-2, -1))  # beyond.any(axis=(-2, -1))
     if clamped.any():
         # the lead that puts the demand at the clamp ±V, τ = (K/R)(±V − K ω)
         tau_high = k_over_r * (battery - back_emf)
         tau_low = k_over_r * (-battery - back_emf)
         high = np.maximum((tau_high - p_term) / kp_t, 0.0)
         low = np.minimum((tau_low - p_term) / kp_t, 0.0)
-        rewritten = theta + np.clip(lead, low, high) - advance
+        rewritten = theta + clip(lead, low, high) - advance
         setpoint = np.where(clamped[..., None, None], rewritten, setpoint)
     return setpoint, clamped, beyond
 
@@ -382,7 +382,7 @@ def robots_may_touch(xy: np.ndarray, quat: np.ndarray, reach: np.ndarray, height
     gap = xy[..., :, None, :] - xy[..., None, :, :]
     distance = np.sqrt(gap[..., 0] ** 2 + gap[..., 1] ** 2)
     tilt2 = quat[..., 1] ** 2 + quat[..., 2] ** 2  # sin²(φ/2)
-    lean = height * (2.0 * np.sqrt(np.clip(tilt2 * (1.0 - tilt2), 0.0, None)))  # h·sin φ
+    lean = height * (2.0 * np.sqrt(np.maximum(tilt2 * (1.0 - tilt2), 0.0)))  # h·sin φ
     return (distance < reach + lean[..., :, None] + lean[..., None, :]).any(axis=(-2, -1))
 
 
@@ -682,7 +682,7 @@ class MujocoSimulator(Simulator):
         command = np.asarray(command, dtype=float)
         if command.shape != (self.n_robots, 2):
             raise ValueError(f"command must have shape ({self.n_robots}, 2), got {command.shape}")
-        if not math.isfinite(command.sum()):  # one reduction: NaN and ±inf both propagate
+        if not math.isfinite(np.add.reduce(command, axis=None)):  # one reduction: NaN and ±inf both propagate
             raise ValueError(f"command contains NaN or infinite values: {command.tolist()}")
         if mode not in COMMAND_MODES:
             raise ValueError(f"unknown command mode {mode!r}; allowed: {', '.join(COMMAND_MODES)}")
@@ -808,7 +808,7 @@ class MujocoSimulator(Simulator):
     def end_step(self) -> None:
         """Last part of a control step: raise `SimulationDiverged` if MuJoCo warned during it
         or the state is implausible (`formation_mj.physics.monitor`)."""
-        if self.warning_counts.any():
+        if np.logical_or.reduce(self.warning_counts, axis=None):  # (.any() without its Python layer)
             self._check_divergence(self._time_before)
         d = self.data
         implausible = self.monitor.check(d.qpos, d.qvel)
@@ -852,6 +852,19 @@ class MujocoSimulator(Simulator):
         out[:, 1] = qvel[self.index.yawrate]
         return out
 
+    def robot_states(self) -> tuple[np.ndarray, np.ndarray]:
+        """(`robot_poses`, `body_velocities`), the same numbers, the yaw computed once."""
+        qpos, qvel, ix = self.data.qpos, self.data.qvel, self.index
+        yaw = yaw_from_quat(qpos[ix.quat])
+        poses = np.empty((self.n_robots, 3))
+        poses[:, :2] = qpos[ix.pos[:, :2]]
+        poses[:, 2] = yaw
+        lin = qvel[ix.linvel]
+        velocities = np.empty((self.n_robots, 2))
+        velocities[:, 0] = lin[:, 0] * np.cos(yaw) + lin[:, 1] * np.sin(yaw)
+        velocities[:, 1] = qvel[ix.yawrate]
+        return poses, velocities
+
     def wheel_speeds(self) -> np.ndarray:
         return self.data.qvel[self.index.wheel_dof].copy()
 
@@ -890,7 +903,7 @@ class MujocoSimulator(Simulator):
         tau += mc.kd_t * (self._reference - omega)
         raw = mc.r_over_k * tau
         raw += mc.motor_k * omega
-        self._voltage = np.clip(raw, -mc.battery, mc.battery)
+        self._voltage = clip(raw, -mc.battery, mc.battery)
         self._saturated |= np.abs(raw) >= mc.battery
         self._readout_current = True
 
@@ -959,7 +972,7 @@ class MujocoSimulator(Simulator):
     def robot_tilts(self) -> np.ndarray:
         quat = self.data.qpos[self.index.quat]
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
-        return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+        return np.arccos(clip(cos_tilt, -1.0, 1.0))
 
     def robot_contacts(self) -> np.ndarray:
         """[N] bool, as `Simulator.robot_contacts`; MuJoCo's contact list is read only when
@@ -997,7 +1010,7 @@ class MujocoSimulator(Simulator):
         if pose is None:
             return None
         _, x, y = pose[3], pose[4], pose[5]
-        return float(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+        return float(np.arccos(clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
 
     def payload_contact_forces(self) -> np.ndarray | None:
         if self._payload_sensors is None:
