@@ -10,7 +10,8 @@ the rounds: on a shared machine other processes only ever slow a round down):
     timed (one ``mj_step(model, data, nstep)`` call per control step under the in-physics
     wheel-speed loop; the timer's own cost, ~0.2 us, is printed). Target ≤ 1.10×. Beside
     it, env steps/s against VMAS ``transport`` (4 holonomic agents) with one env, its
-    actions pre-drawn (target ≥ 1.5×), and the same at ``physics_timestep`` 10 ms.
+    actions pre-drawn (target ≥ 1.5×), at the envs' default 10 ms physics step and at the
+    scenario runs' 5 ms.
 (2) batched env (``vector_env(num_envs=32)``): per copy-step time over the raw ``mj_step``
     time it contains (threads=1; target ≤ 1.05×), and 2 threads over 1 (target ≥ 1.8×): one
     env per protocol whose rounds alternate 1 and 2 threads (``env.batch.threads``), so the
@@ -239,8 +240,8 @@ def main() -> None:
     print("\n(1) single env, 5 Burgers, control_dt 0.1 s: env.step over the mj_step it contains")
     rounds = {}
     for protocol in ("random", "tracking"):
-        rounds[(protocol, "5 ms")] = SingleRound(protocol)
-        rounds[(protocol, "10 ms")] = SingleRound(protocol, conditions={"physics_timestep": 0.01})
+        rounds[(protocol, "10 ms")] = SingleRound(protocol)  # the envs' default physics step
+        rounds[(protocol, "5 ms")] = SingleRound(protocol, conditions={"physics_timestep": 0.005})
     try:
         rounds[("vmas", "")] = VmasRound()
     except ImportError:
@@ -253,11 +254,11 @@ def main() -> None:
             continue
         line = (f"    {protocol:8s} physics {dt:5s}: {1 / step:6.0f} steps/s, step {step * 1e6:6.0f} us, "
                 f"mj_step {phys * 1e6:6.0f} us, ratio {step / phys:.3f}×")
-        if dt == "5 ms":
+        if dt == "10 ms":
             line += f" ({verdict(step / phys, 1.10, False)})"
         if vmas_step is not None:
             line += f"; {vmas_step / step:.2f}× VMAS" + (f" ({verdict(vmas_step / step, 1.5, True)})"
-                                                         if dt == "5 ms" else "")
+                                                         if dt == "10 ms" else "")
         print(line)
 
     print("\n(2) batched env, 32 copies: per copy-step time over the raw mj_step it contains; threads")
