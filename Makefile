@@ -15,6 +15,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 RAY_STAMP := $(VENV)/.installed-ray
 DOCS_STAMP := $(VENV)/.installed-docs
+WARP_STAMP := $(VENV)/.installed-warp
 # torch comes first and pinned (a CPU build; a local wheel folder is used when the machine has
 # one) so that stable-baselines3 never pulls a CUDA build of several GB.
 TORCH := torch==2.13.0
@@ -46,13 +47,19 @@ $(DOCS_STAMP): $(STAMP)
 	$(VPY) -m pip install -c constraints.txt -e '.[docs]'
 	touch $(DOCS_STAMP)
 
+# MuJoCo Warp (0.4 GB: mujoco-warp, warp-lang with its CPU compiler) so that the Warp tests
+# run on Warp's CPU device rather than skip: the test targets add it (docs/scaling.md)
+$(WARP_STAMP): $(STAMP)
+	$(VPY) -m pip install -c constraints.txt -e '.[warp]'
+	touch $(WARP_STAMP)
+
 demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare
 
-test: $(RAY_STAMP) $(DOCS_STAMP)
+test: $(RAY_STAMP) $(DOCS_STAMP) $(WARP_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS)
 
-test-quick: $(RAY_STAMP) $(DOCS_STAMP)
+test-quick: $(RAY_STAMP) $(DOCS_STAMP) $(WARP_STAMP)
 	$(GL) $(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not slow"
 
 lint: .venv

@@ -156,11 +156,17 @@ class Task(Protocol):
     def state(self, copies: TaskCopies, b: int) -> np.ndarray: ...
 
 
-def make_batch(task: Task, num_envs: int, threads: int) -> BatchedSimulator:
+def make_batch(task: Task, num_envs: int, threads: int, backend: str | None = None,
+               device: str | None = None) -> BatchedSimulator:
     """``num_envs`` worlds of ``task``, every copy a whole simulator (tasks may read range
     sensors, contacts and rays of each copy): the kinematic copies of a task with
     ``kinematic_batch`` as one `BatchedKinematicSimulator`, MuJoCo copies in C threads where
-    the wheel-speed loop allows it, else one copy after the other."""
+    the wheel-speed loop allows it, else one copy after the other. ``backend="warp"``: the
+    task's MuJoCo world as the worlds of one MuJoCo Warp model on Warp's ``device``
+    (`formation_mj.physics.batched_warp.WarpMujocoBatch`; the task reads the batch's
+    readers only, ``warp_batch``)."""
+    if backend == "warp":
+        return _warp_batch(task, num_envs, device)
     if getattr(task, "kinematic_batch", False) and task.params["backend"] == "kinematic":
         from formation_mj.physics.batched_kinematic import BatchedKinematicSimulator
 
@@ -173,6 +179,25 @@ def make_batch(task: Task, num_envs: int, threads: int) -> BatchedSimulator:
 
         return ThreadedMujocoBatch(sims, threads=threads)
     return SimulatorBatch(sims)
+
+
+def _warp_batch(task: Task, num_envs: int, device: str | None) -> BatchedSimulator:
+    """`make_batch` for ``backend="warp"``; `ConfigError` naming the field that cannot be."""
+    name = task.NAME
+    try:
+        from formation_mj.physics.batched_warp import WarpMujocoBatch, warp_device
+    except ImportError as err:
+        raise ConfigError(f"{name}.backend", f"'warp' needs MuJoCo Warp ({err}); install it with "
+                                             "pip install 'formation-mj[warp]'") from None
+    try:
+        warp_device(device)
+    except ValueError as err:
+        raise ConfigError(f"{name}.device", str(err)) from None
+    template = task.build_simulator()
+    if not getattr(template, "physics_loop", False):
+        raise ConfigError(f"{name}.conditions", "backend 'warp' runs the in-physics wheel-speed loop only "
+                                                "(speed_loop = 'physics'), not 'discrete'")
+    return WarpMujocoBatch(template, num_envs, device=device)
 
 
 @dataclass(frozen=True)
@@ -415,12 +440,21 @@ class TaskVectorEnv:
 
     SINGLE: type[TaskParallelEnv] = TaskParallelEnv
 
-    def __init__(self, num_envs: int = 8, threads: int = 1, **kwargs: Any):
+    def __init__(self, num_envs: int = 8, threads: int = 1, device: str | None = None, **kwargs: Any):
         single = self.SINGLE
         self.name = name = single.NAME
         self.metadata = {"name": f"{name}_vector", "autoreset_mode": "same_step"}
         self.num_envs = check_count(f"{name}.num_envs", num_envs, MAX_COPIES)
         self.threads = check_count(f"{name}.threads", threads, MAX_THREADS)
+        # backend "warp": the task's MuJoCo world, its copies stepped as one MuJoCo Warp model
+        warp = kwargs.get("backend") == "warp"
+        if warp and not getattr(single.TASK, "warp_batch", False):
+            raise ConfigError(f"{name}.backend", "'warp' is not available for this env yet (transport_v0's "
+                                                 "vector env has it); use 'mujoco' or 'kinematic'")
+        if device is not None and not warp:
+            raise ConfigError(f"{name}.device", f"a Warp device ({device!r}) needs backend='warp'")
+        if warp:
+            kwargs = {**kwargs, "backend": "mujoco"}
         kwargs = single.configure(kwargs)
         self.task = task = single.build_task(parse_arguments(single.ARGUMENTS, kwargs, name), kwargs)
         self.params = dict(task.params)
@@ -435,7 +469,9 @@ class TaskVectorEnv:
             np.broadcast_to(layout.low, shape + (layout.size,)),
             np.broadcast_to(layout.high, shape + (layout.size,)), dtype=np.float32)
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=shape + (2,), dtype=np.float32)
-        self.batch = make_batch(task, self.num_envs, self.threads)
+        self.batch = make_batch(task, self.num_envs, self.threads, "warp" if warp else None, device)
+        if warp:
+            self.params.update(backend="warp", device=str(getattr(self.batch, "device", device)))
         self.copies = TaskCopies(task, self.batch, [np.random.default_rng() for _ in range(self.num_envs)])
         self._ready = False
         self.render_mode = None  # (SB3 asks every vector env for one)

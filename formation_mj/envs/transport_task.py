@@ -379,6 +379,7 @@ class TransportTask:
     NAME = NAME
     reward_terms = REWARD_TERMS
     kinematic_batch = True  # reads poses, velocities, contacts and tilts only
+    warp_batch = True  # the same through the batch's readers: the vector env may run on MuJoCo Warp
 
     def __init__(self, p: Mapping[str, Any], explicit: Collection[str] = ()):
         p = dict(p)

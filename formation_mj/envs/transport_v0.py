@@ -159,7 +159,12 @@ class TransportVectorEnv(TaskVectorEnv):
         num_envs: B, the number of copies (1-8192, `formation_mj.envs.core.MAX_COPIES`).
         threads: threads stepping the MuJoCo copies' physics (1-64; ignored by the kinematic
             backend and the discrete wheel-speed loop).
-        **kwargs: the keywords of ``transport_v0.parallel_env``.
+        device: the Warp device of ``backend="warp"`` ("cpu", "cuda", "cuda:0", …; None:
+            Warp's default, its first GPU where there is one).
+        **kwargs: the keywords of ``transport_v0.parallel_env``; ``backend`` may also be
+            ``"warp"`` here: the MuJoCo copies stepped as one MuJoCo Warp model (float32, so
+            a copy matches ``"mujoco"`` to a tolerance, not bit for bit; docs/scaling.md and
+            `formation_mj.physics.batched_warp`).
     """
 
     SINGLE = TransportEnv
@@ -169,8 +174,8 @@ class TransportVectorEnv(TaskVectorEnv):
 parallel_env, raw_env, env = entry_points(TransportEnv, __name__)
 
 
-def vector_env(num_envs: int = 8, threads: int = 1, **kwargs: Any):
+def vector_env(num_envs: int = 8, threads: int = 1, device: str | None = None, **kwargs: Any):
     """B = ``num_envs`` copies stepped together, arrays shaped ``[B, N, …]``, the physics of
-    the MuJoCo copies in ``threads`` C threads (`TransportVectorEnv`;
-    the keywords are ``parallel_env``'s)."""
-    return TransportVectorEnv(num_envs=num_envs, threads=threads, **kwargs)
+    the MuJoCo copies in ``threads`` C threads, or with ``backend="warp"`` as one MuJoCo Warp
+    model on ``device`` (`TransportVectorEnv`; the keywords are ``parallel_env``'s)."""
+    return TransportVectorEnv(num_envs=num_envs, threads=threads, device=device, **kwargs)

@@ -35,6 +35,7 @@ from formation_mj.errors import SimulationDiverged
 from formation_mj.maths import yaw_from_quat
 from formation_mj.physics.batched import SimulatorBatch, check_commands
 from formation_mj.physics.mujoco_backend import (
+    ModelIndex,
     MujocoSimulator,
     ramp_end,
     ramp_start,
@@ -44,7 +45,84 @@ from formation_mj.physics.mujoco_backend import (
 from formation_mj.physics.simulator import CommandMode
 
 
-class ThreadedMujocoBatch(SimulatorBatch):
+def outside_intervals(qpos: np.ndarray, qvel: np.ndarray, q_index: np.ndarray, v_index: np.ndarray,
+                      centre: np.ndarray, inv_half: np.ndarray) -> np.ndarray:
+    """[B] bool: the plausibility monitor's pre-test over a batch (`StateMonitor.check` can
+    only find something where it is True): any watched qpos/qvel entry of a copy outside its
+    interval, ``centre`` ± 1/``inv_half`` [B, W] (`StateMonitor.watched_intervals`), or NaN."""
+    watched = np.concatenate((qpos[:, q_index], qvel[:, v_index]), axis=1)
+    watched -= centre
+    watched *= inv_half
+    return ~(np.abs(watched).max(axis=1) <= 1.0)  # True for NaN too
+
+
+class MujocoStateReaders:
+    """The batch readers of a MuJoCo model's state: poses, velocities, wheel speeds and tilts
+    of the robots and the payload's pose, computed with numpy across the batch from every
+    copy's qpos [B, nq] and qvel [B, nv] (``_gathered``), by the same formulas as
+    `MujocoSimulator`'s readers. A batch takes the index attributes from its `ModelIndex`
+    (`use_index`); `ThreadedMujocoBatch` and
+    `formation_mj.physics.batched_warp.WarpMujocoBatch` share them."""
+
+    _pos_idx: np.ndarray
+    _quat_idx: np.ndarray
+    _linvel_idx: np.ndarray
+    _yawrate_idx: np.ndarray
+    _wheel_dof: np.ndarray
+    _payload_qpos: int | None
+
+    def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def use_index(self, index: ModelIndex) -> None:
+        """Take the reader indices from ``index`` (the copies' common `ModelIndex`)."""
+        self._pos_idx, self._quat_idx = index.pos, index.quat
+        self._linvel_idx, self._yawrate_idx = index.linvel, index.yawrate
+        self._wheel_dof = index.wheel_dof
+        self._payload_qpos = index.payload_qpos
+
+    def _qpos(self) -> np.ndarray:
+        return self._gathered()[0]
+
+    def robot_poses(self):
+        qpos = self._qpos()
+        poses = np.empty((len(qpos), len(self._pos_idx), 3))
+        poses[..., :2] = qpos[:, self._pos_idx[:, :2]]
+        poses[..., 2] = yaw_from_quat(qpos[:, self._quat_idx])
+        return poses
+
+    def body_velocities(self):
+        qpos, qvel = self._gathered()
+        yaw = yaw_from_quat(qpos[:, self._quat_idx])
+        lin = qvel[:, self._linvel_idx]
+        out = np.empty((len(qpos), len(self._pos_idx), 2))
+        out[..., 0] = lin[..., 0] * np.cos(yaw) + lin[..., 1] * np.sin(yaw)
+        out[..., 1] = qvel[:, self._yawrate_idx]
+        return out
+
+    def wheel_speeds(self):
+        return self._gathered()[1][:, self._wheel_dof]
+
+    def robot_tilts(self):
+        quat = self._qpos()[:, self._quat_idx]
+        cos_tilt = 1.0 - 2.0 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)
+        return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+
+    def payload_poses(self):
+        if self._payload_qpos is None:
+            return None
+        a = self._payload_qpos
+        return self._gathered()[0][:, a:a + 7].copy()
+
+    def payload_tilts(self):
+        pose = self.payload_poses()
+        if pose is None:
+            return None
+        x, y = pose[:, 4], pose[:, 5]
+        return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
+
+
+class ThreadedMujocoBatch(MujocoStateReaders, SimulatorBatch):
     """B `MujocoSimulator` copies whose physics runs in ``threads`` C threads.
 
     Args:
@@ -76,11 +154,8 @@ class ThreadedMujocoBatch(SimulatorBatch):
         self._buffers: tuple[np.ndarray, np.ndarray] | None = None
         self._constants = None  # (the copies' conditions, their gains and monitor intervals)
         # every copy has the same model structure: one index (and robot constants) serves all
-        self.index = index = first.index
-        self._pos_idx, self._quat_idx = index.pos, index.quat
-        self._linvel_idx, self._yawrate_idx = index.linvel, index.yawrate
-        self._wheel_dof = index.wheel_dof
-        self._payload_qpos = index.payload_qpos
+        self.index = first.index
+        self.use_index(first.index)
 
     # --- copying: the thread pool is not copied, the copy makes its own ----------------
     def __getstate__(self) -> dict:
@@ -192,16 +267,9 @@ class ThreadedMujocoBatch(SimulatorBatch):
         qpos, qvel = self._gathered()
         if len(moving) < self.n_envs:
             qpos, qvel, centre, inv_half = qpos[chosen], qvel[chosen], centre[chosen], inv_half[chosen]
-        watched = np.concatenate((qpos[:, q_index], qvel[:, v_index]), axis=1)
-        watched -= centre
-        watched *= inv_half
-        plausible = np.abs(watched).max(axis=1) <= 1.0  # False for NaN too
-        return np.flatnonzero(warned | ~plausible)
+        return np.flatnonzero(warned | outside_intervals(qpos, qvel, q_index, v_index, centre, inv_half))
 
-    # --- readers, across the batch ----------------------------------------------------
-    def _qpos(self) -> np.ndarray:
-        return self._gathered()[0]
-
+    # --- state changes; the readers are MujocoStateReaders' (contacts here) ----------
     def reset(self, env_ids, poses):
         super().reset(env_ids, poses)
         self._state = None
@@ -209,30 +277,6 @@ class ThreadedMujocoBatch(SimulatorBatch):
     def apply_conditions(self, env_id, conditions):
         super().apply_conditions(env_id, conditions)
         self._state = None  # (mj_setConst may move nothing, but the cache is cheap to rebuild)
-
-    def robot_poses(self):
-        qpos = self._qpos()
-        poses = np.empty((self.n_envs, self.n_robots, 3))
-        poses[..., :2] = qpos[:, self._pos_idx[:, :2]]
-        poses[..., 2] = yaw_from_quat(qpos[:, self._quat_idx])
-        return poses
-
-    def body_velocities(self):
-        qpos, qvel = self._gathered()
-        yaw = yaw_from_quat(qpos[:, self._quat_idx])
-        lin = qvel[:, self._linvel_idx]
-        out = np.empty((self.n_envs, self.n_robots, 2))
-        out[..., 0] = lin[..., 0] * np.cos(yaw) + lin[..., 1] * np.sin(yaw)
-        out[..., 1] = qvel[:, self._yawrate_idx]
-        return out
-
-    def wheel_speeds(self):
-        return self._gathered()[1][:, self._wheel_dof]
-
-    def robot_tilts(self):
-        quat = self._qpos()[:, self._quat_idx]
-        cos_tilt = 1.0 - 2.0 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)
-        return np.arccos(np.clip(cos_tilt, -1.0, 1.0))
 
     def robot_contacts(self):
         """[B, N]: as `MujocoSimulator.robot_contacts`, MuJoCo's contact list read only in the
@@ -245,16 +289,3 @@ class ThreadedMujocoBatch(SimulatorBatch):
         for b in np.flatnonzero(close):
             touching[b] = self.sims[b].robot_contacts()
         return touching
-
-    def payload_poses(self):
-        if self._payload_qpos is None:
-            return None
-        a = self._payload_qpos
-        return self._gathered()[0][:, a:a + 7].copy()
-
-    def payload_tilts(self):
-        pose = self.payload_poses()
-        if pose is None:
-            return None
-        x, y = pose[:, 4], pose[:, 5]
-        return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))

@@ -190,6 +190,22 @@ def ramp_end(reference, start, control_dt):
     return start + reference * control_dt, slew
 
 
+def controller_voltages(reference, theta, omega, setpoint, dt, kp_t, kd_t, motor_k, r_over_k, k_over_r,
+                        battery):
+    """The terminal voltage [V] the physics loop's controller drives, for wheels ``[..., N, 2]``
+    (one world or a batch), and whether it sits at or beyond the clamp: v = (R/K)(kp_t
+    (θ_ref + ω_ref·dt − θ) + kd_t (ω_ref − ω)) + K ω, clamped at ±V, with the setpoint one
+    physics step ``dt`` ahead as MuJoCo applies it (actearly) and the command held on.
+    Arguments as `ramp_start`'s (``k_over_r`` unused: the gains go in ``ramp_gains`` order)."""
+    lead = setpoint - theta
+    lead += reference * dt
+    tau = kp_t * lead
+    tau += kd_t * (reference - omega)
+    raw = r_over_k * tau
+    raw += motor_k * omega
+    return np.clip(raw, -battery, battery), np.abs(raw) >= battery
+
+
 NO_COLLISIONS = Collisions((), ())
 # A contact between robots i and j needs their body discs to overlap once tilt is allowed
 # for: a robot tilted by φ reaches up to top_plate_height·sin φ further out.
@@ -881,17 +897,11 @@ class MujocoSimulator(Simulator):
     def _physics_readout(self) -> None:
         if self._readout_current:
             return
-        d, ix, mc = self.data, self.index, self.motor_constants
-        omega = d.qvel[ix.wheel_dof]
-        # the setpoint one step ahead, as MuJoCo applies it (actearly), the command held on
-        lead = d.act[ix.slew_act] - d.qpos[ix.wheel_qpos]
-        lead += self._reference * self.physics_dt
-        tau = mc.kp_t * lead
-        tau += mc.kd_t * (self._reference - omega)
-        raw = mc.r_over_k * tau
-        raw += mc.motor_k * omega
-        self._voltage = np.clip(raw, -mc.battery, mc.battery)
-        self._saturated |= np.abs(raw) >= mc.battery
+        d, ix = self.data, self.index
+        self._voltage, at_clamp = controller_voltages(
+            self._reference, d.qpos[ix.wheel_qpos], d.qvel[ix.wheel_dof], d.act[ix.slew_act],
+            self.physics_dt, *self.motor_constants.ramp_gains())
+        self._saturated |= at_clamp
         self._readout_current = True
 
     def slip_ratios(self) -> np.ndarray:
