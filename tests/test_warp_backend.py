@@ -1,7 +1,7 @@
 """MuJoCo Warp on Warp's CPU device steps the batched transport scene like CPU MuJoCo.
 
-Skipped unless ``mujoco_warp`` is installed (it is not in the project's dependencies; see
-docs/scaling.md for the virtualenv it was run in). The rollout code is the one of
+Skipped unless ``mujoco_warp`` is installed (the ``warp`` extra, which ``make test`` installs;
+docs/scaling.md). The rollout code is the one of
 benchmarks/warp_cpu.py, so the figures printed there and the bound asserted here share it.
 
 The bounds. MuJoCo Warp computes in float32 (epsilon 1.2e-7, i.e. 3e-8 m at the scene's 0.3 m),

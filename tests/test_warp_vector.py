@@ -3,7 +3,7 @@ vector env (``backend="mujoco"``), and the Warp batch's per-copy parameters, res
 refusals. Skipped where ``mujoco_warp`` is missing (``make test`` installs the ``warp`` extra).
 
 The tolerance. B = 4 copies, seed 7, 20 control steps (2 s) of uniform random actions in
-[-1, 1] (generator seed 11). Measured (2026-12-22, mujoco 4.2.0, mujoco-warp 4.2.0,
+[-1, 1] (generator seed 11). Measured (2026-12-25, mujoco 4.2.0, mujoco-warp 4.2.0,
 warp-lang 1.20.1, Warp's CPU device), Warp minus CPU MuJoCo over all steps, copies and robots:
 
 - robot position: max 1.6e-2 m, median 2.8e-3 m; heading: max 0.23 rad, median 0.024 rad;
