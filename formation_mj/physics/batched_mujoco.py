@@ -25,6 +25,7 @@ discrete loop of seed 001 (3.10), which needs Python between physics steps, is a
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -81,6 +82,10 @@ class ThreadedMujocoBatch(SimulatorBatch):
         self._linvel_idx, self._yawrate_idx = index.linvel, index.yawrate
         self._wheel_dof = index.wheel_dof
         self._payload_qpos = index.payload_qpos
+        # perf_counter stamps for benchmarks/batch_scaling.py's profile, None: none taken. Per
+        # step: ("step", enter, physics submitted, physics returned, leave); per share of
+        # copies: ("share", start, end)
+        self.timeline: list[tuple] | None = None
 
     # --- copying: the thread pool is not copied, the copy makes its own ----------------
     def __getstate__(self) -> dict:
@@ -101,13 +106,19 @@ class ThreadedMujocoBatch(SimulatorBatch):
         nstep = self.nstep
         assert self._buffers is not None  # set by step before it steps the shares
         qpos, qvel = self._buffers
+        timeline = self.timeline
+        start = time.perf_counter() if timeline is not None else 0.0
         for b, sim in share:
             data = sim.data
             mujoco.mj_step(sim.model, data, nstep)
             qpos[b] = data.qpos
             qvel[b] = data.qvel
+        if timeline is not None:
+            timeline.append(("share", start, time.perf_counter()))
 
     def step(self, commands, mode="unicycle", active=None):
+        timeline = self.timeline
+        enter = time.perf_counter() if timeline is not None else 0.0
         commands = check_commands(commands, self.n_envs, self.n_robots)
         chosen = np.arange(self.n_envs) if active is None else np.flatnonzero(active)
         moving = [self.sims[b] for b in chosen]
@@ -116,6 +127,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         qpos, qvel = self._gathered()  # every copy as it is; the moving ones are overwritten
         self._buffers = (qpos.copy(), qvel.copy())
         work = list(zip(chosen.tolist(), moving))
+        submitted = time.perf_counter() if timeline is not None else 0.0
         if self.threads == 1 or len(moving) < 2:
             self._step_share(work)
         else:
@@ -123,6 +135,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
                 self._pool = ThreadPoolExecutor(max_workers=self.threads, thread_name_prefix="mj_step")
             shares = [share for share in np.array_split(np.arange(len(work)), self.threads) if share.size]
             list(self._pool.map(self._step_share, [[work[k] for k in share] for share in shares]))
+        returned = time.perf_counter() if timeline is not None else 0.0
         self._state, self._buffers = self._buffers, None
         diverged: list[SimulationDiverged | None] = [None] * self.n_envs
         for sim in moving:
@@ -132,6 +145,8 @@ class ThreadedMujocoBatch(SimulatorBatch):
                 moving[k].end_step()
             except SimulationDiverged as err:
                 diverged[chosen[k]] = err
+        if timeline is not None:
+            timeline.append(("step", enter, submitted, returned, time.perf_counter()))
         return diverged
 
     def _begin(self, moving: Sequence[MujocoSimulator], chosen: np.ndarray, commands: np.ndarray,
