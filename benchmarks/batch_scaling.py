@@ -187,20 +187,20 @@ class PoolRounds(Copies):
             if threads == 1:
                 batch._step_share(work)
             else:
-                shares = [work[:COPIES // 2], work[COPIES // 2:]]
-                physics_threads(batch, shares)
+                physics_threads(batch, work)
             total += clock() - start
             batch._state, batch._buffers = batch._buffers, None
         return total
 
 
-def physics_threads(batch, shares) -> None:
-    """The batch's shares on its own workers: its persistent workers where it has them
-    (``_run_shares``), else its ThreadPoolExecutor."""
+def physics_threads(batch, work) -> None:
+    """The copies ``work`` on the batch's own 2 threads, as its ``step`` does: ``_run_shares``
+    where it has it, else (a checkout before it) two halves on its ThreadPoolExecutor."""
     run = getattr(batch, "_run_shares", None)
     if run is not None:
-        run(shares)
+        run(work)
         return
+    shares = [work[:COPIES // 2], work[COPIES // 2:]]
     if batch._pool is None:
         from concurrent.futures import ThreadPoolExecutor
 
@@ -262,7 +262,8 @@ class ProcessGroup:
         ctx = mp.get_context("spawn")
         self.barrier = ctx.Barrier(n + 1)
         shares = np.array_split(np.arange(COPIES), n)
-        self.workers = [Worker("process", ([int(b) for b in share],), barrier=self.barrier) for share in shares]
+        self.workers = [Worker("process", ([int(b) for b in share],), barrier=self.barrier)
+                        for share in shares]
 
     def ready(self) -> None:
         for w in self.workers:
@@ -365,13 +366,16 @@ def report(times: dict[str, list[float]], run: int) -> dict[str, float]:
     # round-by-round ratios (each round's 1 and 2 were measured back to back)
     env_rounds = [a / b for a, b in zip(times["env this 1"], times["env this 2"])]
     proc_rounds = [a / b for a, b in zip(times["process 1"], times["process 2"])]
-    print(f"\nrun {run} (load {os.getloadavg()[0]:.2f}); best round, the range of the rounds' own ratios beside")
-    print(f"  (a) batched env, 32 copies: 1 thread {COPIES / env1:5.0f} env-steps/s ({1 / env1:5.1f} batch steps/s), "
-          f"2 threads {COPIES / env2:5.0f}: {speed_env:.2f}× (rounds {rng(env_rounds)})")
+    print(f"\nrun {run} (load {os.getloadavg()[0]:.2f}); best round, the range of the rounds' own "
+          "ratios beside")
+    print(f"  (a) batched env, 32 copies: 1 thread {COPIES / env1:5.0f} env-steps/s "
+          f"({1 / env1:5.1f} batch steps/s), 2 threads {COPIES / env2:5.0f}: {speed_env:.2f}× "
+          f"(rounds {rng(env_rounds)})")
     if "env baseline 1" in times:
         b1, b2 = best(times["env baseline 1"]), best(times["env baseline 2"])
-        print(f"      baseline checkout:          1 thread {COPIES / b1:5.0f} env-steps/s, 2 threads {COPIES / b2:5.0f}: "
-              f"{b1 / b2:.2f}×; this/baseline step time: 1 thread {env1 / b1:.3f}, 2 threads {env2 / b2:.3f}")
+        print(f"      baseline checkout:          1 thread {COPIES / b1:5.0f} env-steps/s, 2 threads "
+              f"{COPIES / b2:5.0f}: {b1 / b2:.2f}×; this/baseline step time: 1 thread {env1 / b1:.3f}, "
+              f"2 threads {env2 / b2:.3f}")
         for n in (1, 2):
             paired = [a / b for a, b in zip(times[f"env this {n}"], times[f"env baseline {n}"])]
             print(f"      this/baseline, {n} thread{'s' if n > 1 else ' '}, round by round: median "
@@ -380,11 +384,11 @@ def report(times: dict[str, list[float]], run: int) -> dict[str, float]:
           f"{COPIES / p2:5.0f}: {speed_proc:.2f}× (rounds {rng(proc_rounds)})")
     for kind, label in (("physics", "the physics alone (shares)"), ("batch", "batch.step (no env)       ")):
         t1, t2 = best(times[f"pool {kind} 1"]), best(times[f"pool {kind} 2"])
-        print(f"  (c) {label} in the batch's pool: 1 thread {t1 * 1e3:5.1f} ms, 2 threads {t2 * 1e3:5.1f} ms: "
-              f"{t1 / t2:.2f}×")
+        print(f"  (c) {label} in the batch's pool: 1 thread {t1 * 1e3:5.1f} ms, "
+              f"2 threads {t2 * 1e3:5.1f} ms: {t1 / t2:.2f}×")
     ratio = speed_env / speed_proc
-    print(f"  target: batched env's 2-thread speed-up / 2-process speed-up = {speed_env:.2f} / {speed_proc:.2f} = "
-          f"{ratio:.2f} (≥ {TARGET}: {'met' if ratio >= TARGET else 'NOT met'})")
+    print(f"  target: batched env's 2-thread speed-up / 2-process speed-up = {speed_env:.2f} / "
+          f"{speed_proc:.2f} = {ratio:.2f} (≥ {TARGET}: {'met' if ratio >= TARGET else 'NOT met'})")
     return {"env1": env1, "env2": env2, "p1": p1, "p2": p2, "speed_env": speed_env, "speed_proc": speed_proc,
             "ratio": ratio, "phys1": best(times["pool physics 1"]), "phys2": best(times["pool physics 2"])}
 
@@ -401,33 +405,39 @@ def print_profile(prof: dict[int, dict[str, float]]) -> dict[str, float]:
     phys1, window2 = prof[1]["physics window"], prof[2]["physics window"]
     f = serial1 / prof[1]["env step"]
     amdahl = 1 / (f + (1 - f) / 2)
-    print(f"    main thread outside the physics: {serial1 * 1e6:.0f} µs (1 thread), {serial2 * 1e6:.0f} µs (2 threads); "
-          f"serial fraction f = {f:.3f}")
-    print(f"    Amdahl with perfect physics scaling: 1 / (f + (1 − f)/2) = {amdahl:.2f}×; with the physics window "
-          f"measured at 2 threads ({phys1 / window2:.2f}× faster): "
-          f"{prof[1]['env step'] / (serial1 + window2):.2f}×; measured {prof[1]['env step'] / prof[2]['env step']:.2f}×")
-    return {"serial_per_copy": serial1 / COPIES, "physics_per_copy": phys1 / COPIES}
+    print(f"    main thread outside the physics: {serial1 * 1e6:.0f} µs (1 thread), {serial2 * 1e6:.0f} µs "
+          f"(2 threads); serial fraction f = {f:.3f}")
+    print(f"    Amdahl with perfect physics scaling: 1 / (f + (1 − f)/2) = {amdahl:.2f}×; with the physics "
+          f"window measured at 2 threads ({phys1 / window2:.2f}× faster): "
+          f"{prof[1]['env step'] / (serial1 + window2):.2f}×; measured "
+          f"{prof[1]['env step'] / prof[2]['env step']:.2f}×")
+    sync = prof[2]["submit latency"] + prof[2]["hand-off"]
+    return {"serial_per_copy": serial1 / COPIES, "physics_per_copy": phys1 / COPIES, "sync": sync}
 
 
-def projection(per_copy: float, serial_per_copy: float, measured: dict[tuple[int, int], float]) -> None:
+def projection(per_copy: float, serial_per_copy: float, sync: float,
+               measured: dict[tuple[int, int], float]) -> None:
     """Env-steps/s for workers × copies per worker: measured cells from this machine, the
-    rest Amdahl's projection (physics scales perfectly over workers, the serial part not)."""
+    rest Amdahl's projection (the physics divided over the workers, the serial part not,
+    plus the measured hand-off per step when there are several workers)."""
     print("\nfor bigger machines: batched env, env-steps/s (one copy stepped once) by workers × copies per "
-          "worker;\n  m = measured here, p = projection: T = copies × (serial + physics / workers) with the measured "
-          f"per-copy serial {serial_per_copy * 1e6:.0f} µs\n  and physics {per_copy * 1e6:.0f} µs "
-          "(one core per worker, no memory-bandwidth limit: an upper bound)")
+          "worker;\n  m = measured here (best round), p = PROJECTION: step time = copies × serial + copies "
+          "per worker × physics + sync,\n  with the measured per-copy serial "
+          f"{serial_per_copy * 1e6:.0f} µs, physics {per_copy * 1e6:.0f} µs and sync (submit + hand-off, "
+          f"2 workers) {sync * 1e6:.0f} µs\n  (one free core per worker, no memory-bandwidth or frequency "
+          "limit: an upper bound)")
     per_worker = (8, 16, 32, 64)
-    print("    workers " + "".join(f"{c:>12d}/worker" for c in per_worker))
+    print("    workers" + "".join(f"{c:>11d}/worker" for c in per_worker))
     for workers in (1, 2, 4, 8, 16):
         cells = []
         for c in per_worker:
             copies = workers * c
             if (workers, c) in measured:
-                cells.append(f"{measured[(workers, c)]:>14.0f} m")
+                cells.append(f"{measured[(workers, c)]:>16.0f} m")
             else:
-                t = copies * (serial_per_copy + per_copy / workers)
-                cells.append(f"{copies / t:>14.0f} p")
-        print(f"    {workers:7d} " + "  ".join(cells))
+                t = copies * serial_per_copy + c * per_copy + (sync if workers > 1 else 0.0)
+                cells.append(f"{copies / t:>16.0f} p")
+        print(f"    {workers:7d}" + "".join(cells))
     print(f"    the serial part caps any number of workers at {1 / serial_per_copy:.0f} env-steps/s")
 
 
@@ -435,7 +445,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--runs", type=int, default=2)
-    parser.add_argument("--baseline", metavar="DIR", type=Path, help="another checkout's batched env, interleaved")
+    parser.add_argument("--baseline", metavar="DIR", type=Path,
+                        help="another checkout's batched env, interleaved")
     args = parser.parse_args()
     steps, rounds = (10, 3) if args.quick else (20, 5)
     import mujoco
@@ -452,7 +463,7 @@ def main() -> None:
     prof = print_profile(profile(3 * steps))
     last = results[-1]
     measured = {(1, 32): COPIES / last["env1"], (2, 16): COPIES / last["env2"]}
-    projection(prof["physics_per_copy"], prof["serial_per_copy"], measured)
+    projection(prof["physics_per_copy"], prof["serial_per_copy"], prof["sync"], measured)
     print(f"\nload average {os.getloadavg()[0]:.2f} at end")
 
 

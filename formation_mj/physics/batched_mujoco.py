@@ -3,9 +3,12 @@
 Each copy is a full `MujocoSimulator` (its own model, so per-copy conditions can differ, and
 its own data). A control step is, per copy, ``begin_step`` (the command checked and
 written into ``ctrl``, a few microseconds of Python), one ``mujoco.mj_step(model, data,
-nstep)`` call — issued from ``threads`` worker threads, each stepping a contiguous share of
-the copies; MuJoCo's Python bindings release the GIL inside ``mj_step``, so the shares run
-in parallel — and ``end_step`` (the divergence and plausibility checks). The readers gather
+nstep)`` call — issued from ``threads`` threads, the calling one and ``threads − 1`` pool
+workers, each taking the next copy when done with one, the copies that cost most at their
+last step first (a static split left one thread idle while the other finished, and waiting
+on a pool cost the calling thread a wake-up per step); MuJoCo's Python bindings release the
+GIL inside ``mj_step``, so the copies run in parallel — and ``end_step`` (the divergence
+and plausibility checks). The readers gather
 every copy's ``qpos``/``qvel`` once and compute poses, velocities and tilts with numpy
 across the batch, by the same formulas as `MujocoSimulator`'s readers, so copy b equals a
 single simulator stepped with the same commands bit for bit.
@@ -25,6 +28,7 @@ discrete loop of seed 001 (3.10), which needs Python between physics steps, is a
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -68,7 +72,8 @@ class ThreadedMujocoBatch(SimulatorBatch):
         self.threads = threads
         first = self.sims[0]
         self.nstep = first.physics_steps_per_control
-        self._pool = None
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0  # its workers: threads − 1 (the calling thread is one of the threads)
         # (qpos [B, nq], qvel [B, nv]) of every copy, stacked once after a step for all the
         # readers; a copy's data written directly (not through step/reset) is seen at the
         # next step
@@ -86,6 +91,9 @@ class ThreadedMujocoBatch(SimulatorBatch):
         # step: ("step", enter, physics submitted, physics returned, leave); per share of
         # copies: ("share", start, end)
         self.timeline: list[tuple] | None = None
+        # each copy's physics time at its last step under several threads [s]: the costliest
+        # go first
+        self._cost = np.zeros(self.n_envs)
 
     # --- copying: the thread pool is not copied, the copy makes its own ----------------
     def __getstate__(self) -> dict:
@@ -116,6 +124,46 @@ class ThreadedMujocoBatch(SimulatorBatch):
         if timeline is not None:
             timeline.append(("share", start, time.perf_counter()))
 
+    def _pull(self, work: Sequence[tuple[int, MujocoSimulator]], take) -> None:
+        """Step copies of ``work`` one at a time, the next one ``take()`` gives (an index into
+        ``work``; ``itertools.count``'s next, atomic under the GIL) until it runs past the end,
+        each copy's state stored as in `_step_share` and its physics time kept in ``_cost``."""
+        nstep = self.nstep
+        assert self._buffers is not None
+        qpos, qvel = self._buffers
+        cost, clock, n = self._cost, time.perf_counter, len(work)
+        timeline = self.timeline
+        start = clock()
+        k = take()
+        while k < n:
+            b, sim = work[k]
+            data = sim.data
+            before = clock()
+            mujoco.mj_step(sim.model, data, nstep)
+            cost[b] = clock() - before
+            qpos[b] = data.qpos
+            qvel[b] = data.qvel
+            k = take()
+        if timeline is not None:
+            timeline.append(("share", start, clock()))
+
+    def _run_shares(self, work: Sequence[tuple[int, MujocoSimulator]]) -> None:
+        """The copies of ``work`` stepped by ``threads`` threads, the calling one among them
+        (one fewer hand-off than waiting for a pool): each thread takes the next copy when
+        it is done with one, the copies that cost most at their last step first, so the
+        threads finish together. Which thread steps a copy changes none of its bits."""
+        order = sorted(work, key=lambda item: -self._cost[item[0]])
+        take = itertools.count().__next__
+        if self._pool is None or self._pool_size != self.threads - 1:  # (threads may be set anew)
+            self.close()
+            self._pool = ThreadPoolExecutor(max_workers=self.threads - 1, thread_name_prefix="mj_step")
+            self._pool_size = self.threads - 1
+        pool = self._pool
+        helpers = [pool.submit(self._pull, order, take) for _ in range(self.threads - 1)]
+        self._pull(order, take)
+        for helper in helpers:
+            helper.result()
+
     def step(self, commands, mode="unicycle", active=None):
         timeline = self.timeline
         enter = time.perf_counter() if timeline is not None else 0.0
@@ -131,10 +179,7 @@ class ThreadedMujocoBatch(SimulatorBatch):
         if self.threads == 1 or len(moving) < 2:
             self._step_share(work)
         else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=self.threads, thread_name_prefix="mj_step")
-            shares = [share for share in np.array_split(np.arange(len(work)), self.threads) if share.size]
-            list(self._pool.map(self._step_share, [[work[k] for k in share] for share in shares]))
+            self._run_shares(work)
         returned = time.perf_counter() if timeline is not None else 0.0
         self._state, self._buffers = self._buffers, None
         diverged: list[SimulationDiverged | None] = [None] * self.n_envs
