@@ -413,7 +413,7 @@ def _add_training_parsers(sub) -> None:
                        help="--library benchmarl: the task's keywords (the env's, and threads) over its "
                             "defaults (formation_mj/benchmarl/conf/<env>.yaml)")
 
-    evaluate = sub.add_parser("evaluate", help="evaluate a saved PPO model")
+    evaluate = sub.add_parser("evaluate", help="evaluate a saved policy (a PPO run or a BenchMARL export)")
     evaluate.add_argument("model", help="run folder (the safe format: policy.json), its policy.json, or an "
                                          "SB3 .zip (with --allow-pickle)")
     evaluate.add_argument("--episodes", type=int, default=10, help="episodes to run")
