@@ -22,8 +22,10 @@ never ignored. Delays are in seconds and must be whole multiples of the period t
 counted in (the controller period in scenario runs, the env's ``control_dt`` in envs).
 
 This module also holds the command channel both runners use (`CommandChannel`, and
-`BatchedCommandChannel` for B env copies), and the sensor effects on an array of
-readings (`SensorEffects`). All randomness comes from the generator passed in.
+`BatchedCommandChannel` for B env copies) and `SensorEffects`, the noise and dropout that
+scenario runs apply to the controller's readings (an env adds the noise in its task's
+``observe`` and the dropout in `formation_mj.envs.core.TaskCopies.observe`, from the same
+fields). All randomness comes from the generator passed in.
 """
 
 from __future__ import annotations
