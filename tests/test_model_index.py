@@ -140,9 +140,11 @@ def test_copies_rebind_their_views(copier):
     assert np.array_equal(sim.data.qpos, other.data.qpos) and np.array_equal(sim.data.act, other.data.act)
 
 
-def test_the_batch_reads_no_private_attribute_of_another_object():
-    """In batched_mujoco.py every ``x._name`` is on ``self`` (the batch's own state)."""
-    tree = ast.parse(Path(batched_mujoco.__file__).read_text())
+@pytest.mark.parametrize("module", ["batched_mujoco.py", "batched_warp.py"])
+def test_the_batch_reads_no_private_attribute_of_another_object(module):
+    """In the batches every ``x._name`` is on ``self`` (the batch's own state); they read
+    the simulators through their public index, constants and readers."""
+    tree = ast.parse((Path(batched_mujoco.__file__).parent / module).read_text())
     foreign = [(node.lineno, ast.unparse(node)) for node in ast.walk(tree)
                if isinstance(node, ast.Attribute) and node.attr.startswith("_")
                and not (node.attr.startswith("__") and node.attr.endswith("__"))

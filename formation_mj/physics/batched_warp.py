@@ -192,7 +192,7 @@ class WarpMujocoBatch(MujocoStateReaders, BatchedSimulator):
             self.d = mjw.put_data(model, sim.data, nworld=b, nconmax=self.nconmax, njmax=self.njmax)
             self._width = self._nq + self._nv + self._na + 1 + n
             self._packed = wp.zeros((b, self._width), dtype=float)
-            self._geom_robot = wp.array(sim._geom_robot.astype(np.int32), dtype=int)
+            self._geom_robot = wp.array(sim.geom_robot.astype(np.int32), dtype=int)
         self._graph: Any = None  # a CUDA graph of one control step's physics, captured on first use
         self._ctrl = np.zeros((b, model.nu))
         self._reference = np.zeros((b, n, 2))

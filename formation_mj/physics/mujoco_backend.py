@@ -522,6 +522,7 @@ class MujocoSimulator(Simulator):
             root_body = m.joint(f"{robot_prefix(i)}root").bodyid[0]
             in_robot = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == root_body]
             self._geom_robot[in_robot] = i
+        self._geom_robot.flags.writeable = False
         if self.scene.model.nsensor and self._range_sensors_in(m):
             self._range_adr = np.array([[m.sensor(f"{robot_prefix(i)}{site}").adr[0] for site in RANGE_SITES]
                                         for i in range(n)])
@@ -983,6 +984,12 @@ class MujocoSimulator(Simulator):
         quat = self.data.qpos[self.index.quat]
         cos_tilt = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
         return np.arccos(clip(cos_tilt, -1.0, 1.0))
+
+    @property
+    def geom_robot(self) -> np.ndarray:
+        """[ngeom] read-only: the index of the robot each geom belongs to, -1 for the floor,
+        the payload and obstacles (what `robot_contacts` reads contacts with)."""
+        return self._geom_robot
 
     def robot_contacts(self) -> np.ndarray:
         """[N] bool, as `Simulator.robot_contacts`; MuJoCo's contact list is read only when
