@@ -37,28 +37,16 @@ $(STAMP): pyproject.toml constraints.txt
 	$(VPY) -m pip install -c constraints.txt -e '.[dev,rl]'
 	touch $(STAMP)
 
-# Ray (0.25 GB) only for `--ray` and its tests: the test targets add it, `make demo` does not
-$(RAY_STAMP): $(STAMP)
-	$(VPY) -m pip install -c constraints.txt -e '.[ray]'
-	touch $(RAY_STAMP)
-
-# BenchMARL with TorchRL and TensorDict (formation_mj.benchmarl and its tests): the test
-# targets add it; torch is already pinned by the base install, so pip keeps the CPU build
-$(BENCHMARL_STAMP): $(STAMP)
-	$(VPY) -m pip install -c constraints.txt -e '.[benchmarl]'
-	touch $(BENCHMARL_STAMP)
-
-# MkDocs, Material, mkdocstrings and Playwright (for the site's browser test): `make docs` and
-# the test targets add them
-$(DOCS_STAMP): $(STAMP)
-	$(VPY) -m pip install -c constraints.txt -e '.[docs]'
-	touch $(DOCS_STAMP)
-
-# MuJoCo Warp (0.4 GB: mujoco-warp, warp-lang with its CPU compiler) so that the Warp tests
-# run on Warp's CPU device rather than skip: the test targets add it (docs/scaling.md)
-$(WARP_STAMP): $(STAMP)
-	$(VPY) -m pip install -c constraints.txt -e '.[warp]'
-	touch $(WARP_STAMP)
+# The extras on top of the base install (torch is already pinned by it, so pip keeps the CPU
+# build), each behind its own stamp; the test targets add them all, `make demo` none:
+#   ray        Ray (0.25 GB), for `--ray` and its tests
+#   benchmarl  BenchMARL with TorchRL and TensorDict (formation_mj.benchmarl and its tests)
+#   docs       MkDocs, Material, mkdocstrings and Playwright (the site's browser test); `make docs`
+#   warp       MuJoCo Warp (0.4 GB: mujoco-warp, warp-lang with its CPU compiler), so that the
+#              Warp tests run on Warp's CPU device rather than skip (docs/scaling.md)
+$(VENV)/.installed-%: $(STAMP)
+	$(VPY) -m pip install -c constraints.txt -e '.[$*]'
+	touch $@
 
 demo: .venv
 	$(GL) $(VENV)/bin/formation-mj demo --overwrite --compare

@@ -107,6 +107,26 @@ class DivergesAt(KinematicSimulator):
         super().step(command, mode)
 
 
+def assert_sb3_vec_envs_equal(batched, reference, steps: int = 14, seed: int = 2) -> None:
+    """Two SB3 vector envs of the same copies (``BatchedVecEnv`` and the process adapter)
+    give the same observations, rewards, dones and terminal observations for the same
+    random actions; both are closed after."""
+    assert np.array_equal(batched.reset(), reference.reset())
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        actions = rng.uniform(-1, 1, (batched.num_envs, 2)).astype(np.float32)
+        batched.step_async(actions)
+        reference.step_async(actions)
+        (o1, r1, d1, i1), (o2, r2, d2, i2) = batched.step_wait(), reference.step_wait()
+        assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
+        for a, b in zip(i1, i2):
+            if "terminal_observation" in b:
+                assert np.array_equal(a["terminal_observation"], b["terminal_observation"])
+                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
+    batched.close()
+    reference.close()
+
+
 def assert_vector_copies_equal_singles(module, kwargs, copy_info, agent_info, n_envs=3, steps=30,
                                        seed=7, threads=1) -> int:
     """Copy b of ``module.vector_env`` against ``module.parallel_env`` reset with seed + b,

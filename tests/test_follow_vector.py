@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import assert_vector_copies_equal_singles
+from conftest import assert_sb3_vec_envs_equal, assert_vector_copies_equal_singles
 
 from formation_mj.envs import follow_v0
 from formation_mj.errors import ConfigError
@@ -122,17 +122,4 @@ def test_sb3_adapter_matches_the_process_adapter():
     batched.seed(11)
     reference = make_parallel_vec_env(functools.partial(make_follow_env, **kwargs), n_copies=2, seed=11)
     assert batched.num_envs == reference.num_envs == 6
-    assert np.array_equal(batched.reset(), reference.reset())
-    rng = np.random.default_rng(2)
-    for _ in range(14):
-        actions = rng.uniform(-1, 1, (6, 2)).astype(np.float32)
-        batched.step_async(actions)
-        reference.step_async(actions)
-        (o1, r1, d1, i1), (o2, r2, d2, i2) = batched.step_wait(), reference.step_wait()
-        assert np.array_equal(o1, o2) and np.array_equal(r1, r2) and np.array_equal(d1, d2)
-        for a, b in zip(i1, i2):
-            if "terminal_observation" in b:
-                assert np.array_equal(a["terminal_observation"], b["terminal_observation"])
-                assert a["TimeLimit.truncated"] == b["TimeLimit.truncated"]
-    batched.close()
-    reference.close()
+    assert_sb3_vec_envs_equal(batched, reference)

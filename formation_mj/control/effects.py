@@ -135,18 +135,6 @@ class Effects:
         ideal = Effects()
         return [f.name for f in dataclasses.fields(self) if getattr(self, f.name) != getattr(ideal, f.name)]
 
-    def replace(self, field_name: str = "effects", **changes: Any) -> Effects:
-        """A copy with ``changes`` (validated; `ConfigError` on ``field_name``.<key>)."""
-        return Effects.from_mapping({**self.as_dict(), **changes}, field_name)
-
-    def as_dict(self) -> dict[str, Any]:
-        """The non-ideal fields as the mapping `from_mapping` reads (odometry as a table)."""
-        out = {}
-        for name in self.active():
-            value = getattr(self, name)
-            out[name] = dataclasses.asdict(value) if isinstance(value, EncoderSpec) else value
-        return out
-
     def check_supported(self, supported: Iterable[str], where: str, runner: str) -> None:
         """`ConfigError` on ``where``.<field> for the first active field ``runner`` does not
         model (a value never silently ignored)."""

@@ -24,6 +24,7 @@ from formation_mj.envs.common import (
     ObservationField,
     ObservationLayout,
     condition_sampler,
+    energy_argument,
     integer_in,
     number_in,
 )
@@ -49,7 +50,7 @@ ARGUMENTS = [
     *CONDITION_ARGUMENTS,
     Argument("w_alive", 1.0, "reward every step (shaping capped at it)", number_in(0.0, 1e6)),
     Argument("w_distance", 1.0, "weight of the place error [1/m]", number_in(0.0, 1e6)),
-    Argument("w_energy", 2.0, "weight of the energy drawn [1/J]", number_in(0.0, 1e6)),
+    energy_argument("the escort's motors"),
     Argument("w_collision", 10.0, "penalty when the robots touch", number_in(0.0, 1e6)),
     W_DIVERGED,
     RENDER_MODE,
